@@ -1,0 +1,276 @@
+//! Materials: a Lambertian albedo given by a procedural texture.
+//!
+//! Colours are **linear** RGB in [0, 1] (converted to sRGB only when an image
+//! is written). Textures are evaluated at a 3-D point: object-local
+//! coordinates for objects (so a texture moves with its object), world
+//! coordinates for the table. Evaluation lives in `render::texture`; this
+//! module only describes materials and samples them.
+
+use serde::{Deserialize, Serialize};
+
+use crate::random::Rng;
+
+/// A linear RGB colour.
+pub type Rgb = [f32; 3];
+
+/// A procedural albedo texture.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Texture {
+    /// One colour.
+    Plain { color: Rgb },
+    /// Fractal value noise blending two colours (plastics, stone, fabric).
+    Noise {
+        color_a: Rgb,
+        color_b: Rgb,
+        scale_m: f32,
+        octaves: u32,
+    },
+    /// A checkerboard in the x-y plane.
+    Checker { color_a: Rgb, color_b: Rgb, square_m: f32 },
+    /// Wood grain: noisy rings around an axis parallel to y, seen from above.
+    Wood {
+        color_light: Rgb,
+        color_dark: Rgb,
+        ring_spacing_m: f32,
+        distortion: f32,
+        seed: u32,
+    },
+    /// Small flecks of a second colour on a base colour (speckled plastic).
+    Speckle {
+        base: Rgb,
+        fleck: Rgb,
+        cell_m: f32,
+        density: f32,
+    },
+    /// Stripes along an axis (aircraft liveries): `color_b` where
+    /// |p . axis - offset_m| < half_width_m, else `color_a`.
+    Band {
+        color_a: Rgb,
+        color_b: Rgb,
+        axis: [f32; 3],
+        offset_m: f32,
+        half_width_m: f32,
+    },
+}
+
+/// A Lambertian material.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Material {
+    pub name: String,
+    pub albedo: Texture,
+}
+
+impl Material {
+    pub fn plain(name: &str, color: Rgb) -> Material {
+        Material {
+            name: name.to_string(),
+            albedo: Texture::Plain { color },
+        }
+    }
+
+    /// The mean colour (used for mesh export and quick previews).
+    pub fn mean_color(&self) -> Rgb {
+        match &self.albedo {
+            Texture::Plain { color } => *color,
+            Texture::Noise { color_a, color_b, .. } | Texture::Checker { color_a, color_b, .. } => {
+                mix(*color_a, *color_b, 0.5)
+            }
+            Texture::Wood {
+                color_light,
+                color_dark,
+                ..
+            } => mix(*color_light, *color_dark, 0.4),
+            Texture::Speckle {
+                base, fleck, density, ..
+            } => mix(*base, *fleck, *density),
+            Texture::Band { color_a, .. } => *color_a,
+        }
+    }
+
+    /// Checks colours and scales, naming the problem.
+    pub fn check(&self) -> Result<(), String> {
+        let colors: Vec<&Rgb> = match &self.albedo {
+            Texture::Plain { color } => vec![color],
+            Texture::Noise {
+                color_a,
+                color_b,
+                scale_m,
+                ..
+            } => {
+                positive(*scale_m, "scale_m")?;
+                vec![color_a, color_b]
+            }
+            Texture::Checker {
+                color_a,
+                color_b,
+                square_m,
+            } => {
+                positive(*square_m, "square_m")?;
+                vec![color_a, color_b]
+            }
+            Texture::Wood {
+                color_light,
+                color_dark,
+                ring_spacing_m,
+                ..
+            } => {
+                positive(*ring_spacing_m, "ring_spacing_m")?;
+                vec![color_light, color_dark]
+            }
+            Texture::Speckle {
+                base, fleck, cell_m, ..
+            } => {
+                positive(*cell_m, "cell_m")?;
+                vec![base, fleck]
+            }
+            Texture::Band { color_a, color_b, .. } => vec![color_a, color_b],
+        };
+        for c in colors {
+            if c.iter().any(|v| !v.is_finite() || *v < 0.0 || *v > 1.0) {
+                return Err(format!("material '{}': colour {c:?} is outside [0, 1]", self.name));
+            }
+        }
+        Ok(())
+    }
+}
+
+fn positive(v: f32, name: &str) -> Result<(), String> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(format!("{name} must be > 0 (got {v})"))
+    }
+}
+
+pub fn mix(a: Rgb, b: Rgb, t: f32) -> Rgb {
+    [
+        a[0] + (b[0] - a[0]) * t,
+        a[1] + (b[1] - a[1]) * t,
+        a[2] + (b[2] - a[2]) * t,
+    ]
+}
+
+/// sRGB (0..1) to linear.
+pub fn srgb_to_linear(c: f32) -> f32 {
+    if c <= 0.04045 {
+        c / 12.92
+    } else {
+        ((c + 0.055) / 1.055).powf(2.4)
+    }
+}
+
+/// A colour given as sRGB bytes, in linear RGB.
+pub fn rgb8(r: u8, g: u8, b: u8) -> Rgb {
+    [r, g, b].map(|v| srgb_to_linear(f32::from(v) / 255.0))
+}
+
+/// Named colour families; objects and tables draw from overlapping ones so
+/// that colour alone never identifies a class.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Palette {
+    Black,
+    DarkGrey,
+    Grey,
+    Silver,
+    White,
+    Beige,
+    Accent,
+    Wood,
+}
+
+impl Palette {
+    /// A random colour of this family (linear RGB).
+    pub fn sample(self, rng: &mut Rng) -> Rgb {
+        let jitter = |rng: &mut Rng, c: [u8; 3], amount: f64| {
+            let k = rng.uniform(1.0 - amount, 1.0 + amount);
+            rgb8(
+                (f64::from(c[0]) * k).min(255.0) as u8,
+                (f64::from(c[1]) * k).min(255.0) as u8,
+                (f64::from(c[2]) * k).min(255.0) as u8,
+            )
+        };
+        match self {
+            Palette::Black => {
+                let c = *rng.pick(&[[20, 20, 22], [28, 28, 30], [35, 33, 32], [24, 26, 32]]);
+                jitter(rng, c, 0.25)
+            }
+            Palette::DarkGrey => {
+                let c = *rng.pick(&[[60, 60, 62], [70, 68, 66], [55, 58, 64], [80, 80, 80]]);
+                jitter(rng, c, 0.15)
+            }
+            Palette::Grey => {
+                let c = *rng.pick(&[[120, 120, 122], [140, 138, 135], [105, 110, 118]]);
+                jitter(rng, c, 0.12)
+            }
+            Palette::Silver => {
+                let c = *rng.pick(&[[180, 182, 186], [196, 196, 196], [170, 174, 180]]);
+                jitter(rng, c, 0.06)
+            }
+            Palette::White => {
+                let c = *rng.pick(&[[235, 235, 232], [245, 244, 240], [225, 228, 232], [238, 232, 222]]);
+                jitter(rng, c, 0.03)
+            }
+            Palette::Beige => {
+                let c = *rng.pick(&[[214, 200, 172], [200, 190, 170], [222, 210, 190]]);
+                jitter(rng, c, 0.05)
+            }
+            Palette::Accent => {
+                let c = *rng.pick(&[
+                    [200, 40, 40],
+                    [40, 90, 200],
+                    [230, 170, 30],
+                    [40, 150, 70],
+                    [120, 60, 160],
+                    [230, 110, 30],
+                    [30, 150, 170],
+                ]);
+                jitter(rng, c, 0.1)
+            }
+            Palette::Wood => {
+                let c = *rng.pick(&[
+                    [150, 100, 60],
+                    [120, 80, 50],
+                    [180, 130, 85],
+                    [95, 60, 40],
+                    [200, 160, 110],
+                ]);
+                jitter(rng, c, 0.1)
+            }
+        }
+    }
+}
+
+/// A plastic-like material: mostly plain, sometimes speckled or slightly noisy.
+pub fn sample_plastic(rng: &mut Rng, name: &str, palette: Palette) -> Material {
+    let base = palette.sample(rng);
+    let roll = rng.unit();
+    let albedo = if roll < 0.55 {
+        Texture::Plain { color: base }
+    } else if roll < 0.8 {
+        let shade = rng.uniform_f32(0.75, 0.92);
+        Texture::Noise {
+            color_a: base,
+            color_b: base.map(|v| v * shade),
+            scale_m: rng.uniform_f32(0.002, 0.01),
+            octaves: 2,
+        }
+    } else {
+        let fleck = if rng.chance(0.5) {
+            base.map(|v| (v * 1.8 + 0.05).min(1.0))
+        } else {
+            base.map(|v| v * 0.4)
+        };
+        Texture::Speckle {
+            base,
+            fleck,
+            cell_m: rng.uniform_f32(0.0015, 0.004),
+            density: rng.uniform_f32(0.05, 0.2),
+        }
+    };
+    Material {
+        name: name.to_string(),
+        albedo,
+    }
+}

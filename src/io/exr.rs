@@ -1,0 +1,92 @@
+//! Single-channel 32-bit float OpenEXR (channel `Y`): exact depth and
+//! height. ZIP compression, scan lines in increasing order, written
+//! sequentially so bytes do not depend on thread scheduling.
+
+use std::io::Cursor;
+use std::path::Path;
+
+use exr::prelude::{
+    AnyChannel, AnyChannels, Blocks, Compression, Encoding, FlatSamples, Image, Layer, LayerAttributes, LineOrder,
+    ReadChannels, ReadLayers, SmallVec, WritableImage, read,
+};
+
+use super::{IoError, read_file, write_atomic};
+
+/// Encodes a `width` x `height` float image (row-major) as EXR bytes.
+pub fn encode_y(width: u32, height: u32, values: &[f32]) -> Result<Vec<u8>, String> {
+    if values.len() != width as usize * height as usize {
+        return Err(format!("{} values for a {width}x{height} image", values.len()));
+    }
+    let channel = AnyChannel::new("Y", FlatSamples::F32(values.to_vec()));
+    let layer = Layer::new(
+        (width as usize, height as usize),
+        LayerAttributes::default(),
+        Encoding {
+            compression: Compression::ZIP16,
+            blocks: Blocks::ScanLines,
+            line_order: LineOrder::Increasing,
+        },
+        AnyChannels::sort(SmallVec::from_vec(vec![channel])),
+    );
+    let image = Image::from_layer(layer);
+    let mut bytes = Cursor::new(Vec::new());
+    image
+        .write()
+        .non_parallel()
+        .to_buffered(&mut bytes)
+        .map_err(|e| e.to_string())?;
+    Ok(bytes.into_inner())
+}
+
+/// Writes a float image atomically.
+pub fn write_y(path: &Path, width: u32, height: u32, values: &[f32]) -> Result<(), IoError> {
+    let bytes = encode_y(width, height, values).map_err(|e| IoError::new(path, e))?;
+    write_atomic(path, &bytes)
+}
+
+/// Decodes EXR bytes: (width, height, values of channel `Y`).
+pub fn decode_y(bytes: &[u8]) -> Result<(u32, u32, Vec<f32>), String> {
+    let image = read()
+        .no_deep_data()
+        .largest_resolution_level()
+        .all_channels()
+        .first_valid_layer()
+        .all_attributes()
+        .non_parallel()
+        .from_buffered(Cursor::new(bytes))
+        .map_err(|e| format!("not a readable OpenEXR file: {e}"))?;
+    let layer = &image.layer_data;
+    let size = layer.size;
+    let channel = layer.channel_data.list.iter().find(|c| c.name == *"Y").ok_or_else(|| {
+        let names: Vec<String> = layer.channel_data.list.iter().map(|c| c.name.to_string()).collect();
+        format!("no channel named Y (channels: {names:?})")
+    })?;
+    let values: Vec<f32> = channel.sample_data.values_as_f32().collect();
+    Ok((size.0 as u32, size.1 as u32, values))
+}
+
+/// Reads a float image written by [`write_y`] (or any EXR with a `Y` channel).
+pub fn read_y(path: &Path) -> Result<(u32, u32, Vec<f32>), IoError> {
+    decode_y(&read_file(path)?).map_err(|e| IoError::new(path, e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn round_trip_keeps_bits_and_nan() {
+        let values: Vec<f32> = (0..12 * 7)
+            .map(|i| if i % 5 == 0 { f32::NAN } else { i as f32 * 0.123 })
+            .collect();
+        let bytes = encode_y(12, 7, &values).unwrap();
+        assert_eq!(bytes, encode_y(12, 7, &values).unwrap(), "deterministic bytes");
+        let (w, h, back) = decode_y(&bytes).unwrap();
+        assert_eq!((w, h), (12, 7));
+        for (a, b) in values.iter().zip(&back) {
+            assert!(a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan()));
+        }
+        assert!(encode_y(3, 3, &values).is_err());
+        assert!(decode_y(b"not an exr").is_err());
+    }
+}

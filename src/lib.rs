@@ -1,0 +1,32 @@
+//! viewmap: labelled RGB-D data from random table-top scenes, and the
+//! machinery to compare view-based and map-based semantic labelling in a
+//! height-map SLAM system (Landgraf et al., "Comparing View-Based and
+//! Map-Based Semantic Labelling in Real-Time SLAM").
+//!
+//! Data flows one way; a module imports only modules above it here:
+//!
+//! | module | owns |
+//! | --- | --- |
+//! | [`random`], [`classes`], [`config`] | seeded randomness, the class table, TOML configuration |
+//! | [`geometry`] | meshes, shapes, poses, intrinsics, grids, footprints |
+//! | [`assets`] | object categories, procedural instances, mesh loaders, the split |
+//! | [`scene`] | scene and view sampling, scene.json |
+//! | [`render`] | the world, cameras, the CPU BVH tracer, shading, textures |
+//! | [`io`] | EXR, PNG, JSON, PLY, TUM, previews, the scene folder layout |
+//! | [`dataset`] | scene folders (and, later, whole datasets) |
+//!
+//! Conventions (frames, units, class ids, file formats) follow
+//! `CONVENTIONS.md`, summarised in the README.
+
+pub mod assets;
+pub mod classes;
+pub mod config;
+pub mod dataset;
+pub mod error;
+pub mod geometry;
+pub mod io;
+pub mod random;
+pub mod render;
+pub mod scene;
+
+pub use error::{Error, Result};

@@ -1,0 +1,281 @@
+//! The flattened BVH both tracers traverse: obvhs builds a binary BVH
+//! (PLOC + reinsertion + leaf collapsing) over padded triangle boxes, and
+//! it is stored here as 32-byte nodes — the layout the WGSL shader reads
+//! from a storage buffer — with triangles in leaf order as (v0, e1, e2).
+//!
+//! Traversal is ours: closest-hit and any-hit loops with near-child-first
+//! ordering and a fixed-size stack, no allocation per ray.
+
+use std::time::Duration;
+
+use glam::Vec3A;
+use obvhs::aabb::Aabb;
+use obvhs::bvh2::builder::build_bvh2;
+use obvhs::triangle::Triangle;
+use obvhs::{Boundable, BvhBuildParams};
+
+/// Padding of primitive boxes (metres). A ray lying exactly on a box's max
+/// face with a zero direction component fails the slab test (obvhs 0.4 and
+/// any IEEE slab test); padding makes every node box strictly contain its
+/// geometry, so rays through geometry edges are never on a box face.
+pub const BOX_PADDING_M: f32 = 1e-6;
+
+/// Traversal stack depth; the builder's trees for our scenes are far shallower.
+const STACK_SIZE: usize = 64;
+
+/// A BVH node: inner nodes (`count == 0`) have children `index` and
+/// `index + 1`; leaves hold triangles `index .. index + count`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+#[repr(C)]
+pub struct FlatNode {
+    pub min: [f32; 3],
+    pub count: u32,
+    pub max: [f32; 3],
+    pub index: u32,
+}
+
+/// A triangle prepared for Möller–Trumbore: v0, e1 = v1 - v0, e2 = v2 - v0.
+#[derive(Clone, Copy, Debug)]
+pub struct TriangleEdges {
+    pub v0: Vec3A,
+    pub e1: Vec3A,
+    pub e2: Vec3A,
+}
+
+impl TriangleEdges {
+    pub fn new(p: &[Vec3A; 3]) -> TriangleEdges {
+        TriangleEdges {
+            v0: p[0],
+            e1: p[1] - p[0],
+            e2: p[2] - p[0],
+        }
+    }
+
+    /// Hit distance in (t_min, t_max), edges inclusive, either side; or INFINITY.
+    #[inline(always)]
+    pub fn intersect(&self, o: Vec3A, d: Vec3A, t_max: f32) -> f32 {
+        let p = d.cross(self.e2);
+        let det = self.e1.dot(p);
+        if det == 0.0 {
+            return f32::INFINITY;
+        }
+        let inv_det = 1.0 / det;
+        let s = o - self.v0;
+        let u = s.dot(p) * inv_det;
+        if !(0.0..=1.0).contains(&u) {
+            return f32::INFINITY;
+        }
+        let q = s.cross(self.e1);
+        let v = d.dot(q) * inv_det;
+        if v < 0.0 || u + v > 1.0 {
+            return f32::INFINITY;
+        }
+        let t = self.e2.dot(q) * inv_det;
+        if t > 0.0 && t < t_max { t } else { f32::INFINITY }
+    }
+}
+
+struct Padded<'a>(&'a Triangle);
+
+impl Boundable for Padded<'_> {
+    fn aabb(&self) -> Aabb {
+        let b = self.0.aabb();
+        Aabb::new(b.min - Vec3A::splat(BOX_PADDING_M), b.max + Vec3A::splat(BOX_PADDING_M))
+    }
+}
+
+/// A flattened BVH over a triangle list.
+#[derive(Clone, Debug, Default)]
+pub struct FlatBvh {
+    pub nodes: Vec<FlatNode>,
+    /// `order[i]`: index in the input list of the i-th triangle in leaf order.
+    pub order: Vec<u32>,
+    pub depth: usize,
+}
+
+/// Precomputed reciprocal direction of a ray (1/eps for zero components, as
+/// obvhs, so slab products stay finite).
+#[inline(always)]
+fn inverse(d: Vec3A) -> Vec3A {
+    let f = |x: f32| {
+        if x.abs() <= f32::EPSILON {
+            x.signum() / f32::EPSILON
+        } else {
+            1.0 / x
+        }
+    };
+    Vec3A::new(f(d.x), f(d.y), f(d.z))
+}
+
+/// Slab test: entry distance if the ray meets the box before `t_max`.
+#[inline(always)]
+fn slab(node: &FlatNode, o: Vec3A, inv: Vec3A, t_max: f32) -> f32 {
+    let t1 = (Vec3A::from(node.min) - o) * inv;
+    let t2 = (Vec3A::from(node.max) - o) * inv;
+    let near = t1.min(t2).max_element().max(0.0);
+    let far = t1.max(t2).min_element().min(t_max);
+    if near <= far { near } else { f32::INFINITY }
+}
+
+impl FlatBvh {
+    /// Builds the BVH (obvhs, medium quality) over the triangles.
+    pub fn build(triangles: &[[Vec3A; 3]]) -> FlatBvh {
+        if triangles.is_empty() {
+            return FlatBvh::default();
+        }
+        let tris: Vec<Triangle> = triangles
+            .iter()
+            .map(|p| Triangle {
+                v0: p[0],
+                v1: p[1],
+                v2: p[2],
+            })
+            .collect();
+        let padded: Vec<Padded> = tris.iter().map(Padded).collect();
+        let bvh = build_bvh2(&padded, BvhBuildParams::medium_build(), &mut Duration::default());
+        let nodes: Vec<FlatNode> = bvh
+            .nodes
+            .iter()
+            .map(|n| FlatNode {
+                min: n.aabb.min.into(),
+                count: n.prim_count,
+                max: n.aabb.max.into(),
+                index: n.first_index,
+            })
+            .collect();
+        let mut flat = FlatBvh {
+            nodes,
+            order: bvh.primitive_indices.clone(),
+            depth: 0,
+        };
+        flat.depth = flat.measure_depth();
+        assert!(
+            flat.depth < STACK_SIZE,
+            "BVH depth {} exceeds the traversal stack",
+            flat.depth
+        );
+        flat
+    }
+
+    fn measure_depth(&self) -> usize {
+        let mut max = 0;
+        let mut stack = vec![(0usize, 1usize)];
+        while let Some((i, d)) = stack.pop() {
+            max = max.max(d);
+            let n = &self.nodes[i];
+            if n.count == 0 {
+                stack.push((n.index as usize, d + 1));
+                stack.push((n.index as usize + 1, d + 1));
+            }
+        }
+        max
+    }
+
+    /// Closest triangle hit in (0, t_max): (t, triangle index in leaf order).
+    #[inline]
+    pub fn closest(&self, tris: &[TriangleEdges], o: Vec3A, d: Vec3A, t_max: f32) -> Option<(f32, u32)> {
+        if self.nodes.is_empty() {
+            return None;
+        }
+        let inv = inverse(d);
+        let mut best_t = t_max;
+        let mut best = u32::MAX;
+        let root = &self.nodes[0];
+        if slab(root, o, inv, best_t) == f32::INFINITY {
+            return None;
+        }
+        let mut stack = [0u32; STACK_SIZE];
+        let mut sp = 0usize;
+        let mut node = root;
+        loop {
+            if node.count > 0 {
+                for i in node.index..node.index + node.count {
+                    let t = tris[i as usize].intersect(o, d, best_t);
+                    if t < best_t {
+                        best_t = t;
+                        best = i;
+                    }
+                }
+            } else {
+                let (a, b) = (&self.nodes[node.index as usize], &self.nodes[node.index as usize + 1]);
+                let ta = slab(a, o, inv, best_t);
+                let tb = slab(b, o, inv, best_t);
+                let (near, far, t_near, t_far) = if ta <= tb {
+                    (node.index, node.index + 1, ta, tb)
+                } else {
+                    (node.index + 1, node.index, tb, ta)
+                };
+                if t_near != f32::INFINITY {
+                    if t_far != f32::INFINITY {
+                        stack[sp] = far;
+                        sp += 1;
+                    }
+                    node = &self.nodes[near as usize];
+                    continue;
+                }
+            }
+            // Pop, skipping boxes now beyond the closest hit.
+            loop {
+                if sp == 0 {
+                    return (best != u32::MAX).then_some((best_t, best));
+                }
+                sp -= 1;
+                let candidate = &self.nodes[stack[sp] as usize];
+                if slab(candidate, o, inv, best_t) != f32::INFINITY {
+                    node = candidate;
+                    break;
+                }
+            }
+        }
+    }
+
+    /// True if any triangle is hit in (0, t_max).
+    #[inline]
+    pub fn any_hit(&self, tris: &[TriangleEdges], o: Vec3A, d: Vec3A, t_max: f32) -> bool {
+        if self.nodes.is_empty() {
+            return false;
+        }
+        let inv = inverse(d);
+        if slab(&self.nodes[0], o, inv, t_max) == f32::INFINITY {
+            return false;
+        }
+        let mut stack = [0u32; STACK_SIZE];
+        let mut sp = 0usize;
+        let mut node = &self.nodes[0];
+        loop {
+            if node.count > 0 {
+                for i in node.index..node.index + node.count {
+                    if tris[i as usize].intersect(o, d, t_max) < t_max {
+                        return true;
+                    }
+                }
+            } else {
+                let (ia, ib) = (node.index, node.index + 1);
+                let ha = slab(&self.nodes[ia as usize], o, inv, t_max) != f32::INFINITY;
+                let hb = slab(&self.nodes[ib as usize], o, inv, t_max) != f32::INFINITY;
+                match (ha, hb) {
+                    (true, true) => {
+                        stack[sp] = ib;
+                        sp += 1;
+                        node = &self.nodes[ia as usize];
+                        continue;
+                    }
+                    (true, false) => {
+                        node = &self.nodes[ia as usize];
+                        continue;
+                    }
+                    (false, true) => {
+                        node = &self.nodes[ib as usize];
+                        continue;
+                    }
+                    (false, false) => {}
+                }
+            }
+            if sp == 0 {
+                return false;
+            }
+            sp -= 1;
+            node = &self.nodes[stack[sp] as usize];
+        }
+    }
+}

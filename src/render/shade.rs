@@ -1,0 +1,108 @@
+//! Shading: Lambertian reflection of directional lights (with shadow rays)
+//! plus ambient light, and the linear-to-sRGB encoding of the result.
+
+use glam::{Vec3, Vec3A};
+
+use super::texture;
+use super::world::{TABLE_MATERIAL, World};
+
+/// Offset of shadow-ray origins along the geometric normal (metres):
+/// far below the millimetre features of the assets, far above f32 noise.
+pub const SHADOW_EPSILON_M: f32 = 1e-4;
+
+/// What shading needs to know about a hit.
+#[derive(Clone, Copy, Debug)]
+pub struct Surface {
+    pub position: Vec3A,
+    /// Geometric normal, facing the incoming ray.
+    pub geometric_normal: Vec3A,
+    /// Interpolated normal, on the same side as the geometric normal.
+    pub shading_normal: Vec3A,
+    pub material: u16,
+    /// Object index, or `None` for the table.
+    pub object: Option<u16>,
+}
+
+/// Orients normals: geometric towards the viewer, shading on its side.
+#[inline(always)]
+pub fn orient_normals(geometric: Vec3A, shading: Vec3A, ray_dir: Vec3A) -> (Vec3A, Vec3A) {
+    let g = if geometric.dot(ray_dir) > 0.0 {
+        -geometric
+    } else {
+        geometric
+    };
+    let s = if shading.dot(g) < 0.0 { -shading } else { shading };
+    (g, s)
+}
+
+/// The texture lookup point of a surface: object frame, or world for the table.
+#[inline(always)]
+pub fn texture_point(world: &World, s: &Surface) -> Vec3 {
+    match s.object {
+        Some(o) => world.objects[o as usize]
+            .world_to_local
+            .transform_point3a(s.position)
+            .into(),
+        None => s.position.into(),
+    }
+}
+
+/// Outgoing linear radiance of a Lambertian surface; `occluded(origin, dir)`
+/// answers shadow rays.
+#[inline(always)]
+pub fn shade(world: &World, s: &Surface, mut occluded: impl FnMut(Vec3A, Vec3A) -> bool) -> Vec3 {
+    let material = &world.materials[s.material as usize];
+    debug_assert!(s.object.is_some() || s.material == TABLE_MATERIAL);
+    let albedo = texture::albedo(&material.albedo, texture_point(world, s));
+    let mut irradiance = world.ambient;
+    let origin = s.position + s.geometric_normal * SHADOW_EPSILON_M;
+    for light in &world.lights {
+        let l = Vec3A::from(light.direction);
+        let cos_s = s.shading_normal.dot(l);
+        if cos_s <= 0.0 || s.geometric_normal.dot(l) <= 0.0 {
+            continue;
+        }
+        if !occluded(origin, l) {
+            irradiance += light.irradiance * cos_s;
+        }
+    }
+    albedo * irradiance
+}
+
+/// Linear [0, 1] to an 8-bit sRGB value (rounded, clamped).
+#[inline(always)]
+pub fn linear_to_srgb8(v: f32) -> u8 {
+    let v = v.clamp(0.0, 1.0);
+    let s = if v <= 0.003_130_8 {
+        12.92 * v
+    } else {
+        1.055 * v.powf(1.0 / 2.4) - 0.055
+    };
+    (s * 255.0 + 0.5) as u8
+}
+
+/// Encodes a linear colour as 8-bit sRGB.
+#[inline(always)]
+pub fn encode_rgb(c: Vec3) -> [u8; 3] {
+    [linear_to_srgb8(c.x), linear_to_srgb8(c.y), linear_to_srgb8(c.z)]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn srgb_encoding_endpoints_and_monotone() {
+        assert_eq!(linear_to_srgb8(0.0), 0);
+        assert_eq!(linear_to_srgb8(1.0), 255);
+        assert_eq!(linear_to_srgb8(2.0), 255);
+        assert_eq!(linear_to_srgb8(-1.0), 0);
+        assert_eq!(linear_to_srgb8(0.215_861), 128); // sRGB 128/255
+        let mut last = 0;
+        for i in 0..=1000 {
+            let v = linear_to_srgb8(i as f32 / 1000.0);
+            assert!(v >= last);
+            last = v;
+        }
+    }
+}

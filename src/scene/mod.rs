@@ -1,0 +1,208 @@
+//! Scenes: what is on the table and how it is lit, sampled from a seed, and
+//! the camera poses from which it is viewed.
+//!
+//! - [`Scene`]: the table (size, texture), the mapped area, lights, and the
+//!   objects (category, instance, asset source, position, yaw). It is
+//!   exactly what `scene.json` holds, plus the camera and render settings
+//!   needed to re-render it bit for bit.
+//! - [`sample_scene`]: the seed paper's sampling — uniform object id,
+//!   uniform (x, y) in the map area, uniform yaw — with rejection of
+//!   footprints that overlap or leave the map.
+//! - [`view_pose`]: random views (height, tilt from nadir, yaw, a look-at
+//!   point in the map), one independent stream per view index.
+//!
+//! Nothing here knows how a scene is rendered.
+
+mod sampling;
+
+use glam::DVec2;
+use serde::{Deserialize, Serialize};
+
+use crate::assets::{AssetError, AssetSource, Category, Material, Rgb, Split, SplitSelection};
+use crate::config::{CameraConfig, Checker, ConfigError, RenderConfig};
+use crate::geometry::Footprint;
+pub use sampling::{look_at_pose, sample_scene, view_pose, view_poses};
+
+/// Version of the scene.json schema.
+pub const SCENE_FORMAT_VERSION: u32 = 1;
+
+/// The mapped area: an axis-aligned square on the table.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MapArea {
+    pub x_min: f64,
+    pub y_min: f64,
+    pub size: f64,
+}
+
+impl MapArea {
+    pub fn min(&self) -> DVec2 {
+        DVec2::new(self.x_min, self.y_min)
+    }
+    pub fn max(&self) -> DVec2 {
+        DVec2::new(self.x_min + self.size, self.y_min + self.size)
+    }
+    pub fn y_max(&self) -> f64 {
+        self.y_min + self.size
+    }
+    pub fn center(&self) -> DVec2 {
+        DVec2::new(self.x_min + 0.5 * self.size, self.y_min + 0.5 * self.size)
+    }
+}
+
+/// The table top: a square at z = 0 centred on the map.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Table {
+    pub size_m: f64,
+    pub material: Material,
+}
+
+/// A directional light.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Light {
+    /// Unit vector from the scene towards the light (z > 0).
+    pub direction: [f64; 3],
+    /// Linear RGB irradiance.
+    pub irradiance: Rgb,
+}
+
+/// One object on the table.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SceneObject {
+    pub category: Category,
+    pub class_id: u8,
+    /// Library id of the instance, e.g. `keyboard/017`.
+    pub instance: String,
+    /// The split the instance belongs to (None for hand-made objects).
+    pub instance_split: Option<Split>,
+    pub asset: AssetSource,
+    /// Position of the object's frame origin (footprint centre, on the table).
+    pub position: [f64; 3],
+    /// Rotation about +z (radians).
+    pub yaw_rad: f64,
+    /// Half extents of the footprint in the object frame (x, y), metres.
+    pub footprint_half_m: [f64; 2],
+}
+
+impl SceneObject {
+    pub fn footprint(&self) -> Footprint {
+        Footprint {
+            center: DVec2::new(self.position[0], self.position[1]),
+            half: DVec2::new(self.footprint_half_m[0], self.footprint_half_m[1]),
+            yaw_rad: self.yaw_rad,
+        }
+    }
+}
+
+/// A complete scene description (the content of scene.json).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scene {
+    pub format_version: u32,
+    /// The seed the scene was sampled from; view poses derive from it too.
+    pub seed: u64,
+    /// The instance pool the objects were drawn from.
+    pub split: SplitSelection,
+    pub map: MapArea,
+    pub table: Table,
+    /// Colour of rays that leave the table (linear RGB).
+    pub background_color: Rgb,
+    /// Ambient light (linear RGB).
+    pub ambient: Rgb,
+    pub lights: Vec<Light>,
+    pub objects: Vec<SceneObject>,
+    /// Camera model and view-pose sampling ranges.
+    pub camera: CameraConfig,
+    /// Samples per pixel and height-map resolution.
+    pub render: RenderConfig,
+}
+
+/// Errors while sampling or checking a scene.
+#[derive(Debug, thiserror::Error)]
+pub enum SceneError {
+    #[error(transparent)]
+    Asset(#[from] AssetError),
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error("{0}")]
+    Placement(String),
+    #[error("{file}: {message}")]
+    Invalid { file: String, message: String },
+}
+
+impl Scene {
+    /// Checks a scene read from a file; `file` names it in errors.
+    pub fn validate(&self, file: &str) -> Result<(), SceneError> {
+        let bad = |message: String| SceneError::Invalid {
+            file: file.to_string(),
+            message,
+        };
+        if self.format_version != SCENE_FORMAT_VERSION {
+            return Err(bad(format!(
+                "format_version {} is not supported (this viewmap reads {SCENE_FORMAT_VERSION})",
+                self.format_version
+            )));
+        }
+        let c = Checker { file };
+        c.positive("map.size", self.map.size)?;
+        if !(self.map.x_min.is_finite() && self.map.y_min.is_finite()) {
+            return Err(bad("map.x_min / map.y_min must be finite".into()));
+        }
+        c.positive("table.size_m", self.table.size_m)?;
+        self.table
+            .material
+            .check()
+            .map_err(|m| bad(format!("table.material: {m}")))?;
+        for (name, rgb) in [("background_color", &self.background_color), ("ambient", &self.ambient)] {
+            if rgb.iter().any(|v| !v.is_finite() || *v < 0.0) {
+                return Err(bad(format!("{name}: {rgb:?} must be non-negative")));
+            }
+        }
+        for (i, l) in self.lights.iter().enumerate() {
+            let d = glam::DVec3::from(l.direction);
+            if !d.is_finite() || (d.length() - 1.0).abs() > 1e-6 || d.z <= 0.0 {
+                return Err(bad(format!(
+                    "lights[{i}].direction must be a unit vector with z > 0, got {:?}",
+                    l.direction
+                )));
+            }
+            if l.irradiance.iter().any(|v| !v.is_finite() || *v < 0.0) {
+                return Err(bad(format!("lights[{i}].irradiance must be non-negative")));
+            }
+        }
+        if self.objects.len() > 64 {
+            return Err(bad(format!("{} objects; at most 64 are supported", self.objects.len())));
+        }
+        for (i, o) in self.objects.iter().enumerate() {
+            if o.class_id != o.category.class_id() {
+                return Err(bad(format!(
+                    "objects[{i}].class_id is {} but category {} has class id {}",
+                    o.class_id,
+                    o.category.name(),
+                    o.category.class_id()
+                )));
+            }
+            if o.position.iter().any(|v| !v.is_finite()) || !o.yaw_rad.is_finite() {
+                return Err(bad(format!("objects[{i}]: position and yaw_rad must be finite")));
+            }
+        }
+        // Camera and render settings share the config's checks.
+        let mut config = crate::config::Config {
+            camera: self.camera.clone(),
+            render: self.render.clone(),
+            ..Default::default()
+        };
+        config.scene.map_size_m = self.map.size;
+        config.scene.table_size_m = self.table.size_m.max(self.map.size);
+        config.validate(file)?;
+        Ok(())
+    }
+
+    /// The object index (0-based) whose instance id in label images is `k`.
+    pub fn instance_id(object_index: usize) -> u16 {
+        object_index as u16 + 1
+    }
+}
