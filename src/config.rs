@@ -32,6 +32,8 @@ pub struct Config {
     pub lights: LightsConfig,
     pub camera: CameraConfig,
     pub render: RenderConfig,
+    pub trajectory: TrajectoryConfig,
+    pub dataset: DatasetConfig,
 }
 
 /// Where a category's instances come from.
@@ -205,8 +207,12 @@ pub struct RenderConfig {
     pub heightmap_spp: u32,
     /// Vertices per side of the (square) height map.
     pub heightmap_resolution: u32,
-    /// Random views rendered by `viewmap render`.
+    /// Random views per scene (`viewmap render` and `viewmap generate`).
     pub views: u32,
+    /// Height-map crops per scene; absent: as many as views.
+    pub crops: Option<u32>,
+    /// Crop size [width, height] in height-map cells.
+    pub crop_size: [u32; 2],
 }
 
 impl Default for RenderConfig {
@@ -216,6 +222,105 @@ impl Default for RenderConfig {
             heightmap_spp: 1,
             heightmap_resolution: 1025,
             views: 4,
+            crops: None,
+            crop_size: [320, 240],
+        }
+    }
+}
+
+impl RenderConfig {
+    /// Number of crops per scene (defaults to the number of views).
+    pub fn crop_count(&self) -> u32 {
+        self.crops.unwrap_or(self.views)
+    }
+}
+
+/// `[trajectory]`: the evaluation trajectory every scene carries: a camera
+/// wandering smoothly over the table, through waypoints that visit the
+/// cells of a grid over the map in a random, mostly-neighbouring order.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrajectoryConfig {
+    /// Frames of the trajectory (coverage is tracked over them).
+    pub frames: u32,
+    /// Frames between consecutive waypoints (speed).
+    pub frames_per_waypoint: u32,
+    /// Waypoint cells per side of the map.
+    pub cells: u32,
+    /// The waypoint grid extends this far beyond the map on every side, so
+    /// the map's edges and corners are seen as often as its middle (metres).
+    pub margin_m: f64,
+    /// Camera height above the table at waypoints, [min, max] (metres).
+    pub height_m: [f64; 2],
+    /// Tilt from straight down at waypoints, [min, max] (degrees).
+    pub tilt_deg: [f64; 2],
+    /// Largest change of heading between waypoints (degrees).
+    pub yaw_step_deg: f64,
+}
+
+impl Default for TrajectoryConfig {
+    fn default() -> Self {
+        TrajectoryConfig {
+            frames: 1000,
+            frames_per_waypoint: 20,
+            cells: 4,
+            margin_m: 0.05,
+            height_m: [0.18, 0.40],
+            tilt_deg: [0.0, 30.0],
+            yaw_step_deg: 60.0,
+        }
+    }
+}
+
+/// Where map crops are cut from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CropSource {
+    /// The rendered (ground-truth) height map.
+    Rendered,
+}
+
+/// Scenes per split.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SceneCounts {
+    pub train: u32,
+    pub val: u32,
+    pub test: u32,
+}
+
+impl Default for SceneCounts {
+    fn default() -> Self {
+        SceneCounts {
+            train: 500,
+            val: 120,
+            test: 27,
+        }
+    }
+}
+
+/// `[dataset]`: what `viewmap generate` writes.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DatasetConfig {
+    /// Master seed: scene i of split s has seed derive(seed, s, i).
+    pub seed: u64,
+    pub scenes: SceneCounts,
+    pub crop_source: CropSource,
+    /// Colourised previews per scene (costs time and space).
+    pub previews: bool,
+    /// scene.ply per scene.
+    pub mesh: bool,
+}
+
+impl Default for DatasetConfig {
+    fn default() -> Self {
+        DatasetConfig {
+            seed: 1,
+            scenes: SceneCounts::default(),
+            crop_source: CropSource::Rendered,
+            previews: false,
+            mesh: false,
         }
     }
 }
@@ -369,6 +474,51 @@ impl Config {
         }
         if r.heightmap_resolution > 16385 {
             return Err(c.fail("render.heightmap_resolution", "at most 16385 vertices per side"));
+        }
+        if r.crop_count() > 100_000 {
+            return Err(c.fail("render.crops", "at most 100000 crops"));
+        }
+        let [cw, ch] = r.crop_size;
+        if cw == 0 || ch == 0 || cw > r.heightmap_resolution || ch > r.heightmap_resolution {
+            return Err(c.fail(
+                "render.crop_size",
+                format!(
+                    "[{cw}, {ch}] must be positive and fit the {0}x{0} height map",
+                    r.heightmap_resolution
+                ),
+            ));
+        }
+        let t = &self.trajectory;
+        c.at_least("trajectory.frames", t.frames.into(), 1)?;
+        c.at_least("trajectory.frames_per_waypoint", t.frames_per_waypoint.into(), 1)?;
+        c.at_least("trajectory.cells", t.cells.into(), 1)?;
+        if t.cells > 64 {
+            return Err(c.fail("trajectory.cells", "at most 64 cells per side"));
+        }
+        if !(t.margin_m.is_finite() && t.margin_m >= 0.0) {
+            return Err(c.fail("trajectory.margin_m", "must be >= 0"));
+        }
+        c.range("trajectory.height_m", t.height_m, 0.01, 100.0)?;
+        c.range("trajectory.tilt_deg", t.tilt_deg, 0.0, 80.0)?;
+        c.range("trajectory.yaw_step_deg", [t.yaw_step_deg; 2], 0.0, 180.0)?;
+        let d = &self.dataset.scenes;
+        if d.train + d.val + d.test == 0 {
+            return Err(c.fail(
+                "dataset.scenes",
+                "at least one scene is needed (train + val + test is 0)",
+            ));
+        }
+        // A quick feasibility bound: the smallest footprints must fit.
+        let smallest = 0.15 * 0.038; // remote control, m^2
+        let layout = &self.scene;
+        if f64::from(layout.objects[1]) * smallest > 0.6 * layout.map_size_m * layout.map_size_m {
+            return Err(c.fail(
+                "scene.objects",
+                format!(
+                    "{} objects cannot fit without overlap in a {} m map",
+                    layout.objects[1], layout.map_size_m
+                ),
+            ));
         }
         Ok(())
     }

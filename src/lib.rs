@@ -7,7 +7,7 @@
 //!
 //! | module | owns |
 //! | --- | --- |
-//! | [`random`], [`classes`], [`config`] | seeded randomness, the class table, TOML configuration |
+//! | [`random`], [`checksum`], [`classes`], [`config`] | seeded randomness, SHA-256, the class table, TOML configuration |
 //! | [`geometry`] | meshes, shapes, poses, intrinsics, grids, footprints |
 //! | [`assets`] | object categories, procedural instances, mesh loaders, the split |
 //! | [`scene`] | scene and view sampling, scene.json |
@@ -19,6 +19,7 @@
 //! `CONVENTIONS.md`, summarised in the README.
 
 pub mod assets;
+pub mod checksum;
 pub mod classes;
 pub mod config;
 pub mod dataset;

@@ -4,11 +4,13 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
-use clap::{Args, Parser, Subcommand};
+use clap::{Args, Parser, Subcommand, ValueEnum};
 
-use viewmap::assets::{AssetLibrary, SplitSelection};
+use viewmap::assets::{AssetLibrary, Split, SplitSelection};
 use viewmap::config::{Config, EXAMPLE_TOML};
-use viewmap::dataset::{RenderOptions, load_scene, render_scene_folder};
+use viewmap::dataset::{
+    Backend, GenerateOptions, RenderOptions, Shard, generate, index, load_scene, peak_memory_mb, render_scene_folder,
+};
 use viewmap::scene::sample_scene;
 
 #[derive(Parser)]
@@ -25,8 +27,12 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Render one scene (height map, views, mesh, previews) for inspection.
+    /// Render one scene (height map, views, crops, mesh, previews) for inspection.
     Render(RenderArgs),
+    /// Generate a dataset (train/val/test scene folders) from a config.
+    Generate(GenerateArgs),
+    /// Rebuild DIR/manifest.json from the scene folders (e.g. after sharded runs).
+    Index(IndexArgs),
     /// Print the embedded example configuration (all defaults, documented).
     ExampleConfig,
 }
@@ -51,6 +57,9 @@ struct RenderArgs {
     /// Number of random views.
     #[arg(long)]
     views: Option<u32>,
+    /// Number of height-map crops (default: as many as views).
+    #[arg(long)]
+    crops: Option<u32>,
     /// View width in pixels (the field of view stays as configured).
     #[arg(long, requires = "height")]
     width: Option<u32>,
@@ -60,12 +69,72 @@ struct RenderArgs {
     /// RGB samples per pixel of the views.
     #[arg(long)]
     spp: Option<u32>,
+    /// Also follow the evaluation trajectory and write eval/ (trajectory.tum, coverage.json).
+    #[arg(long)]
+    eval: bool,
     /// Skip the colourised previews and overview.png.
     #[arg(long)]
     no_previews: bool,
     /// Replace --out even if it is not an earlier render.
     #[arg(long)]
     force: bool,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum SplitArg {
+    Train,
+    Val,
+    Test,
+    All,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum SequenceFormat {
+    Tum,
+}
+
+#[derive(Args)]
+struct GenerateArgs {
+    /// TOML configuration (see scenes/dataset.toml and scenes/quick.toml).
+    #[arg(long)]
+    config: PathBuf,
+    /// Dataset folder (created; an existing dataset of the same config is resumed).
+    #[arg(long)]
+    out: PathBuf,
+    /// Which split(s) to generate.
+    #[arg(long, value_enum, default_value_t = SplitArg::All)]
+    split: SplitArg,
+    /// This process's shard K/N: scenes i with i mod N == K. Default: from
+    /// SLURM_ARRAY_TASK_ID/COUNT or JOB_COMPLETION_INDEX + VIEWMAP_SHARD_COUNT, else 0/1.
+    #[arg(long)]
+    shard: Option<Shard>,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Renderer.
+    #[arg(long, value_enum, default_value_t = Backend::Cpu)]
+    backend: Backend,
+    /// Accept a changed config or a different backend under an existing --out.
+    #[arg(long)]
+    force: bool,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+    /// Also write each test scene's evaluation trajectory as a sequence (DIR/sequences/test_NNNNNN).
+    #[arg(long, value_enum)]
+    export_sequence: Option<SequenceFormat>,
+    /// Frames per exported sequence (default: trajectory.frames).
+    #[arg(long)]
+    sequence_frames: Option<u32>,
+}
+
+#[derive(Args)]
+struct IndexArgs {
+    /// Dataset folder.
+    dir: PathBuf,
+    /// Re-hash every file instead of trusting the scene folders' SHA256SUMS.
+    #[arg(long)]
+    verify: bool,
 }
 
 fn run_render(args: RenderArgs) -> anyhow::Result<()> {
@@ -82,6 +151,9 @@ fn run_render(args: RenderArgs) -> anyhow::Result<()> {
     if let Some(v) = args.views {
         scene.render.views = v;
     }
+    if let Some(c) = args.crops {
+        scene.render.crops = Some(c);
+    }
     if let (Some(w), Some(h)) = (args.width, args.height) {
         scene.camera.width = w;
         scene.camera.height = h;
@@ -92,6 +164,7 @@ fn run_render(args: RenderArgs) -> anyhow::Result<()> {
     let options = RenderOptions {
         previews: !args.no_previews,
         mesh: true,
+        eval: args.eval,
         force: args.force,
     };
     let report = render_scene_folder(&scene, &args.out, &options)
@@ -101,8 +174,8 @@ fn run_render(args: RenderArgs) -> anyhow::Result<()> {
         scene.seed,
         scene.objects.len(),
         report.triangles,
-        report.files,
-        report.bytes as f64 / 1e6,
+        report.files.len() + 1,
+        report.bytes() as f64 / 1e6,
         report.out.display()
     );
     println!(
@@ -118,9 +191,115 @@ fn run_render(args: RenderArgs) -> anyhow::Result<()> {
         report.views_ms,
         report.write_ms
     );
+    if let Some(c) = &report.coverage {
+        let fmt = |f: Option<u32>| f.map_or("not reached".to_string(), |f| format!("{f} frames"));
+        println!(
+            "  evaluation trajectory: {} frames, coverage {:.4}; 95% at {}, 99% at {}, 100% at {} ({:.0} ms)",
+            c.frames,
+            c.coverage.last().copied().unwrap_or(0.0),
+            fmt(c.frames_95),
+            fmt(c.frames_99),
+            fmt(c.frames_100),
+            report.coverage_ms
+        );
+    }
     let overview = report.out.join("overview.png");
     if overview.exists() {
         println!("  look at {}", overview.display());
+    }
+    Ok(())
+}
+
+fn run_generate(args: GenerateArgs) -> anyhow::Result<()> {
+    let config = Config::load(&args.config)?;
+    let splits = match args.split {
+        SplitArg::Train => vec![Split::Train],
+        SplitArg::Val => vec![Split::Val],
+        SplitArg::Test => vec![Split::Test],
+        SplitArg::All => Split::ALL.to_vec(),
+    };
+    let shard = match args.shard {
+        Some(s) => s,
+        None => Shard::from_env(|k| std::env::var(k).ok())?.unwrap_or(Shard::WHOLE),
+    };
+    let options = GenerateOptions {
+        splits,
+        shard,
+        backend: args.backend,
+        force: args.force,
+        quiet: args.quiet,
+        export_tum: args.export_sequence.is_some(),
+        sequence_frames: args.sequence_frames,
+    };
+    let run = || generate(&config, &args.out, &options);
+    let summary = match args.jobs {
+        Some(j) => rayon::ThreadPoolBuilder::new()
+            .num_threads(j.max(1))
+            .build()
+            .context("starting the worker threads")?
+            .install(run),
+        None => run(),
+    }
+    .with_context(|| format!("generating into {} from {}", args.out.display(), args.config.display()))?;
+    let per_scene = summary.bytes as f64 / summary.scenes.max(1) as f64 / 1e6;
+    println!(
+        "shard {}/{}: {} scenes ({} rendered, {} already complete) in {:.1} s -> {}",
+        shard.index,
+        shard.count,
+        summary.scenes,
+        summary.rendered,
+        summary.skipped,
+        summary.seconds,
+        args.out.display()
+    );
+    println!(
+        "  {} views, {} crops, {} height maps, {:.1} MB ({per_scene:.2} MB/scene); peak memory {:.0} MB",
+        summary.views,
+        summary.crops,
+        summary.heightmaps,
+        summary.bytes as f64 / 1e6,
+        peak_memory_mb().unwrap_or(f64::NAN)
+    );
+    if summary.rendered > 0 {
+        println!(
+            "  {:.2} scenes/min, {:.1} views/s rendered",
+            summary.rendered as f64 / summary.seconds * 60.0,
+            summary.views as f64 * summary.rendered as f64 / summary.scenes.max(1) as f64 / summary.seconds
+        );
+    }
+    if summary.sequences > 0 {
+        println!(
+            "  {} TUM sequences in {}",
+            summary.sequences,
+            args.out.join("sequences").display()
+        );
+    }
+    if let Some(p) = &summary.shard_manifest {
+        println!("  shard manifest {}", p.display());
+    }
+    match &summary.manifest {
+        Some(p) => println!("  dataset complete: {}", p.display()),
+        None => println!(
+            "  dataset not complete yet (other shards or splits pending); `viewmap index` rebuilds the manifest"
+        ),
+    }
+    Ok(())
+}
+
+fn run_index(args: IndexArgs) -> anyhow::Result<()> {
+    let report = index(&args.dir, args.verify)?;
+    println!("{} scenes indexed into {}", report.scenes, report.manifest.display());
+    if !report.missing.is_empty() {
+        println!("  {} scenes missing (e.g. {})", report.missing.len(), report.missing[0]);
+    }
+    for (name, why) in &report.corrupt {
+        eprintln!("  {name}: {why}");
+    }
+    if !report.corrupt.is_empty() {
+        anyhow::bail!(
+            "{} scene folders are incomplete or corrupt; rerun `viewmap generate` to redo them",
+            report.corrupt.len()
+        );
     }
     Ok(())
 }
@@ -129,6 +308,8 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Render(args) => run_render(args),
+        Command::Generate(args) => run_generate(args),
+        Command::Index(args) => run_index(args),
         Command::ExampleConfig => {
             print!("{EXAMPLE_TOML}");
             Ok(())

@@ -6,12 +6,10 @@
 //! Loaded meshes are shaded flat (file normals are often unreliable in
 //! ShapeNet), one material per file material.
 
-use std::io::Read;
 use std::path::{Path, PathBuf};
 
 use glam::{Mat4, Vec3};
 use serde::{Deserialize, Serialize};
-use sha2::{Digest, Sha256};
 
 use super::material::{Material, Rgb};
 use super::{AssetError, AssetSource, Category, UpAxis, sampled_size, sorted_entries};
@@ -39,23 +37,10 @@ impl MeshFormat {
 
 /// Hex SHA-256 of a file's bytes.
 pub fn file_sha256(path: &Path) -> Result<String, AssetError> {
-    let mut file = std::fs::File::open(path).map_err(|e| AssetError::Read {
+    crate::checksum::sha256_file(path).map_err(|e| AssetError::Read {
         path: path.to_path_buf(),
         reason: e.to_string(),
-    })?;
-    let mut hasher = Sha256::new();
-    let mut buf = vec![0u8; 1 << 16];
-    loop {
-        let n = file.read(&mut buf).map_err(|e| AssetError::Read {
-            path: path.to_path_buf(),
-            reason: e.to_string(),
-        })?;
-        if n == 0 {
-            break;
-        }
-        hasher.update(&buf[..n]);
-    }
-    Ok(format!("{:x}", hasher.finalize()))
+    })
 }
 
 /// Loads a mesh file into a flat-shaded mesh with its materials.

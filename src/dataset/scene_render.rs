@@ -2,12 +2,17 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
 
+use super::crops::{accumulate, write_crops};
+use super::manifest::{ClassPixels, FileEntry, STATS_FILE, SceneStats, write_checksums};
+use crate::config::CropSource;
 use crate::error::{Error, Result};
 use crate::geometry::{Grid, Intrinsics};
-use crate::io::{StagedDir, json, scene_folder, write_atomic};
-use crate::render::{CpuTracer, Frame, World, sample_seed};
-use crate::scene::{Scene, SceneError, view_poses};
+use crate::io::{StagedDir, json, scene_folder, tum, write_atomic};
+use crate::render::visibility::Coverage;
+use crate::render::{CpuTracer, Frame, HeightMapImage, World, sample_seed};
+use crate::scene::{Scene, Trajectory, view_poses};
 
 /// What to write besides the core files.
 #[derive(Clone, Debug)]
@@ -16,6 +21,8 @@ pub struct RenderOptions {
     pub previews: bool,
     /// scene.ply.
     pub mesh: bool,
+    /// eval/: the evaluation trajectory and its coverage curve.
+    pub eval: bool,
     /// Replace an existing output folder that is not a viewmap scene folder.
     pub force: bool,
 }
@@ -25,6 +32,7 @@ impl Default for RenderOptions {
         RenderOptions {
             previews: true,
             mesh: true,
+            eval: false,
             force: false,
         }
     }
@@ -36,12 +44,35 @@ pub struct RenderReport {
     pub out: PathBuf,
     pub triangles: usize,
     pub views: usize,
+    pub crops: usize,
     pub bvh_build_ms: f64,
     pub heightmap_ms: f64,
     pub views_ms: f64,
+    pub coverage_ms: f64,
     pub write_ms: f64,
-    pub files: usize,
-    pub bytes: u64,
+    pub files: Vec<FileEntry>,
+    pub coverage: Option<CoverageFile>,
+}
+
+impl RenderReport {
+    pub fn bytes(&self) -> u64 {
+        self.files.iter().map(|f| f.bytes).sum()
+    }
+}
+
+/// eval/coverage.json.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CoverageFile {
+    pub format_version: u32,
+    pub frames: u32,
+    /// Frames needed to see 95% / 99% / 100% of the vertices (None: not
+    /// reached within `frames`).
+    pub frames_95: Option<u32>,
+    pub frames_99: Option<u32>,
+    pub frames_100: Option<u32>,
+    /// Fraction of height-map vertices seen after each frame.
+    pub coverage: Vec<f64>,
 }
 
 /// Reads and validates a scene.json.
@@ -51,28 +82,38 @@ pub fn load_scene(path: &Path) -> Result<Scene> {
     Ok(scene)
 }
 
-fn folder_stats(dir: &Path) -> (usize, u64) {
-    let mut files = 0;
-    let mut bytes = 0;
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        if let Ok(rd) = std::fs::read_dir(&d) {
-            for e in rd.flatten() {
-                let p = e.path();
-                if p.is_dir() {
-                    stack.push(p);
-                } else if let Ok(m) = e.metadata() {
-                    files += 1;
-                    bytes += m.len();
-                }
-            }
-        }
+/// Follows the scene's evaluation trajectory, tracking coverage of the
+/// ground-truth height map.
+pub fn trajectory_coverage(tracer: &CpuTracer, scene: &Scene, map: &HeightMapImage) -> CoverageFile {
+    let k = Intrinsics::from_fov(
+        scene.camera.width,
+        scene.camera.height,
+        scene.camera.hfov_deg,
+        scene.camera.vfov_deg,
+    );
+    let mut coverage = Coverage::new(map);
+    let mut trajectory = Trajectory::of_scene(scene);
+    let frames = scene.trajectory.frames;
+    let mut curve = Vec::with_capacity(frames as usize);
+    for f in 0..frames {
+        coverage.add_view(tracer, &k, &trajectory.pose(f));
+        curve.push(coverage.fraction());
     }
-    (files, bytes)
+    let first = |level: f64| curve.iter().position(|&c| c >= level - 1e-12).map(|i| i as u32 + 1);
+    CoverageFile {
+        format_version: 1,
+        frames,
+        frames_95: first(0.95),
+        frames_99: first(0.99),
+        frames_100: first(1.0),
+        coverage: curve,
+    }
 }
 
-/// Renders `scene` (its height map and `scene.render.views` random views)
-/// into the folder `out`, which appears complete or not at all.
+/// Renders `scene` — its height map, `render.views` random views and
+/// `render.crops` map crops, optionally its evaluation coverage — into the
+/// folder `out`, which appears complete (ending with stats.json and
+/// SHA256SUMS) or not at all.
 pub fn render_scene_folder(scene: &Scene, out: &Path, options: &RenderOptions) -> Result<RenderReport> {
     scene.validate("scene")?;
     if out.exists() && !options.force {
@@ -116,23 +157,50 @@ pub fn render_scene_folder(scene: &Scene, out: &Path, options: &RenderOptions) -
     let views_ms = t0.elapsed().as_secs_f64() * 1e3;
 
     let t0 = Instant::now();
+    let coverage = options.eval.then(|| trajectory_coverage(&tracer, scene, &heightmap));
+    let coverage_ms = t0.elapsed().as_secs_f64() * 1e3;
+
+    let t0 = Instant::now();
     let staged = StagedDir::new(out)?;
     let dir = staged.path().to_path_buf();
     json::write(&dir.join("scene.json"), scene)?;
     scene_folder::write_cameras(&dir, k, &poses, scene.camera.fps)?;
     let hm_dir = staged.subdir("heightmap")?;
     let views_dir = staged.subdir("views")?;
-    let (hm, vs) = rayon::join(
-        || scene_folder::write_heightmap(&hm_dir, &heightmap, "rendered", options.previews),
+    let crops_dir = staged.subdir("crops")?;
+    let crop_count = scene.render.crop_count();
+    let ((hm, vs), crops) = rayon::join(
         || {
-            views
-                .par_iter()
-                .enumerate()
-                .try_for_each(|(i, f)| scene_folder::write_view(&views_dir, i, f, options.previews))
+            rayon::join(
+                || scene_folder::write_heightmap(&hm_dir, &heightmap, "rendered", options.previews),
+                || {
+                    views
+                        .par_iter()
+                        .enumerate()
+                        .try_for_each(|(i, f)| scene_folder::write_view(&views_dir, i, f, options.previews))
+                },
+            )
+        },
+        || {
+            write_crops(
+                &crops_dir,
+                scene.seed,
+                &heightmap,
+                crop_count,
+                scene.render.crop_size,
+                CropSource::Rendered,
+            )
         },
     );
     hm?;
     vs?;
+    let crop_pixels = crops?;
+    if let Some(cov) = &coverage {
+        let eval_dir = staged.subdir("eval")?;
+        let poses = Trajectory::of_scene(scene).poses(cov.frames);
+        tum::write(&eval_dir.join("trajectory.tum"), &poses, scene.camera.fps)?;
+        json::write(&eval_dir.join("coverage.json"), cov)?;
+    }
     if options.mesh {
         scene_folder::write_scene_ply(&dir.join("scene.ply"), &tracer.world)?;
     }
@@ -140,24 +208,38 @@ pub fn render_scene_folder(scene: &Scene, out: &Path, options: &RenderOptions) -
         let sheet = scene_folder::overview(&heightmap, &views, 4);
         write_atomic(&dir.join("overview.png"), &crate::io::preview::encode(&sheet))?;
     }
+    let mut class_pixels = ClassPixels {
+        crops: crop_pixels,
+        ..Default::default()
+    };
+    accumulate(&mut class_pixels.heightmap, &heightmap.labels);
+    for v in &views {
+        accumulate(&mut class_pixels.views, &v.labels);
+    }
+    json::write(
+        &dir.join(STATS_FILE),
+        &SceneStats {
+            format_version: 1,
+            objects: scene.objects.len() as u32,
+            views: views.len() as u32,
+            crops: crop_count,
+            class_pixels,
+        },
+    )?;
+    let files = write_checksums(&dir)?;
     let out = staged.commit()?;
     let write_ms = t0.elapsed().as_secs_f64() * 1e3;
-    let (files, bytes) = folder_stats(&out);
     Ok(RenderReport {
         out,
         triangles: tracer.world.triangle_count(),
         views: views.len(),
+        crops: crop_count as usize,
         bvh_build_ms: tracer.build_time.as_secs_f64() * 1e3,
         heightmap_ms,
         views_ms,
+        coverage_ms,
         write_ms,
         files,
-        bytes,
+        coverage,
     })
-}
-
-impl From<crate::geometry::PoseError> for Error {
-    fn from(e: crate::geometry::PoseError) -> Self {
-        Error::Scene(SceneError::Placement(e.to_string()))
-    }
 }

@@ -7,6 +7,7 @@
 //! - [`camera`]: pinhole and top-down orthographic ray generation.
 //! - [`shade`] and [`texture`]: Lambertian shading with shadow rays and the
 //!   procedural textures.
+//! - [`visibility`]: which height-map vertices a camera sees (coverage).
 //! - [`Frame`] and [`HeightMapImage`]: what a render produces, in memory.
 //!
 //! Labels, instance ids, depth and height always come from the single
@@ -17,6 +18,7 @@ pub mod camera;
 pub mod cpu;
 pub mod shade;
 pub mod texture;
+pub mod visibility;
 pub mod world;
 
 pub use cpu::CpuTracer;

@@ -10,18 +10,22 @@
 //!   footprints that overlap or leave the map.
 //! - [`view_pose`]: random views (height, tilt from nadir, yaw, a look-at
 //!   point in the map), one independent stream per view index.
+//! - [`Trajectory`]: the evaluation trajectory, a smooth hand-held-like path
+//!   over the whole map, prefix-stable.
 //!
 //! Nothing here knows how a scene is rendered.
 
 mod sampling;
+mod trajectory;
 
 use glam::DVec2;
 use serde::{Deserialize, Serialize};
 
 use crate::assets::{AssetError, AssetSource, Category, Material, Rgb, Split, SplitSelection};
-use crate::config::{CameraConfig, Checker, ConfigError, RenderConfig};
+use crate::config::{CameraConfig, Checker, ConfigError, RenderConfig, TrajectoryConfig};
 use crate::geometry::Footprint;
 pub use sampling::{look_at_pose, sample_scene, view_pose, view_poses};
+pub use trajectory::Trajectory;
 
 /// Version of the scene.json schema.
 pub const SCENE_FORMAT_VERSION: u32 = 1;
@@ -116,8 +120,10 @@ pub struct Scene {
     pub objects: Vec<SceneObject>,
     /// Camera model and view-pose sampling ranges.
     pub camera: CameraConfig,
-    /// Samples per pixel and height-map resolution.
+    /// Samples per pixel, height-map resolution, views and crops.
     pub render: RenderConfig,
+    /// The evaluation trajectory (with the seed and map it is determined).
+    pub trajectory: TrajectoryConfig,
 }
 
 /// Errors while sampling or checking a scene.
@@ -193,6 +199,7 @@ impl Scene {
         let mut config = crate::config::Config {
             camera: self.camera.clone(),
             render: self.render.clone(),
+            trajectory: self.trajectory.clone(),
             ..Default::default()
         };
         config.scene.map_size_m = self.map.size;

@@ -112,6 +112,7 @@ pub fn sample_scene(
         objects,
         camera: config.camera.clone(),
         render: config.render.clone(),
+        trajectory: config.trajectory.clone(),
     })
 }
 
