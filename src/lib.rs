@@ -8,11 +8,13 @@
 //! | module | owns |
 //! | --- | --- |
 //! | [`random`], [`checksum`], [`classes`], [`config`] | seeded randomness, SHA-256, the class table, TOML configuration |
+//! | [`metrics`] | confusion matrices, IoU / mIoU, height errors |
 //! | [`geometry`] | meshes, shapes, poses, intrinsics, grids, footprints |
 //! | [`assets`] | object categories, procedural instances, mesh loaders, the split |
 //! | [`scene`] | scene and view sampling, scene.json |
 //! | [`render`] | the world, cameras, the CPU BVH tracer, shading, textures |
-//! | [`io`] | EXR, PNG, JSON, PLY, TUM, previews, the scene folder layout |
+//! | [`io`] | EXR, PNG, JSON, .npy, PLY, TUM, previews, the scene folder layout |
+//! | [`fusion`] | height-map fusion of depth, Bayesian label fusion, noise models |
 //! | [`dataset`] | scene folders (and, later, whole datasets) |
 //!
 //! Conventions (frames, units, class ids, file formats) follow
@@ -24,8 +26,10 @@ pub mod classes;
 pub mod config;
 pub mod dataset;
 pub mod error;
+pub mod fusion;
 pub mod geometry;
 pub mod io;
+pub mod metrics;
 pub mod random;
 pub mod render;
 pub mod scene;

@@ -318,7 +318,11 @@ fn renders_are_byte_identical_across_threads_and_from_scene_json() {
     assert_same_folders(&a, &b);
     let kinds: Vec<String> = files_under(&a)
         .iter()
-        .map(|p| p.extension().map(|e| e.to_string_lossy().into_owned()).unwrap_or_default())
+        .map(|p| {
+            p.extension()
+                .map(|e| e.to_string_lossy().into_owned())
+                .unwrap_or_default()
+        })
         .collect();
     assert!(a.join("SHA256SUMS").exists() && a.join("stats.json").exists());
     for ext in ["png", "exr", "json", "tum", "ply"] {

@@ -10,9 +10,11 @@
 //!   verified and skipped, so a killed run resumes.
 //! - [`manifest`]: per-scene checksums and the dataset manifests;
 //!   [`index`] rebuilds manifest.json from the scene folders.
+//! - [`fused`]: fused height maps of scenes (`viewmap fuse`).
 //! - [`crops`]: map crops; [`tum_export`]: TUM RGB-D sequences.
 
 pub mod crops;
+pub mod fused;
 mod generate;
 pub mod manifest;
 mod scene_render;

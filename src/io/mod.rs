@@ -9,6 +9,7 @@
 
 pub mod exr;
 pub mod json;
+pub mod npy;
 pub mod ply;
 pub mod png;
 pub mod preview;

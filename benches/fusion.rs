@@ -1,0 +1,77 @@
+//! Fusion benchmark: `cargo bench --bench fusion` (`-- --quick` for fewer
+//! frames). Renders a scene's evaluation trajectory once, then times the
+//! fusion engine per 320x240 frame — reconstruction (depth + colour) and
+//! semantic fusion (one-hot labels) — on a 1025x1025 map and on a
+//! 4097x4097 map of the same 1 mm cells (16x the area).
+
+use std::time::Instant;
+
+use viewmap::assets::{AssetLibrary, SplitSelection};
+use viewmap::config::Config;
+use viewmap::dataset::fused::one_hot;
+use viewmap::fusion::{FrameInput, FusionConfig, HeightMapFusion};
+use viewmap::geometry::{Grid, Intrinsics};
+use viewmap::render::{CpuTracer, World, sample_seed};
+use viewmap::scene::{Trajectory, sample_scene};
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    v[v.len() / 2]
+}
+
+fn main() {
+    let quick = std::env::args().any(|a| a == "--quick");
+    let frames = if quick { 60 } else { 300 };
+    let mut config = Config::default();
+    config.scene.objects = [8, 8];
+    let library = AssetLibrary::from_config(&config.assets).unwrap();
+    let scene = sample_scene(&config, &library, 1, SplitSelection::Test).unwrap();
+    let tracer = CpuTracer::new(World::build(&scene).unwrap());
+    let k = Intrinsics::from_fov(320, 240, 60.0, 45.0);
+    let mut trajectory = Trajectory::of_scene(&scene);
+    let seed = sample_seed(scene.seed);
+    let rendered: Vec<_> = (0..frames)
+        .map(|f| {
+            let pose = trajectory.pose(f);
+            let frame = tracer.render_view(&k, &pose, 1, seed, f);
+            let probs = one_hot(&frame.labels);
+            (pose, frame, probs)
+        })
+        .collect();
+    println!(
+        "viewmap fusion benchmark ({} threads, {frames} frames of 320x240)",
+        rayon::current_num_threads()
+    );
+    println!(
+        "| map | reconstruction ms/frame (median) | semantic fusion ms/frame (median) | memory of the map state |"
+    );
+    println!("| --- | --- | --- | --- |");
+    for resolution in [1025u32, 4097] {
+        let size = 0.001 * f64::from(resolution - 1);
+        let c = scene.map.center();
+        let grid = Grid::square(c.x - 0.5 * size, c.y - 0.5 * size, size, resolution);
+        let mut fusion = HeightMapFusion::new(grid, FusionConfig::default());
+        let (mut rec, mut sem) = (Vec::new(), Vec::new());
+        for (pose, frame, probs) in &rendered {
+            let input = FrameInput {
+                intrinsics: &k,
+                pose,
+                depth: &frame.depth,
+                rgb: Some(&frame.rgb),
+            };
+            let t = Instant::now();
+            fusion.integrate_depth(&input).unwrap();
+            rec.push(t.elapsed().as_secs_f64() * 1e3);
+            let t = Instant::now();
+            fusion.integrate_labels(&input, probs).unwrap();
+            sem.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        let bytes = grid.len() * (std::mem::size_of::<viewmap::fusion::VertexState>() + 4 * 4 + 4);
+        println!(
+            "| {resolution}x{resolution} ({size:.3} m) | {:.2} | {:.2} | {:.0} MB |",
+            median(rec),
+            median(sem),
+            bytes as f64 / 1e6
+        );
+    }
+}

@@ -1,0 +1,364 @@
+//! Fusion engine, against independent ground truth: the rendered height map
+//! and label map of the same scene, and analytic flat tables.
+
+use std::path::Path;
+use std::process::Command;
+
+use viewmap::assets::{AssetLibrary, SplitSelection};
+use viewmap::config::Config;
+use viewmap::dataset::fused::{FuseOptions, LabelSource, fuse_scene, one_hot, summarize};
+use viewmap::fusion::noise::NoiseConfig;
+use viewmap::fusion::{FrameInput, FusionConfig, FusionError, HeightMapFusion};
+use viewmap::geometry::{Grid, Intrinsics};
+use viewmap::metrics::height_errors;
+use viewmap::render::{CpuTracer, World};
+use viewmap::scene::{Scene, sample_scene, view_poses};
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_viewmap"))
+}
+
+fn scene(seed: u64) -> Scene {
+    let config = Config::default();
+    let library = AssetLibrary::from_config(&config.assets).unwrap();
+    sample_scene(&config, &library, seed, SplitSelection::Test).unwrap()
+}
+
+fn options(frames: u32, labels: LabelSource) -> FuseOptions {
+    FuseOptions {
+        frames,
+        labels,
+        noise: NoiseConfig::default(),
+        fusion: FusionConfig::default(),
+        spp: 1,
+        stop_at_observed: None,
+    }
+}
+
+/// Test 1: a flat table seen from random poses.
+#[test]
+fn flat_table_fuses_to_zero() {
+    let mut s = scene(2);
+    s.objects.clear();
+    let tracer = CpuTracer::new(World::build(&s).unwrap());
+    let k = Intrinsics::from_fov(320, 240, 60.0, 45.0);
+    let grid = Grid::square(s.map.x_min, s.map.y_min, s.map.size, 1025);
+    let mut fusion = HeightMapFusion::new(grid, FusionConfig::default());
+    for (i, pose) in view_poses(&s, 40).iter().enumerate() {
+        let frame = tracer.render_view(&k, pose, 1, 1, i as u32);
+        let input = FrameInput {
+            intrinsics: &k,
+            pose,
+            depth: &frame.depth,
+            rgb: Some(&frame.rgb),
+        };
+        fusion.integrate(&input, Some(&one_hot(&frame.labels))).unwrap();
+    }
+    let heights = fusion.heights();
+    let observed = heights.iter().filter(|h| h.is_finite()).count();
+    assert!(observed > 300_000, "{observed} observed");
+    let worst = heights
+        .iter()
+        .filter(|h| h.is_finite())
+        .fold(0.0f32, |m, h| m.max(h.abs()));
+    assert!(worst <= 0.001, "worst height {worst}");
+    assert!(fusion.labels().iter().all(|&l| l == 0 || l == 255));
+}
+
+/// Tests 2 and 3: geometry and labels of a random scene from ground-truth
+/// depth, poses and one-hot labels (300 frames).
+#[test]
+fn random_scene_geometry_edges_and_labels() {
+    let s = scene(3);
+    let fused = fuse_scene(&s, &options(300, LabelSource::Gt)).unwrap();
+    let summary = summarize(&fused.fusion, &fused.ground_truth, 300);
+    eprintln!("interior IoU per class {:?}", summary.iou_interior);
+    eprintln!(
+        "observed {:.4}, height median {:.3} mm, RMSE {:.3} mm; mIoU observed {:.4}, interior {:.4}, all {:.4}",
+        summary.observed_fraction,
+        summary.height.median_abs_m * 1e3,
+        summary.height.rmse_m * 1e3,
+        summary.miou_observed,
+        summary.miou_interior,
+        summary.miou_all
+    );
+    assert!(summary.observed_fraction > 0.8);
+    assert!(
+        summary.height.median_abs_m <= 0.001,
+        "median {}",
+        summary.height.median_abs_m
+    );
+    assert!(summary.height.rmse_m <= 0.005, "RMSE {}", summary.height.rmse_m);
+    assert!(summary.miou_interior >= 0.98, "interior mIoU {}", summary.miou_interior);
+
+    // Edges: where the fused object mask (height > 2 mm) disagrees with the
+    // ground truth's, the vertex must be within 2 cells of a ground-truth edge.
+    let gt = &fused.ground_truth;
+    let heights = fused.fusion.heights();
+    let (rows, cols) = (gt.grid.rows as i64, gt.grid.cols as i64);
+    let mask = |h: f32| h > 0.002;
+    let near_gt_edge = |r: i64, c: i64| -> bool {
+        let m = mask(gt.height[(r * cols + c) as usize]);
+        for dr in -2..=2 {
+            for dc in -2..=2 {
+                let (rr, cc) = (r + dr, c + dc);
+                if rr >= 0 && cc >= 0 && rr < rows && cc < cols && mask(gt.height[(rr * cols + cc) as usize]) != m {
+                    return true;
+                }
+            }
+        }
+        false
+    };
+    let (mut wrong, mut far) = (0usize, 0usize);
+    for r in 0..rows {
+        for c in 0..cols {
+            let i = (r * cols + c) as usize;
+            if !heights[i].is_finite() || mask(heights[i]) == mask(gt.height[i]) {
+                continue;
+            }
+            wrong += 1;
+            if !near_gt_edge(r, c) {
+                far += 1;
+            }
+        }
+    }
+    let observed = heights.iter().filter(|h| h.is_finite()).count();
+    eprintln!(
+        "object-mask disagreements {wrong}, of which {far} farther than 2 cells from a true edge ({observed} observed)"
+    );
+    // What remains are overhangs a height map cannot hold (wing tips and
+    // fuselage flanks seen mostly from below their top): at most 0.1 %.
+    assert!(far * 1000 <= observed, "{far} edge vertices more than 2 cells off");
+}
+
+/// Test 5: depth noise averages out; invalid depth and poses are handled.
+#[test]
+fn depth_noise_averages_out_and_bad_input_is_handled() {
+    let s = scene(4);
+    let mut opts = options(50, LabelSource::None);
+    opts.noise.depth_sigma_m = 0.01;
+    opts.noise.seed = 9;
+    opts.fusion.depth_noise_m = 0.01;
+    let early = fuse_scene(&s, &opts).unwrap();
+    opts.frames = 300;
+    let late = fuse_scene(&s, &opts).unwrap();
+    let seen_early: Vec<bool> = early.fusion.heights().iter().map(|h| h.is_finite()).collect();
+    let e50 = height_errors(&early.fusion.heights(), &early.ground_truth.height, Some(&seen_early));
+    let e300 = height_errors(&late.fusion.heights(), &late.ground_truth.height, Some(&seen_early));
+    eprintln!(
+        "1 cm depth noise: RMSE {:.2} mm at frame 50, {:.2} mm at frame 300",
+        e50.rmse_m * 1e3,
+        e300.rmse_m * 1e3
+    );
+    assert!(e300.rmse_m < e50.rmse_m);
+    assert!(e50.count > 100_000);
+
+    // NaN, inf, zero and negative depth are ignored.
+    let k = Intrinsics::from_fov(32, 24, 60.0, 45.0);
+    let grid = Grid::square(-0.5, -0.5, 1.0, 201);
+    let pose = viewmap::scene::look_at_pose(glam::dvec3(0.0, 0.0, 0.0), 0.3, 0.0, 0.0);
+    let mut fusion = HeightMapFusion::new(grid, FusionConfig::default());
+    let bad = [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 0.0, -0.3];
+    let depth: Vec<f32> = (0..k.pixel_count()).map(|i| bad[i % bad.len()]).collect();
+    let input = FrameInput {
+        intrinsics: &k,
+        pose: &pose,
+        depth: &depth,
+        rgb: None,
+    };
+    let stats = fusion.integrate_depth(&input).unwrap();
+    assert_eq!(stats.measurements, 0);
+    assert_eq!(fusion.observed_count(), 0);
+    // One valid pixel among them is used.
+    let mut one_valid = depth.clone();
+    one_valid[12 * 32 + 16] = 0.3;
+    let input = FrameInput {
+        depth: &one_valid,
+        ..input
+    };
+    assert_eq!(fusion.integrate_depth(&input).unwrap().measurements, 1);
+    assert!(fusion.observed_count() >= 1);
+    // A pose whose rotation is not orthonormal is rejected.
+    let mut skew = pose;
+    skew.rotation.x_axis *= 1.05;
+    let input = FrameInput { pose: &skew, ..input };
+    let err = fusion.integrate_depth(&input).unwrap_err();
+    assert!(matches!(err, FusionError::Pose(_)), "{err}");
+    assert!(err.to_string().contains("orthonormal"), "{err}");
+    // Wrong image sizes are errors, not panics.
+    let short = vec![0.3f32; 10];
+    let input = FrameInput {
+        depth: &short,
+        pose: &pose,
+        ..input
+    };
+    assert!(matches!(fusion.integrate_depth(&input), Err(FusionError::Size { .. })));
+}
+
+/// Hybrid entry point: per-vertex probabilities move the posterior exactly
+/// like one more measurement at d = 0.
+#[test]
+fn vertex_probabilities_are_a_bayesian_measurement() {
+    let grid = Grid::square(0.0, 0.0, 0.01, 3);
+    let mut fusion = HeightMapFusion::new(grid, FusionConfig::default());
+    let n = grid.len();
+    let mut probs = vec![0.0f32; 4 * n];
+    for v in 0..n {
+        let m = [0.1f32, 0.2, 0.3, 0.4];
+        for c in 0..4 {
+            probs[c * n + v] = m[c];
+        }
+    }
+    probs[0] = f32::NAN; // vertex 0 skipped
+    assert_eq!(fusion.integrate_vertex_probabilities(&probs).unwrap(), n - 1);
+    assert_eq!(fusion.integrate_vertex_probabilities(&probs).unwrap(), n - 1);
+    // Uniform prior x m x m, normalised.
+    let z: f64 = [0.1f64, 0.2, 0.3, 0.4].iter().map(|m| m * m).sum();
+    let lp = fusion.log_posterior(4);
+    for (c, m) in [0.1f64, 0.2, 0.3, 0.4].iter().enumerate() {
+        assert!((f64::from(lp[c].exp()) - m * m / z).abs() < 1e-6);
+    }
+    assert!((f64::from(fusion.log_posterior(0)[0].exp()) - 0.25).abs() < 1e-6);
+    assert!(fusion.integrate_vertex_probabilities(&probs[1..]).is_err());
+}
+
+fn same_files(a: &Path, b: &Path) {
+    for entry in std::fs::read_dir(a).unwrap() {
+        let p = entry.unwrap().path();
+        let rel = p.strip_prefix(a).unwrap();
+        if p.is_dir() {
+            same_files(&p, &b.join(rel));
+        } else if rel != Path::new("timings.json") {
+            assert!(
+                std::fs::read(&p).unwrap() == std::fs::read(b.join(rel)).unwrap(),
+                "{} differs",
+                p.display()
+            );
+        }
+    }
+}
+
+/// Fused maps are byte-identical with 1 and 2 threads; `fuse --input`
+/// fuses a render folder, with label PNGs or with probs.npy files alike.
+#[test]
+fn fuse_command_is_deterministic_and_reads_folders() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let run = |threads: &str, args: &[&str]| {
+        let out = bin()
+            .env("RAYON_NUM_THREADS", threads)
+            .arg("fuse")
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    };
+    let (a, b) = (t.join("a"), t.join("b"));
+    let args = |out: &Path| -> Vec<String> {
+        [
+            "--seed",
+            "5",
+            "--split",
+            "test",
+            "--frames",
+            "40",
+            "--depth-noise",
+            "0.002",
+            "--pose-noise-t",
+            "0.001",
+            "--out",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .chain([out.to_str().unwrap().to_string()])
+        .collect()
+    };
+    let a_args = args(&a);
+    let b_args = args(&b);
+    run("1", &a_args.iter().map(String::as_str).collect::<Vec<_>>());
+    run("2", &b_args.iter().map(String::as_str).collect::<Vec<_>>());
+    same_files(&a, &b);
+    for f in [
+        "heightmap/height.exr",
+        "heightmap/probs.npy",
+        "heightmap/labels.png",
+        "mesh.ply",
+        "summary.json",
+    ] {
+        assert!(a.join(f).exists(), "{f}");
+    }
+    let (shape, probs) = viewmap::io::npy::read_f32(&a.join("heightmap/probs.npy")).unwrap();
+    assert_eq!(shape, vec![4, 1025, 1025]);
+    let (_, labels) = viewmap::io::scene_folder::read_heightmap(&a.join("heightmap")).unwrap();
+    let n = 1025 * 1025;
+    for v in (0..n).step_by(997) {
+        let p: Vec<f32> = (0..4).map(|c| probs[c * n + v]).collect();
+        if labels.labels[v] == 255 {
+            assert!(p.iter().all(|x| x.is_nan()));
+        } else {
+            assert!((p.iter().sum::<f32>() - 1.0).abs() < 1e-5);
+        }
+    }
+
+    // A render folder, fused from its label PNGs and from probs.npy files.
+    let render = t.join("render");
+    let st = bin()
+        .args(["render", "--seed", "8", "--views", "6", "--no-previews", "--out"])
+        .arg(&render)
+        .output()
+        .unwrap();
+    assert!(st.status.success());
+    let probs_dir = t.join("probs");
+    std::fs::create_dir_all(probs_dir.join("views")).unwrap();
+    for i in 0..6 {
+        let (_, _, l) = viewmap::io::png::read_gray8(&render.join(format!("views/{i:06}_labels.png"))).unwrap();
+        viewmap::io::npy::write_f32(
+            &probs_dir.join(format!("views/{i:06}_probs.npy")),
+            &[4, 240, 320],
+            &one_hot(&l),
+        )
+        .unwrap();
+    }
+    let (f1, f2) = (t.join("f1"), t.join("f2"));
+    let stdout = run(
+        "2",
+        &["--input", render.to_str().unwrap(), "--out", f1.to_str().unwrap()],
+    );
+    assert!(stdout.contains("fused 6 frames"), "{stdout}");
+    run(
+        "2",
+        &[
+            "--input",
+            render.to_str().unwrap(),
+            "--probs",
+            probs_dir.to_str().unwrap(),
+            "--out",
+            f2.to_str().unwrap(),
+        ],
+    );
+    same_files(&f1, &f2);
+    // Without a height map in the folder, --map gives the grid.
+    std::fs::remove_dir_all(render.join("heightmap")).unwrap();
+    let f3 = t.join("f3");
+    let out = bin()
+        .args(["fuse", "--input"])
+        .arg(&render)
+        .arg("--out")
+        .arg(&f3)
+        .output()
+        .unwrap();
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--map"));
+    run(
+        "2",
+        &[
+            "--input",
+            render.to_str().unwrap(),
+            "--map=-0.512,-0.512,1.024,513",
+            "--out",
+            f3.to_str().unwrap(),
+        ],
+    );
+    let (meta, _) = viewmap::io::scene_folder::read_heightmap(&f3.join("heightmap")).unwrap();
+    assert_eq!((meta.rows, meta.source.as_str()), (513, "fused"));
+}
