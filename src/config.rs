@@ -214,6 +214,17 @@ pub struct RenderConfig {
     pub crops: Option<u32>,
     /// Crop size [width, height] in height-map cells.
     pub crop_size: [u32; 2],
+    /// Where crops are cut from: the rendered height map, or (the seed's
+    /// choice) a height map fused along the scene's evaluation trajectory
+    /// with ground-truth poses.
+    pub crop_source: CropSource,
+    /// Fused crops: fuse until this fraction of the vertices is observed ...
+    pub crop_fuse_coverage: f64,
+    /// ... or at most this many trajectory frames.
+    pub crop_fuse_frames: u32,
+    /// Fused crops are cut only where at least this fraction of the crop's
+    /// vertices is observed.
+    pub crop_min_observed: f64,
 }
 
 impl Default for RenderConfig {
@@ -225,6 +236,10 @@ impl Default for RenderConfig {
             views: 4,
             crops: None,
             crop_size: [320, 240],
+            crop_source: CropSource::Fused,
+            crop_fuse_coverage: 0.99,
+            crop_fuse_frames: 600,
+            crop_min_observed: 0.95,
         }
     }
 }
@@ -279,6 +294,8 @@ impl Default for TrajectoryConfig {
 pub enum CropSource {
     /// The rendered (ground-truth) height map.
     Rendered,
+    /// A height map fused from the evaluation trajectory (labels: ground truth).
+    Fused,
 }
 
 /// Scenes per split.
@@ -307,7 +324,6 @@ pub struct DatasetConfig {
     /// Master seed: scene i of split s has seed derive(seed, s, i).
     pub seed: u64,
     pub scenes: SceneCounts,
-    pub crop_source: CropSource,
     /// Colourised previews per scene (costs time and space).
     pub previews: bool,
     /// scene.ply per scene.
@@ -319,7 +335,6 @@ impl Default for DatasetConfig {
         DatasetConfig {
             seed: 1,
             scenes: SceneCounts::default(),
-            crop_source: CropSource::Rendered,
             previews: false,
             mesh: false,
         }
@@ -539,6 +554,9 @@ impl Config {
                 ),
             ));
         }
+        c.range("render.crop_fuse_coverage", [r.crop_fuse_coverage; 2], 0.0, 1.0)?;
+        c.at_least("render.crop_fuse_frames", r.crop_fuse_frames.into(), 1)?;
+        c.range("render.crop_min_observed", [r.crop_min_observed; 2], 0.0, 1.0)?;
         let t = &self.trajectory;
         c.at_least("trajectory.frames", t.frames.into(), 1)?;
         c.at_least("trajectory.frames_per_waypoint", t.frames_per_waypoint.into(), 1)?;

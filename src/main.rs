@@ -249,6 +249,12 @@ fn run_render(args: RenderArgs) -> anyhow::Result<()> {
         report.views_ms,
         report.write_ms
     );
+    if let Some(frames) = report.fused_frames {
+        println!(
+            "  fused {frames} trajectory frames for the map crops ({:.0} ms)",
+            report.fuse_ms
+        );
+    }
     if let Some(c) = &report.coverage {
         let fmt = |f: Option<u32>| f.map_or("not reached".to_string(), |f| format!("{f} frames"));
         println!(

@@ -235,18 +235,37 @@ fn splits_are_disjoint_and_counted() {
         let f = &entry.class_frequencies.views;
         assert!((f.iter().sum::<f64>() - 1.0).abs() < 1e-9 && f[0] > 0.3);
     }
-    // Crops are windows of the height map at the recorded positions.
+    // Crops are windows of a map fused along the trajectory, at the recorded
+    // positions: ground-truth labels where observed, 255 and NaN elsewhere.
     let crops: viewmap::dataset::crops::CropsFile =
         serde_json::from_slice(&std::fs::read(out.join("train/000002/crops/crops.json")).unwrap()).unwrap();
+    assert_eq!(crops.source, viewmap::config::CropSource::Fused);
+    assert_eq!(crops.fused_frames, Some(60));
     let (_, map) = viewmap::io::scene_folder::read_heightmap(&out.join("train/000002/heightmap")).unwrap();
     let c = &crops.crops[3];
+    assert!(c.observed >= crops.min_observed);
     let (w, _, labels) = viewmap::io::png::read_gray8(&out.join("train/000002/crops/000003_labels.png")).unwrap();
+    let (_, _, heights) = viewmap::io::exr::read_y(&out.join("train/000002/crops/000003_height.exr")).unwrap();
+    let (mut observed, mut close) = (0, 0);
     for r in 0..crops.height {
         for col in 0..crops.width {
             let mi = ((c.row + r) * map.grid.cols + c.col + col) as usize;
-            assert_eq!(labels[(r * w + col) as usize], map.labels[mi]);
+            let ci = (r * w + col) as usize;
+            if heights[ci].is_finite() {
+                observed += 1;
+                assert_eq!(labels[ci], map.labels[mi]);
+                close += usize::from((heights[ci] - map.height[mi]).abs() < 0.002);
+            } else {
+                assert_eq!(labels[ci], 255);
+            }
         }
     }
+    let n = (crops.width * crops.height) as f64;
+    assert!((observed as f64 / n - c.observed).abs() < 1e-9);
+    assert!(
+        close as f64 > 0.95 * observed as f64,
+        "{close} of {observed} fused heights within 2 mm"
+    );
     // Coverage curves rise monotonically and pass 95%.
     let cov: viewmap::dataset::CoverageFile =
         serde_json::from_slice(&std::fs::read(out.join("test/000001/eval/coverage.json")).unwrap()).unwrap();

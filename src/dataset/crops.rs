@@ -23,6 +23,8 @@ pub struct CropEntry {
     /// World coordinates of the top-left vertex.
     pub x_min: f64,
     pub y_max: f64,
+    /// Fraction of the crop's vertices observed (1 for rendered crops).
+    pub observed: f64,
 }
 
 /// crops/crops.json.
@@ -35,6 +37,13 @@ pub struct CropsFile {
     /// Vertex spacing of the crops (that of the height map).
     pub cell: f64,
     pub source: CropSource,
+    /// Fused crops: trajectory frames fused and the observed fraction of the map.
+    pub fused_frames: Option<u32>,
+    pub map_observed: f64,
+    /// Crops need at least this observed fraction (fused crops).
+    pub min_observed: f64,
+    /// Crops asked for; fewer are written when too little of the map is observed.
+    pub requested: u32,
     pub crops: Vec<CropEntry>,
 }
 
@@ -48,16 +57,58 @@ pub struct Crop {
     pub labels: Vec<u8>,
 }
 
-/// Random window positions: crop i depends only on the scene seed and i.
-pub fn crop_positions(scene_seed: u64, map: &HeightMapImage, count: u32, size: [u32; 2]) -> Vec<(u32, u32)> {
+/// Window placement attempts per crop before it is given up.
+const PLACEMENT_TRIES: u32 = 500;
+
+/// Counts of observed vertices over windows in O(1) (summed-area table).
+struct ObservedTable {
+    cols: usize,
+    sums: Vec<u32>,
+}
+
+impl ObservedTable {
+    fn new(map: &HeightMapImage) -> ObservedTable {
+        let (rows, cols) = (map.grid.rows as usize, map.grid.cols as usize);
+        let mut sums = vec![0u32; (rows + 1) * (cols + 1)];
+        for r in 0..rows {
+            let mut line = 0u32;
+            for c in 0..cols {
+                line += u32::from(map.height[r * cols + c].is_finite());
+                sums[(r + 1) * (cols + 1) + c + 1] = sums[r * (cols + 1) + c + 1] + line;
+            }
+        }
+        ObservedTable { cols, sums }
+    }
+
+    fn count(&self, row: u32, col: u32, w: u32, h: u32) -> u32 {
+        let s = |r: usize, c: usize| self.sums[r * (self.cols + 1) + c];
+        let (r0, c0, r1, c1) = (row as usize, col as usize, (row + h) as usize, (col + w) as usize);
+        s(r1, c1) + s(r0, c0) - s(r0, c1) - s(r1, c0)
+    }
+}
+
+/// Random window positions with at least `min_observed` of their vertices
+/// observed: crop i depends only on the scene seed, i and the map.
+pub fn crop_positions(
+    scene_seed: u64,
+    map: &HeightMapImage,
+    count: u32,
+    size: [u32; 2],
+    min_observed: f64,
+) -> Vec<(u32, u32, f64)> {
     let [w, h] = size;
     let (rows, cols) = (map.grid.rows, map.grid.cols);
+    let table = ObservedTable::new(map);
+    let area = f64::from(w * h);
     (0..count)
-        .map(|i| {
+        .filter_map(|i| {
             let mut rng = Rng::derived(scene_seed, "crop", u64::from(i));
-            let row = rng.below(u64::from(rows - h + 1)) as u32;
-            let col = rng.below(u64::from(cols - w + 1)) as u32;
-            (row, col)
+            (0..PLACEMENT_TRIES).find_map(|_| {
+                let row = rng.below(u64::from(rows - h + 1)) as u32;
+                let col = rng.below(u64::from(cols - w + 1)) as u32;
+                let observed = f64::from(table.count(row, col, w, h)) / area;
+                (observed >= min_observed).then_some((row, col, observed))
+            })
         })
         .collect()
 }
@@ -87,20 +138,30 @@ pub fn cut(map: &HeightMapImage, row: u32, col: u32, size: [u32; 2]) -> Crop {
     crop
 }
 
-/// Cuts and writes the crops of a height map into `dir`; returns the label
-/// histogram over all crops (classes 0..3, then 255).
+/// How crops are cut.
+#[derive(Clone, Copy, Debug)]
+pub struct CropSpec {
+    pub count: u32,
+    pub size: [u32; 2],
+    pub source: CropSource,
+    pub min_observed: f64,
+    pub fused_frames: Option<u32>,
+}
+
+/// Cuts and writes the crops of a height map into `dir` (the map's NaN
+/// heights mark unobserved vertices); returns the label histogram over all
+/// crops (classes 0..3, then 255) and the number of crops written.
 pub fn write_crops(
     dir: &Path,
     scene_seed: u64,
     map: &HeightMapImage,
-    count: u32,
-    size: [u32; 2],
-    source: CropSource,
-) -> Result<[u64; 5], IoError> {
-    let positions = crop_positions(scene_seed, map, count, size);
+    spec: &CropSpec,
+) -> Result<([u64; 5], u32), IoError> {
+    let size = spec.size;
+    let positions = crop_positions(scene_seed, map, spec.count, size, spec.min_observed);
     let mut entries = Vec::with_capacity(positions.len());
     let mut histogram = [0u64; 5];
-    for (i, &(row, col)) in positions.iter().enumerate() {
+    for (i, &(row, col, observed)) in positions.iter().enumerate() {
         let crop = cut(map, row, col, size);
         let name = format!("{i:06}");
         let p = |suffix: &str| dir.join(format!("{name}_{suffix}"));
@@ -117,8 +178,10 @@ pub fn write_crops(
             col,
             x_min: map.grid.x(col),
             y_max: map.grid.y(row),
+            observed,
         });
     }
+    let map_observed = map.height.iter().filter(|h| h.is_finite()).count() as f64 / map.height.len() as f64;
     json::write(
         &dir.join("crops.json"),
         &CropsFile {
@@ -126,11 +189,15 @@ pub fn write_crops(
             width: size[0],
             height: size[1],
             cell: map.grid.cell,
-            source,
+            source: spec.source,
+            fused_frames: spec.fused_frames,
+            map_observed,
+            min_observed: spec.min_observed,
+            requested: spec.count,
             crops: entries,
         },
     )?;
-    Ok(histogram)
+    Ok((histogram, positions.len() as u32))
 }
 
 /// Adds a label image to a histogram of classes 0..3 and 255 (last bin).

@@ -86,8 +86,25 @@ pub fn fuse_scene(scene: &Scene, options: &FuseOptions) -> Result<FusedScene> {
         scene.map.size,
         scene.render.heightmap_resolution,
     );
+    let ground_truth = tracer.render_heightmap(&grid, scene.render.heightmap_spp, sample_seed(scene.seed));
+    let (fusion, frames_used, timings) = fuse_trajectory(&tracer, scene, grid, options)?;
+    Ok(FusedScene {
+        fusion,
+        ground_truth,
+        frames_used,
+        timings,
+    })
+}
+
+/// Follows the scene's evaluation trajectory with an existing tracer,
+/// rendering and fusing each frame; returns the fusion and the frames used.
+pub fn fuse_trajectory(
+    tracer: &CpuTracer,
+    scene: &Scene,
+    grid: Grid,
+    options: &FuseOptions,
+) -> Result<(HeightMapFusion, u32, FusionTimings)> {
     let seed = sample_seed(scene.seed);
-    let ground_truth = tracer.render_heightmap(&grid, scene.render.heightmap_spp, seed);
     let k = Intrinsics::from_fov(
         scene.camera.width,
         scene.camera.height,
@@ -114,12 +131,7 @@ pub fn fuse_scene(scene: &Scene, options: &FuseOptions) -> Result<FusedScene> {
             break;
         }
     }
-    Ok(FusedScene {
-        fusion,
-        ground_truth,
-        frames_used,
-        timings,
-    })
+    Ok((fusion, frames_used, timings))
 }
 
 /// Integrates one frame, timing reconstruction and semantic fusion apart.

@@ -4,10 +4,12 @@ use std::time::Instant;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::crops::{accumulate, write_crops};
+use super::crops::{CropSpec, accumulate, write_crops};
+use super::fused::{FuseOptions, LabelSource, fuse_trajectory};
 use super::manifest::{ClassPixels, FileEntry, STATS_FILE, SceneStats, write_checksums};
 use crate::config::CropSource;
 use crate::error::{Error, Result};
+use crate::fusion::noise::NoiseConfig;
 use crate::geometry::{Grid, Intrinsics};
 use crate::io::{StagedDir, json, scene_folder, tum, write_atomic};
 use crate::render::visibility::Coverage;
@@ -49,6 +51,9 @@ pub struct RenderReport {
     pub heightmap_ms: f64,
     pub views_ms: f64,
     pub coverage_ms: f64,
+    /// Fused crops: frames fused and the time it took.
+    pub fused_frames: Option<u32>,
+    pub fuse_ms: f64,
     pub write_ms: f64,
     pub files: Vec<FileEntry>,
     pub coverage: Option<CoverageFile>,
@@ -160,6 +165,37 @@ pub fn render_scene_folder(scene: &Scene, out: &Path, options: &RenderOptions) -
     let coverage = options.eval.then(|| trajectory_coverage(&tracer, scene, &heightmap));
     let coverage_ms = t0.elapsed().as_secs_f64() * 1e3;
 
+    // The map crops are cut from: the rendered map, or one fused along the
+    // evaluation trajectory with ground-truth poses (labels: ground truth
+    // where observed).
+    let t0 = Instant::now();
+    let r = &scene.render;
+    let (crop_map, fused_frames) = match r.crop_source {
+        CropSource::Rendered => (None, None),
+        CropSource::Fused => {
+            let fuse = FuseOptions {
+                frames: r.crop_fuse_frames,
+                labels: LabelSource::None,
+                noise: NoiseConfig::default(),
+                fusion: scene.fusion.clone(),
+                spp: 1,
+                stop_at_observed: Some(r.crop_fuse_coverage),
+            };
+            let (fusion, frames, _) = fuse_trajectory(&tracer, scene, grid, &fuse)?;
+            let mut map = fusion.to_image();
+            for ((label, truth), h) in map.labels.iter_mut().zip(&heightmap.labels).zip(&map.height) {
+                *label = if h.is_finite() {
+                    *truth
+                } else {
+                    crate::classes::NO_LABEL
+                };
+            }
+            map.instances = heightmap.instances.clone();
+            (Some(map), Some(frames))
+        }
+    };
+    let fuse_ms = t0.elapsed().as_secs_f64() * 1e3;
+
     let t0 = Instant::now();
     let staged = StagedDir::new(out)?;
     let dir = staged.path().to_path_buf();
@@ -182,19 +218,19 @@ pub fn render_scene_folder(scene: &Scene, out: &Path, options: &RenderOptions) -
             )
         },
         || {
-            write_crops(
-                &crops_dir,
-                scene.seed,
-                &heightmap,
-                crop_count,
-                scene.render.crop_size,
-                CropSource::Rendered,
-            )
+            let spec = CropSpec {
+                count: crop_count,
+                size: r.crop_size,
+                source: r.crop_source,
+                min_observed: if crop_map.is_some() { r.crop_min_observed } else { 0.0 },
+                fused_frames,
+            };
+            write_crops(&crops_dir, scene.seed, crop_map.as_ref().unwrap_or(&heightmap), &spec)
         },
     );
     hm?;
     vs?;
-    let crop_pixels = crops?;
+    let (crop_pixels, crops_written) = crops?;
     if let Some(cov) = &coverage {
         let eval_dir = staged.subdir("eval")?;
         let poses = Trajectory::of_scene(scene).poses(cov.frames);
@@ -222,7 +258,7 @@ pub fn render_scene_folder(scene: &Scene, out: &Path, options: &RenderOptions) -
             format_version: 1,
             objects: scene.objects.len() as u32,
             views: views.len() as u32,
-            crops: crop_count,
+            crops: crops_written,
             class_pixels,
         },
     )?;
@@ -233,7 +269,9 @@ pub fn render_scene_folder(scene: &Scene, out: &Path, options: &RenderOptions) -
         out,
         triangles: tracer.world.triangle_count(),
         views: views.len(),
-        crops: crop_count as usize,
+        crops: crops_written as usize,
+        fused_frames,
+        fuse_ms,
         bvh_build_ms: tracer.build_time.as_secs_f64() * 1e3,
         heightmap_ms,
         views_ms,

@@ -22,7 +22,7 @@ use glam::DVec2;
 use serde::{Deserialize, Serialize};
 
 use crate::assets::{AssetError, AssetSource, Category, Material, Rgb, Split, SplitSelection};
-use crate::config::{CameraConfig, Checker, ConfigError, RenderConfig, TrajectoryConfig};
+use crate::config::{CameraConfig, Checker, ConfigError, FusionConfig, RenderConfig, TrajectoryConfig};
 use crate::geometry::Footprint;
 pub use sampling::{look_at_pose, sample_scene, view_pose, view_poses};
 pub use trajectory::Trajectory;
@@ -124,6 +124,8 @@ pub struct Scene {
     pub render: RenderConfig,
     /// The evaluation trajectory (with the seed and map it is determined).
     pub trajectory: TrajectoryConfig,
+    /// Fusion parameters (fused crops).
+    pub fusion: FusionConfig,
 }
 
 /// Errors while sampling or checking a scene.
@@ -200,6 +202,7 @@ impl Scene {
             camera: self.camera.clone(),
             render: self.render.clone(),
             trajectory: self.trajectory.clone(),
+            fusion: self.fusion.clone(),
             ..Default::default()
         };
         config.scene.map_size_m = self.map.size;

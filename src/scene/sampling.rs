@@ -113,6 +113,7 @@ pub fn sample_scene(
         camera: config.camera.clone(),
         render: config.render.clone(),
         trajectory: config.trajectory.clone(),
+        fusion: config.fusion.clone(),
     })
 }
 
