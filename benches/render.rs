@@ -170,6 +170,36 @@ fn main() {
         scene_folder::write_heightmap(dir.path(), &map, "rendered", false).unwrap()
     });
 
+    // The GPU path on whatever adapter is present, beside the CPU numbers.
+    let gpu_rows = match viewmap::render::gpu::GpuContext::new(true) {
+        Err(e) => vec![format!("| GPU | not measured: {e} |")],
+        Ok(ctx) => {
+            let ctx = std::sync::Arc::new(ctx);
+            let name = ctx.adapter.name.clone();
+            let renderer = viewmap::render::Renderer::new(
+                CpuTracer::new(World::build(&scene).unwrap()),
+                &viewmap::render::ResolvedBackend::Gpu(ctx),
+            )
+            .unwrap();
+            let batch: Vec<_> = (0..8).flat_map(|_| poses.iter().copied()).collect();
+            let views_ms = time_ms(reps.min(3), || renderer.render_views(&k, &batch, 1, seed, 0).unwrap());
+            let views4_ms = time_ms(reps.min(3), || renderer.render_views(&k, &batch, 4, seed, 0).unwrap());
+            let map_gpu_ms = time_ms(reps.min(3), || renderer.render_heightmap(&grid, 1, seed).unwrap());
+            let n = batch.len() as f64;
+            vec![
+                format!("| GPU adapter | {name} |"),
+                format!(
+                    "| GPU 320x240 views, 1 spp, batches of {} (incl. readback) | {:.2} ms/view = {:.0} views/s |",
+                    batch.len(),
+                    views_ms / n,
+                    n / views_ms * 1e3
+                ),
+                format!("| GPU 320x240 views, 4 spp | {:.2} ms/view |", views4_ms / n),
+                format!("| GPU 1025x1025 height map, 1 spp (incl. readback) | {map_gpu_ms:.1} ms |"),
+            ]
+        }
+    };
+
     println!(
         "viewmap render benchmark ({threads} threads, {} objects, {triangles} triangles)",
         scene.objects.len()
@@ -202,4 +232,7 @@ fn main() {
     );
     println!("| encode + write one view (rgb, depth exr/png, labels, instances) | {enc_view:.2} ms |");
     println!("| encode + write one height map (rgb, height exr/png, labels, instances, meta) | {enc_map:.1} ms |");
+    for row in gpu_rows {
+        println!("{row}");
+    }
 }

@@ -16,6 +16,8 @@ pub enum Error {
     Asset(#[from] AssetError),
     #[error(transparent)]
     Io(#[from] IoError),
+    #[error(transparent)]
+    Gpu(#[from] crate::render::gpu::GpuError),
     #[error("{0}")]
     Usage(String),
 }

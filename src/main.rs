@@ -12,9 +12,10 @@ use viewmap::dataset::fused::{
     FuseOptions, LabelSource, TimingSummary, fuse_folder, fuse_scene, parse_map_arg, summarize, write_fused,
 };
 use viewmap::dataset::{
-    Backend, GenerateOptions, RenderOptions, Shard, generate, index, load_scene, peak_memory_mb, render_scene_folder,
+    GenerateOptions, RenderOptions, Shard, generate, index, load_scene, peak_memory_mb, render_scene_folder,
 };
 use viewmap::fusion::noise::NoiseConfig;
+use viewmap::render::Backend;
 use viewmap::scene::sample_scene;
 
 #[derive(Parser)]
@@ -39,6 +40,8 @@ enum Command {
     Index(IndexArgs),
     /// Fuse a scene's evaluation trajectory (or a folder of views) into a labelled height map.
     Fuse(FuseArgs),
+    /// Print the GPU adapters found and the backend `--backend auto` would use.
+    Info,
     /// Print the embedded example configuration (all defaults, documented).
     ExampleConfig,
 }
@@ -78,6 +81,9 @@ struct RenderArgs {
     /// Also follow the evaluation trajectory and write eval/ (trajectory.tum, coverage.json).
     #[arg(long)]
     eval: bool,
+    /// Renderer: the CPU tracer (reference), the GPU tracer, or a hardware GPU if present.
+    #[arg(long, value_enum, default_value_t = Backend::Cpu)]
+    backend: Backend,
     /// Skip the colourised previews and overview.png.
     #[arg(long)]
     no_previews: bool,
@@ -181,6 +187,9 @@ struct FuseArgs {
     /// RGB samples per pixel of the rendered frames.
     #[arg(long, default_value_t = 1)]
     spp: u32,
+    /// Renderer of the trajectory frames.
+    #[arg(long, value_enum, default_value_t = Backend::Cpu)]
+    backend: Backend,
     /// Output folder.
     #[arg(long)]
     out: PathBuf,
@@ -225,7 +234,8 @@ fn run_render(args: RenderArgs) -> anyhow::Result<()> {
         eval: args.eval,
         force: args.force,
     };
-    let report = render_scene_folder(&scene, &args.out, &options)
+    let backend = args.backend.resolve()?;
+    let report = render_scene_folder(&scene, &args.out, &options, &backend)
         .with_context(|| format!("rendering into {}", args.out.display()))?;
     println!(
         "scene seed {} ({} objects, {} triangles): wrote {} files, {:.1} MB to {}",
@@ -390,7 +400,7 @@ fn run_fuse(args: FuseArgs) -> anyhow::Result<()> {
             spp: args.spp.max(1),
             stop_at_observed: None,
         };
-        (fuse_scene(&scene, &options)?, true)
+        (fuse_scene(&scene, &options, &args.backend.resolve()?)?, true)
     };
     let summary = has_truth.then(|| summarize(&fused.fusion, &fused.ground_truth, fused.frames_used));
     let timings = TimingSummary::of(&fused.timings);
@@ -446,13 +456,52 @@ fn run_index(args: IndexArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+fn run_info() -> anyhow::Result<()> {
+    let adapters = viewmap::render::gpu::list_adapters();
+    if adapters.is_empty() {
+        println!("no GPU adapters found (on Debian, `apt install mesa-vulkan-drivers` gives the software llvmpipe)");
+    }
+    for a in &adapters {
+        println!(
+            "adapter: {} | {} | {}{} | {}",
+            a.name,
+            a.backend,
+            a.device_type,
+            if a.software { " (software)" } else { "" },
+            a.driver
+        );
+    }
+    match Backend::Auto.resolve()? {
+        viewmap::render::ResolvedBackend::Gpu(ctx) => println!("--backend auto uses the GPU: {}", ctx.adapter.name),
+        viewmap::render::ResolvedBackend::Cpu => println!("--backend auto uses the CPU tracer"),
+    }
+    println!("rayon threads: {}", rayon::current_num_threads());
+    Ok(())
+}
+
 fn main() -> ExitCode {
+    // Mesa's Vulkan drivers warn on every instance unless XDG_RUNTIME_DIR
+    // points at a private folder; give them one.
+    if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
+        let user = std::env::var("USER").unwrap_or_else(|_| "user".into());
+        let dir = std::env::temp_dir().join(format!("viewmap-runtime-{user}"));
+        if std::fs::create_dir_all(&dir).is_ok() {
+            #[cfg(unix)]
+            {
+                use std::os::unix::fs::PermissionsExt;
+                let _ = std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700));
+            }
+            // SAFETY: no other thread exists yet.
+            unsafe { std::env::set_var("XDG_RUNTIME_DIR", &dir) };
+        }
+    }
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Render(args) => run_render(args),
         Command::Generate(args) => run_generate(args),
         Command::Index(args) => run_index(args),
         Command::Fuse(args) => run_fuse(args),
+        Command::Info => run_info(),
         Command::ExampleConfig => {
             print!("{EXAMPLE_TOML}");
             Ok(())

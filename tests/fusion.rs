@@ -11,7 +11,7 @@ use viewmap::fusion::noise::NoiseConfig;
 use viewmap::fusion::{FrameInput, FusionConfig, FusionError, HeightMapFusion};
 use viewmap::geometry::{Grid, Intrinsics};
 use viewmap::metrics::height_errors;
-use viewmap::render::{CpuTracer, World};
+use viewmap::render::{CpuTracer, ResolvedBackend, World};
 use viewmap::scene::{Scene, sample_scene, view_poses};
 
 fn bin() -> Command {
@@ -70,7 +70,7 @@ fn flat_table_fuses_to_zero() {
 #[test]
 fn random_scene_geometry_edges_and_labels() {
     let s = scene(3);
-    let fused = fuse_scene(&s, &options(300, LabelSource::Gt)).unwrap();
+    let fused = fuse_scene(&s, &options(300, LabelSource::Gt), &ResolvedBackend::Cpu).unwrap();
     let summary = summarize(&fused.fusion, &fused.ground_truth, 300);
     eprintln!("interior IoU per class {:?}", summary.iou_interior);
     eprintln!(
@@ -139,9 +139,9 @@ fn depth_noise_averages_out_and_bad_input_is_handled() {
     opts.noise.depth_sigma_m = 0.01;
     opts.noise.seed = 9;
     opts.fusion.depth_noise_m = 0.01;
-    let early = fuse_scene(&s, &opts).unwrap();
+    let early = fuse_scene(&s, &opts, &ResolvedBackend::Cpu).unwrap();
     opts.frames = 300;
-    let late = fuse_scene(&s, &opts).unwrap();
+    let late = fuse_scene(&s, &opts, &ResolvedBackend::Cpu).unwrap();
     let seen_early: Vec<bool> = early.fusion.heights().iter().map(|h| h.is_finite()).collect();
     let e50 = height_errors(&early.fusion.heights(), &early.ground_truth.height, Some(&seen_early));
     let e300 = height_errors(&late.fusion.heights(), &late.ground_truth.height, Some(&seen_early));

@@ -18,7 +18,7 @@ use crate::io::ply::PlyVertex;
 use crate::io::scene_folder::{self, CamerasFile, HeightMapMeta};
 use crate::io::{IoError, StagedDir, json, npy, ply, png, preview, write_atomic};
 use crate::metrics::{Confusion, HeightErrors, away_from_label_boundaries, height_errors};
-use crate::render::{CpuTracer, Frame, HeightMapImage, World, sample_seed};
+use crate::render::{CpuTracer, Frame, HeightMapImage, Renderer, ResolvedBackend, World, sample_seed};
 use crate::scene::{Scene, Trajectory};
 
 /// Where per-pixel labels come from when fusing a rendered trajectory.
@@ -60,6 +60,9 @@ pub struct FusedScene {
     pub timings: FusionTimings,
 }
 
+/// Sample-hash view index of trajectory frame 0 (after the random views').
+pub const TRAJECTORY_VIEW_BASE: u32 = 1_000_000;
+
 /// One-hot (C, H, W) probabilities of a label image (255: NaN).
 pub fn one_hot(labels: &[u8]) -> Vec<f32> {
     let n = labels.len();
@@ -77,17 +80,17 @@ pub fn one_hot(labels: &[u8]) -> Vec<f32> {
 }
 
 /// Renders `frames` frames of the scene's trajectory and fuses them.
-pub fn fuse_scene(scene: &Scene, options: &FuseOptions) -> Result<FusedScene> {
+pub fn fuse_scene(scene: &Scene, options: &FuseOptions, backend: &ResolvedBackend) -> Result<FusedScene> {
     scene.validate("scene")?;
-    let tracer = CpuTracer::new(World::build(scene)?);
+    let renderer = Renderer::new(CpuTracer::new(World::build(scene)?), backend)?;
     let grid = Grid::square(
         scene.map.x_min,
         scene.map.y_min,
         scene.map.size,
         scene.render.heightmap_resolution,
     );
-    let ground_truth = tracer.render_heightmap(&grid, scene.render.heightmap_spp, sample_seed(scene.seed));
-    let (fusion, frames_used, timings) = fuse_trajectory(&tracer, scene, grid, options)?;
+    let ground_truth = renderer.render_heightmap(&grid, scene.render.heightmap_spp, sample_seed(scene.seed))?;
+    let (fusion, frames_used, timings) = fuse_trajectory(&renderer, scene, grid, options)?;
     Ok(FusedScene {
         fusion,
         ground_truth,
@@ -96,10 +99,12 @@ pub fn fuse_scene(scene: &Scene, options: &FuseOptions) -> Result<FusedScene> {
     })
 }
 
-/// Follows the scene's evaluation trajectory with an existing tracer,
-/// rendering and fusing each frame; returns the fusion and the frames used.
+/// Follows the scene's evaluation trajectory, rendering frames (in batches
+/// on the GPU) and fusing them one by one; returns the fusion and the
+/// frames used (the stop criterion is checked after every frame, so the
+/// result does not depend on the batch size).
 pub fn fuse_trajectory(
-    tracer: &CpuTracer,
+    renderer: &Renderer,
     scene: &Scene,
     grid: Grid,
     options: &FuseOptions,
@@ -115,20 +120,25 @@ pub fn fuse_trajectory(
     let mut trajectory = Trajectory::of_scene(scene);
     let mut timings = FusionTimings::default();
     let mut frames_used = 0;
-    for f in 0..options.frames {
+    let batch = renderer.batch_size() as u32;
+    'frames: for start in (0..options.frames).step_by(batch as usize) {
+        let end = (start + batch).min(options.frames);
+        let poses: Vec<Pose> = (start..end).map(|f| trajectory.pose(f)).collect();
         let t0 = Instant::now();
-        let truth_pose = trajectory.pose(f);
-        let mut frame = tracer.render_view(&k, &truth_pose, options.spp, seed, 1_000_000 + f);
-        timings.render_ms.push(t0.elapsed().as_secs_f64() * 1e3);
-        options.noise.perturb_depth(f, &mut frame.depth);
-        let pose = options.noise.perturb_pose(f, &truth_pose);
-        let probs = (options.labels == LabelSource::Gt).then(|| one_hot(&frame.labels));
-        integrate_timed(&mut fusion, &k, &pose, &frame, probs.as_deref(), &mut timings)?;
-        frames_used = f + 1;
-        if let Some(stop) = options.stop_at_observed
-            && fusion.observed_fraction() >= stop
-        {
-            break;
+        let frames = renderer.render_views(&k, &poses, options.spp, seed, TRAJECTORY_VIEW_BASE + start)?;
+        let per_frame = t0.elapsed().as_secs_f64() * 1e3 / frames.len() as f64;
+        for ((f, truth_pose), mut frame) in (start..end).zip(&poses).zip(frames) {
+            timings.render_ms.push(per_frame);
+            options.noise.perturb_depth(f, &mut frame.depth);
+            let pose = options.noise.perturb_pose(f, truth_pose);
+            let probs = (options.labels == LabelSource::Gt).then(|| one_hot(&frame.labels));
+            integrate_timed(&mut fusion, &k, &pose, &frame, probs.as_deref(), &mut timings)?;
+            frames_used = f + 1;
+            if let Some(stop) = options.stop_at_observed
+                && fusion.observed_fraction() >= stop
+            {
+                break 'frames;
+            }
         }
     }
     Ok((fusion, frames_used, timings))

@@ -24,22 +24,8 @@ use crate::config::Config;
 use crate::error::{Error, Result};
 use crate::io::{IoError, json, write_atomic};
 use crate::random::derive_seed;
+use crate::render::{Backend, ResolvedBackend};
 use crate::scene::{Scene, sample_scene};
-
-/// Which renderer makes the images.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "snake_case")]
-pub enum Backend {
-    Cpu,
-}
-
-impl Backend {
-    pub fn name(self) -> &'static str {
-        match self {
-            Backend::Cpu => "cpu",
-        }
-    }
-}
 
 /// Options of a `generate` run.
 #[derive(Clone, Debug)]
@@ -122,7 +108,7 @@ pub fn sample_dataset_scene(config: &Config, library: &AssetLibrary, split: Spli
 }
 
 /// Checks (or records) that `out` holds this config and backend.
-fn claim_dataset_folder(config: &Config, out: &Path, backend: Backend, force: bool) -> Result<()> {
+fn claim_dataset_folder(config: &Config, out: &Path, backend: &ResolvedBackend, force: bool) -> Result<()> {
     std::fs::create_dir_all(out).map_err(|e| IoError::new(out, e))?;
     let hash = config_hash(config);
     let info_path = out.join(DATASET_FILE);
@@ -219,7 +205,8 @@ pub fn generate(config: &Config, out: &Path, options: &GenerateOptions) -> Resul
         .par_iter()
         .map(|&(split, i)| sample_dataset_scene(config, &library, split, i))
         .collect::<Result<_>>()?;
-    claim_dataset_folder(config, out, options.backend, options.force)?;
+    let backend = options.backend.resolve()?;
+    claim_dataset_folder(config, out, &backend, options.force)?;
     for split in &options.splits {
         let d = out.join(split.name());
         std::fs::create_dir_all(&d).map_err(|e| IoError::new(&d, e))?;
@@ -254,7 +241,7 @@ pub fn generate(config: &Config, out: &Path, options: &GenerateOptions) -> Resul
                         eval: split == Split::Test,
                         force: true,
                     };
-                    let report = render_scene_folder(scene, &dir, &render_options)?;
+                    let report = render_scene_folder(scene, &dir, &render_options, &backend)?;
                     rendered.fetch_add(1, Ordering::Relaxed);
                     frames_done.fetch_add((report.views + report.crops + 1) as u64, Ordering::Relaxed);
                     report.files
@@ -326,7 +313,7 @@ pub fn generate(config: &Config, out: &Path, options: &GenerateOptions) -> Resul
                 continue;
             }
             let frames = options.sequence_frames.unwrap_or(scene.trajectory.frames);
-            export_tum_sequence(scene, frames, &dir)?;
+            export_tum_sequence(scene, frames, &dir, &backend)?;
             summary.sequences += 1;
         }
     }

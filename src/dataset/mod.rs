@@ -22,8 +22,8 @@ mod shard;
 pub mod tum_export;
 
 pub use generate::{
-    Backend, CONFIG_FILE, DATASET_FILE, DatasetInfo, GenerateOptions, GenerateSummary, IndexReport, config_hash,
-    generate, index, peak_memory_mb, sample_dataset_scene, scene_name, scene_seed,
+    CONFIG_FILE, DATASET_FILE, DatasetInfo, GenerateOptions, GenerateSummary, IndexReport, config_hash, generate,
+    index, peak_memory_mb, sample_dataset_scene, scene_name, scene_seed,
 };
 pub use scene_render::{
     CoverageFile, RenderOptions, RenderReport, load_scene, render_scene_folder, trajectory_coverage,

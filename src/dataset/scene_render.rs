@@ -13,7 +13,7 @@ use crate::fusion::noise::NoiseConfig;
 use crate::geometry::{Grid, Intrinsics};
 use crate::io::{StagedDir, json, scene_folder, tum, write_atomic};
 use crate::render::visibility::Coverage;
-use crate::render::{CpuTracer, Frame, HeightMapImage, World, sample_seed};
+use crate::render::{CpuTracer, Frame, HeightMapImage, Renderer, ResolvedBackend, World, sample_seed};
 use crate::scene::{Scene, Trajectory, view_poses};
 
 /// What to write besides the core files.
@@ -119,7 +119,12 @@ pub fn trajectory_coverage(tracer: &CpuTracer, scene: &Scene, map: &HeightMapIma
 /// `render.crops` map crops, optionally its evaluation coverage — into the
 /// folder `out`, which appears complete (ending with stats.json and
 /// SHA256SUMS) or not at all.
-pub fn render_scene_folder(scene: &Scene, out: &Path, options: &RenderOptions) -> Result<RenderReport> {
+pub fn render_scene_folder(
+    scene: &Scene,
+    out: &Path,
+    options: &RenderOptions,
+    backend: &ResolvedBackend,
+) -> Result<RenderReport> {
     scene.validate("scene")?;
     if out.exists() && !options.force {
         let is_scene_folder = out.join("scene.json").is_file();
@@ -133,7 +138,8 @@ pub fn render_scene_folder(scene: &Scene, out: &Path, options: &RenderOptions) -
     }
     // Build everything that can fail on input before touching the disk.
     let world = World::build(scene)?;
-    let tracer = CpuTracer::new(world);
+    let renderer = Renderer::new(CpuTracer::new(world), backend)?;
+    let tracer = &renderer.tracer;
     let k = Intrinsics::from_fov(
         scene.camera.width,
         scene.camera.height,
@@ -149,20 +155,16 @@ pub fn render_scene_folder(scene: &Scene, out: &Path, options: &RenderOptions) -
     let seed = sample_seed(scene.seed);
 
     let t0 = Instant::now();
-    let heightmap = tracer.render_heightmap(&grid, scene.render.heightmap_spp, seed);
+    let heightmap = renderer.render_heightmap(&grid, scene.render.heightmap_spp, seed)?;
     let heightmap_ms = t0.elapsed().as_secs_f64() * 1e3;
 
     let t0 = Instant::now();
     let poses = view_poses(scene, scene.render.views as usize);
-    let views: Vec<Frame> = poses
-        .iter()
-        .enumerate()
-        .map(|(i, pose)| tracer.render_view(&k, pose, scene.render.view_spp, seed, i as u32))
-        .collect();
+    let views: Vec<Frame> = renderer.render_views(&k, &poses, scene.render.view_spp, seed, 0)?;
     let views_ms = t0.elapsed().as_secs_f64() * 1e3;
 
     let t0 = Instant::now();
-    let coverage = options.eval.then(|| trajectory_coverage(&tracer, scene, &heightmap));
+    let coverage = options.eval.then(|| trajectory_coverage(tracer, scene, &heightmap));
     let coverage_ms = t0.elapsed().as_secs_f64() * 1e3;
 
     // The map crops are cut from: the rendered map, or one fused along the
@@ -181,7 +183,7 @@ pub fn render_scene_folder(scene: &Scene, out: &Path, options: &RenderOptions) -
                 spp: 1,
                 stop_at_observed: Some(r.crop_fuse_coverage),
             };
-            let (fusion, frames, _) = fuse_trajectory(&tracer, scene, grid, &fuse)?;
+            let (fusion, frames, _) = fuse_trajectory(&renderer, scene, grid, &fuse)?;
             let mut map = fusion.to_image();
             for ((label, truth), h) in map.labels.iter_mut().zip(&heightmap.labels).zip(&map.height) {
                 *label = if h.is_finite() {

@@ -13,11 +13,12 @@ use std::path::Path;
 
 use rayon::prelude::*;
 
+use super::fused::TRAJECTORY_VIEW_BASE;
 use super::manifest::write_checksums;
 use crate::error::Result;
 use crate::geometry::Intrinsics;
 use crate::io::{StagedDir, exr, png, tum, write_atomic};
-use crate::render::{CpuTracer, World, sample_seed};
+use crate::render::{CpuTracer, Renderer, ResolvedBackend, World, sample_seed};
 use crate::scene::{Scene, Trajectory};
 
 /// TUM depth PNG scale: value = metres x 5000.
@@ -32,8 +33,8 @@ fn tum_depth(d: f32) -> u16 {
 }
 
 /// Renders `frames` frames of the scene's trajectory into a TUM sequence at `out`.
-pub fn export_tum_sequence(scene: &Scene, frames: u32, out: &Path) -> Result<()> {
-    let tracer = CpuTracer::new(World::build(scene)?);
+pub fn export_tum_sequence(scene: &Scene, frames: u32, out: &Path, backend: &ResolvedBackend) -> Result<()> {
+    let renderer = Renderer::new(CpuTracer::new(World::build(scene)?), backend)?;
     let k = Intrinsics::from_fov(
         scene.camera.width,
         scene.camera.height,
@@ -48,19 +49,29 @@ pub fn export_tum_sequence(scene: &Scene, frames: u32, out: &Path) -> Result<()>
     let depth_dir = staged.subdir("depth")?;
     let exr_dir = staged.subdir("depth_exr")?;
     let seed = sample_seed(scene.seed);
-    // Views are independent: render and encode them in parallel (the bytes
-    // do not depend on the order).
-    (0..frames as usize).into_par_iter().try_for_each(|i| -> Result<()> {
-        // Trajectory frames use view indices after the random views'.
-        let view_index = 1_000_000 + i as u32;
-        let frame = tracer.render_view(&k, &poses[i], scene.render.view_spp, seed, view_index);
-        let (w, h) = (k.width, k.height);
-        png::write_rgb8(&rgb_dir.join(format!("{}.png", stamps[i])), w, h, &frame.rgb)?;
-        let d: Vec<u16> = frame.depth.iter().map(|&d| tum_depth(d)).collect();
-        png::write_gray16(&depth_dir.join(format!("{}.png", stamps[i])), w, h, &d)?;
-        exr::write_y(&exr_dir.join(format!("{}.exr", stamps[i])), w, h, &frame.depth)?;
-        Ok(())
-    })?;
+    // In chunks: render (batched on the GPU), then encode in parallel.
+    for start in (0..frames as usize).step_by(32) {
+        let end = (start + 32).min(frames as usize);
+        let rendered = renderer.render_views(
+            &k,
+            &poses[start..end],
+            scene.render.view_spp,
+            seed,
+            TRAJECTORY_VIEW_BASE + start as u32,
+        )?;
+        rendered
+            .par_iter()
+            .enumerate()
+            .try_for_each(|(j, frame)| -> Result<()> {
+                let i = start + j;
+                let (w, h) = (k.width, k.height);
+                png::write_rgb8(&rgb_dir.join(format!("{}.png", stamps[i])), w, h, &frame.rgb)?;
+                let d: Vec<u16> = frame.depth.iter().map(|&d| tum_depth(d)).collect();
+                png::write_gray16(&depth_dir.join(format!("{}.png", stamps[i])), w, h, &d)?;
+                exr::write_y(&exr_dir.join(format!("{}.exr", stamps[i])), w, h, &frame.depth)?;
+                Ok(())
+            })?;
+    }
     let dir = staged.path();
     let list = |kind: &str, folder: &str| {
         let mut s = format!(

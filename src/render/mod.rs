@@ -4,6 +4,8 @@
 //! - [`World`]: the render-ready scene (triangles, materials, lights).
 //! - [`bvh`]: the flattened obvhs BVH and our traversal (CPU and GPU layout).
 //! - [`CpuTracer`]: the reference tracer (BVH + analytic table + rayon).
+//! - [`gpu`]: the wgpu compute tracer (`shaders/trace.wgsl`), same outputs.
+//! - [`Backend`] / [`Renderer`]: choosing CPU or GPU, one interface for both.
 //! - [`camera`]: pinhole and top-down orthographic ray generation.
 //! - [`shade`] and [`texture`]: Lambertian shading with shadow rays and the
 //!   procedural textures.
@@ -13,14 +15,17 @@
 //! Labels, instance ids, depth and height always come from the single
 //! pixel-centre (vertex) ray, never blended; only RGB is supersampled.
 
+pub mod backend;
 pub mod bvh;
 pub mod camera;
 pub mod cpu;
+pub mod gpu;
 pub mod shade;
 pub mod texture;
 pub mod visibility;
 pub mod world;
 
+pub use backend::{Backend, Renderer, ResolvedBackend};
 pub use cpu::CpuTracer;
 pub use world::World;
 
