@@ -15,7 +15,8 @@
 //! | [`render`] | the world, cameras, the CPU BVH tracer, shading, textures |
 //! | [`io`] | EXR, PNG, JSON, .npy, PLY, TUM, previews, the scene folder layout |
 //! | [`fusion`] | height-map fusion of depth, Bayesian label fusion, noise models |
-//! | [`dataset`] | scene folders (and, later, whole datasets) |
+//! | [`dataset`] | scene folders, fused maps, whole datasets, shards, manifests |
+//! | [`segnet`] | the FuseNet-style labelling networks: layers, training, inference |
 //!
 //! Conventions (frames, units, class ids, file formats) follow
 //! `CONVENTIONS.md`, summarised in the README.
@@ -33,5 +34,6 @@ pub mod metrics;
 pub mod random;
 pub mod render;
 pub mod scene;
+pub mod segnet;
 
 pub use error::{Error, Result};

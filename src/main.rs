@@ -17,6 +17,9 @@ use viewmap::dataset::{
 use viewmap::fusion::noise::NoiseConfig;
 use viewmap::render::Backend;
 use viewmap::scene::sample_scene;
+use viewmap::segnet::Task;
+use viewmap::segnet::label::{MapMethod, label_folder, load_model};
+use viewmap::segnet::train::{TrainConfig, train};
 
 #[derive(Parser)]
 #[command(
@@ -40,6 +43,10 @@ enum Command {
     Index(IndexArgs),
     /// Fuse a scene's evaluation trajectory (or a folder of views) into a labelled height map.
     Fuse(FuseArgs),
+    /// Train a labelling network (view: RGB-D views; map: RGB + height crops).
+    Train(TrainArgs),
+    /// Label a folder's views and height map with the view and map networks.
+    Label(LabelArgs),
     /// Print the GPU adapters found and the backend `--backend auto` would use.
     Info,
     /// Print the embedded example configuration (all defaults, documented).
@@ -193,6 +200,59 @@ struct FuseArgs {
     /// Output folder.
     #[arg(long)]
     out: PathBuf,
+}
+
+#[derive(Args)]
+struct TrainArgs {
+    /// Which network: views (RGB + depth) or map crops (RGB + height).
+    #[arg(long, value_enum)]
+    task: Task,
+    /// Dataset folder written by `viewmap generate` (train, val and test splits).
+    #[arg(long)]
+    data: PathBuf,
+    /// Model file to write (the best by validation mIoU; FILE.last, FILE.state
+    /// and FILE.curve.json beside it).
+    #[arg(long)]
+    out: PathBuf,
+    /// Training configuration TOML (architecture, optimiser, batch, steps, crop, ...).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Continue from FILE.last and FILE.state.
+    #[arg(long)]
+    resume: bool,
+    /// Override the number of steps.
+    #[arg(long)]
+    steps: Option<u64>,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(Args)]
+struct LabelArgs {
+    /// View network (default: the bundled models/view.vmnet).
+    #[arg(long)]
+    view_model: Option<PathBuf>,
+    /// Map network (default: the bundled models/map.vmnet).
+    #[arg(long)]
+    map_model: Option<PathBuf>,
+    /// Folder in the scene-folder layout (cameras.json + views/, and/or heightmap/).
+    #[arg(long)]
+    input: PathBuf,
+    /// Output folder.
+    #[arg(long)]
+    out: PathBuf,
+    /// How to label the height map.
+    #[arg(long, value_enum, default_value_t = MapMethod::Single)]
+    map_method: MapMethod,
+    /// Views per forward pass.
+    #[arg(long, default_value_t = 4)]
+    batch: usize,
+    /// Only the views / only the height map.
+    #[arg(long, conflicts_with = "map_only")]
+    views_only: bool,
+    #[arg(long)]
+    map_only: bool,
 }
 
 #[derive(Args)]
@@ -456,6 +516,75 @@ fn run_index(args: IndexArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+fn run_train(args: TrainArgs) -> anyhow::Result<()> {
+    let mut config = match &args.config {
+        Some(p) => TrainConfig::load(p)?,
+        None => TrainConfig::default(),
+    };
+    if let Some(s) = args.steps {
+        config.steps = s;
+    }
+    let net = viewmap::segnet::Network::new(config.arch.clone(), config.seed);
+    println!(
+        "training a {:?} network: widths {:?}, {} parameters, receptive field {} px, {:.2} GFLOP per 240x320 forward",
+        args.task,
+        config.arch.widths,
+        net.parameter_count(),
+        config.arch.receptive_field(),
+        config.arch.flops(240, 320) / 1e9
+    );
+    let report = train(args.task, &args.data, &args.out, &config, args.resume, args.quiet)?;
+    println!(
+        "{} steps in {:.0} s -> {}",
+        report.steps,
+        report.wall_s,
+        report.best.display()
+    );
+    if let Some(v) = report.best_val_miou {
+        println!("  best validation mIoU {v:.4}");
+    }
+    if let Some(c) = &report.test {
+        let iou: Vec<String> = c
+            .iou()
+            .iter()
+            .map(|v| v.map_or("-".into(), |x| format!("{x:.3}")))
+            .collect();
+        println!(
+            "  test mIoU {:.4}, per class (surface, remote, keyboard, plane) {}",
+            c.miou(),
+            iou.join(" ")
+        );
+    }
+    Ok(())
+}
+
+fn run_label(args: LabelArgs) -> anyhow::Result<()> {
+    let view = (!args.map_only)
+        .then(|| load_model(args.view_model.as_deref(), Task::View))
+        .transpose()?;
+    let map = (!args.views_only)
+        .then(|| load_model(args.map_model.as_deref(), Task::Map))
+        .transpose()?;
+    let report = label_folder(
+        &args.input,
+        &args.out,
+        view.as_ref(),
+        map.as_ref(),
+        args.map_method,
+        args.batch,
+    )?;
+    println!(
+        "labelled {} views ({:.1} ms each) -> {}",
+        report.views,
+        report.view_ms_per_frame,
+        report.out.display()
+    );
+    if let Some((r, c)) = report.map {
+        println!("  height map {r}x{c} ({:?}) in {:.2} s", args.map_method, report.map_s);
+    }
+    Ok(())
+}
+
 fn run_info() -> anyhow::Result<()> {
     let adapters = viewmap::render::gpu::list_adapters();
     if adapters.is_empty() {
@@ -502,6 +631,8 @@ fn main() -> ExitCode {
         Command::Index(args) => run_index(args),
         Command::Fuse(args) => run_fuse(args),
         Command::Info => run_info(),
+        Command::Train(args) => run_train(args),
+        Command::Label(args) => run_label(args),
         Command::ExampleConfig => {
             print!("{EXAMPLE_TOML}");
             Ok(())

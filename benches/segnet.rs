@@ -1,0 +1,160 @@
+//! Network benchmark: `cargo bench --bench segnet` (`-- --quick`).
+//! Forward passes of views (batch 1 and 8), training steps, and labelling
+//! a 1025x1025 map three ways, with achieved GFLOP/s.
+
+use std::time::Instant;
+
+use viewmap::random::Rng;
+use viewmap::segnet::file::{InputSpec, Metrics, Model, Task, TrainingRecord};
+use viewmap::segnet::infer::{
+    Input, label_map_single, label_map_sliding_window, label_map_tiled, predict_batch, sliding_window_cost,
+};
+use viewmap::segnet::loss::cross_entropy;
+use viewmap::segnet::ops::Tensor;
+use viewmap::segnet::{ArchConfig, Network};
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    v[v.len() / 2]
+}
+
+fn time_s(reps: usize, mut f: impl FnMut()) -> f64 {
+    median(
+        (0..reps)
+            .map(|_| {
+                let t = Instant::now();
+                f();
+                t.elapsed().as_secs_f64()
+            })
+            .collect(),
+    )
+}
+
+fn main() {
+    let quick = std::env::args().any(|a| a == "--quick");
+    let reps = if quick { 3 } else { 7 };
+    let arch = ArchConfig::default();
+    let net = Network::new(arch.clone(), 1);
+    let model = Model {
+        task: Task::View,
+        network: net.clone(),
+        input: InputSpec::for_task(Task::View),
+        training: TrainingRecord::default(),
+        metrics: Metrics::default(),
+    };
+    let mut rng = Rng::new(1);
+    let (w, h) = (320usize, 240usize);
+    let rgb: Vec<[u8; 3]> = (0..w * h).map(|_| [rng.below(256) as u8; 3]).collect();
+    let depth: Vec<f32> = (0..w * h).map(|_| rng.uniform_f32(0.2, 0.4)).collect();
+    let img = Input {
+        width: w,
+        height: h,
+        rgb: &rgb,
+        geometry: &depth,
+    };
+    let f1 = arch.flops(h, w);
+    let t1 = time_s(reps, || {
+        predict_batch(&model, &[img]);
+    });
+    let imgs = vec![img; 8];
+    let t8 = time_s(reps, || {
+        predict_batch(&model, &imgs);
+    }) / 8.0;
+    println!(
+        "viewmap network benchmark ({} threads), widths {:?}, {} conv modules per stage, {} parameters, receptive field {} (r = {})",
+        rayon::current_num_threads(),
+        arch.widths,
+        arch.convs_per_stage,
+        net.parameter_count(),
+        arch.receptive_field(),
+        arch.receptive_radius()
+    );
+    println!("| measurement | value |");
+    println!("| --- | --- |");
+    println!(
+        "| view forward, batch 1, 240x320 ({:.2} GFLOP) | {:.1} ms = {:.1} GFLOP/s |",
+        f1 / 1e9,
+        t1 * 1e3,
+        f1 / t1 / 1e9
+    );
+    println!(
+        "| view forward, batch 8, per view | {:.1} ms = {:.1} GFLOP/s |",
+        t8 * 1e3,
+        f1 / t8 / 1e9
+    );
+    for (tw, th) in [(320usize, 240usize), (160, 120)] {
+        let n = 8;
+        let rgb_t = Tensor::from_vec(
+            n,
+            3,
+            th,
+            tw,
+            (0..n * 3 * th * tw).map(|_| rng.uniform_f32(-1.0, 1.0)).collect(),
+        );
+        let geo_t = Tensor::from_vec(
+            n,
+            2,
+            th,
+            tw,
+            (0..n * 2 * th * tw).map(|_| rng.uniform_f32(-1.0, 1.0)).collect(),
+        );
+        let labels: Vec<u8> = (0..n * th * tw).map(|i| (i % 4) as u8).collect();
+        let mut tnet = net.clone();
+        let ts = time_s(reps.min(3), || {
+            let _ = tnet.train_step(&rgb_t, &geo_t, 0, 0, |l| cross_entropy(l, &labels, &[1.0; 4]));
+        });
+        let flops = 3.0 * arch.flops(th, tw) * n as f64;
+        println!(
+            "| training step, batch 8 at {tw}x{th} (forward + backward) | {:.2} s = {:.1} GFLOP/s |",
+            ts,
+            flops / ts / 1e9
+        );
+    }
+    let m = 1025usize;
+    let rgb_m: Vec<[u8; 3]> = (0..m * m).map(|_| [rng.below(256) as u8; 3]).collect();
+    let height: Vec<f32> = (0..m * m).map(|_| rng.uniform_f32(0.0, 0.05)).collect();
+    let map_model = Model {
+        task: Task::Map,
+        input: InputSpec::for_task(Task::Map),
+        ..model.clone()
+    };
+    let map = Input {
+        width: m,
+        height: m,
+        rgb: &rgb_m,
+        geometry: &height,
+    };
+    let reps_map = reps.min(3);
+    let single = time_s(reps_map, || {
+        label_map_single(&map_model, &map);
+    });
+    let tiled = time_s(reps_map, || {
+        label_map_tiled(&map_model, &map, 512);
+    });
+    let sliding = time_s(reps_map, || {
+        label_map_sliding_window(&map_model, &map, [320, 240]);
+    });
+    let r = arch.receptive_radius();
+    let ratio = (240.0 * 320.0) / (((240 - 2 * r) * (320 - 2 * r)) as f64);
+    let (windows, pixels) = sliding_window_cost(&map_model, m, m, [320, 240]);
+    let fm = arch.flops(1032, 1032);
+    println!(
+        "| 1025x1025 map, one pass (exact) | {:.2} s = {:.1} GFLOP/s |",
+        single,
+        fm / single / 1e9
+    );
+    println!(
+        "| 1025x1025 map, exact tiles of 512 + halo {} | {:.2} s |",
+        r.div_ceil(8) * 8,
+        tiled
+    );
+    println!(
+        "| 1025x1025 map, seed's sliding window 320x240, o = d - 2r ({windows} windows, {pixels} px) | {:.2} s |",
+        sliding
+    );
+    println!(
+        "| speed-up of one pass over the sliding window | {:.2}x (pixel ratio (240*320)/((240-2r)(320-2r)) = {:.2}, r = {r}) |",
+        sliding / single,
+        ratio
+    );
+}

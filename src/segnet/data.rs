@@ -1,0 +1,321 @@
+//! Training data: views or map crops of a `viewmap generate` dataset,
+//! normalised into network inputs, augmented, batched by a background
+//! loader thread.
+//!
+//! Views get horizontal flips and a small colour jitter; map crops only
+//! flips and 180-degree rotations (of inputs and labels together), since
+//! the map's canonical orientation is the point of the map-based method.
+
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
+
+use super::file::{InputSpec, Task};
+use super::ops::Tensor;
+use crate::dataset::manifest::Manifest;
+use crate::error::{Error, Result};
+use crate::io::{IoError, exr, json, png};
+use crate::random::Rng;
+
+/// One labelled sample, decoded.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Sample {
+    pub width: usize,
+    pub height: usize,
+    pub rgb: Vec<[u8; 3]>,
+    /// Depth (views) or height (crops) in metres, NaN invalid.
+    pub geometry: Vec<f32>,
+    pub labels: Vec<u8>,
+}
+
+/// Where a split's samples are.
+#[derive(Clone, Debug)]
+pub struct SampleIndex {
+    pub task: Task,
+    pub items: Vec<PathBuf>,
+    pub dataset_config_hash: String,
+    /// Labelled-pixel class frequencies of the split (from the manifest).
+    pub class_frequencies: [f64; 4],
+}
+
+impl SampleIndex {
+    /// The samples of `split` in `dir`'s manifest.json.
+    pub fn open(dir: &Path, split: &str, task: Task) -> Result<SampleIndex> {
+        let path = dir.join("manifest.json");
+        let manifest: Manifest = json::read(&path)?;
+        let entry = manifest
+            .splits
+            .get(split)
+            .ok_or_else(|| Error::Usage(format!("{}: the dataset has no '{split}' split", path.display())))?;
+        let kind = match task {
+            Task::View => "views",
+            Task::Map => "crops",
+        };
+        let mut items = Vec::new();
+        for scene in &entry.scenes {
+            let count = if task == Task::View { scene.views } else { scene.crops };
+            for i in 0..count {
+                items.push(dir.join(&scene.name).join(kind).join(format!("{i:06}")));
+            }
+        }
+        if items.is_empty() {
+            return Err(Error::Usage(format!(
+                "{}: split '{split}' has no {kind}",
+                path.display()
+            )));
+        }
+        let f = if task == Task::View {
+            entry.class_frequencies.views
+        } else {
+            entry.class_frequencies.crops
+        };
+        Ok(SampleIndex {
+            task,
+            items,
+            dataset_config_hash: manifest.config_hash,
+            class_frequencies: f,
+        })
+    }
+
+    /// Reads sample `i` (`stem_{rgb.png, depth.exr|height.exr, labels.png}`).
+    pub fn load(&self, i: usize) -> std::result::Result<Sample, IoError> {
+        let stem = &self.items[i];
+        let p = |suffix: &str| PathBuf::from(format!("{}_{suffix}", stem.display()));
+        let (w, h, rgb) = png::read_rgb8(&p("rgb.png"))?;
+        let geo_path = p(if self.task == Task::View {
+            "depth.exr"
+        } else {
+            "height.exr"
+        });
+        let (gw, gh, geometry) = exr::read_y(&geo_path)?;
+        let lab_path = p("labels.png");
+        let (lw, lh, labels) = png::read_gray8(&lab_path)?;
+        if (gw, gh) != (w, h) || (lw, lh) != (w, h) {
+            return Err(IoError::new(
+                &geo_path,
+                format!("sizes differ from the RGB image's {w}x{h}"),
+            ));
+        }
+        Ok(Sample {
+            width: w as usize,
+            height: h as usize,
+            rgb,
+            geometry,
+            labels,
+        })
+    }
+}
+
+/// Network inputs of a batch: RGB (N, 3, H, W), geometry + mask (N, 2, H, W).
+pub struct Batch {
+    pub rgb: Tensor,
+    pub geometry: Tensor,
+    pub labels: Vec<u8>,
+}
+
+/// Writes one sample into position `b` of a batch (sizes must match).
+pub fn encode_into(sample: &Sample, spec: &InputSpec, batch: &mut Batch, b: usize) {
+    let hw = sample.width * sample.height;
+    let rgb = &mut batch.rgb.data[b * 3 * hw..(b + 1) * 3 * hw];
+    for (i, px) in sample.rgb.iter().enumerate() {
+        for c in 0..3 {
+            rgb[c * hw + i] = (f32::from(px[c]) / 255.0 - spec.rgb_mean) / spec.rgb_std;
+        }
+    }
+    let geo = &mut batch.geometry.data[b * 2 * hw..(b + 1) * 2 * hw];
+    for (i, &g) in sample.geometry.iter().enumerate() {
+        let valid = g.is_finite() && (spec.geometry != "z_depth_m" || g > 0.0);
+        geo[i] = if valid {
+            (g - spec.geometry_offset_m) / spec.geometry_scale_m
+        } else {
+            0.0
+        };
+        geo[hw + i] = if valid { 1.0 } else { 0.0 };
+    }
+    batch.labels[b * hw..(b + 1) * hw].copy_from_slice(&sample.labels);
+}
+
+impl Batch {
+    pub fn new(n: usize, h: usize, w: usize) -> Batch {
+        Batch {
+            rgb: Tensor::zeros(n, 3, h, w),
+            geometry: Tensor::zeros(n, 2, h, w),
+            labels: vec![crate::classes::NO_LABEL; n * h * w],
+        }
+    }
+}
+
+/// Augments a sample in place.
+pub fn augment(sample: &mut Sample, task: Task, rng: &mut Rng) {
+    let (w, h) = (sample.width, sample.height);
+    let flip_h = rng.chance(0.5);
+    let flip_v = task == Task::Map && rng.chance(0.5);
+    if flip_h || flip_v {
+        let map = |i: usize| {
+            let (y, x) = (i / w, i % w);
+            let y = if flip_v { h - 1 - y } else { y };
+            let x = if flip_h { w - 1 - x } else { x };
+            y * w + x
+        };
+        let perm: Vec<usize> = (0..w * h).map(map).collect();
+        sample.rgb = perm.iter().map(|&j| sample.rgb[j]).collect();
+        sample.geometry = perm.iter().map(|&j| sample.geometry[j]).collect();
+        sample.labels = perm.iter().map(|&j| sample.labels[j]).collect();
+    }
+    if task == Task::View {
+        // Colour jitter: brightness and contrast within 10 %.
+        let gain = rng.uniform_f32(0.9, 1.1);
+        let contrast = rng.uniform_f32(0.9, 1.1);
+        for px in &mut sample.rgb {
+            for c in px.iter_mut() {
+                let v = ((f32::from(*c) - 128.0) * contrast + 128.0) * gain;
+                *c = v.round().clamp(0.0, 255.0) as u8;
+            }
+        }
+    }
+}
+
+/// A random window of a sample (for training on crops of the samples).
+pub fn random_window(sample: &Sample, size: [usize; 2], rng: &mut Rng) -> Sample {
+    let [cw, ch] = size;
+    let (w, h) = (sample.width, sample.height);
+    if cw >= w && ch >= h {
+        return sample.clone();
+    }
+    let (cw, ch) = (cw.min(w), ch.min(h));
+    let x0 = rng.below((w - cw + 1) as u64) as usize;
+    let y0 = rng.below((h - ch + 1) as u64) as usize;
+    fn pick<T: Copy>(v: &[T], w: usize, x0: usize, y0: usize, cw: usize, ch: usize) -> Vec<T> {
+        (y0..y0 + ch)
+            .flat_map(|y| v[y * w + x0..y * w + x0 + cw].iter().copied())
+            .collect()
+    }
+    Sample {
+        width: cw,
+        height: ch,
+        rgb: pick(&sample.rgb, w, x0, y0, cw, ch),
+        geometry: pick(&sample.geometry, w, x0, y0, cw, ch),
+        labels: pick(&sample.labels, w, x0, y0, cw, ch),
+    }
+}
+
+/// The sample indices of training step `step`: a seeded permutation per epoch.
+pub fn batch_indices(seed: u64, step: u64, batch: usize, n: usize) -> Vec<usize> {
+    (0..batch)
+        .map(|j| {
+            let k = step * batch as u64 + j as u64;
+            let (epoch, pos) = (k / n as u64, (k % n as u64) as usize);
+            // Permutation of epoch `epoch`, evaluated lazily by a shuffle of indices.
+            let mut order: Vec<usize> = (0..n).collect();
+            Rng::derived(seed, "epoch", epoch).shuffle(&mut order);
+            order[pos]
+        })
+        .collect()
+}
+
+/// Loads, augments and encodes batches on a background thread, in step order.
+pub struct Loader {
+    rx: Receiver<std::result::Result<Batch, String>>,
+}
+
+/// What the loader needs.
+#[derive(Clone)]
+pub struct LoaderSpec {
+    pub index: SampleIndex,
+    pub input: InputSpec,
+    pub batch: usize,
+    pub crop: Option<[usize; 2]>,
+    pub seed: u64,
+    pub first_step: u64,
+    pub steps: u64,
+}
+
+impl Loader {
+    pub fn start(spec: LoaderSpec) -> Loader {
+        let (tx, rx): (SyncSender<_>, _) = sync_channel(3);
+        std::thread::spawn(move || {
+            let n = spec.index.items.len();
+            // The permutation of the current epoch, cached.
+            let mut cached: Option<(u64, Vec<usize>)> = None;
+            for step in spec.first_step..spec.steps {
+                let mut samples = Vec::with_capacity(spec.batch);
+                let mut failed = None;
+                for j in 0..spec.batch {
+                    let k = step * spec.batch as u64 + j as u64;
+                    let (epoch, pos) = (k / n as u64, (k % n as u64) as usize);
+                    if cached.as_ref().is_none_or(|(e, _)| *e != epoch) {
+                        let mut order: Vec<usize> = (0..n).collect();
+                        Rng::derived(spec.seed, "epoch", epoch).shuffle(&mut order);
+                        cached = Some((epoch, order));
+                    }
+                    let idx = cached.as_ref().expect("cached").1[pos];
+                    let mut rng = Rng::derived(spec.seed, "augment", k);
+                    match spec.index.load(idx) {
+                        Ok(mut s) => {
+                            if let Some(c) = spec.crop {
+                                s = random_window(&s, c, &mut rng);
+                            }
+                            augment(&mut s, spec.index.task, &mut rng);
+                            samples.push(s);
+                        }
+                        Err(e) => {
+                            failed = Some(e.to_string());
+                            break;
+                        }
+                    }
+                }
+                let msg = match failed {
+                    Some(e) => Err(e),
+                    None => {
+                        let (h, w) = (samples[0].height, samples[0].width);
+                        if samples.iter().any(|s| (s.height, s.width) != (h, w)) {
+                            Err("samples of a batch differ in size; set a training crop".into())
+                        } else {
+                            let mut batch = Batch::new(samples.len(), h, w);
+                            for (b, s) in samples.iter().enumerate() {
+                                encode_into(s, &spec.input, &mut batch, b);
+                            }
+                            Ok(batch)
+                        }
+                    }
+                };
+                if tx.send(msg).is_err() {
+                    return;
+                }
+            }
+        });
+        Loader { rx }
+    }
+
+    /// The next batch (in step order).
+    pub fn next(&self) -> std::result::Result<Batch, String> {
+        self.rx.recv().map_err(|_| "the data loader stopped".to_string())?
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flips_move_inputs_and_labels_together() {
+        let s = Sample {
+            width: 3,
+            height: 2,
+            rgb: (0..6).map(|i| [i as u8; 3]).collect(),
+            geometry: (0..6).map(|i| i as f32).collect(),
+            labels: (0..6).collect(),
+        };
+        for seed in 0..20 {
+            let mut a = s.clone();
+            augment(&mut a, Task::Map, &mut Rng::new(seed));
+            for i in 0..6 {
+                assert_eq!(a.labels[i] as f32, a.geometry[i]);
+                assert_eq!(a.rgb[i][0], a.labels[i]);
+            }
+        }
+        let idx = batch_indices(1, 0, 4, 10);
+        assert_eq!(idx.len(), 4);
+        let epoch: std::collections::BTreeSet<usize> = (0..5).flat_map(|s| batch_indices(1, s, 2, 10)).collect();
+        assert_eq!(epoch.len(), 10, "one epoch visits every sample once");
+    }
+}

@@ -1,0 +1,251 @@
+//! The model file: `VIEWMAP-NET\0`, a format version, a JSON header
+//! (architecture, class table, task and input normalisation, training
+//! record, metrics, tensor table), the tensors as little-endian f32, and a
+//! SHA-256 of everything before it — so a truncated or altered file is
+//! refused with a clear message rather than loaded.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use super::model::{ArchConfig, Network};
+use crate::checksum::sha256_hex;
+use crate::classes::{ClassEntry, class_table};
+use crate::io::{IoError, read_file, write_atomic};
+
+const MAGIC: &[u8; 12] = b"VIEWMAP-NET\0";
+const VERSION: u32 = 1;
+
+/// What a network labels.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Task {
+    /// RGB-D camera views (geometry input: z-depth).
+    View,
+    /// Height-map crops and maps (geometry input: height above the table).
+    Map,
+}
+
+/// How inputs are normalised: rgb' = (rgb/255 - 0.5) / 0.25;
+/// g' = (g - geometry_offset_m) / geometry_scale_m where valid, else 0,
+/// with a second channel that is 1 where valid.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InputSpec {
+    /// "z_depth_m" (views) or "height_m" (maps).
+    pub geometry: String,
+    pub geometry_offset_m: f32,
+    pub geometry_scale_m: f32,
+    pub rgb_mean: f32,
+    pub rgb_std: f32,
+}
+
+impl InputSpec {
+    /// The normalisation of a task: depth around a typical camera height,
+    /// heights from the table, both scaled so values span a few units.
+    pub fn for_task(task: Task) -> InputSpec {
+        match task {
+            Task::View => InputSpec {
+                geometry: "z_depth_m".into(),
+                geometry_offset_m: 0.30,
+                geometry_scale_m: 0.10,
+                rgb_mean: 0.5,
+                rgb_std: 0.25,
+            },
+            Task::Map => InputSpec {
+                geometry: "height_m".into(),
+                geometry_offset_m: 0.0,
+                geometry_scale_m: 0.02,
+                rgb_mean: 0.5,
+                rgb_std: 0.25,
+            },
+        }
+    }
+}
+
+/// How the model was trained.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainingRecord {
+    pub config_hash: String,
+    pub dataset_config_hash: String,
+    pub steps: u64,
+    pub batch: usize,
+    pub crop: Option<[usize; 2]>,
+    pub lr: f64,
+    pub decay_rate: f64,
+    pub decay_steps: f64,
+    pub class_weights: Vec<f32>,
+    pub seed: u64,
+    pub wall_s: f64,
+    pub hardware: String,
+}
+
+/// Accuracy of the model.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Metrics {
+    pub val_miou: Option<f64>,
+    pub val_iou: Vec<Option<f64>>,
+    pub val_step: Option<u64>,
+    pub test_miou: Option<f64>,
+    pub test_iou: Vec<Option<f64>>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TensorEntry {
+    name: String,
+    len: usize,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Header {
+    format_version: u32,
+    task: Task,
+    arch: ArchConfig,
+    classes: Vec<ClassEntry>,
+    input: InputSpec,
+    training: TrainingRecord,
+    metrics: Metrics,
+    tensors: Vec<TensorEntry>,
+}
+
+/// A network with everything needed to use it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Model {
+    pub task: Task,
+    pub network: Network,
+    pub input: InputSpec,
+    pub training: TrainingRecord,
+    pub metrics: Metrics,
+}
+
+impl Model {
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let tensors = self.network.named_tensors();
+        let header = Header {
+            format_version: VERSION,
+            task: self.task,
+            arch: self.network.arch.clone(),
+            classes: class_table(),
+            input: self.input.clone(),
+            training: self.training.clone(),
+            metrics: self.metrics.clone(),
+            tensors: tensors
+                .iter()
+                .map(|(name, v)| TensorEntry {
+                    name: name.clone(),
+                    len: v.len(),
+                })
+                .collect(),
+        };
+        let json = serde_json::to_vec(&header).expect("header serialises");
+        let mut out = Vec::with_capacity(json.len() + 4 * self.network.parameter_count() * 2 + 64);
+        out.extend_from_slice(MAGIC);
+        out.extend_from_slice(&VERSION.to_le_bytes());
+        out.extend_from_slice(&(json.len() as u64).to_le_bytes());
+        out.extend_from_slice(&json);
+        for (_, v) in &tensors {
+            for x in v {
+                out.extend_from_slice(&x.to_le_bytes());
+            }
+        }
+        let digest = sha256_hex(&out);
+        out.extend_from_slice(digest.as_bytes());
+        out
+    }
+
+    pub fn save(&self, path: &Path) -> Result<(), IoError> {
+        write_atomic(path, &self.to_bytes())
+    }
+
+    /// Parses a model file, checking integrity and compatibility.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Model, String> {
+        if bytes.len() < MAGIC.len() + 12 + 64 || &bytes[..MAGIC.len()] != MAGIC {
+            return Err("not a viewmap model file (bad magic or too short)".into());
+        }
+        let (body, digest) = bytes.split_at(bytes.len() - 64);
+        if sha256_hex(body).as_bytes() != digest {
+            return Err("model file is truncated or corrupt (checksum mismatch)".into());
+        }
+        let version = u32::from_le_bytes(body[12..16].try_into().expect("4 bytes"));
+        if version != VERSION {
+            return Err(format!(
+                "model format version {version} is not supported (this viewmap reads {VERSION})"
+            ));
+        }
+        let len = u64::from_le_bytes(body[16..24].try_into().expect("8 bytes")) as usize;
+        let json = body.get(24..24 + len).ok_or("model header is truncated")?;
+        let header: Header = serde_json::from_slice(json).map_err(|e| format!("model header: {e}"))?;
+        if header.classes != class_table() {
+            return Err(format!(
+                "model classes {:?} do not match viewmap's class table {:?}",
+                header.classes.iter().map(|c| &c.name).collect::<Vec<_>>(),
+                class_table().iter().map(|c| c.name.clone()).collect::<Vec<_>>()
+            ));
+        }
+        if header.arch.classes != header.classes.len() {
+            return Err(format!(
+                "model outputs {} classes but lists {}",
+                header.arch.classes,
+                header.classes.len()
+            ));
+        }
+        header.arch.validate().map_err(|e| format!("model architecture: {e}"))?;
+        let mut data = &body[24 + len..];
+        let mut tensors = BTreeMap::new();
+        for t in &header.tensors {
+            let n = t.len * 4;
+            if data.len() < n {
+                return Err(format!("model tensor {} is truncated", t.name));
+            }
+            let (chunk, rest) = data.split_at(n);
+            tensors.insert(
+                t.name.clone(),
+                chunk
+                    .chunks_exact(4)
+                    .map(|b| f32::from_le_bytes(b.try_into().expect("4 bytes")))
+                    .collect(),
+            );
+            data = rest;
+        }
+        if !data.is_empty() {
+            return Err("model file has trailing bytes".into());
+        }
+        let mut network = Network::new(header.arch.clone(), 0);
+        network.load_named(&tensors)?;
+        let expected = InputSpec::for_task(header.task);
+        if header.input.geometry != expected.geometry {
+            return Err(format!(
+                "a {:?} model must take {} input, this one takes {}",
+                header.task, expected.geometry, header.input.geometry
+            ));
+        }
+        Ok(Model {
+            task: header.task,
+            network,
+            input: header.input,
+            training: header.training,
+            metrics: header.metrics,
+        })
+    }
+
+    pub fn load(path: &Path) -> Result<Model, IoError> {
+        Model::from_bytes(&read_file(path)?).map_err(|e| IoError::new(path, e))
+    }
+
+    /// Loads a model and checks it labels `task`.
+    pub fn load_for(path: &Path, task: Task) -> Result<Model, IoError> {
+        let m = Model::load(path)?;
+        if m.task != task {
+            return Err(IoError::new(
+                path,
+                format!("is a {:?} model; a {task:?} model is needed here", m.task),
+            ));
+        }
+        Ok(m)
+    }
+}

@@ -1,0 +1,204 @@
+//! `viewmap label`: class probabilities and labels for the views and the
+//! height map of a folder in the scene-folder layout (a render, a dataset
+//! scene, or a fused map from `viewmap fuse`), written beside the inputs'
+//! names: OUT/views/NNNNNN_{labels.png, probs.npy}, OUT/heightmap/{labels.png,
+//! probs.npy, meta.json}. Probabilities are (C, H, W) float32; unobserved
+//! height-map vertices (NaN height) get NaN probabilities and label 255.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use super::file::{Model, Task};
+use super::infer::{Input, label_map_single, label_map_sliding_window, label_map_tiled, predict_batch};
+use crate::classes::{NO_LABEL, NUM_CLASSES};
+use crate::error::{Error, Result};
+use crate::io::scene_folder::{CamerasFile, HeightMapMeta, view_stem};
+use crate::io::{StagedDir, exr, json, npy, png};
+
+/// How to label a height map.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum MapMethod {
+    /// One pass over the whole map (exact; needs memory for the whole map).
+    Single,
+    /// Exact tiles with a receptive-field halo (for maps too large for one pass).
+    Tiled,
+    /// The seed's sliding window (windows of 320x240 shifted by d - 2r).
+    Sliding,
+}
+
+/// Where the bundled models are: `$VIEWMAP_MODELS`, else the source tree's models/.
+pub fn bundled_model_path(task: Task) -> PathBuf {
+    let dir = std::env::var_os("VIEWMAP_MODELS")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/models")));
+    dir.join(match task {
+        Task::View => "view.vmnet",
+        Task::Map => "map.vmnet",
+    })
+}
+
+/// Loads a model given on the command line, or the bundled one.
+pub fn load_model(path: Option<&Path>, task: Task) -> Result<Model> {
+    let p = path.map(Path::to_path_buf).unwrap_or_else(|| bundled_model_path(task));
+    if !p.exists() {
+        return Err(Error::Usage(format!(
+            "{}: no {task:?} model there; pass --{}-model FILE (train one with `viewmap train --task {}`)",
+            p.display(),
+            if task == Task::View { "view" } else { "map" },
+            if task == Task::View { "view" } else { "map" }
+        )));
+    }
+    Ok(Model::load_for(&p, task)?)
+}
+
+/// Arg-max labels of (C, H, W) probabilities; NaN (unobserved) -> 255.
+pub fn labels_of(probs: &[f32], hw: usize) -> Vec<u8> {
+    (0..hw)
+        .map(|i| {
+            if probs[i].is_nan() {
+                return NO_LABEL;
+            }
+            let mut best = 0;
+            for c in 1..NUM_CLASSES {
+                if probs[c * hw + i] > probs[best * hw + i] {
+                    best = c;
+                }
+            }
+            best as u8
+        })
+        .collect()
+}
+
+/// What `label_folder` did.
+#[derive(Clone, Debug, Default)]
+pub struct LabelReport {
+    pub views: usize,
+    pub view_ms_per_frame: f64,
+    pub map: Option<(u32, u32)>,
+    pub map_s: f64,
+    pub out: PathBuf,
+}
+
+/// Labels a folder's views (with `view_model`) and height map (with `map_model`).
+pub fn label_folder(
+    input: &Path,
+    out: &Path,
+    view_model: Option<&Model>,
+    map_model: Option<&Model>,
+    method: MapMethod,
+    batch: usize,
+) -> Result<LabelReport> {
+    let cameras_path = input.join("cameras.json");
+    let meta_path = input.join("heightmap").join("meta.json");
+    if !cameras_path.exists() && !meta_path.exists() {
+        return Err(Error::Usage(format!(
+            "{}: neither cameras.json (views) nor heightmap/meta.json (a height map) found",
+            input.display()
+        )));
+    }
+    let staged = StagedDir::new(out)?;
+    let mut report = LabelReport::default();
+    if let (Some(model), true) = (view_model, cameras_path.exists()) {
+        let cameras = CamerasFile::read(&cameras_path)?;
+        let (w, h) = (cameras.intrinsics.width as usize, cameras.intrinsics.height as usize);
+        let views_out = staged.subdir("views")?;
+        let t0 = Instant::now();
+        let n = cameras.frames.len();
+        for start in (0..n).step_by(batch.max(1)) {
+            let end = (start + batch.max(1)).min(n);
+            let mut data = Vec::new();
+            for i in start..end {
+                let stem = input.join("views").join(view_stem(i));
+                let rgb_path = PathBuf::from(format!("{}_rgb.png", stem.display()));
+                let depth_path = PathBuf::from(format!("{}_depth.exr", stem.display()));
+                let (rw, rh, rgb) = png::read_rgb8(&rgb_path)?;
+                let (dw, dh, depth) = exr::read_y(&depth_path)?;
+                for (p, (ww, hh)) in [(&rgb_path, (rw, rh)), (&depth_path, (dw, dh))] {
+                    if (ww as usize, hh as usize) != (w, h) {
+                        return Err(crate::io::IoError::new(
+                            p,
+                            format!("image is {ww}x{hh}, cameras.json says {w}x{h}"),
+                        )
+                        .into());
+                    }
+                }
+                data.push((rgb, depth));
+            }
+            let inputs: Vec<Input> = data
+                .iter()
+                .map(|(rgb, depth)| Input {
+                    width: w,
+                    height: h,
+                    rgb,
+                    geometry: depth,
+                })
+                .collect();
+            for (j, probs) in predict_batch(model, &inputs).iter().enumerate() {
+                let stem = view_stem(start + j);
+                npy::write_f32(
+                    &views_out.join(format!("{stem}_probs.npy")),
+                    &[NUM_CLASSES as u64, h as u64, w as u64],
+                    probs,
+                )?;
+                png::write_gray8(
+                    &views_out.join(format!("{stem}_labels.png")),
+                    w as u32,
+                    h as u32,
+                    &labels_of(probs, w * h),
+                )?;
+            }
+        }
+        report.views = n;
+        report.view_ms_per_frame = t0.elapsed().as_secs_f64() * 1e3 / n.max(1) as f64;
+    }
+    if let (Some(model), true) = (map_model, meta_path.exists()) {
+        let meta: HeightMapMeta = json::read(&meta_path)?;
+        let dir = input.join("heightmap");
+        let (w, h) = (meta.cols as usize, meta.rows as usize);
+        let (rw, rh, rgb) = png::read_rgb8(&dir.join("rgb.png"))?;
+        let (hw_, hh, height) = exr::read_y(&dir.join("height.exr"))?;
+        if (rw as usize, rh as usize, hw_ as usize, hh as usize) != (w, h, w, h) {
+            return Err(Error::Usage(format!(
+                "{}: image sizes do not match meta.json ({w}x{h})",
+                dir.display()
+            )));
+        }
+        let img = Input {
+            width: w,
+            height: h,
+            rgb: &rgb,
+            geometry: &height,
+        };
+        let t0 = Instant::now();
+        let mut probs = match method {
+            MapMethod::Single => label_map_single(model, &img),
+            MapMethod::Tiled => label_map_tiled(model, &img, 512),
+            MapMethod::Sliding => label_map_sliding_window(model, &img, [320, 240]),
+        };
+        report.map_s = t0.elapsed().as_secs_f64();
+        // Unobserved vertices carry no label.
+        for (i, hgt) in height.iter().enumerate() {
+            if !hgt.is_finite() {
+                for c in 0..NUM_CLASSES {
+                    probs[c * w * h + i] = f32::NAN;
+                }
+            }
+        }
+        let hm_out = staged.subdir("heightmap")?;
+        npy::write_f32(
+            &hm_out.join("probs.npy"),
+            &[NUM_CLASSES as u64, h as u64, w as u64],
+            &probs,
+        )?;
+        png::write_gray8(
+            &hm_out.join("labels.png"),
+            w as u32,
+            h as u32,
+            &labels_of(&probs, w * h),
+        )?;
+        json::write(&hm_out.join("meta.json"), &meta)?;
+        report.map = Some((meta.rows, meta.cols));
+    }
+    report.out = staged.commit()?;
+    Ok(report)
+}

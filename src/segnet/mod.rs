@@ -1,0 +1,36 @@
+//! Labelling networks: a FuseNet-style two-branch CNN (RGB + depth for
+//! views, RGB + height for map crops), trained and run in Rust.
+//!
+//! - [`ops`]: tensors and the layers' forward and backward passes
+//!   (im2col + GEMM convolutions in parallel row tiles, batch norm, ReLU,
+//!   pooling, upsampling, dropout).
+//! - [`model`]: the architecture ([`ArchConfig`]), parameters, inference,
+//!   training pass, and the receptive field computed from the layers.
+//! - [`loss`], [`optim`]: cross-entropy (ignores 255), Adam with decay.
+//! - [`data`]: dataset samples, normalisation, augmentation, the
+//!   background loader.
+//! - [`train`]: `viewmap train` (validation, checkpoints, exact resume).
+//! - [`infer`]: probabilities of views (batched) and maps (one pass, the
+//!   exact tiled method, the seed's sliding window).
+//! - [`label`]: `viewmap label` of a folder's views and height map.
+//! - [`file`]: the model file ([`Model`]: network, task, input
+//!   normalisation, training record, metrics).
+//!
+//! Why not burn: the design proposed burn 0.22 with its `flex` CPU backend,
+//! measured here at ~20 GFLOP/s (12 s per training step of the reference
+//! network, 0.34 s per 240x320 inference). These hand-written layers on
+//! the `gemm` crate's kernels do the same work several times faster on the
+//! same CPU (see the README for the figures), and build in seconds.
+
+pub mod data;
+pub mod file;
+pub mod infer;
+pub mod label;
+pub mod loss;
+pub mod model;
+pub mod ops;
+pub mod optim;
+pub mod train;
+
+pub use file::{Model, Task};
+pub use model::{ArchConfig, Network};

@@ -1,0 +1,709 @@
+//! The FuseNet-style network: two encoder branches (RGB; depth or height
+//! with a validity mask) of `stages` groups of `convs_per_stage`
+//! conv3x3 + batch norm + ReLU modules, the depth branch summed into the
+//! RGB branch after every group, 2x2 max pooling between groups with a
+//! skip connection at every downsampling step, a decoder of
+//! (nearest 2x upsampling, two conv modules) per step with the skip added
+//! after the first, dropout, and a 1x1 classifier to C classes.
+
+use serde::{Deserialize, Serialize};
+
+use super::ops::{
+    BN_EPS, BatchNorm, BnCache, ConvWeights, Tensor, bn_backward, bn_forward_train, conv_affine_relu, conv_backward,
+    conv_forward, dropout_mask, maxpool_backward, maxpool_forward, relu_backward, relu_inplace, upsample_backward,
+    upsample_forward,
+};
+use crate::random::Rng;
+
+/// The architecture (stored in every model file).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ArchConfig {
+    /// Channels per encoder stage (one pooling between consecutive stages).
+    pub widths: Vec<usize>,
+    /// Conv modules per encoder stage (the seed: 8 modules over 4 stages).
+    pub convs_per_stage: usize,
+    /// Input channels of the RGB branch (3) and of the depth/height branch
+    /// (value and validity mask: 2).
+    pub rgb_channels: usize,
+    pub geometry_channels: usize,
+    pub classes: usize,
+    pub dropout: f32,
+}
+
+impl Default for ArchConfig {
+    fn default() -> Self {
+        ArchConfig {
+            widths: vec![16, 32, 64, 128],
+            convs_per_stage: 2,
+            rgb_channels: 3,
+            geometry_channels: 2,
+            classes: crate::classes::NUM_CLASSES,
+            dropout: 0.1,
+        }
+    }
+}
+
+impl ArchConfig {
+    pub fn stages(&self) -> usize {
+        self.widths.len()
+    }
+
+    /// Total downsampling factor; inputs are padded to multiples of it.
+    pub fn stride(&self) -> usize {
+        1 << (self.stages() - 1)
+    }
+
+    /// The input interval [lo, hi] (1-D, per axis) that output position `x`
+    /// depends on, propagated backwards through the layers of the deepest
+    /// path: a 3x3 conv widens by one pixel each side, nearest upsampling
+    /// maps i to i / 2, a 2x2 pooling maps j to [2j, 2j + 1]. (Skips add
+    /// shallower paths, whose intervals lie inside this one.)
+    fn input_interval(&self, x: i64) -> (i64, i64) {
+        let (mut lo, mut hi) = (x, x);
+        let conv = |lo: &mut i64, hi: &mut i64| {
+            *lo -= 1;
+            *hi += 1;
+        };
+        for _ in 0..self.stages() - 1 {
+            conv(&mut lo, &mut hi);
+            conv(&mut lo, &mut hi);
+            lo = lo.div_euclid(2);
+            hi = hi.div_euclid(2);
+        }
+        for s in (0..self.stages()).rev() {
+            for _ in 0..self.convs_per_stage {
+                conv(&mut lo, &mut hi);
+            }
+            if s > 0 {
+                lo *= 2;
+                hi = 2 * hi + 1;
+            }
+        }
+        (lo, hi)
+    }
+
+    /// Receptive field size (pixels along an axis): the widest input
+    /// interval an output depends on, over the pooling phases.
+    pub fn receptive_field(&self) -> usize {
+        let s = self.stride() as i64;
+        (0..s)
+            .map(|x| {
+                let (lo, hi) = self.input_interval(x + 4 * s);
+                (hi - lo + 1) as usize
+            })
+            .max()
+            .expect("at least one phase")
+    }
+
+    /// Receptive-field radius r: an output depends on inputs up to r pixels
+    /// away (the pooling phase makes the interval asymmetric, so this is
+    /// the larger side, which can exceed (size - 1) / 2).
+    pub fn receptive_radius(&self) -> usize {
+        let s = self.stride() as i64;
+        (0..s)
+            .map(|p| {
+                let x = p + 4 * s;
+                let (lo, hi) = self.input_interval(x);
+                (x - lo).max(hi - x) as usize
+            })
+            .max()
+            .expect("at least one phase")
+    }
+
+    /// Multiply-accumulates x 2 of one forward pass on an h x w input.
+    pub fn flops(&self, h: usize, w: usize) -> f64 {
+        let mut total = 0.0;
+        let mut px = (h * w) as f64;
+        let conv = |cin: usize, cout: usize, px: f64| 2.0 * 9.0 * (cin * cout) as f64 * px;
+        let (mut c_rgb, mut c_geo) = (self.rgb_channels, self.geometry_channels);
+        for (s, &width) in self.widths.iter().enumerate() {
+            for _ in 0..self.convs_per_stage {
+                total += conv(c_rgb, width, px) + conv(c_geo, width, px);
+                c_rgb = width;
+                c_geo = width;
+            }
+            if s + 1 < self.stages() {
+                px /= 4.0;
+            }
+        }
+        for s in (0..self.stages() - 1).rev() {
+            px *= 4.0;
+            total += conv(self.widths[s + 1], self.widths[s], px) + conv(self.widths[s], self.widths[s], px);
+        }
+        total + 2.0 * (self.widths[0] * self.classes) as f64 * px
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        if self.widths.is_empty() || self.widths.len() > 6 || self.widths.contains(&0) {
+            return Err(format!(
+                "widths must be 1 to 6 positive channel counts, got {:?}",
+                self.widths
+            ));
+        }
+        if self.convs_per_stage == 0 || self.convs_per_stage > 4 {
+            return Err("convs_per_stage must be 1 to 4".into());
+        }
+        if self.rgb_channels != 3 || self.geometry_channels != 2 {
+            return Err("inputs are RGB (3 channels) and geometry + validity mask (2 channels)".into());
+        }
+        if !(0.0..1.0).contains(&self.dropout) {
+            return Err("dropout must be in [0, 1)".into());
+        }
+        Ok(())
+    }
+}
+
+/// A conv module: conv3x3 (no bias: batch norm follows) + batch norm + ReLU.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ConvModule {
+    pub conv: ConvWeights,
+    pub bn: BatchNorm,
+}
+
+impl ConvModule {
+    fn new(cin: usize, cout: usize, rng: &mut Rng) -> ConvModule {
+        // He initialisation.
+        let std = (2.0 / (cin * 9) as f64).sqrt();
+        ConvModule {
+            conv: ConvWeights {
+                cin,
+                cout,
+                k: 3,
+                weight: (0..cout * cin * 9).map(|_| (rng.normal() * std) as f32).collect(),
+                bias: None,
+            },
+            bn: BatchNorm {
+                gamma: vec![1.0; cout],
+                beta: vec![0.0; cout],
+                running_mean: vec![0.0; cout],
+                running_var: vec![1.0; cout],
+            },
+        }
+    }
+}
+
+/// All parameters of the network.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Network {
+    pub arch: ArchConfig,
+    /// encoder[branch][stage][module]; branch 0 RGB, 1 geometry.
+    pub encoder: [Vec<Vec<ConvModule>>; 2],
+    /// decoder[step] = [reduce, refine], step 0 the deepest.
+    pub decoder: Vec<[ConvModule; 2]>,
+    pub classifier: ConvWeights,
+}
+
+/// Activations kept for backward.
+struct ModuleCache {
+    input: Tensor,
+    bn: BnCache,
+    output: Tensor,
+}
+
+struct ForwardCache {
+    encoder: [Vec<Vec<ModuleCache>>; 2],
+    pool_idx: [Vec<Vec<u8>>; 2],
+    decoder: Vec<[ModuleCache; 2]>,
+    dropout_in: Tensor,
+    dropout_mask: Vec<f32>,
+}
+
+/// Gradients, with the same layout as the parameters (flattened).
+pub type Gradients = Vec<Vec<f32>>;
+
+impl Network {
+    pub fn new(arch: ArchConfig, seed: u64) -> Network {
+        let mut rng = Rng::derived(seed, "segnet-init", 0);
+        let branch = |cin0: usize, rng: &mut Rng| {
+            let mut cin = cin0;
+            arch.widths
+                .iter()
+                .map(|&w| {
+                    (0..arch.convs_per_stage)
+                        .map(|_| {
+                            let m = ConvModule::new(cin, w, rng);
+                            cin = w;
+                            m
+                        })
+                        .collect()
+                })
+                .collect::<Vec<Vec<ConvModule>>>()
+        };
+        let rgb = branch(arch.rgb_channels, &mut rng);
+        let geo = branch(arch.geometry_channels, &mut rng);
+        let decoder = (0..arch.stages() - 1)
+            .rev()
+            .map(|s| {
+                [
+                    ConvModule::new(arch.widths[s + 1], arch.widths[s], &mut rng),
+                    ConvModule::new(arch.widths[s], arch.widths[s], &mut rng),
+                ]
+            })
+            .collect();
+        let c0 = arch.widths[0];
+        let std = (1.0 / c0 as f64).sqrt();
+        let classifier = ConvWeights {
+            cin: c0,
+            cout: arch.classes,
+            k: 1,
+            weight: (0..arch.classes * c0).map(|_| (rng.normal() * std) as f32).collect(),
+            bias: Some(vec![0.0; arch.classes]),
+        };
+        Network {
+            arch,
+            encoder: [rgb, geo],
+            decoder,
+            classifier,
+        }
+    }
+
+    /// Every parameter vector, in a fixed order (for the optimiser and files).
+    pub fn parameters_mut(&mut self) -> Vec<&mut Vec<f32>> {
+        let mut out: Vec<&mut Vec<f32>> = Vec::new();
+        for branch in self.encoder.iter_mut() {
+            for stage in branch.iter_mut() {
+                for m in stage.iter_mut() {
+                    out.push(&mut m.conv.weight);
+                    out.push(&mut m.bn.gamma);
+                    out.push(&mut m.bn.beta);
+                }
+            }
+        }
+        for step in self.decoder.iter_mut() {
+            for m in step.iter_mut() {
+                out.push(&mut m.conv.weight);
+                out.push(&mut m.bn.gamma);
+                out.push(&mut m.bn.beta);
+            }
+        }
+        out.push(&mut self.classifier.weight);
+        out.push(self.classifier.bias.as_mut().expect("classifier has a bias"));
+        out
+    }
+
+    /// Named tensors for the model file: trainable parameters and running statistics.
+    pub fn named_tensors(&self) -> Vec<(String, Vec<f32>)> {
+        let mut out = Vec::new();
+        for (b, branch) in self.encoder.iter().enumerate() {
+            for (s, stage) in branch.iter().enumerate() {
+                for (j, m) in stage.iter().enumerate() {
+                    let p = format!("encoder.{b}.{s}.{j}");
+                    push_module(&mut out, &p, m);
+                }
+            }
+        }
+        for (s, step) in self.decoder.iter().enumerate() {
+            for (j, m) in step.iter().enumerate() {
+                push_module(&mut out, &format!("decoder.{s}.{j}"), m);
+            }
+        }
+        out.push(("classifier.weight".into(), self.classifier.weight.clone()));
+        out.push((
+            "classifier.bias".into(),
+            self.classifier.bias.clone().unwrap_or_default(),
+        ));
+        out
+    }
+
+    /// Loads tensors by name (shapes must match this architecture).
+    pub fn load_named(&mut self, tensors: &std::collections::BTreeMap<String, Vec<f32>>) -> Result<(), String> {
+        let take = |name: &str, dst: &mut Vec<f32>| -> Result<(), String> {
+            let src = tensors.get(name).ok_or_else(|| format!("tensor {name} is missing"))?;
+            if src.len() != dst.len() {
+                return Err(format!(
+                    "tensor {name} has {} values, the architecture needs {}",
+                    src.len(),
+                    dst.len()
+                ));
+            }
+            dst.copy_from_slice(src);
+            Ok(())
+        };
+        let module = |p: &str, m: &mut ConvModule| -> Result<(), String> {
+            take(&format!("{p}.weight"), &mut m.conv.weight)?;
+            take(&format!("{p}.gamma"), &mut m.bn.gamma)?;
+            take(&format!("{p}.beta"), &mut m.bn.beta)?;
+            take(&format!("{p}.running_mean"), &mut m.bn.running_mean)?;
+            take(&format!("{p}.running_var"), &mut m.bn.running_var)
+        };
+        for (b, branch) in self.encoder.iter_mut().enumerate() {
+            for (s, stage) in branch.iter_mut().enumerate() {
+                for (j, m) in stage.iter_mut().enumerate() {
+                    module(&format!("encoder.{b}.{s}.{j}"), m)?;
+                }
+            }
+        }
+        for (s, step) in self.decoder.iter_mut().enumerate() {
+            for (j, m) in step.iter_mut().enumerate() {
+                module(&format!("decoder.{s}.{j}"), m)?;
+            }
+        }
+        take("classifier.weight", &mut self.classifier.weight)?;
+        take("classifier.bias", self.classifier.bias.as_mut().expect("bias"))
+    }
+
+    pub fn parameter_count(&self) -> usize {
+        self.named_tensors()
+            .iter()
+            .filter(|(n, _)| !n.ends_with("running_mean") && !n.ends_with("running_var"))
+            .map(|(_, v)| v.len())
+            .sum()
+    }
+
+    /// Inference: logits (N, C, H, W) of inputs whose H and W are multiples
+    /// of the stride (batch norm on running statistics, no dropout).
+    pub fn infer(&self, rgb: &Tensor, geo: &Tensor) -> Tensor {
+        let stride = self.arch.stride();
+        assert!(
+            rgb.h % stride == 0 && rgb.w % stride == 0,
+            "input {}x{} not a multiple of {stride}",
+            rgb.h,
+            rgb.w
+        );
+        let run = |m: &ConvModule, x: &Tensor| -> Tensor {
+            let (scale, shift): (Vec<f32>, Vec<f32>) = (0..m.conv.cout)
+                .map(|c| {
+                    let s = m.bn.gamma[c] / (m.bn.running_var[c] + BN_EPS).sqrt();
+                    (s, m.bn.beta[c] - m.bn.running_mean[c] * s)
+                })
+                .unzip();
+            conv_affine_relu(x, &m.conv.weight, &scale, &shift, m.conv.cout)
+        };
+        let mut x_rgb = run(&self.encoder[0][0][0], rgb);
+        let mut x_geo = run(&self.encoder[1][0][0], geo);
+        let mut skips: Vec<Tensor> = Vec::new();
+        for s in 0..self.arch.stages() {
+            for j in 0..self.arch.convs_per_stage {
+                if s == 0 && j == 0 {
+                    continue; // done above, straight from the inputs
+                }
+                x_rgb = run(&self.encoder[0][s][j], &x_rgb);
+                x_geo = run(&self.encoder[1][s][j], &x_geo);
+            }
+            x_rgb.add_assign(&x_geo);
+            if s + 1 < self.arch.stages() {
+                // The fused map is the skip; the pooled copy goes deeper.
+                let pooled = maxpool_forward(&x_rgb).0;
+                skips.push(std::mem::replace(&mut x_rgb, pooled));
+                x_geo = maxpool_forward(&x_geo).0;
+            }
+        }
+        let mut y = x_rgb;
+        for (d, step) in self.decoder.iter().enumerate() {
+            let s = self.arch.stages() - 2 - d;
+            y = upsample_forward(&y);
+            y = run(&step[0], &y);
+            y.add_assign(&skips[s]);
+            y = run(&step[1], &y);
+        }
+        conv_forward(
+            &y,
+            &self.classifier.weight,
+            self.classifier.bias.as_deref(),
+            self.arch.classes,
+            1,
+        )
+    }
+
+    /// Training forward pass: logits and what backward needs.
+    fn forward_train(&mut self, rgb: &Tensor, geo: &Tensor, dropout_seed: u32, step: u32) -> (Tensor, ForwardCache) {
+        let run = |m: &mut ConvModule, x: Tensor| -> (Tensor, ModuleCache) {
+            let y = conv_forward(&x, &m.conv.weight, None, m.conv.cout, 3);
+            let (mut y, bn) = bn_forward_train(&y, &mut m.bn);
+            relu_inplace(&mut y);
+            (
+                y.clone(),
+                ModuleCache {
+                    input: x,
+                    bn,
+                    output: y,
+                },
+            )
+        };
+        let stages = self.arch.stages();
+        let mut x = [rgb.clone(), geo.clone()];
+        let mut enc: [Vec<Vec<ModuleCache>>; 2] = [Vec::new(), Vec::new()];
+        let mut pool_idx: [Vec<Vec<u8>>; 2] = [Vec::new(), Vec::new()];
+        let mut skips = Vec::new();
+        for s in 0..stages {
+            for b in 0..2 {
+                let mut caches = Vec::new();
+                for j in 0..self.arch.convs_per_stage {
+                    let input = std::mem::replace(&mut x[b], Tensor::zeros(0, 0, 0, 0));
+                    let (y, c) = run(&mut self.encoder[b][s][j], input);
+                    x[b] = y;
+                    caches.push(c);
+                }
+                enc[b].push(caches);
+            }
+            let geo = x[1].clone();
+            x[0].add_assign(&geo);
+            if s + 1 < stages {
+                skips.push(x[0].clone());
+                for b in 0..2 {
+                    let (p, idx) = maxpool_forward(&x[b]);
+                    x[b] = p;
+                    pool_idx[b].push(idx);
+                }
+            }
+        }
+        let mut y = std::mem::replace(&mut x[0], Tensor::zeros(0, 0, 0, 0));
+        let mut dec = Vec::new();
+        for d in 0..stages - 1 {
+            let s = stages - 2 - d;
+            let up = upsample_forward(&y);
+            let (mut a, ca) = run(&mut self.decoder[d][0], up);
+            a.add_assign(&skips[s]);
+            let (b, cb) = run(&mut self.decoder[d][1], a);
+            y = b;
+            dec.push([ca, cb]);
+        }
+        let mask = if self.arch.dropout > 0.0 {
+            dropout_mask(y.data.len(), self.arch.dropout, dropout_seed, step)
+        } else {
+            vec![1.0; y.data.len()]
+        };
+        let mut dropped = y.clone();
+        for (v, m) in dropped.data.iter_mut().zip(&mask) {
+            *v *= m;
+        }
+        let logits = conv_forward(
+            &dropped,
+            &self.classifier.weight,
+            self.classifier.bias.as_deref(),
+            self.arch.classes,
+            1,
+        );
+        (
+            logits,
+            ForwardCache {
+                encoder: enc,
+                pool_idx,
+                decoder: dec,
+                dropout_in: dropped,
+                dropout_mask: mask,
+            },
+        )
+    }
+
+    /// One training pass: forward, loss gradient `dlogits = loss(logits)`,
+    /// backward; returns the loss and gradients in `parameters_mut` order.
+    pub fn train_step(
+        &mut self,
+        rgb: &Tensor,
+        geo: &Tensor,
+        dropout_seed: u32,
+        step: u32,
+        loss: impl FnOnce(&Tensor) -> (f64, Tensor),
+    ) -> (f64, Gradients) {
+        let (logits, cache) = self.forward_train(rgb, geo, dropout_seed, step);
+        let (value, dlogits) = loss(&logits);
+        let grads = self.backward(&dlogits, cache);
+        (value, grads)
+    }
+
+    fn backward(&self, dlogits: &Tensor, cache: ForwardCache) -> Gradients {
+        let stages = self.arch.stages();
+        let module_back = |m: &ConvModule, c: &ModuleCache, mut dy: Tensor| -> (Tensor, [Vec<f32>; 3]) {
+            relu_backward(&mut dy, &c.output);
+            let (mut dg, mut db) = (vec![0.0; m.bn.gamma.len()], vec![0.0; m.bn.beta.len()]);
+            let dconv = bn_backward(&dy, &c.bn, &m.bn.gamma, &mut dg, &mut db);
+            let mut dw = vec![0.0; m.conv.weight.len()];
+            let dx = conv_backward(&c.input, &dconv, &m.conv, &mut dw, None);
+            (dx, [dw, dg, db])
+        };
+        // Classifier and dropout.
+        let mut dw_cls = vec![0.0; self.classifier.weight.len()];
+        let mut db_cls = vec![0.0; self.arch.classes];
+        let mut dy = conv_backward(
+            &cache.dropout_in,
+            dlogits,
+            &self.classifier,
+            &mut dw_cls,
+            Some(&mut db_cls),
+        );
+        for (g, m) in dy.data.iter_mut().zip(&cache.dropout_mask) {
+            *g *= m;
+        }
+        // Decoder, deepest step first in the cache; walk it backwards.
+        let mut dec_grads: Vec<[[Vec<f32>; 3]; 2]> = vec![Default::default(); stages - 1];
+        let mut dskips: Vec<Option<Tensor>> = vec![None; stages - 1];
+        for d in (0..stages - 1).rev() {
+            let s = stages - 2 - d;
+            let (da, g1) = module_back(&self.decoder[d][1], &cache.decoder[d][1], dy);
+            dskips[s] = Some(da.clone());
+            let (dup, g0) = module_back(&self.decoder[d][0], &cache.decoder[d][0], da);
+            dy = upsample_backward(&dup);
+            dec_grads[d] = [g0, g1];
+        }
+        // Encoder: dy is the gradient of the bottleneck (fused RGB at the last stage).
+        let mut enc_grads: [Vec<Vec<[Vec<f32>; 3]>>; 2] = [vec![Vec::new(); stages], vec![Vec::new(); stages]];
+        let mut d_rgb = dy;
+        let mut d_geo: Option<Tensor> = None;
+        for s in (0..stages).rev() {
+            if s + 1 < stages {
+                // Through the pooling, plus the skip taken before it.
+                d_rgb = maxpool_backward(&d_rgb, &cache.pool_idx[0][s]);
+                d_rgb.add_assign(dskips[s].as_ref().expect("skip gradient"));
+                d_geo = Some(maxpool_backward(
+                    d_geo.as_ref().expect("geo gradient"),
+                    &cache.pool_idx[1][s],
+                ));
+            }
+            // The fusion sum: both branches receive the fused gradient; the
+            // geometry branch also carries its own from the next stage.
+            let mut dg = d_rgb.clone();
+            if let Some(g) = &d_geo {
+                dg.add_assign(g);
+            }
+            let mut grads_rgb = Vec::new();
+            let mut grads_geo = Vec::new();
+            for j in (0..self.arch.convs_per_stage).rev() {
+                let (dx, g) = module_back(&self.encoder[0][s][j], &cache.encoder[0][s][j], d_rgb);
+                d_rgb = dx;
+                grads_rgb.push(g);
+                let (dx, g) = module_back(&self.encoder[1][s][j], &cache.encoder[1][s][j], dg);
+                dg = dx;
+                grads_geo.push(g);
+            }
+            grads_rgb.reverse();
+            grads_geo.reverse();
+            enc_grads[0][s] = grads_rgb;
+            enc_grads[1][s] = grads_geo;
+            d_geo = Some(dg);
+        }
+        let mut out = Vec::new();
+        for branch in enc_grads {
+            for stage in branch {
+                for g in stage {
+                    out.extend(g);
+                }
+            }
+        }
+        for step in dec_grads {
+            for g in step {
+                out.extend(g);
+            }
+        }
+        out.push(dw_cls);
+        out.push(db_cls);
+        out
+    }
+}
+
+fn push_module(out: &mut Vec<(String, Vec<f32>)>, p: &str, m: &ConvModule) {
+    out.push((format!("{p}.weight"), m.conv.weight.clone()));
+    out.push((format!("{p}.gamma"), m.bn.gamma.clone()));
+    out.push((format!("{p}.beta"), m.bn.beta.clone()));
+    out.push((format!("{p}.running_mean"), m.bn.running_mean.clone()));
+    out.push((format!("{p}.running_var"), m.bn.running_var.clone()));
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::segnet::loss::cross_entropy;
+
+    fn small() -> ArchConfig {
+        ArchConfig {
+            widths: vec![3, 4, 5],
+            convs_per_stage: 1,
+            dropout: 0.0,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn receptive_field_of_small_stacks_by_hand() {
+        let one = ArchConfig {
+            widths: vec![4],
+            convs_per_stage: 1,
+            ..Default::default()
+        };
+        assert_eq!((one.receptive_field(), one.receptive_radius()), (3, 1));
+        let two = ArchConfig {
+            convs_per_stage: 2,
+            ..one.clone()
+        };
+        assert_eq!((two.receptive_field(), two.receptive_radius()), (5, 2));
+        // Two stages, one conv each: output x at stride 1 sees x-2..x+2 after
+        // the decoder's two convs; upsampling maps that to cells (x-2)/2 ..
+        // (x+2)/2, the stride-2 conv widens by one cell, pooling spans two
+        // pixels per cell, and the first conv one more pixel each side. For
+        // even x: cells x/2-2 .. x/2+2 -> pixels x-4 .. x+5 -> x-5 .. x+6.
+        let pooled = ArchConfig {
+            widths: vec![4, 4],
+            convs_per_stage: 1,
+            ..Default::default()
+        };
+        assert_eq!(pooled.input_interval(10), (5, 16));
+        assert_eq!(pooled.input_interval(11), (5, 16));
+        assert_eq!(pooled.receptive_field(), 12);
+        assert_eq!(pooled.receptive_radius(), 6);
+        let d = ArchConfig::default();
+        assert!(
+            d.receptive_field() >= 90 && d.receptive_field() <= 110,
+            "{}",
+            d.receptive_field()
+        );
+    }
+
+    /// The whole network's backward pass against finite differences.
+    #[test]
+    fn network_gradients_match_finite_differences() {
+        let mut rng = Rng::new(5);
+        let mut net = Network::new(small(), 3);
+        let (n, h, w) = (2, 8, 12);
+        let rgb = Tensor::from_vec(
+            n,
+            3,
+            h,
+            w,
+            (0..n * 3 * h * w).map(|_| rng.uniform_f32(-1.0, 1.0)).collect(),
+        );
+        let geo = Tensor::from_vec(
+            n,
+            2,
+            h,
+            w,
+            (0..n * 2 * h * w).map(|_| rng.uniform_f32(-1.0, 1.0)).collect(),
+        );
+        let labels: Vec<u8> = (0..n * h * w)
+            .map(|i| if i % 11 == 0 { 255 } else { (i % 4) as u8 })
+            .collect();
+        let weights = [1.0f32, 2.0, 0.5, 1.0];
+        let loss_of = |net: &mut Network| -> f64 {
+            let mut copy = net.clone();
+            copy.train_step(&rgb, &geo, 0, 0, |l| cross_entropy(l, &labels, &weights))
+                .0
+        };
+        let (_, grads) = net
+            .clone()
+            .train_step(&rgb, &geo, 0, 0, |l| cross_entropy(l, &labels, &weights));
+        // Central differences in f32; ReLU kinks and pooling switches make a
+        // few entries noisy, so most must agree closely and all roughly.
+        let eps = 1e-3f32;
+        let (mut checked, mut close) = (0, 0);
+        let n_params = net.parameters_mut().len();
+        for p in (0..n_params).step_by(3) {
+            let len = net.parameters_mut()[p].len();
+            for i in [0, len / 2, len - 1] {
+                let mut plus = net.clone();
+                plus.parameters_mut()[p][i] += eps;
+                let mut minus = net.clone();
+                minus.parameters_mut()[p][i] -= eps;
+                let num = (loss_of(&mut plus) - loss_of(&mut minus)) / (2.0 * f64::from(eps));
+                let ana = f64::from(grads[p][i]);
+                let err = (num - ana).abs() / (2e-3 + num.abs().max(ana.abs()));
+                assert!(err < 0.3, "param {p}[{i}]: numeric {num}, analytic {ana}");
+                close += usize::from(err < 0.03);
+                checked += 1;
+            }
+        }
+        assert!(
+            checked >= 30 && close * 10 >= checked * 8,
+            "{close} of {checked} gradients within 3 %"
+        );
+    }
+}

@@ -1,0 +1,478 @@
+//! Training: `viewmap train --task view|map --data DIR --out FILE`.
+//!
+//! Adam with exponential decay, per-pixel cross-entropy (label 255
+//! ignored, optional median-frequency class weights), batches from a
+//! background loader, validation mIoU at intervals, the best model in FILE,
+//! the last in FILE.last, optimiser state in FILE.state, and a training
+//! curve in FILE.curve.json. `--resume` continues from FILE.last and
+//! FILE.state: batch composition, augmentation and dropout depend only on
+//! the seed and the step, so a resumed run sees exactly the batches an
+//! uninterrupted one would.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use serde::{Deserialize, Serialize};
+
+use super::data::{Batch, Loader, LoaderSpec, SampleIndex, encode_into};
+use super::file::{InputSpec, Metrics, Model, Task, TrainingRecord};
+use super::infer::{Input, predict_batch};
+use super::loss::cross_entropy;
+use super::model::{ArchConfig, Network};
+use super::optim::{Adam, AdamConfig};
+use crate::checksum::sha256_hex;
+use crate::classes::NUM_CLASSES;
+use crate::error::{Error, Result};
+use crate::io::{IoError, json, read_file, write_atomic};
+use crate::metrics::Confusion;
+
+/// How to weight classes in the loss.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ClassWeighting {
+    /// All classes 1.
+    None,
+    /// w_c = median(f) / f_c over the training split's class frequencies
+    /// (Eigen & Fergus), clamped to [0.1, 10].
+    MedianFrequency,
+}
+
+/// `viewmap train --config FILE` (all keys optional).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    pub arch: ArchConfig,
+    pub optimizer: AdamConfig,
+    pub batch: usize,
+    pub steps: u64,
+    /// Train on random windows of this [width, height] of the samples
+    /// (cheaper steps, same scale); absent: whole samples.
+    pub crop: Option<[usize; 2]>,
+    pub seed: u64,
+    pub class_weighting: ClassWeighting,
+    /// Validate every this many steps, on this many validation samples.
+    pub val_every: u64,
+    pub val_samples: usize,
+    pub checkpoint_every: u64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            arch: ArchConfig::default(),
+            optimizer: AdamConfig::default(),
+            batch: 8,
+            steps: 20_000,
+            crop: None,
+            seed: 1,
+            class_weighting: ClassWeighting::MedianFrequency,
+            val_every: 500,
+            val_samples: 96,
+            checkpoint_every: 100,
+        }
+    }
+}
+
+impl TrainConfig {
+    pub fn load(path: &Path) -> Result<TrainConfig> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| IoError::new(path, e))?;
+        let c: TrainConfig = toml::from_str(&text).map_err(|e| crate::config::ConfigError::Parse {
+            file: file.clone(),
+            message: e.to_string(),
+        })?;
+        c.arch
+            .validate()
+            .map_err(|m| Error::Usage(format!("{file}: arch: {m}")))?;
+        if c.batch == 0 || c.steps == 0 || c.val_every == 0 || c.checkpoint_every == 0 {
+            return Err(Error::Usage(format!(
+                "{file}: batch, steps, val_every and checkpoint_every must be positive"
+            )));
+        }
+        if let Some([w, h]) = c.crop {
+            let s = c.arch.stride();
+            if w == 0 || h == 0 || w % s != 0 || h % s != 0 {
+                return Err(Error::Usage(format!(
+                    "{file}: crop must be positive multiples of the stride {s}"
+                )));
+            }
+        }
+        Ok(c)
+    }
+
+    /// Hash of everything but the step count (so a run can be extended).
+    pub fn hash(&self) -> String {
+        let mut c = self.clone();
+        c.steps = 0;
+        sha256_hex(serde_json::to_string(&c).expect("serialises").as_bytes())
+    }
+}
+
+/// One point of the training curve.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CurvePoint {
+    pub step: u64,
+    pub loss: f64,
+    pub lr: f64,
+    pub wall_s: f64,
+    pub val_miou: Option<f64>,
+}
+
+/// FILE.state: what `--resume` needs besides FILE.last.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+struct StateHeader {
+    step: u64,
+    config_hash: String,
+    best_val: Option<f64>,
+    wall_s: f64,
+    curve: Vec<CurvePoint>,
+    adam_t: u64,
+    lens: Vec<usize>,
+}
+
+fn sibling(out: &Path, suffix: &str) -> PathBuf {
+    PathBuf::from(format!("{}{suffix}", out.display()))
+}
+
+fn save_state(path: &Path, header: &StateHeader, adam: &Adam) -> std::result::Result<(), IoError> {
+    let json = serde_json::to_vec(header).expect("serialises");
+    let mut out = Vec::new();
+    out.extend_from_slice(&(json.len() as u64).to_le_bytes());
+    out.extend_from_slice(&json);
+    for v in adam.m.iter().chain(&adam.v) {
+        for x in v {
+            out.extend_from_slice(&x.to_le_bytes());
+        }
+    }
+    let digest = sha256_hex(&out);
+    out.extend_from_slice(digest.as_bytes());
+    write_atomic(path, &out)
+}
+
+fn load_state(path: &Path) -> std::result::Result<(StateHeader, Adam), IoError> {
+    let bytes = read_file(path)?;
+    let bad = |m: &str| IoError::new(path, m);
+    if bytes.len() < 72 {
+        return Err(bad("training state is truncated"));
+    }
+    let (body, digest) = bytes.split_at(bytes.len() - 64);
+    if sha256_hex(body).as_bytes() != digest {
+        return Err(bad("training state is truncated or corrupt (checksum mismatch)"));
+    }
+    let len = u64::from_le_bytes(body[..8].try_into().expect("8 bytes")) as usize;
+    let header: StateHeader = serde_json::from_slice(body.get(8..8 + len).ok_or_else(|| bad("truncated header"))?)
+        .map_err(|e| IoError::new(path, e))?;
+    let mut data = &body[8 + len..];
+    let mut read = |n: usize| -> std::result::Result<Vec<f32>, IoError> {
+        if data.len() < 4 * n {
+            return Err(bad("training state is truncated"));
+        }
+        let (a, rest) = data.split_at(4 * n);
+        data = rest;
+        Ok(a.chunks_exact(4)
+            .map(|b| f32::from_le_bytes(b.try_into().expect("4")))
+            .collect())
+    };
+    let m = header
+        .lens
+        .iter()
+        .map(|&n| read(n))
+        .collect::<std::result::Result<Vec<_>, _>>()?;
+    let v = header
+        .lens
+        .iter()
+        .map(|&n| read(n))
+        .collect::<std::result::Result<Vec<_>, _>>()?;
+    let t = header.adam_t;
+    Ok((header, Adam { m, v, t }))
+}
+
+/// Class weights of the loss.
+pub fn class_weights(weighting: ClassWeighting, freq: &[f64; 4]) -> Vec<f32> {
+    match weighting {
+        ClassWeighting::None => vec![1.0; NUM_CLASSES],
+        ClassWeighting::MedianFrequency => {
+            let mut present: Vec<f64> = freq.iter().copied().filter(|&f| f > 0.0).collect();
+            present.sort_by(|a, b| a.partial_cmp(b).expect("finite"));
+            let median = if present.is_empty() {
+                1.0
+            } else if present.len() % 2 == 1 {
+                present[present.len() / 2]
+            } else {
+                0.5 * (present[present.len() / 2 - 1] + present[present.len() / 2])
+            };
+            freq.iter()
+                .map(|&f| {
+                    if f > 0.0 {
+                        (median / f).clamp(0.1, 10.0) as f32
+                    } else {
+                        1.0
+                    }
+                })
+                .collect()
+        }
+    }
+}
+
+/// Confusion matrix of a model on (the first `limit` of) a split's samples.
+pub fn evaluate(model: &Model, index: &SampleIndex, limit: Option<usize>) -> Result<Confusion> {
+    let n = limit.map_or(index.items.len(), |l| l.min(index.items.len()));
+    // A fixed, spread-out subset when limited.
+    let picks: Vec<usize> = if n < index.items.len() {
+        (0..n).map(|i| i * index.items.len() / n).collect()
+    } else {
+        (0..n).collect()
+    };
+    let mut confusion = Confusion::default();
+    for chunk in picks.chunks(4) {
+        let samples = chunk
+            .iter()
+            .map(|&i| index.load(i))
+            .collect::<std::result::Result<Vec<_>, _>>()?;
+        let inputs: Vec<Input> = samples
+            .iter()
+            .map(|s| Input {
+                width: s.width,
+                height: s.height,
+                rgb: &s.rgb,
+                geometry: &s.geometry,
+            })
+            .collect();
+        let same = inputs
+            .iter()
+            .all(|i| i.width == inputs[0].width && i.height == inputs[0].height);
+        let probs = if same {
+            predict_batch(model, &inputs)
+        } else {
+            inputs.iter().map(|i| predict_batch(model, &[*i]).remove(0)).collect()
+        };
+        for (s, p) in samples.iter().zip(&probs) {
+            let hw = s.width * s.height;
+            let pred: Vec<u8> = (0..hw)
+                .map(|i| {
+                    let mut best = 0;
+                    for c in 1..NUM_CLASSES {
+                        if p[c * hw + i] > p[best * hw + i] {
+                            best = c;
+                        }
+                    }
+                    best as u8
+                })
+                .collect();
+            confusion.add_all(&s.labels, &pred);
+        }
+    }
+    Ok(confusion)
+}
+
+/// What a training run did.
+#[derive(Clone, Debug)]
+pub struct TrainReport {
+    pub steps: u64,
+    pub wall_s: f64,
+    pub best_val_miou: Option<f64>,
+    pub test: Option<Confusion>,
+    pub best: PathBuf,
+}
+
+/// Trains a network for `task` on the dataset in `data`.
+pub fn train(
+    task: Task,
+    data: &Path,
+    out: &Path,
+    config: &TrainConfig,
+    resume: bool,
+    quiet: bool,
+) -> Result<TrainReport> {
+    let train_index = SampleIndex::open(data, "train", task)?;
+    let val_index = SampleIndex::open(data, "val", task).ok();
+    let test_index = SampleIndex::open(data, "test", task).ok();
+    let weights = class_weights(config.class_weighting, &train_index.class_frequencies);
+    let input = InputSpec::for_task(task);
+    let config_hash = config.hash();
+    let (last, state_path) = (sibling(out, ".last"), sibling(out, ".state"));
+    let (mut model, mut adam, mut header) = if resume && last.exists() && state_path.exists() {
+        let model = Model::load_for(&last, task)?;
+        let (header, adam) = load_state(&state_path)?;
+        if header.config_hash != config_hash {
+            return Err(Error::Usage(format!(
+                "{}: was trained with another configuration; resume with the same --config",
+                state_path.display()
+            )));
+        }
+        (model, adam, header)
+    } else {
+        if resume {
+            eprintln!("note: nothing to resume at {}; starting from scratch", last.display());
+        }
+        let network = Network::new(config.arch.clone(), config.seed);
+        let model = Model {
+            task,
+            network,
+            input: input.clone(),
+            training: TrainingRecord::default(),
+            metrics: Metrics::default(),
+        };
+        let header = StateHeader {
+            step: 0,
+            config_hash: config_hash.clone(),
+            best_val: None,
+            wall_s: 0.0,
+            curve: Vec::new(),
+            adam_t: 0,
+            lens: Vec::new(),
+        };
+        (model, Adam::default(), header)
+    };
+    let start_step = header.step;
+    let bar = if quiet {
+        ProgressBar::with_draw_target(Some(config.steps), ProgressDrawTarget::hidden())
+    } else {
+        ProgressBar::new(config.steps)
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} {bar:30} step {pos}/{len} {msg} [{elapsed_precise} < {eta_precise}]")
+            .expect("template"),
+    );
+    bar.set_position(start_step);
+    let loader = Loader::start(LoaderSpec {
+        index: train_index.clone(),
+        input: input.clone(),
+        batch: config.batch,
+        crop: config.crop,
+        seed: config.seed,
+        first_step: start_step,
+        steps: config.steps,
+    });
+    let t_start = Instant::now();
+    let wall0 = header.wall_s;
+    let seed32 = (config.seed ^ (config.seed >> 32)) as u32;
+    let record = |model: &mut Model, steps: u64, wall: f64| {
+        model.training = TrainingRecord {
+            config_hash: config_hash.clone(),
+            dataset_config_hash: train_index.dataset_config_hash.clone(),
+            steps,
+            batch: config.batch,
+            crop: config.crop,
+            lr: config.optimizer.lr,
+            decay_rate: config.optimizer.decay_rate,
+            decay_steps: config.optimizer.decay_steps,
+            class_weights: weights.clone(),
+            seed: config.seed,
+            wall_s: wall,
+            hardware: hardware(),
+        };
+    };
+    let mut recent = Vec::new();
+    for step in start_step..config.steps {
+        let batch: Batch = loader.next().map_err(Error::Usage)?;
+        let (loss, grads) = model
+            .network
+            .train_step(&batch.rgb, &batch.geometry, seed32, step as u32, |logits| {
+                cross_entropy(logits, &batch.labels, &weights)
+            });
+        if !loss.is_finite() {
+            return Err(Error::Usage(format!("training diverged at step {step} (loss {loss})")));
+        }
+        let mut params = model.network.parameters_mut();
+        adam.step(&config.optimizer, &mut params, &grads);
+        recent.push(loss);
+        let done = step + 1;
+        let wall = wall0 + t_start.elapsed().as_secs_f64();
+        let rate = (done - start_step) as f64 / t_start.elapsed().as_secs_f64().max(1e-9);
+        bar.set_position(done);
+        bar.set_message(format!(
+            "loss {:.4} lr {:.2e} {:.2} steps/s",
+            recent.iter().rev().take(20).sum::<f64>() / recent.len().min(20) as f64,
+            config.optimizer.lr_at(step),
+            rate
+        ));
+        let mut val = None;
+        if done % config.val_every == 0 || done == config.steps {
+            if let Some(vi) = &val_index {
+                let c = evaluate(&model, vi, Some(config.val_samples))?;
+                let miou = c.miou();
+                val = Some(miou);
+                if header.best_val.is_none_or(|b| miou > b) {
+                    header.best_val = Some(miou);
+                    model.metrics.val_miou = Some(miou);
+                    model.metrics.val_iou = c.iou().to_vec();
+                    model.metrics.val_step = Some(done);
+                    record(&mut model, done, wall);
+                    model.save(out)?;
+                }
+            }
+        }
+        if val.is_some() || done % 10 == 0 {
+            header.curve.push(CurvePoint {
+                step: done,
+                loss: recent.iter().sum::<f64>() / recent.len().max(1) as f64,
+                lr: config.optimizer.lr_at(step),
+                wall_s: wall,
+                val_miou: val,
+            });
+            recent.clear();
+        }
+        if done % config.checkpoint_every == 0 || done == config.steps {
+            record(&mut model, done, wall);
+            model.save(&last)?;
+            header.step = done;
+            header.wall_s = wall;
+            header.adam_t = adam.t;
+            header.lens = adam.m.iter().map(Vec::len).collect();
+            save_state(&state_path, &header, &adam)?;
+            json::write(&sibling(out, ".curve.json"), &header.curve)?;
+        }
+    }
+    bar.finish_and_clear();
+    let wall = wall0 + t_start.elapsed().as_secs_f64();
+    if !out.exists() {
+        // No validation split: the last model is the model.
+        record(&mut model, config.steps, wall);
+        model.save(out)?;
+    }
+    // Per-class test IoU goes into the best model's file.
+    let mut best = Model::load_for(out, task)?;
+    let test = match &test_index {
+        Some(ti) => {
+            let c = evaluate(&best, ti, None)?;
+            best.metrics.test_miou = Some(c.miou());
+            best.metrics.test_iou = c.iou().to_vec();
+            best.training.wall_s = wall;
+            best.save(out)?;
+            Some(c)
+        }
+        None => None,
+    };
+    Ok(TrainReport {
+        steps: config.steps,
+        wall_s: wall,
+        best_val_miou: header.best_val,
+        test,
+        best: out.to_path_buf(),
+    })
+}
+
+/// A short description of the machine (for model files).
+pub fn hardware() -> String {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
+        })
+        .unwrap_or_else(|| std::env::consts::ARCH.to_string());
+    format!("{cpu}, {} threads (CPU)", rayon::current_num_threads())
+}
+
+/// Encodes samples for callers that build batches themselves (tests).
+pub fn batch_of(samples: &[super::data::Sample], input: &InputSpec) -> Batch {
+    let (h, w) = (samples[0].height, samples[0].width);
+    let mut b = Batch::new(samples.len(), h, w);
+    for (i, s) in samples.iter().enumerate() {
+        encode_into(s, input, &mut b, i);
+    }
+    b
+}

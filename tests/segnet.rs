@@ -1,0 +1,354 @@
+//! Labelling networks: learning, files, receptive field, exact tiling,
+//! refusals, resume, and the label command.
+
+use std::path::Path;
+use std::process::Command;
+
+use viewmap::random::Rng;
+use viewmap::segnet::file::{InputSpec, Metrics, Model, Task, TrainingRecord};
+use viewmap::segnet::infer::{Input, label_map_single, label_map_sliding_window, label_map_tiled, predict};
+use viewmap::segnet::loss::cross_entropy;
+use viewmap::segnet::ops::Tensor;
+use viewmap::segnet::optim::{Adam, AdamConfig};
+use viewmap::segnet::{ArchConfig, Network};
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_viewmap"))
+}
+
+fn model(arch: ArchConfig, task: Task, seed: u64) -> Model {
+    Model {
+        task,
+        network: Network::new(arch, seed),
+        input: InputSpec::for_task(task),
+        training: TrainingRecord::default(),
+        metrics: Metrics::default(),
+    }
+}
+
+fn small_arch() -> ArchConfig {
+    ArchConfig {
+        widths: vec![4, 6, 8],
+        convs_per_stage: 1,
+        ..Default::default()
+    }
+}
+
+/// A few Adam steps on a tiny synthetic batch reduce the loss.
+#[test]
+fn training_steps_reduce_the_loss() {
+    let mut rng = Rng::new(4);
+    let (n, h, w) = (2, 16, 24);
+    // Class = 1 where the "geometry" is high, else 0: learnable from input.
+    let geo_vals: Vec<f32> = (0..n * h * w)
+        .map(|_| if rng.chance(0.3) { 1.0 } else { -1.0 })
+        .collect();
+    let mut geo = vec![0.0f32; n * 2 * h * w];
+    for b in 0..n {
+        for i in 0..h * w {
+            geo[(b * 2) * h * w + i] = geo_vals[b * h * w + i];
+            geo[(b * 2 + 1) * h * w + i] = 1.0;
+        }
+    }
+    let geo = Tensor::from_vec(n, 2, h, w, geo);
+    let rgb = Tensor::from_vec(
+        n,
+        3,
+        h,
+        w,
+        (0..n * 3 * h * w).map(|_| rng.uniform_f32(-0.1, 0.1)).collect(),
+    );
+    let labels: Vec<u8> = geo_vals.iter().map(|&v| if v > 0.0 { 1 } else { 0 }).collect();
+    let mut net = Network::new(small_arch(), 1);
+    let mut adam = Adam::default();
+    let cfg = AdamConfig {
+        lr: 1e-2,
+        ..Default::default()
+    };
+    let mut losses = Vec::new();
+    for step in 0..30 {
+        let (loss, grads) = net.train_step(&rgb, &geo, 1, step, |l| cross_entropy(l, &labels, &[1.0; 4]));
+        let mut p = net.parameters_mut();
+        adam.step(&cfg, &mut p, &grads);
+        losses.push(loss);
+    }
+    eprintln!("loss {:.4} -> {:.4}", losses[0], losses[29]);
+    assert!(losses[29] < 0.5 * losses[0], "loss {:?}", losses);
+}
+
+fn random_input(rng: &mut Rng, w: usize, h: usize) -> (Vec<[u8; 3]>, Vec<f32>) {
+    let rgb = (0..w * h)
+        .map(|_| [rng.below(256) as u8, rng.below(256) as u8, rng.below(256) as u8])
+        .collect();
+    let geo = (0..w * h)
+        .map(|_| {
+            if rng.chance(0.05) {
+                f32::NAN
+            } else {
+                rng.uniform_f32(0.0, 0.05)
+            }
+        })
+        .collect();
+    (rgb, geo)
+}
+
+/// Save -> load gives identical outputs; broken files are refused clearly.
+#[test]
+fn model_files_round_trip_and_refuse_bad_input() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut m = model(small_arch(), Task::Map, 3);
+    // Make batch-norm statistics non-trivial.
+    for module in m.network.encoder[0].iter_mut().flatten() {
+        module.bn.running_mean.iter_mut().for_each(|v| *v = 0.1);
+        module.bn.running_var.iter_mut().for_each(|v| *v = 2.0);
+    }
+    let path = tmp.path().join("m.vmnet");
+    m.save(&path).unwrap();
+    let back = Model::load(&path).unwrap();
+    assert_eq!(back, m);
+    let mut rng = Rng::new(1);
+    let (rgb, geo) = random_input(&mut rng, 48, 40);
+    let img = Input {
+        width: 48,
+        height: 40,
+        rgb: &rgb,
+        geometry: &geo,
+    };
+    assert_eq!(predict(&m, &img), predict(&back, &img));
+
+    let bytes = std::fs::read(&path).unwrap();
+    let truncated = tmp.path().join("t.vmnet");
+    std::fs::write(&truncated, &bytes[..bytes.len() / 2]).unwrap();
+    let e = Model::load(&truncated).unwrap_err().to_string();
+    assert!(
+        e.contains("t.vmnet") && (e.contains("truncated") || e.contains("corrupt")),
+        "{e}"
+    );
+    assert!(Model::load(&tmp.path().join("missing.vmnet")).is_err());
+    // The wrong task for the job.
+    let e = Model::load_for(&path, Task::View).unwrap_err().to_string();
+    assert!(e.contains("Map model") && e.contains("View"), "{e}");
+    // A model with another number of classes is refused.
+    let mut five = small_arch();
+    five.classes = 5;
+    let odd = model(five, Task::Map, 1);
+    let p5 = tmp.path().join("five.vmnet");
+    odd.save(&p5).unwrap();
+    let e = Model::load(&p5).unwrap_err().to_string();
+    assert!(e.contains("5 classes"), "{e}");
+    // A model whose inputs do not match its task is refused.
+    let mut wrong = m.clone();
+    wrong.input = InputSpec::for_task(Task::View);
+    let pw = tmp.path().join("wrong.vmnet");
+    wrong.save(&pw).unwrap();
+    let e = Model::load(&pw).unwrap_err().to_string();
+    assert!(e.contains("height_m") && e.contains("z_depth_m"), "{e}");
+    // The CLI says the same and exits 1.
+    let out = bin()
+        .args(["label", "--map-only", "--map-model"])
+        .arg(&truncated)
+        .args(["--input", "/nonexistent", "--out"])
+        .arg(tmp.path().join("o"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("t.vmnet"));
+}
+
+/// The receptive field: analytic radius bounds the empirical one.
+#[test]
+fn receptive_field_bounds_the_influence_of_a_pixel() {
+    let arch = small_arch();
+    let r = arch.receptive_radius();
+    let m = model(arch, Task::Map, 7);
+    let mut rng = Rng::new(2);
+    let (w, h) = (96, 96);
+    let (rgb, geo) = random_input(&mut rng, w, h);
+    let base = predict(
+        &m,
+        &Input {
+            width: w,
+            height: h,
+            rgb: &rgb,
+            geometry: &geo,
+        },
+    );
+    let (px, py) = (48, 49);
+    let mut rgb2 = rgb.clone();
+    rgb2[py * w + px] = [255 - rgb[py * w + px][0], 0, 255];
+    let mut geo2 = geo.clone();
+    geo2[py * w + px] = 0.2;
+    let moved = predict(
+        &m,
+        &Input {
+            width: w,
+            height: h,
+            rgb: &rgb2,
+            geometry: &geo2,
+        },
+    );
+    let mut farthest = 0usize;
+    for y in 0..h {
+        for x in 0..w {
+            let changed = (0..4).any(|c| (base[c * w * h + y * w + x] - moved[c * w * h + y * w + x]).abs() > 1e-7);
+            if changed {
+                farthest = farthest.max(x.abs_diff(px).max(y.abs_diff(py)));
+            }
+        }
+    }
+    eprintln!("receptive-field radius: analytic {r}, farthest changed output {farthest}");
+    assert!(farthest <= r, "an output {farthest} px away changed (r = {r})");
+    assert!(farthest >= r / 2, "the perturbation reached only {farthest} px");
+}
+
+/// The exact tiled method equals one pass; the seed's sliding window is reported.
+#[test]
+fn tiled_labelling_equals_one_pass() {
+    let m = model(ArchConfig::default(), Task::Map, 11);
+    let mut rng = Rng::new(3);
+    let (w, h) = (268, 201);
+    let (rgb, geo) = random_input(&mut rng, w, h);
+    let img = Input {
+        width: w,
+        height: h,
+        rgb: &rgb,
+        geometry: &geo,
+    };
+    let single = label_map_single(&m, &img);
+    let tiled = label_map_tiled(&m, &img, 64);
+    let worst = single
+        .iter()
+        .zip(&tiled)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(worst <= 1e-4, "tiled differs from one pass by {worst}");
+    let sliding = label_map_sliding_window(&m, &img, [240, 120 + 2 * 48]);
+    let diff = single.iter().zip(&sliding).map(|(a, b)| (a - b).abs());
+    let (max, mean) = diff.fold((0.0f32, 0.0f64), |(m, s), d| (m.max(d), s + f64::from(d)));
+    eprintln!(
+        "seed's sliding window vs one pass: max |dp| {max:.4}, mean {:.6} (pooling phase shifts)",
+        mean / single.len() as f64
+    );
+}
+
+/// Inference agrees to 1e-5 whatever the number of threads.
+#[test]
+fn inference_agrees_across_thread_counts() {
+    let m = model(ArchConfig::default(), Task::View, 5);
+    let mut rng = Rng::new(8);
+    let (rgb, mut geo) = random_input(&mut rng, 160, 120);
+    geo.iter_mut().for_each(|g| *g += 0.25);
+    let img = Input {
+        width: 160,
+        height: 120,
+        rgb: &rgb,
+        geometry: &geo,
+    };
+    let two = predict(&m, &img);
+    let one = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap()
+        .install(|| predict(&m, &img));
+    let worst = one.iter().zip(&two).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+    assert!(worst <= 1e-5, "{worst}");
+}
+
+fn tiny_dataset(dir: &Path) {
+    let cfg = dir.join("tiny.toml");
+    std::fs::write(
+        &cfg,
+        "[render]\nheightmap_resolution = 129\nviews = 3\ncrops = 3\ncrop_size = [64, 48]\ncrop_source = \"rendered\"\n\
+         view_spp = 1\n[camera]\nwidth = 80\nheight = 64\n[trajectory]\nframes = 10\n\
+         [dataset]\nscenes = { train = 3, val = 1, test = 1 }\n",
+    )
+    .unwrap();
+    let out = bin()
+        .args(["generate", "--quiet", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(dir.join("data"))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+}
+
+/// `viewmap train` end to end; a resumed run equals an uninterrupted one;
+/// `viewmap label` writes probabilities and labels.
+#[test]
+fn train_resume_and_label_commands() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    tiny_dataset(t);
+    let cfg = t.join("train.toml");
+    std::fs::write(
+        &cfg,
+        "batch = 2\nsteps = 6\nval_every = 3\nval_samples = 2\ncheckpoint_every = 3\n\
+         [arch]\nwidths = [4, 8]\nconvs_per_stage = 1\nrgb_channels = 3\ngeometry_channels = 2\nclasses = 4\ndropout = 0.1\n",
+    )
+    .unwrap();
+    let train = |out: &Path, steps: &str, resume: bool| {
+        let mut c = bin();
+        c.args(["train", "--quiet", "--task", "view", "--data"])
+            .arg(t.join("data"))
+            .arg("--out")
+            .arg(out);
+        c.arg("--config").arg(&cfg).args(["--steps", steps]);
+        if resume {
+            c.arg("--resume");
+        }
+        let o = c.output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8_lossy(&o.stdout).into_owned()
+    };
+    let straight = t.join("a.vmnet");
+    let stdout = train(&straight, "6", false);
+    assert!(stdout.contains("test mIoU"), "{stdout}");
+    let split = t.join("b.vmnet");
+    train(&split, "3", false);
+    train(&split, "6", true);
+    let a = Model::load(Path::new(&format!("{}.last", straight.display()))).unwrap();
+    let b = Model::load(Path::new(&format!("{}.last", split.display()))).unwrap();
+    assert_eq!(a.network, b.network, "a resumed run must equal an uninterrupted one");
+    let best = Model::load(&straight).unwrap();
+    assert!(best.metrics.val_miou.is_some() && best.metrics.test_iou.len() == 4);
+    assert_eq!(best.training.batch, 2);
+    assert!(Path::new(&format!("{}.curve.json", straight.display())).exists());
+
+    // A map model for the label command.
+    let map_out = t.join("map.vmnet");
+    let mut c = bin();
+    c.args(["train", "--quiet", "--task", "map", "--data"])
+        .arg(t.join("data"))
+        .arg("--out")
+        .arg(&map_out);
+    c.arg("--config").arg(&cfg).args(["--steps", "2"]);
+    assert!(c.output().unwrap().status.success());
+    let scene = t.join("data/test/000000");
+    let labelled = t.join("labelled");
+    let o = bin()
+        .args(["label", "--view-model"])
+        .arg(&straight)
+        .arg("--map-model")
+        .arg(&map_out)
+        .arg("--input")
+        .arg(&scene)
+        .arg("--out")
+        .arg(&labelled)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (shape, probs) = viewmap::io::npy::read_f32(&labelled.join("views/000002_probs.npy")).unwrap();
+    assert_eq!(shape, vec![4, 64, 80]);
+    let hw = 64 * 80;
+    for i in (0..hw).step_by(97) {
+        let s: f32 = (0..4).map(|c| probs[c * hw + i]).sum();
+        assert!((s - 1.0).abs() < 1e-5);
+    }
+    let (w, h, labels) = viewmap::io::png::read_gray8(&labelled.join("heightmap/labels.png")).unwrap();
+    assert_eq!((w, h), (129, 129));
+    assert!(labels.iter().all(|&l| l < 4 || l == 255));
+    // The fused-map probabilities feed `viewmap fuse --probs` conventions: (C, H, W).
+    let (shape, _) = viewmap::io::npy::read_f32(&labelled.join("heightmap/probs.npy")).unwrap();
+    assert_eq!(shape, vec![4, 129, 129]);
+}
