@@ -102,19 +102,24 @@ impl CpuTracer {
         &self.bvh
     }
 
-    /// Closest hit of the ray `o + t d`, 0 < t < t_max.
-    #[inline]
-    pub fn closest(&self, origin: Vec3A, dir: Vec3A, t_max: f32) -> Hit {
-        let mut best = Hit::NONE;
-        let mut t_limit = t_max;
+    /// The analytic table: a hit before t_max on the table top, if any.
+    #[inline(always)]
+    fn table_hit(&self, origin: Vec3A, dir: Vec3A, t_max: f32) -> Hit {
         if dir.z < 0.0 && origin.z > 0.0 {
             let t = -origin.z / dir.z;
             let p = origin + dir * t;
-            if t < t_limit && self.world.on_table(p.x, p.y) {
-                best = Hit { t, triangle: HIT_TABLE };
-                t_limit = t;
+            if t < t_max && self.world.on_table(p.x, p.y) {
+                return Hit { t, triangle: HIT_TABLE };
             }
         }
+        Hit::NONE
+    }
+
+    /// Closest hit of the ray `o + t d`, 0 < t < t_max.
+    #[inline]
+    pub fn closest(&self, origin: Vec3A, dir: Vec3A, t_max: f32) -> Hit {
+        let mut best = self.table_hit(origin, dir, t_max);
+        let t_limit = best.t.min(t_max);
         if let Some((t, i)) = self.bvh.closest(&self.triangles, origin, dir, t_limit) {
             best = Hit { t, triangle: i };
         }
@@ -130,16 +135,8 @@ impl CpuTracer {
 
     /// Reference closest hit by testing every triangle (for tests).
     pub fn closest_brute_force(&self, origin: Vec3A, dir: Vec3A, t_max: f32) -> Hit {
-        let mut best = Hit::NONE;
-        let mut t_limit = t_max;
-        if dir.z < 0.0 && origin.z > 0.0 {
-            let t = -origin.z / dir.z;
-            let p = origin + dir * t;
-            if t < t_limit && self.world.on_table(p.x, p.y) {
-                best = Hit { t, triangle: HIT_TABLE };
-                t_limit = t;
-            }
-        }
+        let mut best = self.table_hit(origin, dir, t_max);
+        let mut t_limit = best.t.min(t_max);
         for (i, tri) in self.triangles.iter().enumerate() {
             let t = tri.intersect(origin, dir, t_limit);
             if t < t_limit {

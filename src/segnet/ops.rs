@@ -183,43 +183,18 @@ impl ConvWeights {
     }
 }
 
-/// Convolution with stride 1 and "same" zero padding.
-pub fn conv_forward(x: &Tensor, weight: &[f32], bias: Option<&[f32]>, cout: usize, k: usize) -> Tensor {
-    let (n, cin, h, w) = (x.n, x.c, x.h, x.w);
-    assert_eq!(weight.len(), cout * cin * k * k, "conv weight size");
-    let mut out = Tensor::zeros(n, cout, h, w);
-    let rows = tile_rows(w, h);
-    let tiles: Vec<(usize, usize)> = (0..n).flat_map(|b| (0..h).step_by(rows).map(move |y| (b, y))).collect();
-    let dst = SharedMut(out.data.as_mut_ptr());
-    let kdim = cin * k * k;
-    tiles.par_iter().for_each_init(Vec::new, |col, &(b, y0)| {
-        let y1 = (y0 + rows).min(h);
-        let p = (y1 - y0) * w;
-        im2col(x, b, y0, y1, k, col);
-        let d = dst;
-        // SAFETY: each tile writes rows y0..y1 of every channel of image b only.
-        unsafe {
-            let base = d.0.add(b * cout * h * w + y0 * w);
-            sgemm(cout, p, kdim, base, h * w, false, weight, col);
-            if let Some(bias) = bias {
-                for (co, bv) in bias.iter().enumerate() {
-                    let row = std::slice::from_raw_parts_mut(base.add(co * h * w), p);
-                    for v in row {
-                        *v += bv;
-                    }
-                }
-            }
-        }
-    });
-    out
+/// What happens to each output tile after its GEMM, while it is in cache.
+#[derive(Clone, Copy)]
+enum Epilogue<'a> {
+    None,
+    Bias(&'a [f32]),
+    /// `y = max(0, x * scale + shift)` per channel (batch norm folded in, ReLU).
+    AffineRelu(&'a [f32], &'a [f32]),
 }
 
-/// Inference conv module: convolution, then per-channel `y = max(0, x * scale + shift)`
-/// (batch norm on running statistics folded in) applied to each tile while
-/// it is in cache.
-pub fn conv_affine_relu(x: &Tensor, weight: &[f32], scale: &[f32], shift: &[f32], cout: usize) -> Tensor {
+/// Convolution (stride 1, "same" zero padding) over row tiles in parallel.
+fn conv_tiles(x: &Tensor, weight: &[f32], cout: usize, k: usize, epilogue: Epilogue) -> Tensor {
     let (n, cin, h, w) = (x.n, x.c, x.h, x.w);
-    let k = 3;
     assert_eq!(weight.len(), cout * cin * k * k, "conv weight size");
     let mut out = Tensor::zeros(n, cout, h, w);
     let rows = tile_rows(w, h);
@@ -237,14 +212,30 @@ pub fn conv_affine_relu(x: &Tensor, weight: &[f32], scale: &[f32], shift: &[f32]
             sgemm(cout, p, kdim, base, h * w, false, weight, col);
             for co in 0..cout {
                 let row = std::slice::from_raw_parts_mut(base.add(co * h * w), p);
-                let (sc, sh) = (scale[co], shift[co]);
-                for v in row {
-                    *v = (*v * sc + sh).max(0.0);
+                match epilogue {
+                    Epilogue::None => {}
+                    Epilogue::Bias(bias) => row.iter_mut().for_each(|v| *v += bias[co]),
+                    Epilogue::AffineRelu(scale, shift) => {
+                        let (sc, sh) = (scale[co], shift[co]);
+                        row.iter_mut().for_each(|v| *v = (*v * sc + sh).max(0.0));
+                    }
                 }
             }
         }
     });
     out
+}
+
+/// Convolution with stride 1 and "same" zero padding.
+pub fn conv_forward(x: &Tensor, weight: &[f32], bias: Option<&[f32]>, cout: usize, k: usize) -> Tensor {
+    conv_tiles(x, weight, cout, k, bias.map_or(Epilogue::None, Epilogue::Bias))
+}
+
+/// Inference conv module: 3x3 convolution, then per-channel
+/// `y = max(0, x * scale + shift)` (batch norm on running statistics folded
+/// in) applied to each tile while it is in cache.
+pub fn conv_affine_relu(x: &Tensor, weight: &[f32], scale: &[f32], shift: &[f32], cout: usize) -> Tensor {
+    conv_tiles(x, weight, cout, 3, Epilogue::AffineRelu(scale, shift))
 }
 
 /// Gradients of a convolution: returns dx, adds to dweight / dbias.
