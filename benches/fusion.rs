@@ -35,7 +35,9 @@ fn main() {
             let pose = trajectory.pose(f);
             let frame = tracer.render_view(&k, &pose, 1, seed, f);
             let probs = one_hot(&frame.labels);
-            (pose, frame, probs)
+            // A network's softmax is never one-hot: 0.85 on the true class.
+            let soft: Vec<f32> = probs.iter().map(|&p| 0.05 + 0.8 * p).collect();
+            (pose, frame, probs, soft)
         })
         .collect();
     println!(
@@ -43,16 +45,17 @@ fn main() {
         rayon::current_num_threads()
     );
     println!(
-        "| map | reconstruction ms/frame (median) | semantic fusion ms/frame (median) | memory of the map state |"
+        "| map | reconstruction ms/frame (median) | semantic fusion, one-hot labels | semantic fusion, soft labels | memory of the map state |"
     );
-    println!("| --- | --- | --- | --- |");
+    println!("| --- | --- | --- | --- | --- |");
     for resolution in [1025u32, 4097] {
         let size = 0.001 * f64::from(resolution - 1);
         let c = scene.map.center();
         let grid = Grid::square(c.x - 0.5 * size, c.y - 0.5 * size, size, resolution);
         let mut fusion = HeightMapFusion::new(grid, FusionConfig::default());
-        let (mut rec, mut sem) = (Vec::new(), Vec::new());
-        for (pose, frame, probs) in &rendered {
+        let mut soft_fusion = HeightMapFusion::new(grid, FusionConfig::default());
+        let (mut rec, mut sem, mut sem_soft) = (Vec::new(), Vec::new(), Vec::new());
+        for (pose, frame, probs, soft) in &rendered {
             let input = FrameInput {
                 intrinsics: &k,
                 pose,
@@ -65,12 +68,18 @@ fn main() {
             let t = Instant::now();
             fusion.integrate_labels(&input, probs).unwrap();
             sem.push(t.elapsed().as_secs_f64() * 1e3);
+            soft_fusion.integrate_depth(&input).unwrap();
+            let t = Instant::now();
+            soft_fusion.integrate_labels(&input, soft).unwrap();
+            sem_soft.push(t.elapsed().as_secs_f64() * 1e3);
         }
-        let bytes = grid.len() * (std::mem::size_of::<viewmap::fusion::VertexState>() + 4 * 4 + 4);
+        // Vertex state, log-posterior, frame stamp and likelihood slot.
+        let bytes = grid.len() * (std::mem::size_of::<viewmap::fusion::VertexState>() + 4 * 4 + 4 + 4);
         println!(
-            "| {resolution}x{resolution} ({size:.3} m) | {:.2} | {:.2} | {:.0} MB |",
+            "| {resolution}x{resolution} ({size:.3} m) | {:.2} | {:.2} | {:.2} | {:.0} MB |",
             median(rec),
             median(sem),
+            median(sem_soft),
             bytes as f64 / 1e6
         );
     }

@@ -1,6 +1,8 @@
 //! Network benchmark: `cargo bench --bench segnet` (`-- --quick`).
 //! Forward passes of views (batch 1 and 8), training steps, and labelling
-//! a 1025x1025 map three ways, with achieved GFLOP/s.
+//! a 1025x1025 map three ways, with achieved GFLOP/s, for the reference
+//! architecture (`ArchConfig::default()`) and the bundled models'
+//! architecture (models/view-train.toml), or `-- --config FILE` instead.
 
 use std::time::Instant;
 
@@ -11,6 +13,7 @@ use viewmap::segnet::infer::{
 };
 use viewmap::segnet::loss::cross_entropy;
 use viewmap::segnet::ops::Tensor;
+use viewmap::segnet::train::TrainConfig;
 use viewmap::segnet::{ArchConfig, Network};
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -31,9 +34,27 @@ fn time_s(reps: usize, mut f: impl FnMut()) -> f64 {
 }
 
 fn main() {
-    let quick = std::env::args().any(|a| a == "--quick");
+    let args: Vec<String> = std::env::args().collect();
+    let quick = args.iter().any(|a| a == "--quick");
     let reps = if quick { 3 } else { 7 };
-    let arch = ArchConfig::default();
+    let config = match args.iter().position(|a| a == "--config") {
+        Some(i) => Some(std::path::PathBuf::from(&args[i + 1])),
+        None => Some(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/view-train.toml")),
+    };
+    let mut archs = vec![("reference", ArchConfig::default())];
+    if let Some(path) = config.filter(|p| p.exists()) {
+        match TrainConfig::load(&path) {
+            Ok(c) => archs.push(("bundled", c.arch)),
+            Err(e) => eprintln!("{e}"),
+        }
+    }
+    for (name, arch) in archs {
+        println!("\n### {name} architecture\n");
+        bench_arch(arch, reps);
+    }
+}
+
+fn bench_arch(arch: ArchConfig, reps: usize) {
     let net = Network::new(arch.clone(), 1);
     let model = Model {
         task: Task::View,

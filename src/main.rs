@@ -47,10 +47,17 @@ enum Command {
     Train(TrainArgs),
     /// Label a folder's views and height map with the view and map networks.
     Label(LabelArgs),
-    /// Print the GPU adapters found and the backend `--backend auto` would use.
-    Info,
+    /// Print the GPU adapters found, the backend `--backend auto` would use, and the bundled models.
+    Info(InfoArgs),
     /// Print the embedded example configuration (all defaults, documented).
     ExampleConfig,
+}
+
+#[derive(Args)]
+struct InfoArgs {
+    /// Describe this model file (architecture, training, accuracy) instead.
+    #[arg(long)]
+    model: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -585,7 +592,12 @@ fn run_label(args: LabelArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn run_info() -> anyhow::Result<()> {
+fn run_info(args: InfoArgs) -> anyhow::Result<()> {
+    if let Some(path) = args.model {
+        let model = viewmap::segnet::Model::load(&path)?;
+        print!("{}: {}", path.display(), model.summary());
+        return Ok(());
+    }
     let adapters = viewmap::render::gpu::list_adapters();
     if adapters.is_empty() {
         println!("no GPU adapters found (on Debian, `apt install mesa-vulkan-drivers` gives the software llvmpipe)");
@@ -605,6 +617,13 @@ fn run_info() -> anyhow::Result<()> {
         viewmap::render::ResolvedBackend::Cpu => println!("--backend auto uses the CPU tracer"),
     }
     println!("rayon threads: {}", rayon::current_num_threads());
+    for task in [viewmap::segnet::Task::View, viewmap::segnet::Task::Map] {
+        let path = viewmap::segnet::label::bundled_model_path(task);
+        match viewmap::segnet::Model::load_for(&path, task) {
+            Ok(model) => print!("bundled {}: {}", path.display(), model.summary()),
+            Err(e) => println!("bundled {task:?} model: {e}"),
+        }
+    }
     Ok(())
 }
 
@@ -630,7 +649,7 @@ fn main() -> ExitCode {
         Command::Generate(args) => run_generate(args),
         Command::Index(args) => run_index(args),
         Command::Fuse(args) => run_fuse(args),
-        Command::Info => run_info(),
+        Command::Info(args) => run_info(args),
         Command::Train(args) => run_train(args),
         Command::Label(args) => run_label(args),
         Command::ExampleConfig => {

@@ -83,6 +83,9 @@ fn random_scene_geometry_edges_and_labels() {
         summary.miou_all
     );
     assert!(summary.observed_fraction > 0.8);
+    // The running count of observed vertices equals a recount.
+    let recount = fused.fusion.states().iter().filter(|v| v.observed()).count();
+    assert_eq!(fused.fusion.observed_count(), recount);
     assert!(
         summary.height.median_abs_m <= 0.001,
         "median {}",

@@ -98,14 +98,20 @@ pub struct HeightMapFusion {
     pub grid: Grid,
     pub config: FusionConfig,
     states: Vec<VertexState>,
+    /// Number of observed vertices (kept up to date by the geometry pass,
+    /// so coverage checks after every frame cost nothing).
+    observed: usize,
     log_post: Vec<[f32; NUM_CLASSES]>,
-    /// Frame stamp of the last label update, to normalise each vertex once.
+    /// Frame stamp of the last label update: `slots[v]` is valid for this frame.
     stamps: Vec<u32>,
+    /// Index into the stripe's `touched` list of the vertex's frame likelihood.
+    slots: Vec<u32>,
     frame_counter: u32,
     /// Per-pixel scratch, reused across frames.
     scratch: correspondence::Scratch,
-    /// Vertices (stripe-relative) whose posterior the frame touched.
-    touched: Vec<Vec<u32>>,
+    /// Per stripe: vertices (stripe-relative) the frame touched and the
+    /// product of their likelihoods this frame.
+    touched: Vec<Vec<(u32, semantic::FrameLikelihood)>>,
 }
 
 impl HeightMapFusion {
@@ -120,12 +126,16 @@ impl HeightMapFusion {
         prefault(&mut states);
         let mut stamps = vec![0u32; n];
         prefault(&mut stamps);
+        let mut slots = vec![0u32; n];
+        prefault(&mut slots);
         HeightMapFusion {
             grid,
             config,
             states,
+            observed: 0,
             log_post: vec![semantic::uniform_log_prior(); n],
             stamps,
+            slots,
             frame_counter: 0,
             scratch: correspondence::Scratch::default(),
             touched: vec![Vec::new(); stripes],
@@ -205,22 +215,34 @@ impl HeightMapFusion {
                 .flat_map(move |chunk| chunk[s].iter().map(|&px| &measurements[px as usize]))
         };
         if pass != Pass::Labels {
-            self.states.par_chunks_mut(chunk).enumerate().for_each(|(s, states)| {
-                let (lo, hi) = ((s * chunk) as u32, (s * chunk + states.len()) as u32);
-                for m in stripe(s) {
-                    if m.wall() {
-                        continue;
-                    }
-                    let (vertices, bary, _) = m.triangle(cols);
-                    let rgb = m.rgb.map(correspondence::linear);
-                    for k in 0..3 {
-                        let v = vertices[k];
-                        if v >= lo && v < hi {
-                            states[(v - lo) as usize].update(m.z, m.info * bary[k], m.gate, rgb, rule);
+            let newly_observed: usize = self
+                .states
+                .par_chunks_mut(chunk)
+                .enumerate()
+                .map(|(s, states)| {
+                    let (lo, hi) = ((s * chunk) as u32, (s * chunk + states.len()) as u32);
+                    let mut newly = 0;
+                    for m in stripe(s) {
+                        if m.wall() {
+                            continue;
+                        }
+                        let (vertices, bary, _) = m.triangle(cols);
+                        let rgb = m.rgb.map(correspondence::linear);
+                        for k in 0..3 {
+                            let v = vertices[k];
+                            if v >= lo && v < hi {
+                                let state = &mut states[(v - lo) as usize];
+                                let was_observed = state.observed();
+                                state.update(m.z, m.info * bary[k], m.gate, rgb, rule);
+                                // Observation is never undone (weights only grow).
+                                newly += usize::from(!was_observed && state.observed());
+                            }
                         }
                     }
-                }
-            });
+                    newly
+                })
+                .sum();
+            self.observed += newly_observed;
         }
         if let (Some(probs), true) = (probs, pass != Pass::Geometry) {
             let states = &self.states;
@@ -230,9 +252,10 @@ impl HeightMapFusion {
             self.log_post
                 .par_chunks_mut(chunk)
                 .zip(self.stamps.par_chunks_mut(chunk))
+                .zip(self.slots.par_chunks_mut(chunk))
                 .zip(self.touched.par_iter_mut())
                 .enumerate()
-                .for_each(|(s, ((log_post, stamps), touched))| {
+                .for_each(|(s, (((log_post, stamps), slots), touched))| {
                     touched.clear();
                     let (lo, hi) = ((s * chunk) as u32, (s * chunk + log_post.len()) as u32);
                     for &px in buckets.iter().flat_map(|c| c[s].iter()) {
@@ -259,16 +282,21 @@ impl HeightMapFusion {
                             let (dr, dc) = (offsets[k].0 - m.a, offsets[k].1 - m.b);
                             let d = ((dr * dr + dc * dc) * cell * cell + dz * dz).sqrt();
                             let local = (v - lo) as usize;
-                            semantic::accumulate(&mut log_post[local], &dist, d, alpha);
                             if stamps[local] != stamp {
                                 stamps[local] = stamp;
-                                touched.push(local as u32);
+                                slots[local] = touched.len() as u32;
+                                touched.push((local as u32, semantic::FrameLikelihood::default()));
                             }
+                            touched[slots[local] as usize]
+                                .1
+                                .multiply(&mut log_post[local], &dist, d, alpha);
                         }
                     }
-                    // Normalise only the vertices this frame touched.
-                    for &v in touched.iter() {
-                        semantic::normalize(&mut log_post[v as usize]);
+                    // Fold in and normalise only the vertices this frame touched.
+                    for (v, frame) in touched.iter_mut() {
+                        let lp = &mut log_post[*v as usize];
+                        frame.fold_into(lp);
+                        semantic::normalize(lp);
                     }
                 });
             stats.label_vertices = self.touched.iter().map(Vec::len).sum();
@@ -307,7 +335,8 @@ impl HeightMapFusion {
     }
 
     pub fn observed_count(&self) -> usize {
-        self.states.iter().filter(|s| s.observed()).count()
+        debug_assert_eq!(self.observed, self.states.iter().filter(|s| s.observed()).count());
+        self.observed
     }
 
     pub fn observed_fraction(&self) -> f64 {

@@ -51,12 +51,10 @@ pub fn likelihood(m: &[f32; NUM_CLASSES], d: f64, alpha: f64) -> [f64; NUM_CLASS
     out
 }
 
-/// Multiplies a log-distribution by the likelihood of one measurement.
-///
-/// Hot path (three vertices per pixel per frame): the same arithmetic as
-/// [`likelihood`] in f32, and classes with m(v) = 0 share one logarithm.
+/// g_bar for every class in f32: the arithmetic of [`likelihood`] on the
+/// hot path, floored at [`LIKELIHOOD_FLOOR`].
 #[inline(always)]
-pub fn accumulate(log_p: &mut [f32; NUM_CLASSES], m: &[f32; NUM_CLASSES], d: f32, alpha: f32) {
+fn likelihood_f32(m: &[f32; NUM_CLASSES], d: f32, alpha: f32) -> [f32; NUM_CLASSES] {
     let c = NUM_CLASSES as f32;
     let (a, b) = ((c - 1.0) / c, 1.0 / c);
     let e = (-alpha * d).exp();
@@ -64,17 +62,63 @@ pub fn accumulate(log_p: &mut [f32; NUM_CLASSES], m: &[f32; NUM_CLASSES], d: f32
     let other = (1.0 - e * a - b) / (c - 1.0);
     let total: f32 = m.iter().sum();
     let floor = LIKELIHOOD_FLOOR as f32;
-    let mut ln_zero = f32::NAN;
-    for (lp, &mv) in log_p.iter_mut().zip(m) {
-        let l = if mv == 0.0 {
-            if ln_zero.is_nan() {
-                ln_zero = (other * total).max(floor).ln();
-            }
-            ln_zero
-        } else {
-            (same * mv + other * (total - mv)).max(floor).ln()
-        };
-        *lp += l;
+    m.map(|mv| (same * mv + other * (total - mv)).max(floor))
+}
+
+/// Multiplies a log-distribution by the likelihood of one measurement.
+#[inline(always)]
+pub fn accumulate(log_p: &mut [f32; NUM_CLASSES], m: &[f32; NUM_CLASSES], d: f32, alpha: f32) {
+    for (lp, g) in log_p.iter_mut().zip(likelihood_f32(m, d, alpha)) {
+        *lp += g.ln();
+    }
+}
+
+/// The product of one frame's likelihoods at one vertex, kept linear (f64)
+/// so that a vertex pays C logarithms per frame rather than C per pixel:
+/// log P += sum_u ln g_bar_u = ln prod_u g_bar_u. The product is folded
+/// into the log-distribution before it could underflow, so the result is
+/// the seed's sum of logarithms up to rounding, however many pixels the
+/// vertex gets.
+#[derive(Clone, Copy, Debug)]
+pub struct FrameLikelihood {
+    product: [f64; NUM_CLASSES],
+}
+
+impl Default for FrameLikelihood {
+    fn default() -> Self {
+        FrameLikelihood {
+            product: [1.0; NUM_CLASSES],
+        }
+    }
+}
+
+/// Below this an entry is folded into the log-distribution; 1e-12^20 is
+/// still far above f64's smallest normal number.
+const FOLD_BELOW: f64 = 1e-240;
+
+impl FrameLikelihood {
+    /// Multiplies in one measurement's likelihood; folds into `log_p` when
+    /// the product gets small.
+    #[inline(always)]
+    pub fn multiply(&mut self, log_p: &mut [f32; NUM_CLASSES], m: &[f32; NUM_CLASSES], d: f32, alpha: f32) {
+        let g = likelihood_f32(m, d, alpha);
+        let mut min = f64::INFINITY;
+        for (p, gv) in self.product.iter_mut().zip(g) {
+            *p *= f64::from(gv);
+            min = min.min(*p);
+        }
+        if min < FOLD_BELOW {
+            self.fold_into(log_p);
+        }
+    }
+
+    /// Adds the product's logarithm to `log_p` and resets it.
+    #[inline(always)]
+    pub fn fold_into(&mut self, log_p: &mut [f32; NUM_CLASSES]) {
+        for (lp, p) in log_p.iter_mut().zip(self.product) {
+            *lp += p.ln() as f32;
+        }
+        self.product = [1.0; NUM_CLASSES];
     }
 }
 
@@ -148,6 +192,39 @@ mod tests {
             );
         }
         assert_eq!(argmax(&lp), 1);
+    }
+
+    /// The per-frame linear product equals the per-pixel sum of logarithms,
+    /// also across folds (hundreds of floored one-hot measurements).
+    #[test]
+    fn frame_product_equals_sum_of_logs() {
+        let mut rng = crate::random::Rng::new(7);
+        for (count, one_hot) in [(5usize, false), (40, false), (300, true)] {
+            let (mut by_log, mut by_product) = (uniform_log_prior(), uniform_log_prior());
+            let mut frame = FrameLikelihood::default();
+            for _ in 0..count {
+                let mut m = [0f32; 4];
+                if one_hot {
+                    m[rng.below(4) as usize] = 1.0;
+                } else {
+                    m = std::array::from_fn(|_| rng.uniform_f32(0.0, 1.0));
+                }
+                let d = rng.uniform_f32(0.0, 0.01);
+                accumulate(&mut by_log, &m, d, 1.0);
+                frame.multiply(&mut by_product, &m, d, 1.0);
+            }
+            frame.fold_into(&mut by_product);
+            normalize(&mut by_log);
+            normalize(&mut by_product);
+            for c in 0..4 {
+                let (a, b) = (by_log[c], by_product[c]);
+                assert!(a.is_finite() && b.is_finite());
+                assert!(
+                    (a - b).abs() <= 1e-4 * a.abs().max(1.0),
+                    "{count} measurements, class {c}: {a} vs {b}"
+                );
+            }
+        }
     }
 
     #[test]

@@ -237,6 +237,57 @@ impl Model {
         Model::from_bytes(&read_file(path)?).map_err(|e| IoError::new(path, e))
     }
 
+    /// A few lines describing the model: task, architecture, training and
+    /// accuracy (for `viewmap info` and model cards).
+    pub fn summary(&self) -> String {
+        let arch = &self.network.arch;
+        let fmt_iou = |v: &[Option<f64>]| {
+            v.iter()
+                .map(|x| x.map_or("-".to_string(), |x| format!("{x:.3}")))
+                .collect::<Vec<_>>()
+                .join(" / ")
+        };
+        let t = &self.training;
+        let mut out = format!(
+            "{:?} network: widths {:?}, {} conv modules per stage, {} parameters, {:.2} GFLOP per 240x320, receptive field {} px (r = {})\n",
+            self.task,
+            arch.widths,
+            arch.convs_per_stage,
+            self.network.parameter_count(),
+            arch.flops(240, 320) / 1e9,
+            arch.receptive_field(),
+            arch.receptive_radius()
+        );
+        out += &format!(
+            "  trained {} steps, batch {}, {}, lr {} x {}^(step/{}), {:.1} min on {}\n  dataset config {}, training config {}\n",
+            t.steps,
+            t.batch,
+            t.crop.map_or("whole samples".to_string(), |c| format!(
+                "random {}x{} windows",
+                c[0], c[1]
+            )),
+            t.lr,
+            t.decay_rate,
+            t.decay_steps,
+            t.wall_s / 60.0,
+            t.hardware,
+            t.dataset_config_hash,
+            t.config_hash
+        );
+        let m = &self.metrics;
+        if let Some(v) = m.val_miou {
+            out += &format!(
+                "  validation mIoU {v:.4} at step {} (surface / remote / keyboard / plane: {})\n",
+                m.val_step.unwrap_or(0),
+                fmt_iou(&m.val_iou)
+            );
+        }
+        if let Some(v) = m.test_miou {
+            out += &format!("  test mIoU {v:.4} ({})\n", fmt_iou(&m.test_iou));
+        }
+        out
+    }
+
     /// Loads a model and checks it labels `task`.
     pub fn load_for(path: &Path, task: Task) -> Result<Model, IoError> {
         let m = Model::load(path)?;
