@@ -38,12 +38,12 @@ fn main() {
     let quick = args.iter().any(|a| a == "--quick");
     let reps = if quick { 3 } else { 7 };
     let config = match args.iter().position(|a| a == "--config") {
-        Some(i) => Some(std::path::PathBuf::from(&args[i + 1])),
-        None => Some(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/view-train.toml")),
+        Some(i) => std::path::PathBuf::from(&args[i + 1]),
+        None => std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/view-train.toml"),
     };
     let mut archs = vec![("reference", ArchConfig::default())];
-    if let Some(path) = config.filter(|p| p.exists()) {
-        match TrainConfig::load(&path) {
+    if config.exists() {
+        match TrainConfig::load(&config) {
             Ok(c) => archs.push(("bundled", c.arch)),
             Err(e) => eprintln!("{e}"),
         }

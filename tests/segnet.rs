@@ -4,6 +4,7 @@
 use std::path::Path;
 use std::process::Command;
 
+use viewmap::metrics::Confusion;
 use viewmap::random::Rng;
 use viewmap::segnet::file::{InputSpec, Metrics, Model, Task, TrainingRecord};
 use viewmap::segnet::infer::{Input, label_map_single, label_map_sliding_window, label_map_tiled, predict};
@@ -14,6 +15,12 @@ use viewmap::segnet::{ArchConfig, Network};
 
 fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_viewmap"))
+}
+
+/// Runs a command and asserts that it succeeded (showing its stderr if not).
+fn run_ok(c: &mut Command) {
+    let o = c.output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
 
 fn model(arch: ArchConfig, task: Task, seed: u64) -> Model {
@@ -326,18 +333,17 @@ fn train_resume_and_label_commands() {
     assert!(c.output().unwrap().status.success());
     let scene = t.join("data/test/000000");
     let labelled = t.join("labelled");
-    let o = bin()
-        .args(["label", "--view-model"])
-        .arg(&straight)
-        .arg("--map-model")
-        .arg(&map_out)
-        .arg("--input")
-        .arg(&scene)
-        .arg("--out")
-        .arg(&labelled)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    run_ok(
+        bin()
+            .args(["label", "--view-model"])
+            .arg(&straight)
+            .arg("--map-model")
+            .arg(&map_out)
+            .arg("--input")
+            .arg(&scene)
+            .arg("--out")
+            .arg(&labelled),
+    );
     let (shape, probs) = viewmap::io::npy::read_f32(&labelled.join("views/000002_probs.npy")).unwrap();
     assert_eq!(shape, vec![4, 64, 80]);
     let hw = 64 * 80;
@@ -353,30 +359,6 @@ fn train_resume_and_label_commands() {
     assert_eq!(shape, vec![4, 129, 129]);
 }
 
-/// IoU per class present in `truth` (labels 255 ignored), and pixel accuracy.
-fn agreement(pred: &[u8], truth: &[u8]) -> (f64, Vec<f64>) {
-    let mut inter = [0u64; 4];
-    let mut union = [0u64; 4];
-    let (mut right, mut total) = (0u64, 0u64);
-    for (&p, &t) in pred.iter().zip(truth) {
-        if t == 255 {
-            continue;
-        }
-        total += 1;
-        right += u64::from(p == t);
-        for c in 0..4u8 {
-            let (in_p, in_t) = (p == c, t == c);
-            inter[c as usize] += u64::from(in_p && in_t);
-            union[c as usize] += u64::from(in_p || in_t);
-        }
-    }
-    let present: Vec<f64> = (0..4)
-        .filter(|&c| truth.contains(&(c as u8)))
-        .map(|c| inter[c] as f64 / union[c] as f64)
-        .collect();
-    (right as f64 / total as f64, present)
-}
-
 /// The bundled weights are real: `viewmap label` without model flags labels
 /// a rendered test scene (instances the networks never saw) close to its
 /// ground truth.
@@ -384,48 +366,51 @@ fn agreement(pred: &[u8], truth: &[u8]) -> (f64, Vec<f64>) {
 fn bundled_models_label_a_test_scene() {
     let tmp = tempfile::tempdir().unwrap();
     let (scene, labelled) = (tmp.path().join("scene"), tmp.path().join("labelled"));
-    let o = bin()
-        .args([
-            "render",
-            "--seed",
-            "11",
-            "--split",
-            "test",
-            "--views",
-            "4",
-            "--crops",
-            "0",
-            "--no-previews",
-            "--out",
-        ])
-        .arg(&scene)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let o = bin()
-        .args(["label", "--input"])
-        .arg(&scene)
-        .arg("--out")
-        .arg(&labelled)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    run_ok(
+        bin()
+            .args([
+                "render",
+                "--seed",
+                "11",
+                "--split",
+                "test",
+                "--views",
+                "4",
+                "--crops",
+                "0",
+                "--no-previews",
+            ])
+            .arg("--out")
+            .arg(&scene),
+    );
+    run_ok(bin().args(["label", "--input"]).arg(&scene).arg("--out").arg(&labelled));
     let read = |p: &Path| viewmap::io::png::read_gray8(p).unwrap().2;
     let (mut pred, mut truth) = (Vec::new(), Vec::new());
     for v in 0..4 {
         pred.extend(read(&labelled.join(format!("views/{v:06}_labels.png"))));
         truth.extend(read(&scene.join(format!("views/{v:06}_labels.png"))));
     }
-    let (acc, iou) = agreement(&pred, &truth);
-    eprintln!("bundled view model on test seed 11: pixel accuracy {acc:.4}, IoU of present classes {iou:?}");
+    let mut view = Confusion::default();
+    view.add_all(&truth, &pred);
+    let (acc, miou) = (view.accuracy(), view.miou());
+    eprintln!(
+        "bundled view model on test seed 11: pixel accuracy {acc:.4}, mIoU {miou:.4}, IoU {:?}",
+        view.iou()
+    );
     // Measured 0.986 and 0.899 (a table-only guess scores about 0.85 and 0.21).
     assert!(acc > 0.97, "view pixel accuracy {acc}");
-    assert!(iou.iter().sum::<f64>() / iou.len() as f64 > 0.8, "view IoU {iou:?}");
-    let pred = read(&labelled.join("heightmap/labels.png"));
-    let truth = read(&scene.join("heightmap/labels.png"));
-    let (acc, iou) = agreement(&pred, &truth);
-    eprintln!("bundled map model on test seed 11: pixel accuracy {acc:.4}, IoU of present classes {iou:?}");
+    assert!(miou > 0.8, "view IoU {:?}", view.iou());
+    let mut map = Confusion::default();
+    map.add_all(
+        &read(&scene.join("heightmap/labels.png")),
+        &read(&labelled.join("heightmap/labels.png")),
+    );
+    let (acc, miou) = (map.accuracy(), map.miou());
+    eprintln!(
+        "bundled map model on test seed 11: pixel accuracy {acc:.4}, mIoU {miou:.4}, IoU {:?}",
+        map.iou()
+    );
     // Measured 0.991 and 0.905.
     assert!(acc > 0.97, "map pixel accuracy {acc}");
-    assert!(iou.iter().sum::<f64>() / iou.len() as f64 > 0.8, "map IoU {iou:?}");
+    assert!(miou > 0.8, "map IoU {:?}", map.iou());
 }
