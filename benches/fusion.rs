@@ -1,8 +1,11 @@
 //! Fusion benchmark: `cargo bench --bench fusion` (`-- --quick` for fewer
 //! frames). Renders a scene's evaluation trajectory once, then times the
-//! fusion engine per 320x240 frame — reconstruction (depth + colour) and
-//! semantic fusion (one-hot labels) — on a 1025x1025 map and on a
-//! 4097x4097 map of the same 1 mm cells (16x the area).
+//! fusion engine per 320x240 frame — reconstruction (`integrate_depth`:
+//! correspondence, depth and colour) and semantic fusion (`integrate_labels`
+//! of the same frame right after it, which reuses the correspondence; with
+//! one-hot and with soft labels), and both in one `integrate` call — on a
+//! 1025x1025 map and on a 4097x4097 map of the same 1 mm cells (16x the
+//! area).
 
 use std::time::Instant;
 
@@ -45,16 +48,17 @@ fn main() {
         rayon::current_num_threads()
     );
     println!(
-        "| map | reconstruction ms/frame (median) | semantic fusion, one-hot labels | semantic fusion, soft labels | memory of the map state |"
+        "| map | reconstruction ms/frame (median) | semantic fusion, one-hot labels | semantic fusion, soft labels | both in one call (soft) | memory of the map state |"
     );
-    println!("| --- | --- | --- | --- | --- |");
+    println!("| --- | --- | --- | --- | --- | --- |");
     for resolution in [1025u32, 4097] {
         let size = 0.001 * f64::from(resolution - 1);
         let c = scene.map.center();
         let grid = Grid::square(c.x - 0.5 * size, c.y - 0.5 * size, size, resolution);
         let mut fusion = HeightMapFusion::new(grid, FusionConfig::default());
         let mut soft_fusion = HeightMapFusion::new(grid, FusionConfig::default());
-        let (mut rec, mut sem, mut sem_soft) = (Vec::new(), Vec::new(), Vec::new());
+        let mut one_call = HeightMapFusion::new(grid, FusionConfig::default());
+        let (mut rec, mut sem, mut sem_soft, mut both) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for (pose, frame, probs, soft) in &rendered {
             let input = FrameInput {
                 intrinsics: &k,
@@ -72,14 +76,22 @@ fn main() {
             let t = Instant::now();
             soft_fusion.integrate_labels(&input, soft).unwrap();
             sem_soft.push(t.elapsed().as_secs_f64() * 1e3);
+            let t = Instant::now();
+            one_call.integrate(&input, Some(soft)).unwrap();
+            both.push(t.elapsed().as_secs_f64() * 1e3);
         }
-        // Vertex state, log-posterior, frame stamp and likelihood slot.
-        let bytes = grid.len() * (std::mem::size_of::<viewmap::fusion::VertexState>() + 4 * 4 + 4 + 4);
+        let bits = |f: &HeightMapFusion| f.heights().iter().map(|h| h.to_bits()).collect::<Vec<_>>();
+        assert!(one_call.labels() == soft_fusion.labels() && bits(&one_call) == bits(&soft_fusion));
+        // Geometry and label state per vertex.
+        let bytes = grid.len()
+            * (std::mem::size_of::<viewmap::fusion::VertexState>()
+                + std::mem::size_of::<viewmap::fusion::semantic::LabelState>());
         println!(
-            "| {resolution}x{resolution} ({size:.3} m) | {:.2} | {:.2} | {:.2} | {:.0} MB |",
+            "| {resolution}x{resolution} ({size:.3} m) | {:.2} | {:.2} | {:.2} | {:.2} | {:.0} MB |",
             median(rec),
             median(sem),
             median(sem_soft),
+            median(both),
             bytes as f64 / 1e6
         );
     }

@@ -10,14 +10,15 @@
 //! sensor's depth noise (`depth_noise_m`) makes the normal unreliable at
 //! pixel scale, in which case the robust vertex update copes on its own.
 //!
-//! Measurements are compact (28 bytes) and bucketed, while they are made,
-//! by image chunk and grid stripe, so that the update passes read each
-//! stripe's measurements in pixel order without scanning the others.
+//! Measurements are compact (32 bytes) and stored, while they are made, in
+//! buckets by image chunk and grid stripe, so that the update passes read
+//! each stripe's measurements in pixel order, contiguously, without
+//! scanning the others.
 
 use glam::{Mat3A, Vec3A};
 use rayon::prelude::*;
 
-use super::{FrameInput, FrameStats, FusionConfig, VertexState};
+use super::{FrameInput, FrameStats, FusionConfig, STRIPE_ROWS, VertexState};
 use crate::assets::material::srgb_to_linear;
 use crate::geometry::Grid;
 
@@ -45,6 +46,8 @@ pub struct Measurement {
     /// sRGB colour of the pixel.
     pub rgb: [u8; 3],
     flags: u8,
+    /// Pixel index (row-major), for the per-pixel class probabilities.
+    pub px: u32,
 }
 
 impl Measurement {
@@ -93,37 +96,30 @@ impl Measurement {
 /// Per-frame buffers, reused so frames allocate nothing once warm.
 #[derive(Default)]
 pub(super) struct Scratch {
-    pub(super) measurements: Vec<Measurement>,
-    /// `buckets[chunk][stripe]`: pixel indices, in pixel order.
-    pub(super) buckets: Vec<Vec<Vec<u32>>>,
+    /// `buckets[chunk][stripe]`: the valid measurements of the chunk's
+    /// pixels with a vertex in the stripe, in pixel order (a measurement
+    /// whose triangle spans two stripes is in both).
+    pub(super) buckets: Vec<Vec<Vec<Measurement>>>,
     /// Camera-frame points per chunk (its rows and one either side).
     points: Vec<Vec<Vec3A>>,
+    cached: MeasuredInputs,
 }
 
-fn srgb_lut() -> &'static [f32; 256] {
+/// sRGB byte to linear, as a table.
+pub fn srgb_lut() -> &'static [f32; 256] {
     static LUT: std::sync::OnceLock<[f32; 256]> = std::sync::OnceLock::new();
     LUT.get_or_init(|| std::array::from_fn(|i| srgb_to_linear(i as f32 / 255.0)))
 }
 
-/// sRGB byte to linear.
-#[inline(always)]
-pub fn linear(c: u8) -> f32 {
-    srgb_lut()[c as usize]
-}
-
 impl Scratch {
-    /// Computes every pixel's measurement and buckets it by grid stripe.
-    pub(super) fn measure(
-        &mut self,
-        frame: &FrameInput,
-        grid: &Grid,
-        config: &FusionConfig,
-        stripe_rows: usize,
-    ) -> FrameStats {
+    /// Computes every valid pixel's measurement and buckets it by grid stripe.
+    pub(super) fn measure(&mut self, frame: &FrameInput, grid: &Grid, config: &FusionConfig) -> FrameStats {
+        if self.cached.matches(frame, grid, config) {
+            return self.cached.stats;
+        }
         let k = frame.intrinsics;
         let (w, h) = (k.width as usize, k.height as usize);
-        let stripes = (grid.rows as usize).div_ceil(stripe_rows);
-        self.measurements.resize(w * h, Measurement::default());
+        let stripes = (grid.rows as usize).div_ceil(STRIPE_ROWS);
         self.buckets.resize_with(CHUNKS, Vec::new);
         for chunk in &mut self.buckets {
             chunk.resize_with(stripes, Vec::new);
@@ -152,13 +148,12 @@ impl Scratch {
         let rows_per_chunk = h.div_ceil(CHUNKS);
         self.points.resize_with(CHUNKS, Vec::new);
         let counts: Vec<(usize, usize)> = self
-            .measurements
-            .par_chunks_mut(rows_per_chunk * w)
-            .zip(self.buckets.par_iter_mut())
+            .buckets
+            .par_iter_mut()
             .zip(self.points.par_iter_mut())
             .enumerate()
-            .map(|(chunk, ((out, buckets), points))| {
-                let v_start = chunk * rows_per_chunk;
+            .map(|(chunk, (buckets, points))| {
+                let v_start = (chunk * rows_per_chunk).min(h);
                 let v_end = (v_start + rows_per_chunk).min(h);
                 // Camera-frame points of the chunk's rows plus one row either side.
                 let (p_start, p_end) = (v_start.saturating_sub(1), (v_end + 1).min(h));
@@ -182,15 +177,13 @@ impl Scratch {
                 for v in v_start..v_end {
                     for u in 0..w {
                         let i = v * w + u;
-                        let m = &mut out[i - v_start * w];
                         let Some(pc) = at(u, v) else {
-                            m.flags = 0;
                             continue;
                         };
                         let p = origin + rotation * pc;
                         let fr = (y0 - p.y) * inv_cell;
                         let fc = (p.x - x0) * inv_cell;
-                        let (mut r0, mut c0) = (fr.floor() as i32, fc.floor() as i32);
+                        let (mut r0, mut c0) = (floor_i32(fr), floor_i32(fc));
                         // Points on the last row / column belong to the last cell.
                         if r0 == rows - 1 && fr <= (rows - 1) as f32 {
                             r0 = rows - 2;
@@ -199,7 +192,6 @@ impl Scratch {
                             c0 = cols - 2;
                         }
                         if r0 < 0 || c0 < 0 || r0 >= rows - 1 || c0 >= cols - 1 {
-                            m.flags = 0;
                             continue;
                         }
                         let (a, b) = (fr - r0 as f32, fc - c0 as f32);
@@ -207,7 +199,7 @@ impl Scratch {
                         let wall = is_wall(pc, &at, w, h, u, v, &rotation, noise, cos2);
                         n_meas += 1;
                         n_wall += usize::from(wall);
-                        *m = Measurement {
+                        let m = Measurement {
                             v0: (r0 * cols + c0) as u32,
                             a,
                             b,
@@ -216,25 +208,87 @@ impl Scratch {
                             gate: (gate_sigmas * sigma).max(gate_min),
                             rgb: frame.rgb.map_or([0; 3], |c| c[i]),
                             flags: VALID | if b >= a { UPPER } else { 0 } | if wall { WALL } else { 0 },
+                            px: i as u32,
                         };
                         // Vertices lie in rows r0 and r0 + 1: one or two stripes.
-                        let s0 = r0 as usize / stripe_rows;
-                        let s1 = (r0 as usize + 1) / stripe_rows;
-                        buckets[s0].push(i as u32);
+                        let s0 = r0 as usize / STRIPE_ROWS;
+                        let s1 = (r0 as usize + 1) / STRIPE_ROWS;
+                        buckets[s0].push(m);
                         if s1 != s0 {
-                            buckets[s1].push(i as u32);
+                            buckets[s1].push(m);
                         }
                     }
                 }
                 (n_meas, n_wall)
             })
             .collect();
-        FrameStats {
+        let stats = FrameStats {
             measurements: counts.iter().map(|c| c.0).sum(),
             walls: counts.iter().map(|c| c.1).sum(),
             label_vertices: 0,
-        }
+        };
+        self.cached.store(frame, grid, config, stats);
+        stats
     }
+}
+
+/// The inputs the current measurements were made from. Measurements depend
+/// on nothing else, so `integrate_labels` called right after
+/// `integrate_depth` with the same frame (or the reverse) reuses them
+/// instead of repeating the correspondence; comparing and copying the
+/// inputs costs a few percent of measuring them.
+#[derive(Default)]
+struct MeasuredInputs {
+    valid: bool,
+    intrinsics: Option<crate::geometry::Intrinsics>,
+    pose: Option<crate::geometry::Pose>,
+    grid: Option<Grid>,
+    config: Option<FusionConfig>,
+    depth: Vec<f32>,
+    rgb: Option<Vec<[u8; 3]>>,
+    stats: FrameStats,
+}
+
+impl MeasuredInputs {
+    fn matches(&self, frame: &FrameInput, grid: &Grid, config: &FusionConfig) -> bool {
+        self.valid
+            && self.intrinsics.as_ref() == Some(frame.intrinsics)
+            && self.pose.as_ref() == Some(frame.pose)
+            && self.grid.as_ref() == Some(grid)
+            && self.config.as_ref() == Some(config)
+            // Bitwise, so that NaN depth compares equal to itself.
+            && bytemuck::cast_slice::<f32, u8>(&self.depth) == bytemuck::cast_slice::<f32, u8>(frame.depth)
+            && self.rgb.as_deref().map(|c| c.as_flattened()) == frame.rgb.map(|c| c.as_flattened())
+    }
+
+    fn store(&mut self, frame: &FrameInput, grid: &Grid, config: &FusionConfig, stats: FrameStats) {
+        self.intrinsics = Some(*frame.intrinsics);
+        self.pose = Some(*frame.pose);
+        self.grid = Some(*grid);
+        if self.config.as_ref() != Some(config) {
+            self.config = Some(config.clone());
+        }
+        self.depth.clear();
+        self.depth.extend_from_slice(frame.depth);
+        match (frame.rgb, &mut self.rgb) {
+            (Some(src), Some(dst)) => {
+                dst.clear();
+                dst.extend_from_slice(src);
+            }
+            (Some(src), None) => self.rgb = Some(src.to_vec()),
+            (None, dst) => *dst = None,
+        }
+        self.stats = stats;
+        self.valid = true;
+    }
+}
+
+/// `x.floor() as i32` for finite x within i32's range, without the libm
+/// call that `floor` is on baseline x86-64 (no SSE4.1 rounding).
+#[inline(always)]
+fn floor_i32(x: f32) -> i32 {
+    let t = x as i32;
+    t - i32::from((t as f32) > x)
 }
 
 /// Tangent towards the neighbour on the same surface along one image axis

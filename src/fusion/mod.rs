@@ -44,7 +44,7 @@ use crate::geometry::{Grid, Intrinsics, Pose, PoseError};
 use crate::render::HeightMapImage;
 use crate::render::shade::encode_rgb;
 
-/// Grid rows per parallel stripe.
+/// Grid rows per stripe: the unit of parallel, deterministic updates.
 const STRIPE_ROWS: usize = 16;
 
 /// Errors of frame integration.
@@ -101,41 +101,29 @@ pub struct HeightMapFusion {
     /// Number of observed vertices (kept up to date by the geometry pass,
     /// so coverage checks after every frame cost nothing).
     observed: usize,
-    log_post: Vec<[f32; NUM_CLASSES]>,
-    /// Frame stamp of the last label update: `slots[v]` is valid for this frame.
-    stamps: Vec<u32>,
-    /// Index into the stripe's `touched` list of the vertex's frame likelihood.
-    slots: Vec<u32>,
+    /// Class log-posterior and the frame's likelihood product per vertex.
+    label_states: Vec<semantic::LabelState>,
     frame_counter: u32,
     /// Per-pixel scratch, reused across frames.
     scratch: correspondence::Scratch,
-    /// Per stripe: vertices (stripe-relative) the frame touched and the
-    /// product of their likelihoods this frame.
-    touched: Vec<Vec<(u32, semantic::FrameLikelihood)>>,
+    /// Per stripe: the vertices (stripe-relative) the frame touched.
+    touched: Vec<Vec<u32>>,
 }
 
 impl HeightMapFusion {
     pub fn new(grid: Grid, config: FusionConfig) -> HeightMapFusion {
         let n = grid.len();
         let stripes = (grid.rows as usize).div_ceil(STRIPE_ROWS);
-        // Write every page now (zero-filled allocations are mapped lazily),
-        // so frames never pay for first touches: per-frame cost stays
-        // independent of the map's size.
-        let mut states = Vec::with_capacity(n);
-        states.resize(n, VertexState::default());
-        prefault(&mut states);
-        let mut stamps = vec![0u32; n];
-        prefault(&mut stamps);
-        let mut slots = vec![0u32; n];
-        prefault(&mut slots);
+        // Every page is written now (zero-filled allocations are mapped
+        // lazily), so per-frame cost stays independent of the map's size.
+        let states = map_sized(n, VertexState::default());
+        let label_states = map_sized(n, semantic::LabelState::default());
         HeightMapFusion {
             grid,
             config,
             states,
             observed: 0,
-            log_post: vec![semantic::uniform_log_prior(); n],
-            stamps,
-            slots,
+            label_states,
             frame_counter: 0,
             scratch: correspondence::Scratch::default(),
             touched: vec![Vec::new(); stripes],
@@ -200,104 +188,40 @@ impl HeightMapFusion {
             });
         }
         self.frame_counter = self.frame_counter.wrapping_add(1).max(1);
-        let mut stats = self.scratch.measure(frame, &self.grid, &self.config, STRIPE_ROWS);
+        let mut stats = self.scratch.measure(frame, &self.grid, &self.config);
         let cols = self.grid.cols;
         let chunk = STRIPE_ROWS * cols as usize;
         let rule = UpdateRule {
             higher_share: self.config.higher_share as f32,
         };
-        let measurements = &self.scratch.measurements;
         let buckets = &self.scratch.buckets;
-        // The measurements of stripe s, in pixel order.
-        let stripe = |s: usize| {
-            buckets
-                .iter()
-                .flat_map(move |chunk| chunk[s].iter().map(|&px| &measurements[px as usize]))
-        };
         if pass != Pass::Labels {
             let newly_observed: usize = self
                 .states
                 .par_chunks_mut(chunk)
                 .enumerate()
                 .map(|(s, states)| {
-                    let (lo, hi) = ((s * chunk) as u32, (s * chunk + states.len()) as u32);
-                    let mut newly = 0;
-                    for m in stripe(s) {
-                        if m.wall() {
-                            continue;
-                        }
-                        let (vertices, bary, _) = m.triangle(cols);
-                        let rgb = m.rgb.map(correspondence::linear);
-                        for k in 0..3 {
-                            let v = vertices[k];
-                            if v >= lo && v < hi {
-                                let state = &mut states[(v - lo) as usize];
-                                let was_observed = state.observed();
-                                state.update(m.z, m.info * bary[k], m.gate, rgb, rule);
-                                // Observation is never undone (weights only grow).
-                                newly += usize::from(!was_observed && state.observed());
-                            }
-                        }
-                    }
-                    newly
+                    update_geometry_stripe(states, s * chunk, buckets.iter().map(|b| &b[s][..]), cols, rule)
                 })
                 .sum();
             self.observed += newly_observed;
         }
         if let (Some(probs), true) = (probs, pass != Pass::Geometry) {
-            let states = &self.states;
-            let alpha = self.config.alpha as f32;
-            let cell = self.grid.cell as f32;
-            let stamp = self.frame_counter;
-            self.log_post
+            let label = LabelPass {
+                states: &self.states,
+                probs,
+                pixels: n,
+                cols,
+                cell_m: self.grid.cell as f32,
+                alpha: self.config.alpha as f32,
+                stamp: self.frame_counter,
+            };
+            self.label_states
                 .par_chunks_mut(chunk)
-                .zip(self.stamps.par_chunks_mut(chunk))
-                .zip(self.slots.par_chunks_mut(chunk))
                 .zip(self.touched.par_iter_mut())
                 .enumerate()
-                .for_each(|(s, (((log_post, stamps), slots), touched))| {
-                    touched.clear();
-                    let (lo, hi) = ((s * chunk) as u32, (s * chunk + log_post.len()) as u32);
-                    for &px in buckets.iter().flat_map(|c| c[s].iter()) {
-                        let m = &measurements[px as usize];
-                        let dist: [f32; NUM_CLASSES] = std::array::from_fn(|c| probs[c * n + px as usize]);
-                        if dist.iter().any(|p| !(p.is_finite() && *p >= 0.0)) {
-                            continue;
-                        }
-                        let (vertices, bary, offsets) = m.triangle(cols);
-                        let z_hit = m.surface_height(states, &vertices, &bary);
-                        // A point far below the mesh (the table under a wing,
-                        // seen obliquely) was not seen through these faces:
-                        // its ray crossed the mesh elsewhere.
-                        if (m.z - z_hit).abs() > m.gate {
-                            continue;
-                        }
-                        for k in 0..3 {
-                            let v = vertices[k];
-                            if v < lo || v >= hi {
-                                continue;
-                            }
-                            let state = &states[v as usize];
-                            let dz = if state.observed() { state.height - z_hit } else { 0.0 };
-                            let (dr, dc) = (offsets[k].0 - m.a, offsets[k].1 - m.b);
-                            let d = ((dr * dr + dc * dc) * cell * cell + dz * dz).sqrt();
-                            let local = (v - lo) as usize;
-                            if stamps[local] != stamp {
-                                stamps[local] = stamp;
-                                slots[local] = touched.len() as u32;
-                                touched.push((local as u32, semantic::FrameLikelihood::default()));
-                            }
-                            touched[slots[local] as usize]
-                                .1
-                                .multiply(&mut log_post[local], &dist, d, alpha);
-                        }
-                    }
-                    // Fold in and normalise only the vertices this frame touched.
-                    for (v, frame) in touched.iter_mut() {
-                        let lp = &mut log_post[*v as usize];
-                        frame.fold_into(lp);
-                        semantic::normalize(lp);
-                    }
+                .for_each(|(s, (labels, touched))| {
+                    label.update_stripe(labels, touched, s * chunk, buckets.iter().map(|b| &b[s][..]))
                 });
             stats.label_vertices = self.touched.iter().map(Vec::len).sum();
         }
@@ -314,10 +238,11 @@ impl HeightMapFusion {
         }
         let alpha = self.config.alpha as f32;
         let count = self
-            .log_post
+            .label_states
             .par_iter_mut()
             .enumerate()
-            .map(|(v, lp)| {
+            .map(|(v, label)| {
+                let lp = &mut label.log_post;
                 let m: [f32; NUM_CLASSES] = std::array::from_fn(|c| probabilities[c * n + v]);
                 if m.iter().any(|p| !(p.is_finite() && *p >= 0.0)) {
                     return 0;
@@ -353,15 +278,21 @@ impl HeightMapFusion {
 
     /// The normalised log-posterior of a vertex.
     pub fn log_posterior(&self, vertex: usize) -> &[f32; NUM_CLASSES] {
-        &self.log_post[vertex]
+        &self.label_states[vertex].log_post
     }
 
     /// Arg-max labels, `NO_LABEL` where unobserved.
     pub fn labels(&self) -> Vec<u8> {
         self.states
             .iter()
-            .zip(&self.log_post)
-            .map(|(s, lp)| if s.observed() { semantic::argmax(lp) } else { NO_LABEL })
+            .zip(&self.label_states)
+            .map(|(s, l)| {
+                if s.observed() {
+                    semantic::argmax(&l.log_post)
+                } else {
+                    NO_LABEL
+                }
+            })
             .collect()
     }
 
@@ -369,9 +300,9 @@ impl HeightMapFusion {
     pub fn probabilities(&self) -> Vec<f32> {
         let n = self.states.len();
         let mut out = vec![f32::NAN; n * NUM_CLASSES];
-        for (v, (s, lp)) in self.states.iter().zip(&self.log_post).enumerate() {
+        for (v, (s, l)) in self.states.iter().zip(&self.label_states).enumerate() {
             if s.observed() {
-                for (c, p) in semantic::probabilities(lp).iter().enumerate() {
+                for (c, p) in semantic::probabilities(&l.log_post).iter().enumerate() {
                     out[c * n + v] = *p;
                 }
             }
@@ -402,11 +333,174 @@ impl HeightMapFusion {
 }
 
 /// Writes one element per 4 KiB page so the pages are resident.
-fn prefault<T: Copy + Default>(v: &mut [T]) {
-    let step = (4096 / std::mem::size_of::<T>().max(1)).max(1);
-    for i in (0..v.len()).step_by(step) {
-        v[i] = T::default();
+/// Geometry update of one stripe of vertices (global indices from `first`)
+/// from the stripe's measurements, in pixel order; returns how many
+/// vertices it observed for the first time.
+#[inline(never)]
+fn update_geometry_stripe<'a>(
+    states: &mut [VertexState],
+    first: usize,
+    measurements: impl Iterator<Item = &'a [Measurement]>,
+    cols: u32,
+    rule: UpdateRule,
+) -> usize {
+    let (lo, hi) = (first as u32, (first + states.len()) as u32);
+    let lut = correspondence::srgb_lut();
+    let mut newly = 0;
+    for bucket in measurements {
+        for (i, m) in bucket.iter().enumerate() {
+            if let Some(ahead) = bucket.get(i + PREFETCH_AHEAD) {
+                prefetch_triangle(states, ahead.v0.wrapping_sub(lo), cols);
+            }
+            if m.wall() {
+                continue;
+            }
+            let (vertices, bary, _) = m.triangle(cols);
+            let rgb = m.rgb.map(|c| lut[c as usize]);
+            for k in 0..3 {
+                let v = vertices[k];
+                if v >= lo && v < hi {
+                    let state = &mut states[(v - lo) as usize];
+                    let was_observed = state.observed();
+                    state.update(m.z, m.info * bary[k], m.gate, rgb, rule);
+                    // Observation is never undone (weights only grow).
+                    newly += usize::from(!was_observed && state.observed());
+                }
+            }
+        }
     }
-    // Keep the writes (the allocator's zero pages would make them look redundant).
-    std::hint::black_box(v);
+    newly
 }
+
+/// What the label update of every stripe shares.
+struct LabelPass<'a> {
+    states: &'a [VertexState],
+    /// Class probabilities (C, H, W).
+    probs: &'a [f32],
+    pixels: usize,
+    cols: u32,
+    cell_m: f32,
+    alpha: f32,
+    stamp: u32,
+}
+
+impl LabelPass<'_> {
+    /// Label update of one stripe (global indices from `first`): every
+    /// pixel's likelihood multiplies into the frame product of the vertices
+    /// of its face; then the touched vertices fold and normalise.
+    #[inline(never)]
+    fn update_stripe<'a>(
+        &self,
+        labels: &mut [semantic::LabelState],
+        touched: &mut Vec<u32>,
+        first: usize,
+        measurements: impl Iterator<Item = &'a [Measurement]>,
+    ) {
+        touched.clear();
+        let (lo, hi) = (first as u32, (first + labels.len()) as u32);
+        let (n, cell) = (self.pixels, self.cell_m);
+        for bucket in measurements {
+            for (i, m) in bucket.iter().enumerate() {
+                if let Some(ahead) = bucket.get(i + PREFETCH_AHEAD) {
+                    prefetch_triangle(labels, ahead.v0.wrapping_sub(lo), self.cols);
+                    prefetch_triangle(self.states, ahead.v0, self.cols);
+                }
+                let px = m.px as usize;
+                let dist: [f32; NUM_CLASSES] = std::array::from_fn(|c| self.probs[c * n + px]);
+                if dist.iter().any(|p| !(p.is_finite() && *p >= 0.0)) {
+                    continue;
+                }
+                let (vertices, bary, offsets) = m.triangle(self.cols);
+                let z_hit = m.surface_height(self.states, &vertices, &bary);
+                // A point far below the mesh (the table under a wing, seen
+                // obliquely) was not seen through these faces: its ray crossed
+                // the mesh elsewhere.
+                if (m.z - z_hit).abs() > m.gate {
+                    continue;
+                }
+                // Distances from the hit point to the three vertices, and their
+                // decays exp(-alpha d), computed together (vectorised).
+                let mut d = [0.0f32; 4];
+                for k in 0..3 {
+                    let state = &self.states[vertices[k] as usize];
+                    let dz = if state.observed() { state.height - z_hit } else { 0.0 };
+                    let (dr, dc) = (offsets[k].0 - m.a, offsets[k].1 - m.b);
+                    d[k] = ((dr * dr + dc * dc) * cell * cell + dz * dz).sqrt();
+                }
+                let decay = semantic::exp4_f32(d.map(|d| -self.alpha * d));
+                for k in 0..3 {
+                    let v = vertices[k];
+                    if v < lo || v >= hi {
+                        continue;
+                    }
+                    let local = v - lo;
+                    let g = semantic::likelihood_from_decay(&dist, decay[k]);
+                    if labels[local as usize].multiply_likelihood(self.stamp, g) {
+                        touched.push(local);
+                    }
+                }
+            }
+        }
+        // Fold in and normalise only the vertices this frame touched.
+        for (i, &v) in touched.iter().enumerate() {
+            if let Some(&ahead) = touched.get(i + PREFETCH_AHEAD) {
+                prefetch(labels, ahead as usize);
+            }
+            labels[v as usize].finish_frame();
+        }
+    }
+}
+
+/// How many measurements ahead the update loops prefetch vertex state:
+/// the vertices a frame touches are scattered over a map far larger than
+/// the caches, and their addresses are known in advance.
+const PREFETCH_AHEAD: usize = 8;
+
+/// Prefetches `items[index]` (a hint: out-of-range indices are ignored).
+#[inline(always)]
+fn prefetch<T>(items: &[T], index: usize) {
+    #[cfg(target_arch = "x86_64")]
+    if let Some(item) = items.get(index) {
+        // SAFETY: a prefetch of a valid address; it has no effect on memory.
+        unsafe { std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>((item as *const T).cast()) }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (items, index);
+}
+
+/// Prefetches the state of a cell's vertices in its two rows.
+#[inline(always)]
+fn prefetch_triangle<T>(items: &[T], v0: u32, cols: u32) {
+    prefetch(items, v0 as usize);
+    prefetch(items, v0 as usize + 1);
+    prefetch(items, v0 as usize + cols as usize);
+    prefetch(items, v0 as usize + cols as usize + 1);
+}
+
+/// A map-sized array filled with `value`, on transparent huge pages where
+/// the OS offers them: a frame's vertices are scattered over the whole
+/// array, and with 4 KiB pages most of their accesses would miss the TLB.
+/// Every page is written now, so frames never pay for first touches.
+fn map_sized<T: Copy>(n: usize, value: T) -> Vec<T> {
+    let mut v: Vec<T> = Vec::with_capacity(n);
+    advise_huge_pages(v.as_mut_ptr().cast(), n * std::mem::size_of::<T>());
+    v.resize(n, value);
+    v
+}
+
+#[cfg(target_os = "linux")]
+fn advise_huge_pages(ptr: *mut u8, bytes: usize) {
+    const HUGE: usize = 2 << 20;
+    let start = (ptr as usize).next_multiple_of(HUGE);
+    let end = (ptr as usize + bytes) / HUGE * HUGE;
+    if end > start {
+        // SAFETY: advice on pages of an allocation this function's caller
+        // owns; it changes how they are backed, never their contents.
+        unsafe {
+            libc::madvise(start as *mut libc::c_void, end - start, libc::MADV_HUGEPAGE);
+        }
+    }
+}
+
+#[cfg(not(target_os = "linux"))]
+fn advise_huge_pages(_ptr: *mut u8, _bytes: usize) {}

@@ -51,18 +51,24 @@ pub fn likelihood(m: &[f32; NUM_CLASSES], d: f64, alpha: f64) -> [f64; NUM_CLASS
     out
 }
 
-/// g_bar for every class in f32: the arithmetic of [`likelihood`] on the
-/// hot path, floored at [`LIKELIHOOD_FLOOR`].
+/// g_bar for every class in f32 given the decay e = exp(-alpha d): the
+/// arithmetic of [`likelihood`] on the hot path, floored at
+/// [`LIKELIHOOD_FLOOR`].
 #[inline(always)]
-fn likelihood_f32(m: &[f32; NUM_CLASSES], d: f32, alpha: f32) -> [f32; NUM_CLASSES] {
+pub fn likelihood_from_decay(m: &[f32; NUM_CLASSES], e: f32) -> [f32; NUM_CLASSES] {
     let c = NUM_CLASSES as f32;
     let (a, b) = ((c - 1.0) / c, 1.0 / c);
-    let e = (-alpha * d).exp();
     let same = e * a + b;
-    let other = (1.0 - e * a - b) / (c - 1.0);
-    let total: f32 = m.iter().sum();
+    let other = (1.0 - same) * (1.0 / (c - 1.0));
+    // same m(v) + other (sum m - m(v)), as one multiply-add per class.
+    let (base, slope) = (other * m.iter().sum::<f32>(), same - other);
     let floor = LIKELIHOOD_FLOOR as f32;
-    m.map(|mv| (same * mv + other * (total - mv)).max(floor))
+    m.map(|mv| (base + slope * mv).max(floor))
+}
+
+#[inline(always)]
+fn likelihood_f32(m: &[f32; NUM_CLASSES], d: f32, alpha: f32) -> [f32; NUM_CLASSES] {
+    likelihood_from_decay(m, exp_f32(-alpha * d))
 }
 
 /// Multiplies a log-distribution by the likelihood of one measurement.
@@ -73,52 +79,169 @@ pub fn accumulate(log_p: &mut [f32; NUM_CLASSES], m: &[f32; NUM_CLASSES], d: f32
     }
 }
 
-/// The product of one frame's likelihoods at one vertex, kept linear (f64)
-/// so that a vertex pays C logarithms per frame rather than C per pixel:
-/// log P += sum_u ln g_bar_u = ln prod_u g_bar_u. The product is folded
-/// into the log-distribution before it could underflow, so the result is
-/// the seed's sum of logarithms up to rounding, however many pixels the
-/// vertex gets.
+/// Below this a frame product is folded into the log-distribution: times
+/// the smallest likelihood (1e-12) it stays a normal f32.
+const FOLD_BELOW: f32 = 1e-20;
+
+/// One vertex's label state: the log-posterior and, for the frame being
+/// fused, the product of its pixels' likelihoods.
+///
+/// The product is kept linear so that a vertex pays C logarithms per frame
+/// rather than C per pixel: log P += sum_u ln g_bar_u = ln prod_u g_bar_u.
+/// It is folded into the log-distribution before it could leave f32's
+/// normal range, so the result is the seed's sum of logarithms up to
+/// rounding, however many pixels the vertex gets.
 #[derive(Clone, Copy, Debug)]
-pub struct FrameLikelihood {
-    product: [f64; NUM_CLASSES],
+pub struct LabelState {
+    /// log P(v | M^t), normalised after every frame that touched the vertex.
+    pub log_post: [f32; NUM_CLASSES],
+    product: [f32; NUM_CLASSES],
+    /// The frame `product` belongs to (0: none).
+    stamp: u32,
 }
 
-impl Default for FrameLikelihood {
+impl Default for LabelState {
     fn default() -> Self {
-        FrameLikelihood {
+        LabelState {
+            log_post: uniform_log_prior(),
             product: [1.0; NUM_CLASSES],
+            stamp: 0,
         }
     }
 }
 
-/// Below this an entry is folded into the log-distribution; 1e-12^20 is
-/// still far above f64's smallest normal number.
-const FOLD_BELOW: f64 = 1e-240;
-
-impl FrameLikelihood {
-    /// Multiplies in one measurement's likelihood; folds into `log_p` when
-    /// the product gets small.
+impl LabelState {
+    /// Multiplies in one measurement's likelihood for frame `stamp`;
+    /// returns true if this is the frame's first measurement of the vertex.
     #[inline(always)]
-    pub fn multiply(&mut self, log_p: &mut [f32; NUM_CLASSES], m: &[f32; NUM_CLASSES], d: f32, alpha: f32) {
-        let g = likelihood_f32(m, d, alpha);
-        let mut min = f64::INFINITY;
+    pub fn multiply(&mut self, stamp: u32, m: &[f32; NUM_CLASSES], d: f32, alpha: f32) -> bool {
+        self.multiply_likelihood(stamp, likelihood_f32(m, d, alpha))
+    }
+
+    /// [`LabelState::multiply`] with the likelihood g_bar already computed.
+    #[inline(always)]
+    pub fn multiply_likelihood(&mut self, stamp: u32, g: [f32; NUM_CLASSES]) -> bool {
+        if self.stamp != stamp {
+            self.stamp = stamp;
+            self.product = g;
+            return true;
+        }
+        let mut min = f32::INFINITY;
         for (p, gv) in self.product.iter_mut().zip(g) {
-            *p *= f64::from(gv);
+            *p *= gv;
             min = min.min(*p);
         }
         if min < FOLD_BELOW {
-            self.fold_into(log_p);
+            self.fold();
         }
+        false
     }
 
-    /// Adds the product's logarithm to `log_p` and resets it.
+    /// Adds the product's logarithm to the log-distribution and resets it.
     #[inline(always)]
-    pub fn fold_into(&mut self, log_p: &mut [f32; NUM_CLASSES]) {
-        for (lp, p) in log_p.iter_mut().zip(self.product) {
-            *lp += p.ln() as f32;
+    fn fold(&mut self) {
+        for (lp, l) in self.log_post.iter_mut().zip(ln4_f32(self.product)) {
+            *lp += l;
         }
         self.product = [1.0; NUM_CLASSES];
+    }
+
+    /// Ends the frame: folds the product in and normalises, in one step:
+    /// with s = log_post - max(log_post) and Z = sum_c e^(s_c) P_c,
+    /// log_post <- s + ln(P / Z) (the normalised log of e^s P). P >= 1e-32
+    /// and e^(s_max) = 1, so P / Z stays within f32's normal range.
+    #[inline(always)]
+    pub fn finish_frame(&mut self) {
+        let max = self.log_post.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        let shifted = self.log_post.map(|l| l - max);
+        let weights = exp4_f32(shifted);
+        let z: f32 = weights.iter().zip(self.product).map(|(w, p)| w * p).sum();
+        let inv_z = 1.0 / z;
+        let log_ratio = ln4_f32(self.product.map(|p| p * inv_z));
+        for c in 0..NUM_CLASSES {
+            self.log_post[c] = shifted[c] + log_ratio[c];
+        }
+        self.product = [1.0; NUM_CLASSES];
+    }
+}
+
+/// e^x in f32 for the hot loops: Cephes' expf (range reduction by ln 2 in
+/// two parts, degree-7 polynomial), within 2 ulp of `f32::exp` over
+/// [-87, 88], branch-free so that it vectorises. Inputs are clamped to
+/// that range (NaN to its low end): the result is then 1.6e-38 rather
+/// than 0 and never inf.
+#[inline(always)]
+pub fn exp_f32(x: f32) -> f32 {
+    const MAGIC: f32 = 12_582_912.0; // 1.5 * 2^23: adding it rounds to an integer
+    // Not `clamp`: that keeps NaN, and NaN must not reach the bit tricks.
+    #[allow(clippy::manual_clamp)]
+    let x = x.max(-87.0).min(88.0);
+    let t = x * std::f32::consts::LOG2_E + MAGIC;
+    let n = t - MAGIC;
+    let r = x - n * 0.693_359_4 - n * -2.121_944_4e-4;
+    let p =
+        ((((1.987_569_1e-4 * r + 1.398_2e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r + 1.666_666_5e-1) * r + 0.5;
+    let y = p * r * r + r + 1.0;
+    let k = t.to_bits() as i32 - MAGIC.to_bits() as i32;
+    y * f32::from_bits(((k + 127) << 23) as u32)
+}
+
+/// [`exp_f32`] of four values at once (vectorised). When all four are
+/// within 1/64 of 0 — distance decays are, d being millimetres — the Taylor
+/// polynomial 1 + x + x^2/2 + x^3/6 is exact to f32 rounding (the next
+/// term is below 3e-9 relative) and a third of the work.
+#[inline(always)]
+pub fn exp4_f32(x: [f32; 4]) -> [f32; 4] {
+    const SMALL: f32 = 1.0 / 64.0;
+    let mut out = [0.0; 4];
+    if x.iter().fold(0.0f32, |m, v| m.max(v.abs())) <= SMALL {
+        for i in 0..4 {
+            out[i] = 1.0 + x[i] * (1.0 + x[i] * (0.5 + x[i] * (1.0 / 6.0)));
+        }
+    } else {
+        for i in 0..4 {
+            out[i] = exp_f32(x[i]);
+        }
+    }
+    out
+}
+
+/// [`ln_f32`] of four values at once (vectorised).
+#[inline(always)]
+pub fn ln4_f32(x: [f32; 4]) -> [f32; 4] {
+    let mut out = [0.0; 4];
+    for i in 0..4 {
+        out[i] = ln_f32(x[i]);
+    }
+    out
+}
+
+/// ln x in f32 for positive normal x (as the frame products are): exponent
+/// and mantissa split, mantissa centred on 1 and the atanh series
+/// ln m = 2 (s + s^3/3 + ... + s^9/9), s = (m - 1) / (m + 1); within 2 ulp
+/// of `f32::ln`, branch-free.
+#[inline(always)]
+pub fn ln_f32(x: f32) -> f32 {
+    let bits = x.to_bits();
+    let m = f32::from_bits((bits & 0x007f_ffff) | 0x3f80_0000);
+    let big = m > std::f32::consts::SQRT_2;
+    let m = if big { 0.5 * m } else { m };
+    let e = ((bits >> 23) as i32 - 127 + i32::from(big)) as f32;
+    let f = m - 1.0;
+    let s = f / (2.0 + f);
+    let s2 = s * s;
+    let series = 2.0 * s * (1.0 + s2 * (1.0 / 3.0 + s2 * (0.2 + s2 * (1.0 / 7.0 + s2 * (1.0 / 9.0)))));
+    e * 0.693_359_4 + (series + e * -2.121_944_4e-4)
+}
+
+/// [`normalize`] with [`exp_f32`] and [`ln_f32`] (the sum is at least 1).
+#[inline(always)]
+pub fn normalize_fast(log_p: &mut [f32; NUM_CLASSES]) {
+    let max = log_p.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let sum: f32 = log_p.iter().map(|&l| exp_f32(l - max)).sum();
+    let log_z = max + ln_f32(sum);
+    for l in log_p.iter_mut() {
+        *l -= log_z;
     }
 }
 
@@ -192,6 +315,20 @@ mod tests {
             );
         }
         assert_eq!(argmax(&lp), 1);
+        // The engine's path: one frame's product, folded and normalised.
+        let mut state = LabelState::default();
+        assert!(state.multiply(1, &m1, d1 as f32, alpha as f32));
+        assert!(!state.multiply(1, &m2, d2 as f32, alpha as f32));
+        state.finish_frame();
+        let p = probabilities(&state.log_post);
+        for v in 0..4 {
+            assert!(
+                (f64::from(p[v]) - expect[v]).abs() < 1e-6,
+                "class {v}: {} vs {}",
+                p[v],
+                expect[v]
+            );
+        }
     }
 
     /// The per-frame linear product equals the per-pixel sum of logarithms,
@@ -200,8 +337,8 @@ mod tests {
     fn frame_product_equals_sum_of_logs() {
         let mut rng = crate::random::Rng::new(7);
         for (count, one_hot) in [(5usize, false), (40, false), (300, true)] {
-            let (mut by_log, mut by_product) = (uniform_log_prior(), uniform_log_prior());
-            let mut frame = FrameLikelihood::default();
+            let mut by_log = uniform_log_prior();
+            let mut state = LabelState::default();
             for _ in 0..count {
                 let mut m = [0f32; 4];
                 if one_hot {
@@ -211,11 +348,11 @@ mod tests {
                 }
                 let d = rng.uniform_f32(0.0, 0.01);
                 accumulate(&mut by_log, &m, d, 1.0);
-                frame.multiply(&mut by_product, &m, d, 1.0);
+                state.multiply(1, &m, d, 1.0);
             }
-            frame.fold_into(&mut by_product);
+            state.finish_frame();
             normalize(&mut by_log);
-            normalize(&mut by_product);
+            let by_product = state.log_post;
             for c in 0..4 {
                 let (a, b) = (by_log[c], by_product[c]);
                 assert!(a.is_finite() && b.is_finite());
@@ -224,6 +361,49 @@ mod tests {
                     "{count} measurements, class {c}: {a} vs {b}"
                 );
             }
+        }
+    }
+
+    /// The hot-path exp and ln against the standard library's.
+    #[test]
+    fn fast_exp_and_ln_are_within_two_ulp() {
+        let ulps = |a: f32, b: f32| (a.to_bits() as i64 - b.to_bits() as i64).abs();
+        let mut x = -87.0f32;
+        while x < 88.0 {
+            assert!(
+                ulps(exp_f32(x), x.exp()) <= 2,
+                "exp({x}): {} vs {}",
+                exp_f32(x),
+                x.exp()
+            );
+            x += 0.000_37 * (1.0 + x.abs());
+        }
+        assert_eq!(exp_f32(0.0), 1.0);
+        // Both paths of the four-wide version.
+        let mut x = -0.02f32;
+        while x < 0.02 {
+            let quad = exp4_f32([x, 0.5 * x, -x, 0.0]);
+            for (q, v) in quad.iter().zip([x, 0.5 * x, -x, 0.0]) {
+                assert!(ulps(*q, v.exp()) <= 2, "exp4({v}): {q} vs {}", v.exp());
+            }
+            x += 1e-5;
+        }
+        assert!(exp_f32(f32::NEG_INFINITY) < 1e-37 && exp_f32(f32::NAN) < 1e-37);
+        let mut x = f32::MIN_POSITIVE;
+        while x < 1e38 {
+            assert!(ulps(ln_f32(x), x.ln()) <= 2, "ln({x}): {} vs {}", ln_f32(x), x.ln());
+            x *= 1.000_31;
+        }
+        for x in [
+            1.0f32,
+            1.0 + f32::EPSILON,
+            1.0 - f32::EPSILON / 2.0,
+            2.0,
+            0.5,
+            1e-12,
+            1e-20,
+        ] {
+            assert!(ulps(ln_f32(x), x.ln()) <= 2, "ln({x}): {} vs {}", ln_f32(x), x.ln());
         }
     }
 
