@@ -1,5 +1,5 @@
 //! Fusion benchmark: `cargo bench --bench fusion` (`-- --quick` for fewer
-//! frames). Renders a scene's evaluation trajectory once, then times the
+//! frames, `-- --sizes 4097,1025` for other maps or another order). Renders a scene's evaluation trajectory once, then times the
 //! fusion engine per 320x240 frame — reconstruction (`integrate_depth`:
 //! correspondence, depth and colour) and semantic fusion (`integrate_labels`
 //! of the same frame right after it, which reuses the correspondence; with
@@ -25,6 +25,20 @@ fn median(mut v: Vec<f64>) -> f64 {
 fn main() {
     let quick = std::env::args().any(|a| a == "--quick");
     let frames = if quick { 60 } else { 300 };
+    let args: Vec<String> = std::env::args().collect();
+    let sizes: Vec<u32> = match args.iter().position(|a| a == "--sizes") {
+        Some(i) => args
+            .get(i + 1)
+            .expect("--sizes takes a list such as 1025,4097")
+            .split(',')
+            .map(|s| {
+                s.trim()
+                    .parse()
+                    .expect("--sizes: vertex counts per side, e.g. 1025,4097")
+            })
+            .collect(),
+        None => vec![1025, 4097],
+    };
     let mut config = Config::default();
     config.scene.objects = [8, 8];
     let library = AssetLibrary::from_config(&config.assets).unwrap();
@@ -51,7 +65,7 @@ fn main() {
         "| map | reconstruction ms/frame (median) | semantic fusion, one-hot labels | semantic fusion, soft labels | both in one call (soft) | memory of the map state |"
     );
     println!("| --- | --- | --- | --- | --- | --- |");
-    for resolution in [1025u32, 4097] {
+    for resolution in sizes {
         let size = 0.001 * f64::from(resolution - 1);
         let c = scene.map.center();
         let grid = Grid::square(c.x - 0.5 * size, c.y - 0.5 * size, size, resolution);

@@ -101,13 +101,13 @@ pub struct HeightMapFusion {
     /// Number of observed vertices (kept up to date by the geometry pass,
     /// so coverage checks after every frame cost nothing).
     observed: usize,
-    /// Class log-posterior and the frame's likelihood product per vertex.
+    /// Class log-posterior per vertex (and the slot of its frame product).
     label_states: Vec<semantic::LabelState>,
     frame_counter: u32,
     /// Per-pixel scratch, reused across frames.
     scratch: correspondence::Scratch,
-    /// Per stripe: the vertices (stripe-relative) the frame touched.
-    touched: Vec<Vec<u32>>,
+    /// Per stripe: the vertices the frame touched and their likelihood products.
+    touched: Vec<Vec<semantic::FrameProduct>>,
 }
 
 impl HeightMapFusion {
@@ -392,7 +392,7 @@ impl LabelPass<'_> {
     fn update_stripe<'a>(
         &self,
         labels: &mut [semantic::LabelState],
-        touched: &mut Vec<u32>,
+        touched: &mut Vec<semantic::FrameProduct>,
         first: usize,
         measurements: impl Iterator<Item = &'a [Measurement]>,
     ) {
@@ -435,18 +435,20 @@ impl LabelPass<'_> {
                     }
                     let local = v - lo;
                     let g = semantic::likelihood_from_decay(&dist, decay[k]);
-                    if labels[local as usize].multiply_likelihood(self.stamp, g) {
-                        touched.push(local);
+                    let label = &mut labels[local as usize];
+                    match label.slot(self.stamp, touched.len()) {
+                        Some(slot) => touched[slot].multiply(&mut label.log_post, g),
+                        None => touched.push(semantic::FrameProduct::new(local, g)),
                     }
                 }
             }
         }
         // Fold in and normalise only the vertices this frame touched.
-        for (i, &v) in touched.iter().enumerate() {
-            if let Some(&ahead) = touched.get(i + PREFETCH_AHEAD) {
-                prefetch(labels, ahead as usize);
+        for (i, product) in touched.iter().enumerate() {
+            if let Some(ahead) = touched.get(i + PREFETCH_AHEAD) {
+                prefetch(labels, ahead.vertex as usize);
             }
-            labels[v as usize].finish_frame();
+            product.finish(&mut labels[product.vertex as usize].log_post);
         }
     }
 }

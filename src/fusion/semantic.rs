@@ -83,8 +83,45 @@ pub fn accumulate(log_p: &mut [f32; NUM_CLASSES], m: &[f32; NUM_CLASSES], d: f32
 /// the smallest likelihood (1e-12) it stays a normal f32.
 const FOLD_BELOW: f32 = 1e-20;
 
-/// One vertex's label state: the log-posterior and, for the frame being
-/// fused, the product of its pixels' likelihoods.
+/// One vertex's label state: the log-posterior, and where this frame's
+/// product of likelihoods for it is kept.
+#[derive(Clone, Copy, Debug)]
+pub struct LabelState {
+    /// log P(v | M^t), normalised after every frame that touched the vertex.
+    pub log_post: [f32; NUM_CLASSES],
+    /// The frame `slot` belongs to (0: none).
+    stamp: u32,
+    /// Index of the vertex's [`FrameProduct`] in its stripe's list.
+    slot: u32,
+}
+
+impl Default for LabelState {
+    fn default() -> Self {
+        LabelState {
+            log_post: uniform_log_prior(),
+            stamp: 0,
+            slot: 0,
+        }
+    }
+}
+
+impl LabelState {
+    /// The slot of the vertex's product in frame `stamp`; `None` if the
+    /// frame has not touched it yet, in which case it takes `next_slot`.
+    #[inline(always)]
+    pub fn slot(&mut self, stamp: u32, next_slot: usize) -> Option<usize> {
+        if self.stamp == stamp {
+            Some(self.slot as usize)
+        } else {
+            self.stamp = stamp;
+            self.slot = next_slot as u32;
+            None
+        }
+    }
+}
+
+/// The product of one frame's likelihoods at one vertex (kept in a compact
+/// per-stripe list, so the map-sized state stays small).
 ///
 /// The product is kept linear so that a vertex pays C logarithms per frame
 /// rather than C per pixel: log P += sum_u ln g_bar_u = ln prod_u g_bar_u.
@@ -92,76 +129,67 @@ const FOLD_BELOW: f32 = 1e-20;
 /// normal range, so the result is the seed's sum of logarithms up to
 /// rounding, however many pixels the vertex gets.
 #[derive(Clone, Copy, Debug)]
-pub struct LabelState {
-    /// log P(v | M^t), normalised after every frame that touched the vertex.
-    pub log_post: [f32; NUM_CLASSES],
+pub struct FrameProduct {
+    /// The vertex (stripe-relative).
+    pub vertex: u32,
     product: [f32; NUM_CLASSES],
-    /// The frame `product` belongs to (0: none).
-    stamp: u32,
 }
 
-impl Default for LabelState {
-    fn default() -> Self {
-        LabelState {
-            log_post: uniform_log_prior(),
-            product: [1.0; NUM_CLASSES],
-            stamp: 0,
-        }
-    }
-}
-
-impl LabelState {
-    /// Multiplies in one measurement's likelihood for frame `stamp`;
-    /// returns true if this is the frame's first measurement of the vertex.
+impl FrameProduct {
+    /// The product after the frame's first likelihood `g` at `vertex`.
     #[inline(always)]
-    pub fn multiply(&mut self, stamp: u32, m: &[f32; NUM_CLASSES], d: f32, alpha: f32) -> bool {
-        self.multiply_likelihood(stamp, likelihood_f32(m, d, alpha))
+    pub fn new(vertex: u32, g: [f32; NUM_CLASSES]) -> FrameProduct {
+        FrameProduct { vertex, product: g }
     }
 
-    /// [`LabelState::multiply`] with the likelihood g_bar already computed.
+    /// Multiplies in one more likelihood; folds into `log_post` when the
+    /// product gets small.
     #[inline(always)]
-    pub fn multiply_likelihood(&mut self, stamp: u32, g: [f32; NUM_CLASSES]) -> bool {
-        if self.stamp != stamp {
-            self.stamp = stamp;
-            self.product = g;
-            return true;
-        }
+    pub fn multiply(&mut self, log_post: &mut [f32; NUM_CLASSES], g: [f32; NUM_CLASSES]) {
         let mut min = f32::INFINITY;
         for (p, gv) in self.product.iter_mut().zip(g) {
             *p *= gv;
             min = min.min(*p);
         }
         if min < FOLD_BELOW {
-            self.fold();
+            for (lp, l) in log_post.iter_mut().zip(ln4_f32(self.product)) {
+                *lp += l;
+            }
+            self.product = [1.0; NUM_CLASSES];
         }
-        false
     }
 
-    /// Adds the product's logarithm to the log-distribution and resets it.
-    #[inline(always)]
-    fn fold(&mut self) {
-        for (lp, l) in self.log_post.iter_mut().zip(ln4_f32(self.product)) {
-            *lp += l;
-        }
-        self.product = [1.0; NUM_CLASSES];
-    }
-
-    /// Ends the frame: folds the product in and normalises, in one step:
-    /// with s = log_post - max(log_post) and Z = sum_c e^(s_c) P_c,
+    /// Ends the frame: folds the product into `log_post` and normalises, in
+    /// one step: with s = log_post - max(log_post) and Z = sum_c e^(s_c) P_c,
     /// log_post <- s + ln(P / Z) (the normalised log of e^s P). P >= 1e-32
     /// and e^(s_max) = 1, so P / Z stays within f32's normal range.
     #[inline(always)]
-    pub fn finish_frame(&mut self) {
-        let max = self.log_post.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-        let shifted = self.log_post.map(|l| l - max);
+    pub fn finish(&self, log_post: &mut [f32; NUM_CLASSES]) {
+        let max = log_post.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        let shifted = log_post.map(|l| l - max);
         let weights = exp4_f32(shifted);
         let z: f32 = weights.iter().zip(self.product).map(|(w, p)| w * p).sum();
         let inv_z = 1.0 / z;
         let log_ratio = ln4_f32(self.product.map(|p| p * inv_z));
         for c in 0..NUM_CLASSES {
-            self.log_post[c] = shifted[c] + log_ratio[c];
+            log_post[c] = shifted[c] + log_ratio[c];
         }
-        self.product = [1.0; NUM_CLASSES];
+    }
+}
+
+/// Fuses one frame's likelihoods into a single vertex (the engine's path,
+/// for tests and one-off use).
+pub fn fuse_frame(log_post: &mut [f32; NUM_CLASSES], measurements: &[([f32; NUM_CLASSES], f32)], alpha: f32) {
+    let mut product: Option<FrameProduct> = None;
+    for (m, d) in measurements {
+        let g = likelihood_f32(m, *d, alpha);
+        match &mut product {
+            None => product = Some(FrameProduct::new(0, g)),
+            Some(p) => p.multiply(log_post, g),
+        }
+    }
+    if let Some(p) = product {
+        p.finish(log_post);
     }
 }
 
@@ -316,11 +344,9 @@ mod tests {
         }
         assert_eq!(argmax(&lp), 1);
         // The engine's path: one frame's product, folded and normalised.
-        let mut state = LabelState::default();
-        assert!(state.multiply(1, &m1, d1 as f32, alpha as f32));
-        assert!(!state.multiply(1, &m2, d2 as f32, alpha as f32));
-        state.finish_frame();
-        let p = probabilities(&state.log_post);
+        let mut lp = uniform_log_prior();
+        fuse_frame(&mut lp, &[(m1, d1 as f32), (m2, d2 as f32)], alpha as f32);
+        let p = probabilities(&lp);
         for v in 0..4 {
             assert!(
                 (f64::from(p[v]) - expect[v]).abs() < 1e-6,
@@ -338,7 +364,7 @@ mod tests {
         let mut rng = crate::random::Rng::new(7);
         for (count, one_hot) in [(5usize, false), (40, false), (300, true)] {
             let mut by_log = uniform_log_prior();
-            let mut state = LabelState::default();
+            let mut frame = Vec::new();
             for _ in 0..count {
                 let mut m = [0f32; 4];
                 if one_hot {
@@ -348,11 +374,11 @@ mod tests {
                 }
                 let d = rng.uniform_f32(0.0, 0.01);
                 accumulate(&mut by_log, &m, d, 1.0);
-                state.multiply(1, &m, d, 1.0);
+                frame.push((m, d));
             }
-            state.finish_frame();
+            let mut by_product = uniform_log_prior();
+            fuse_frame(&mut by_product, &frame, 1.0);
             normalize(&mut by_log);
-            let by_product = state.log_post;
             for c in 0..4 {
                 let (a, b) = (by_log[c], by_product[c]);
                 assert!(a.is_finite() && b.is_finite());
