@@ -9,7 +9,7 @@ use viewmap::config::Config;
 use viewmap::dataset::fused::{FuseOptions, LabelSource, fuse_scene, one_hot, summarize};
 use viewmap::fusion::noise::NoiseConfig;
 use viewmap::fusion::{FrameInput, FusionConfig, FusionError, HeightMapFusion};
-use viewmap::geometry::{Grid, Intrinsics};
+use viewmap::geometry::{Grid, Intrinsics, Pose};
 use viewmap::metrics::height_errors;
 use viewmap::render::{CpuTracer, ResolvedBackend, World};
 use viewmap::scene::{Scene, sample_scene, view_poses};
@@ -364,4 +364,91 @@ fn fuse_command_is_deterministic_and_reads_folders() {
     );
     let (meta, _) = viewmap::io::scene_folder::read_heightmap(&f3.join("heightmap")).unwrap();
     assert_eq!((meta.rows, meta.source.as_str()), (513, "fused"));
+}
+
+/// `integrate_depth` then `integrate_labels` of a frame (which reuses the
+/// first call's correspondence) equals one `integrate` call, bit for bit;
+/// and reuse never goes stale: buffers refilled in place with another
+/// frame, or the same depth under another pose, are measured afresh (their
+/// measurement counts are those of a fresh engine, not the cached ones).
+#[test]
+fn separate_calls_equal_one_call_and_reuse_is_exact() {
+    let s = scene(4);
+    let tracer = CpuTracer::new(World::build(&s).unwrap());
+    let k = Intrinsics::from_fov(320, 240, 60.0, 45.0);
+    let grid = Grid::square(s.map.x_min, s.map.y_min, s.map.size, 513);
+    let new = || HeightMapFusion::new(grid, FusionConfig::default());
+    let (mut split, mut joint) = (new(), new());
+    let poses = view_poses(&s, 12);
+    let frames: Vec<_> = poses
+        .iter()
+        .enumerate()
+        .map(|(i, pose)| tracer.render_view(&k, pose, 1, 1, i as u32))
+        .collect();
+    // One set of buffers, refilled every frame, as a capture loop would.
+    let (mut depth, mut rgb) = (Vec::new(), Vec::new());
+    for (pose, frame) in poses.iter().zip(&frames) {
+        depth.clone_from(&frame.depth);
+        rgb.clone_from(&frame.rgb);
+        let probs = one_hot(&frame.labels);
+        let input = FrameInput {
+            intrinsics: &k,
+            pose,
+            depth: &depth,
+            rgb: Some(&rgb),
+        };
+        split.integrate_depth(&input).unwrap();
+        split.integrate_labels(&input, &probs).unwrap();
+        joint.integrate(&input, Some(&probs)).unwrap();
+    }
+    let bits = |f: &HeightMapFusion| f.heights().iter().map(|h| h.to_bits()).collect::<Vec<_>>();
+    let posterior = |f: &HeightMapFusion| {
+        (0..grid.len())
+            .flat_map(|v| f.log_posterior(v).map(f32::to_bits))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(bits(&split), bits(&joint));
+    assert_eq!(posterior(&split), posterior(&joint));
+    assert!(posterior(&split) != posterior(&new()), "labels were fused");
+
+    fn depth_only<'a>(k: &'a Intrinsics, pose: &'a Pose, depth: &'a [f32]) -> FrameInput<'a> {
+        FrameInput {
+            intrinsics: k,
+            pose,
+            depth,
+            rgb: None,
+        }
+    }
+
+    // What a fresh engine measures: (measurements, wall pixels).
+    let count = |pose, depth: &[f32]| {
+        let stats = new().integrate_depth(&depth_only(&k, pose, depth)).unwrap();
+        (stats.measurements, stats.walls)
+    };
+    let counts = |stats: viewmap::fusion::FrameStats| (stats.measurements, stats.walls);
+    let probs = one_hot(&frames[1].labels);
+    // Refilled in place with frame 1.
+    let mut engine = new();
+    depth.clone_from(&frames[0].depth);
+    let first = counts(engine.integrate_depth(&depth_only(&k, &poses[0], &depth)).unwrap());
+    depth.clone_from(&frames[1].depth);
+    let second = counts(
+        engine
+            .integrate_labels(&depth_only(&k, &poses[1], &depth), &probs)
+            .unwrap(),
+    );
+    assert_ne!(first, second);
+    assert_eq!(second, count(&poses[1], &frames[1].depth));
+    // Same depth, another pose.
+    let mut engine = new();
+    engine
+        .integrate_depth(&depth_only(&k, &poses[0], &frames[0].depth))
+        .unwrap();
+    let moved = counts(
+        engine
+            .integrate_labels(&depth_only(&k, &poses[1], &frames[0].depth), &probs)
+            .unwrap(),
+    );
+    assert_eq!(moved, count(&poses[1], &frames[0].depth));
+    assert_ne!(moved, first);
 }

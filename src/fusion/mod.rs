@@ -19,7 +19,12 @@
 //! - [`noise`]: depth and pose noise models.
 //!
 //! Every frame touches only the vertices it sees (cost independent of map
-//! size). Updates are applied per horizontal stripe of the grid in parallel,
+//! size). For speed: measurements are stored by value in per-stripe
+//! buckets (read contiguously), `integrate_labels` right after
+//! `integrate_depth` of the same frame reuses its correspondence, the
+//! map-sized arrays live on transparent huge pages and the update loops
+//! prefetch the vertices a few measurements ahead, and the label update
+//! uses a vectorised exp / ln (`semantic`). Updates are applied per horizontal stripe of the grid in parallel,
 //! and within a vertex in pixel order, so fused maps are byte-identical
 //! whatever the thread count.
 //!
