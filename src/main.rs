@@ -230,6 +230,10 @@ struct TrainArgs {
     /// Override the number of steps.
     #[arg(long)]
     steps: Option<u64>,
+    /// Stop at the first checkpoint after this many minutes (the best model
+    /// is then tested as at the end); continue later with --resume.
+    #[arg(long, value_name = "MINUTES")]
+    max_minutes: Option<f64>,
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
@@ -540,7 +544,26 @@ fn run_train(args: TrainArgs) -> anyhow::Result<()> {
         config.arch.receptive_field(),
         config.arch.flops(240, 320) / 1e9
     );
-    let report = train(args.task, &args.data, &args.out, &config, args.resume, args.quiet)?;
+    let time_limit = match args.max_minutes {
+        Some(m) if m.is_finite() && m >= 0.0 => Some(std::time::Duration::from_secs_f64(m * 60.0)),
+        Some(m) => anyhow::bail!("--max-minutes must be a non-negative number of minutes, not {m}"),
+        None => None,
+    };
+    let report = train(
+        args.task,
+        &args.data,
+        &args.out,
+        &config,
+        args.resume,
+        args.quiet,
+        time_limit,
+    )?;
+    if report.steps < config.steps {
+        println!(
+            "stopped at the time limit after step {} of {}; continue with --resume",
+            report.steps, config.steps
+        );
+    }
     println!(
         "{} steps in {:.0} s -> {}",
         report.steps,

@@ -303,6 +303,9 @@ fn train_resume_and_label_commands() {
         c.arg("--config").arg(&cfg).args(["--steps", steps]);
         if resume {
             c.arg("--resume");
+        } else if out.ends_with("b.vmnet") {
+            // Interrupted by the time limit at its first checkpoint.
+            c.args(["--max-minutes", "0"]);
         }
         let o = c.output().unwrap();
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -312,7 +315,11 @@ fn train_resume_and_label_commands() {
     let stdout = train(&straight, "6", false);
     assert!(stdout.contains("test mIoU"), "{stdout}");
     let split = t.join("b.vmnet");
-    train(&split, "3", false);
+    let stopped = train(&split, "6", false);
+    assert!(
+        stopped.contains("stopped at the time limit after step 3 of 6"),
+        "{stopped}"
+    );
     train(&split, "6", true);
     let a = Model::load(Path::new(&format!("{}.last", straight.display()))).unwrap();
     let b = Model::load(Path::new(&format!("{}.last", split.display()))).unwrap();

@@ -276,7 +276,10 @@ pub struct TrainReport {
     pub best: PathBuf,
 }
 
-/// Trains a network for `task` on the dataset in `data`.
+/// Trains a network for `task` on the dataset in `data`. With a
+/// `time_limit` the run stops at the first checkpoint after that much wall
+/// time (then evaluates the best model on the test split as at the end);
+/// `resume` continues it exactly.
 pub fn train(
     task: Task,
     data: &Path,
@@ -284,6 +287,7 @@ pub fn train(
     config: &TrainConfig,
     resume: bool,
     quiet: bool,
+    time_limit: Option<std::time::Duration>,
 ) -> Result<TrainReport> {
     let train_index = SampleIndex::open(data, "train", task)?;
     let val_index = SampleIndex::open(data, "val", task).ok();
@@ -365,6 +369,7 @@ pub fn train(
         };
     };
     let mut recent = Vec::new();
+    let mut steps_done = start_step;
     for step in start_step..config.steps {
         let batch: Batch = loader.next().map_err(Error::Usage)?;
         let (loss, grads) = model
@@ -423,13 +428,18 @@ pub fn train(
             header.lens = adam.m.iter().map(Vec::len).collect();
             save_state(&state_path, &header, &adam)?;
             json::write(&sibling(out, ".curve.json"), &header.curve)?;
+            if time_limit.is_some_and(|limit| t_start.elapsed() >= limit) {
+                steps_done = done;
+                break;
+            }
         }
+        steps_done = done;
     }
     bar.finish_and_clear();
     let wall = wall0 + t_start.elapsed().as_secs_f64();
     if !out.exists() {
         // No validation split: the last model is the model.
-        record(&mut model, config.steps, wall);
+        record(&mut model, steps_done, wall);
         model.save(out)?;
     }
     // Per-class test IoU goes into the best model's file.
@@ -446,7 +456,7 @@ pub fn train(
         None => None,
     };
     Ok(TrainReport {
-        steps: config.steps,
+        steps: steps_done,
         wall_s: wall,
         best_val_miou: header.best_val,
         test,
