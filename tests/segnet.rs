@@ -404,9 +404,10 @@ fn bundled_models_label_a_test_scene() {
         "bundled view model on test seed 11: pixel accuracy {acc:.4}, mIoU {miou:.4}, IoU {:?}",
         view.iou()
     );
-    // Measured 0.986 and 0.899 (a table-only guess scores about 0.85 and 0.21).
-    assert!(acc > 0.97, "view pixel accuracy {acc}");
-    assert!(miou > 0.8, "view IoU {:?}", view.iou());
+    // Measured 0.990 and 0.934 with the 9500-step model (a table-only guess
+    // scores about 0.85 and 0.21).
+    assert!(acc > 0.98, "view pixel accuracy {acc}");
+    assert!(miou > 0.85, "view IoU {:?}", view.iou());
     let mut map = Confusion::default();
     map.add_all(
         &read(&scene.join("heightmap/labels.png")),
@@ -417,7 +418,7 @@ fn bundled_models_label_a_test_scene() {
         "bundled map model on test seed 11: pixel accuracy {acc:.4}, mIoU {miou:.4}, IoU {:?}",
         map.iou()
     );
-    // Measured 0.991 and 0.905.
-    assert!(acc > 0.97, "map pixel accuracy {acc}");
-    assert!(miou > 0.8, "map IoU {:?}", map.iou());
+    // Measured 0.997 and 0.974 with the 7500-step model.
+    assert!(acc > 0.99, "map pixel accuracy {acc}");
+    assert!(miou > 0.9, "map IoU {:?}", map.iou());
 }
