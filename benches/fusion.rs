@@ -1,6 +1,7 @@
 //! Fusion benchmark: `cargo bench --bench fusion` (`-- --quick` for fewer
-//! frames, `-- --sizes 4097,1025` for other maps or another order). Renders a scene's evaluation trajectory once, then times the
-//! fusion engine per 320x240 frame — reconstruction (`integrate_depth`:
+//! frames, `-- --sizes 4097,1025` for other maps or another order).
+//! Renders a scene's evaluation trajectory once, then times the fusion
+//! engine per 320x240 frame — reconstruction (`integrate_depth`:
 //! correspondence, depth and colour) and semantic fusion (`integrate_labels`
 //! of the same frame right after it, which reuses the correspondence; with
 //! one-hot and with soft labels), and both in one `integrate` call — on a

@@ -397,28 +397,28 @@ fn bundled_models_label_a_test_scene() {
         pred.extend(read(&labelled.join(format!("views/{v:06}_labels.png"))));
         truth.extend(read(&scene.join(format!("views/{v:06}_labels.png"))));
     }
-    let mut view = Confusion::default();
-    view.add_all(&truth, &pred);
-    let (acc, miou) = (view.accuracy(), view.miou());
-    eprintln!(
-        "bundled view model on test seed 11: pixel accuracy {acc:.4}, mIoU {miou:.4}, IoU {:?}",
-        view.iou()
-    );
+    // Pixel accuracy and mIoU of one network's labels against the truth.
+    let score = |name: &str, truth: &[u8], pred: &[u8]| {
+        let mut c = Confusion::default();
+        c.add_all(truth, pred);
+        let (acc, miou) = (c.accuracy(), c.miou());
+        eprintln!(
+            "bundled {name} model on test seed 11: pixel accuracy {acc:.4}, mIoU {miou:.4}, IoU {:?}",
+            c.iou()
+        );
+        (acc, miou, c.iou().to_vec())
+    };
+    let (acc, miou, iou) = score("view", &truth, &pred);
     // Measured 0.990 and 0.934 with the 9500-step model (a table-only guess
     // scores about 0.85 and 0.21).
     assert!(acc > 0.98, "view pixel accuracy {acc}");
-    assert!(miou > 0.85, "view IoU {:?}", view.iou());
-    let mut map = Confusion::default();
-    map.add_all(
+    assert!(miou > 0.85, "view IoU {iou:?}");
+    let (acc, miou, iou) = score(
+        "map",
         &read(&scene.join("heightmap/labels.png")),
         &read(&labelled.join("heightmap/labels.png")),
     );
-    let (acc, miou) = (map.accuracy(), map.miou());
-    eprintln!(
-        "bundled map model on test seed 11: pixel accuracy {acc:.4}, mIoU {miou:.4}, IoU {:?}",
-        map.iou()
-    );
     // Measured 0.997 and 0.974 with the 7500-step model.
     assert!(acc > 0.99, "map pixel accuracy {acc}");
-    assert!(miou > 0.9, "map IoU {:?}", map.iou());
+    assert!(miou > 0.9, "map IoU {iou:?}");
 }

@@ -25,9 +25,8 @@ use crate::geometry::Grid;
 /// Image row chunks measured in parallel (each appends to its own buckets).
 const CHUNKS: usize = 8;
 
-const VALID: u8 = 1;
-const UPPER: u8 = 2;
-const WALL: u8 = 4;
+const UPPER: u8 = 1;
+const WALL: u8 = 2;
 
 /// One pixel's measurement.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -51,10 +50,6 @@ pub struct Measurement {
 }
 
 impl Measurement {
-    pub fn valid(&self) -> bool {
-        self.flags & VALID != 0
-    }
-
     /// Rejected as a side wall for geometry.
     pub fn wall(&self) -> bool {
         self.flags & WALL != 0
@@ -207,7 +202,7 @@ impl Scratch {
                             info: 1.0 / (sigma * sigma),
                             gate: (gate_sigmas * sigma).max(gate_min),
                             rgb: frame.rgb.map_or([0; 3], |c| c[i]),
-                            flags: VALID | if b >= a { UPPER } else { 0 } | if wall { WALL } else { 0 },
+                            flags: if b >= a { UPPER } else { 0 } | if wall { WALL } else { 0 },
                             px: i as u32,
                         };
                         // Vertices lie in rows r0 and r0 + 1: one or two stripes.
@@ -239,7 +234,7 @@ impl Scratch {
 /// inputs costs a few percent of measuring them.
 #[derive(Default)]
 struct MeasuredInputs {
-    valid: bool,
+    /// None until the first frame is measured.
     intrinsics: Option<crate::geometry::Intrinsics>,
     pose: Option<crate::geometry::Pose>,
     grid: Option<Grid>,
@@ -251,8 +246,7 @@ struct MeasuredInputs {
 
 impl MeasuredInputs {
     fn matches(&self, frame: &FrameInput, grid: &Grid, config: &FusionConfig) -> bool {
-        self.valid
-            && self.intrinsics.as_ref() == Some(frame.intrinsics)
+        self.intrinsics.as_ref() == Some(frame.intrinsics)
             && self.pose.as_ref() == Some(frame.pose)
             && self.grid.as_ref() == Some(grid)
             && self.config.as_ref() == Some(config)
@@ -279,7 +273,6 @@ impl MeasuredInputs {
             (None, dst) => *dst = None,
         }
         self.stats = stats;
-        self.valid = true;
     }
 }
 

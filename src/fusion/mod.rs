@@ -24,9 +24,9 @@
 //! `integrate_depth` of the same frame reuses its correspondence, the
 //! map-sized arrays live on transparent huge pages and the update loops
 //! prefetch the vertices a few measurements ahead, and the label update
-//! uses a vectorised exp / ln (`semantic`). Updates are applied per horizontal stripe of the grid in parallel,
-//! and within a vertex in pixel order, so fused maps are byte-identical
-//! whatever the thread count.
+//! uses a vectorised exp / ln (`semantic`). Updates are applied per
+//! horizontal stripe of the grid in parallel, and within a vertex in pixel
+//! order, so fused maps are byte-identical whatever the thread count.
 //!
 //! Out of scope (as in the project plan): HMF's multi-scale dynamic level of
 //! detail, ORB-SLAM tracking and monocular motion stereo; poses are ground
@@ -341,6 +341,7 @@ impl HeightMapFusion {
 /// Geometry update of one stripe of vertices (global indices from `first`)
 /// from the stripe's measurements, in pixel order; returns how many
 /// vertices it observed for the first time.
+// Not inlined: one call per stripe, and a named frame in profiles.
 #[inline(never)]
 fn update_geometry_stripe<'a>(
     states: &mut [VertexState],

@@ -262,17 +262,6 @@ pub fn ln_f32(x: f32) -> f32 {
     e * 0.693_359_4 + (series + e * -2.121_944_4e-4)
 }
 
-/// [`normalize`] with [`exp_f32`] and [`ln_f32`] (the sum is at least 1).
-#[inline(always)]
-pub fn normalize_fast(log_p: &mut [f32; NUM_CLASSES]) {
-    let max = log_p.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-    let sum: f32 = log_p.iter().map(|&l| exp_f32(l - max)).sum();
-    let log_z = max + ln_f32(sum);
-    for l in log_p.iter_mut() {
-        *l -= log_z;
-    }
-}
-
 /// Normalises a log-distribution (log-sum-exp).
 #[inline(always)]
 pub fn normalize(log_p: &mut [f32; NUM_CLASSES]) {
@@ -328,33 +317,28 @@ mod tests {
         let unnorm: Vec<f64> = (0..4).map(|v| 0.25 * g1[v] * g2[v]).collect();
         let z: f64 = unnorm.iter().sum();
         let expect: Vec<f64> = unnorm.iter().map(|u| u / z).collect();
+        let assert_matches = |lp: &[f32; 4]| {
+            let p = probabilities(lp);
+            for v in 0..4 {
+                assert!(
+                    (f64::from(p[v]) - expect[v]).abs() < 1e-6,
+                    "class {v}: {} vs {}",
+                    p[v],
+                    expect[v]
+                );
+            }
+        };
 
         let mut lp = uniform_log_prior();
         accumulate(&mut lp, &m1, d1 as f32, alpha as f32);
         accumulate(&mut lp, &m2, d2 as f32, alpha as f32);
         normalize(&mut lp);
-        let p = probabilities(&lp);
-        for v in 0..4 {
-            assert!(
-                (f64::from(p[v]) - expect[v]).abs() < 1e-6,
-                "class {v}: {} vs {}",
-                p[v],
-                expect[v]
-            );
-        }
+        assert_matches(&lp);
         assert_eq!(argmax(&lp), 1);
         // The engine's path: one frame's product, folded and normalised.
         let mut lp = uniform_log_prior();
         fuse_frame(&mut lp, &[(m1, d1 as f32), (m2, d2 as f32)], alpha as f32);
-        let p = probabilities(&lp);
-        for v in 0..4 {
-            assert!(
-                (f64::from(p[v]) - expect[v]).abs() < 1e-6,
-                "class {v}: {} vs {}",
-                p[v],
-                expect[v]
-            );
-        }
+        assert_matches(&lp);
     }
 
     /// The per-frame linear product equals the per-pixel sum of logarithms,
