@@ -74,25 +74,35 @@ fn main() {
         let mut soft_fusion = HeightMapFusion::new(grid, FusionConfig::default());
         let mut one_call = HeightMapFusion::new(grid, FusionConfig::default());
         let (mut rec, mut sem, mut sem_soft, mut both) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        for (pose, frame, probs, soft) in &rendered {
-            let input = FrameInput {
+        let inputs: Vec<FrameInput> = rendered
+            .iter()
+            .map(|(pose, frame, _, _)| FrameInput {
                 intrinsics: &k,
                 pose,
                 depth: &frame.depth,
                 rgb: Some(&frame.rgb),
-            };
+            })
+            .collect();
+        // Each engine fuses the whole sequence before the next starts, as
+        // `viewmap fuse` does, so no engine finds its map evicted from the
+        // caches by another's.
+        for (input, (_, _, probs, _)) in inputs.iter().zip(&rendered) {
             let t = Instant::now();
-            fusion.integrate_depth(&input).unwrap();
+            fusion.integrate_depth(input).unwrap();
             rec.push(t.elapsed().as_secs_f64() * 1e3);
             let t = Instant::now();
-            fusion.integrate_labels(&input, probs).unwrap();
+            fusion.integrate_labels(input, probs).unwrap();
             sem.push(t.elapsed().as_secs_f64() * 1e3);
-            soft_fusion.integrate_depth(&input).unwrap();
+        }
+        for (input, (_, _, _, soft)) in inputs.iter().zip(&rendered) {
+            soft_fusion.integrate_depth(input).unwrap();
             let t = Instant::now();
-            soft_fusion.integrate_labels(&input, soft).unwrap();
+            soft_fusion.integrate_labels(input, soft).unwrap();
             sem_soft.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        for (input, (_, _, _, soft)) in inputs.iter().zip(&rendered) {
             let t = Instant::now();
-            one_call.integrate(&input, Some(soft)).unwrap();
+            one_call.integrate(input, Some(soft)).unwrap();
             both.push(t.elapsed().as_secs_f64() * 1e3);
         }
         let bits = |f: &HeightMapFusion| f.heights().iter().map(|h| h.to_bits()).collect::<Vec<_>>();

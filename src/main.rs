@@ -19,7 +19,7 @@ use viewmap::render::Backend;
 use viewmap::scene::sample_scene;
 use viewmap::segnet::Task;
 use viewmap::segnet::label::{MapMethod, label_folder, load_model};
-use viewmap::segnet::train::{TrainConfig, train};
+use viewmap::segnet::train::{TrainConfig, TrainOptions, train};
 
 #[derive(Parser)]
 #[command(
@@ -227,6 +227,10 @@ struct TrainArgs {
     /// Continue from FILE.last and FILE.state.
     #[arg(long)]
     resume: bool,
+    /// Fine-tune: start from this model's weights (same architecture) with a
+    /// fresh optimiser and this configuration's schedule.
+    #[arg(long, value_name = "MODEL")]
+    init: Option<PathBuf>,
     /// Override the number of steps.
     #[arg(long)]
     steps: Option<u64>,
@@ -549,15 +553,13 @@ fn run_train(args: TrainArgs) -> anyhow::Result<()> {
         Some(m) => anyhow::bail!("--max-minutes must be a non-negative number of minutes, not {m}"),
         None => None,
     };
-    let report = train(
-        args.task,
-        &args.data,
-        &args.out,
-        &config,
-        args.resume,
-        args.quiet,
+    let options = TrainOptions {
+        resume: args.resume,
+        init: args.init.clone(),
+        quiet: args.quiet,
         time_limit,
-    )?;
+    };
+    let report = train(args.task, &args.data, &args.out, &config, &options)?;
     if report.steps < config.steps {
         println!(
             "stopped at the time limit after step {} of {}; continue with --resume",

@@ -329,6 +329,72 @@ fn train_resume_and_label_commands() {
     assert_eq!(best.training.batch, 2);
     assert!(Path::new(&format!("{}.curve.json", straight.display())).exists());
 
+    // Fine-tuning: --init starts from a model's weights. With lr 0 the
+    // weights stay the starting model's (a fresh start would not), and the
+    // file records the start's hash and steps.
+    let ft_cfg = t.join("ft.toml");
+    std::fs::write(
+        &ft_cfg,
+        std::fs::read_to_string(&cfg)
+            .unwrap()
+            .replace("steps = 6\n", "steps = 6\nseed = 5\n")
+            + "[optimizer]\nlr = 0.0\n",
+    )
+    .unwrap();
+    let fine_tune = |init: &Path, config: &Path, out: &Path, resume: bool| {
+        let mut c = bin();
+        c.args(["train", "--quiet", "--task", "view", "--steps", "3", "--data"])
+            .arg(t.join("data"))
+            .arg("--init")
+            .arg(init)
+            .arg("--config")
+            .arg(config)
+            .arg("--out")
+            .arg(out);
+        if resume {
+            c.arg("--resume");
+        }
+        c.output().unwrap()
+    };
+    let tuned = t.join("tuned.vmnet");
+    let o = fine_tune(&straight, &ft_cfg, &tuned, false);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let tuned_model = Model::load(Path::new(&format!("{}.last", tuned.display()))).unwrap();
+    assert_eq!(tuned_model.network.classifier, best.network.classifier);
+    assert_ne!(
+        Network::new(best.network.arch.clone(), 5).classifier,
+        best.network.classifier
+    );
+    let record = Model::load(&tuned).unwrap().training.init.expect("init recorded");
+    assert_eq!(record.file, "a.vmnet");
+    assert_eq!(
+        record.sha256,
+        viewmap::checksum::sha256_hex(&std::fs::read(&straight).unwrap())
+    );
+    assert_eq!(
+        (record.steps, record.config_hash),
+        (best.training.steps, best.training.config_hash.clone())
+    );
+    // Resuming it from another start, or starting from another
+    // architecture, is refused with the file named.
+    let o = fine_tune(&split, &ft_cfg, &tuned, true);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("was not started from"), "{err}");
+    let wide_cfg = t.join("wide.toml");
+    std::fs::write(
+        &wide_cfg,
+        std::fs::read_to_string(&ft_cfg)
+            .unwrap()
+            .replace("widths = [4, 8]", "widths = [4, 4]"),
+    )
+    .unwrap();
+    let o = fine_tune(&straight, &wide_cfg, &t.join("wide.vmnet"), false);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("a.vmnet") && err.contains("architecture"),
+        "{err}"
+    );
+
     // A map model for the label command.
     let map_out = t.join("map.vmnet");
     let mut c = bin();

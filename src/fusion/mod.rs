@@ -337,7 +337,6 @@ impl HeightMapFusion {
     }
 }
 
-/// Writes one element per 4 KiB page so the pages are resident.
 /// Geometry update of one stripe of vertices (global indices from `first`)
 /// from the stripe's measurements, in pixel order; returns how many
 /// vertices it observed for the first time.

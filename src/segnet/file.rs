@@ -80,6 +80,23 @@ pub struct TrainingRecord {
     pub seed: u64,
     pub wall_s: f64,
     pub hardware: String,
+    /// The model this one was fine-tuned from (`viewmap train --init`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init: Option<InitRecord>,
+}
+
+/// Provenance of a fine-tuning run's starting weights.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InitRecord {
+    /// File name of the starting model, as given.
+    pub file: String,
+    /// SHA-256 of that file's bytes.
+    pub sha256: String,
+    /// Its training configuration hash, steps and test mIoU.
+    pub config_hash: String,
+    pub steps: u64,
+    pub test_miou: Option<f64>,
 }
 
 /// Accuracy of the model.
@@ -274,6 +291,16 @@ impl Model {
             t.dataset_config_hash,
             t.config_hash
         );
+        if let Some(init) = &t.init {
+            out += &format!(
+                "  fine-tuned from {} (sha256 {}, {} steps, training config {}, test mIoU {})\n",
+                init.file,
+                init.sha256,
+                init.steps,
+                init.config_hash,
+                init.test_miou.map_or("-".to_string(), |v| format!("{v:.4}"))
+            );
+        }
         let m = &self.metrics;
         if let Some(v) = m.val_miou {
             out += &format!(

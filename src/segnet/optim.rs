@@ -11,9 +11,10 @@ pub struct Adam {
     pub t: u64,
 }
 
-/// Learning-rate schedule and Adam's constants.
+/// Learning-rate schedule and Adam's constants (keys left out of a
+/// configuration take the defaults).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct AdamConfig {
     pub lr: f64,
     pub decay_rate: f64,

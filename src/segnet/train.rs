@@ -7,7 +7,9 @@
 //! curve in FILE.curve.json. `--resume` continues from FILE.last and
 //! FILE.state: batch composition, augmentation and dropout depend only on
 //! the seed and the step, so a resumed run sees exactly the batches an
-//! uninterrupted one would.
+//! uninterrupted one would. `--init MODEL` fine-tunes: the weights start
+//! from MODEL (same architecture), the optimiser and the schedule start
+//! afresh from this configuration, and the file records where it came from.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -16,7 +18,7 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
 use super::data::{Batch, Loader, LoaderSpec, SampleIndex, encode_into};
-use super::file::{InputSpec, Metrics, Model, Task, TrainingRecord};
+use super::file::{InitRecord, InputSpec, Metrics, Model, Task, TrainingRecord};
 use super::infer::{Input, predict_batch};
 use super::loss::cross_entropy;
 use super::model::{ArchConfig, Network};
@@ -129,6 +131,8 @@ struct StateHeader {
     curve: Vec<CurvePoint>,
     adam_t: u64,
     lens: Vec<usize>,
+    #[serde(default)]
+    init: Option<InitRecord>,
 }
 
 fn sibling(out: &Path, suffix: &str) -> PathBuf {
@@ -276,19 +280,54 @@ pub struct TrainReport {
     pub best: PathBuf,
 }
 
-/// Trains a network for `task` on the dataset in `data`. With a
-/// `time_limit` the run stops at the first checkpoint after that much wall
-/// time (then evaluates the best model on the test split as at the end);
-/// `resume` continues it exactly.
-pub fn train(
-    task: Task,
-    data: &Path,
-    out: &Path,
-    config: &TrainConfig,
-    resume: bool,
-    quiet: bool,
-    time_limit: Option<std::time::Duration>,
-) -> Result<TrainReport> {
+/// How a training run starts and stops (besides its configuration).
+#[derive(Clone, Debug, Default)]
+pub struct TrainOptions {
+    /// Continue from FILE.last and FILE.state.
+    pub resume: bool,
+    /// Start from this model's weights (fine-tuning) instead of a fresh
+    /// initialisation.
+    pub init: Option<PathBuf>,
+    /// No progress bar.
+    pub quiet: bool,
+    /// Stop at the first checkpoint after this much wall time (then
+    /// evaluate the best model on the test split as at the end).
+    pub time_limit: Option<std::time::Duration>,
+}
+
+/// Loads fine-tuning weights and says where they came from.
+fn load_init(path: &Path, task: Task, config: &TrainConfig) -> Result<(Model, InitRecord)> {
+    let bytes = read_file(path)?;
+    let model = Model::load_for(path, task)?;
+    if model.network.arch != config.arch {
+        return Err(Error::Usage(format!(
+            "{}: its architecture {:?} differs from the configuration's {:?}; --init needs the same [arch]",
+            path.display(),
+            model.network.arch,
+            config.arch
+        )));
+    }
+    let record = InitRecord {
+        file: path
+            .file_name()
+            .map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned()),
+        sha256: sha256_hex(&bytes),
+        config_hash: model.training.config_hash.clone(),
+        steps: model.training.steps,
+        test_miou: model.metrics.test_miou,
+    };
+    Ok((model, record))
+}
+
+/// Trains a network for `task` on the dataset in `data`; `options.resume`
+/// continues an interrupted run exactly.
+pub fn train(task: Task, data: &Path, out: &Path, config: &TrainConfig, options: &TrainOptions) -> Result<TrainReport> {
+    let TrainOptions {
+        resume,
+        quiet,
+        time_limit,
+        ..
+    } = *options;
     let train_index = SampleIndex::open(data, "train", task)?;
     let val_index = SampleIndex::open(data, "val", task).ok();
     let test_index = SampleIndex::open(data, "test", task).ok();
@@ -305,12 +344,28 @@ pub fn train(
                 state_path.display()
             )));
         }
+        if let Some(init) = &options.init {
+            let (_, record) = load_init(init, task, config)?;
+            if header.init.as_ref().map(|r| &r.sha256) != Some(&record.sha256) {
+                return Err(Error::Usage(format!(
+                    "{}: was not started from {}; resume with the same --init (or none)",
+                    state_path.display(),
+                    init.display()
+                )));
+            }
+        }
         (model, adam, header)
     } else {
         if resume {
             eprintln!("note: nothing to resume at {}; starting from scratch", last.display());
         }
-        let network = Network::new(config.arch.clone(), config.seed);
+        let (network, init) = match &options.init {
+            Some(path) => {
+                let (m, record) = load_init(path, task, config)?;
+                (m.network, Some(record))
+            }
+            None => (Network::new(config.arch.clone(), config.seed), None),
+        };
         let model = Model {
             task,
             network,
@@ -326,6 +381,7 @@ pub fn train(
             curve: Vec::new(),
             adam_t: 0,
             lens: Vec::new(),
+            init,
         };
         (model, Adam::default(), header)
     };
@@ -352,6 +408,7 @@ pub fn train(
     let t_start = Instant::now();
     let wall0 = header.wall_s;
     let seed32 = (config.seed ^ (config.seed >> 32)) as u32;
+    let init_record = header.init.clone();
     let record = |model: &mut Model, steps: u64, wall: f64| {
         model.training = TrainingRecord {
             config_hash: config_hash.clone(),
@@ -366,6 +423,7 @@ pub fn train(
             seed: config.seed,
             wall_s: wall,
             hardware: hardware(),
+            init: init_record.clone(),
         };
     };
     let mut recent = Vec::new();
