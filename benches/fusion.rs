@@ -6,7 +6,9 @@
 //! of the same frame right after it, which reuses the correspondence; with
 //! one-hot and with soft labels), and both in one `integrate` call — on a
 //! 1025x1025 map and on a 4097x4097 map of the same 1 mm cells (16x the
-//! area).
+//! area). The last column counts the pixels whose points land on the map:
+//! the larger map also holds the far table top the smaller one crops, so
+//! it gets more measurements from the same frames.
 
 use std::time::Instant;
 
@@ -63,9 +65,9 @@ fn main() {
         rayon::current_num_threads()
     );
     println!(
-        "| map | reconstruction ms/frame (median) | semantic fusion, one-hot labels | semantic fusion, soft labels | both in one call (soft) | memory of the map state |"
+        "| map | reconstruction ms/frame (median) | semantic fusion, one-hot labels | semantic fusion, soft labels | both in one call (soft) | memory of the map state | pixels on the map per frame |"
     );
-    println!("| --- | --- | --- | --- | --- | --- |");
+    println!("| --- | --- | --- | --- | --- | --- | --- |");
     for resolution in sizes {
         let size = 0.001 * f64::from(resolution - 1);
         let c = scene.map.center();
@@ -74,6 +76,7 @@ fn main() {
         let mut soft_fusion = HeightMapFusion::new(grid, FusionConfig::default());
         let mut one_call = HeightMapFusion::new(grid, FusionConfig::default());
         let (mut rec, mut sem, mut sem_soft, mut both) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let mut measured = 0;
         let inputs: Vec<FrameInput> = rendered
             .iter()
             .map(|(pose, frame, _, _)| FrameInput {
@@ -88,8 +91,9 @@ fn main() {
         // caches by another's.
         for (input, (_, _, probs, _)) in inputs.iter().zip(&rendered) {
             let t = Instant::now();
-            fusion.integrate_depth(input).unwrap();
+            let stats = fusion.integrate_depth(input).unwrap();
             rec.push(t.elapsed().as_secs_f64() * 1e3);
+            measured += stats.measurements;
             let t = Instant::now();
             fusion.integrate_labels(input, probs).unwrap();
             sem.push(t.elapsed().as_secs_f64() * 1e3);
@@ -112,12 +116,13 @@ fn main() {
             * (std::mem::size_of::<viewmap::fusion::VertexState>()
                 + std::mem::size_of::<viewmap::fusion::semantic::LabelState>());
         println!(
-            "| {resolution}x{resolution} ({size:.3} m) | {:.2} | {:.2} | {:.2} | {:.2} | {:.0} MB |",
+            "| {resolution}x{resolution} ({size:.3} m) | {:.2} | {:.2} | {:.2} | {:.2} | {:.0} MB | {} |",
             median(rec),
             median(sem),
             median(sem_soft),
             median(both),
-            bytes as f64 / 1e6
+            bytes as f64 / 1e6,
+            measured / frames as usize
         );
     }
 }

@@ -478,7 +478,7 @@ fn bundled_models_label_a_test_scene() {
     // Measured 0.990 and 0.934 with the 9500-step model (a table-only guess
     // scores about 0.85 and 0.21).
     assert!(acc > 0.98, "view pixel accuracy {acc}");
-    assert!(miou > 0.85, "view IoU {iou:?}");
+    assert!(miou > 0.9, "view IoU {iou:?}");
     let (acc, miou, iou) = score(
         "map",
         &read(&scene.join("heightmap/labels.png")),
