@@ -317,7 +317,12 @@ impl Model {
 
     /// Loads a model and checks it labels `task`.
     pub fn load_for(path: &Path, task: Task) -> Result<Model, IoError> {
-        let m = Model::load(path)?;
+        Model::from_bytes_for(path, &read_file(path)?, task)
+    }
+
+    /// Parses the bytes of the model file `path` and checks it labels `task`.
+    pub fn from_bytes_for(path: &Path, bytes: &[u8], task: Task) -> Result<Model, IoError> {
+        let m = Model::from_bytes(bytes).map_err(|e| IoError::new(path, e))?;
         if m.task != task {
             return Err(IoError::new(
                 path,

@@ -297,8 +297,9 @@ pub struct TrainOptions {
 
 /// Loads fine-tuning weights and says where they came from.
 fn load_init(path: &Path, task: Task, config: &TrainConfig) -> Result<(Model, InitRecord)> {
+    // Read once: the hash and the weights come from the same bytes.
     let bytes = read_file(path)?;
-    let model = Model::load_for(path, task)?;
+    let model = Model::from_bytes_for(path, &bytes, task)?;
     if model.network.arch != config.arch {
         return Err(Error::Usage(format!(
             "{}: its architecture {:?} differs from the configuration's {:?}; --init needs the same [arch]",
