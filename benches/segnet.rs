@@ -2,7 +2,9 @@
 //! Forward passes of views (batch 1 and 8), training steps, and labelling
 //! a 1025x1025 map three ways, with achieved GFLOP/s, for the reference
 //! architecture (`ArchConfig::default()`) and the bundled models'
-//! architecture (models/view-train.toml), or `-- --config FILE` instead.
+//! architectures (models/view-grow.toml, models/map-train.toml), or those
+//! of `-- --config FILE` (repeatable) instead; `-- --forward-only` times
+//! the view forward passes alone.
 
 use std::time::Instant;
 
@@ -37,24 +39,37 @@ fn main() {
     let args: Vec<String> = std::env::args().collect();
     let quick = args.iter().any(|a| a == "--quick");
     let reps = if quick { 3 } else { 7 };
-    let config = match args.iter().position(|a| a == "--config") {
-        Some(i) => std::path::PathBuf::from(&args[i + 1]),
-        None => std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/view-train.toml"),
-    };
-    let mut archs = vec![("reference", ArchConfig::default())];
-    if config.exists() {
-        match TrainConfig::load(&config) {
-            Ok(c) => archs.push(("bundled", c.arch)),
+    // `--forward-only`: view forward passes only (no training steps or maps).
+    let forward_only = args.iter().any(|a| a == "--forward-only");
+    // Each `--config FILE` adds its architecture; without any, the bundled
+    // models' training configurations (the view network's last stage and
+    // the map network's).
+    let mut configs: Vec<(String, std::path::PathBuf)> = args
+        .windows(2)
+        .filter(|w| w[0] == "--config")
+        .map(|w| (w[1].clone(), std::path::PathBuf::from(&w[1])))
+        .collect();
+    if configs.is_empty() {
+        let models = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
+        configs = vec![
+            ("bundled view network".into(), models.join("view-grow.toml")),
+            ("bundled map network".into(), models.join("map-train.toml")),
+        ];
+    }
+    let mut archs = vec![("reference".to_string(), ArchConfig::default())];
+    for (name, path) in configs {
+        match TrainConfig::load(&path) {
+            Ok(c) => archs.push((name, c.arch)),
             Err(e) => eprintln!("{e}"),
         }
     }
     for (name, arch) in archs {
         println!("\n### {name} architecture\n");
-        bench_arch(arch, reps);
+        bench_arch(arch, reps, forward_only);
     }
 }
 
-fn bench_arch(arch: ArchConfig, reps: usize) {
+fn bench_arch(arch: ArchConfig, reps: usize, forward_only: bool) {
     let net = Network::new(arch.clone(), 1);
     let model = Model {
         task: Task::View,
@@ -103,7 +118,13 @@ fn bench_arch(arch: ArchConfig, reps: usize) {
         t8 * 1e3,
         f1 / t8 / 1e9
     );
-    for (tw, th) in [(320usize, 240usize), (160, 120)] {
+    if forward_only {
+        return;
+    }
+    let stride = arch.stride();
+    // Training windows as the configurations use them (160x120, or 160x128
+    // where the stride is 16).
+    for (tw, th) in [(320usize, 240usize), (160, 120usize.div_ceil(stride) * stride)] {
         let n = 8;
         let rgb_t = Tensor::from_vec(
             n,
@@ -158,7 +179,8 @@ fn bench_arch(arch: ArchConfig, reps: usize) {
     let r = arch.receptive_radius();
     let ratio = (240.0 * 320.0) / (((240 - 2 * r) * (320 - 2 * r)) as f64);
     let (windows, pixels) = sliding_window_cost(&map_model, m, m, [320, 240]);
-    let fm = arch.flops(1032, 1032);
+    let padded = m.div_ceil(stride) * stride;
+    let fm = arch.flops(padded, padded);
     println!(
         "| 1025x1025 map, one pass (exact) | {:.2} s = {:.1} GFLOP/s |",
         single,
@@ -166,7 +188,7 @@ fn bench_arch(arch: ArchConfig, reps: usize) {
     );
     println!(
         "| 1025x1025 map, exact tiles of 512 + halo {} | {:.2} s |",
-        r.div_ceil(8) * 8,
+        r.div_ceil(stride) * stride,
         tiled
     );
     println!(

@@ -394,6 +394,37 @@ fn train_resume_and_label_commands() {
         !o.status.success() && err.contains("a.vmnet") && err.contains("architecture"),
         "{err}"
     );
+    // Growing: a configuration that appends a stage starts from the
+    // start's stages (the new decoder step comes first), and says so.
+    let deep_cfg = t.join("deep.toml");
+    std::fs::write(
+        &deep_cfg,
+        std::fs::read_to_string(&ft_cfg)
+            .unwrap()
+            .replace("widths = [4, 8]", "widths = [4, 8, 8]"),
+    )
+    .unwrap();
+    let deep = t.join("deep.vmnet");
+    let o = fine_tune(&straight, &deep_cfg, &deep, false);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let grown = Model::load(Path::new(&format!("{}.last", deep.display()))).unwrap();
+    assert_eq!(grown.network.arch.widths, [4, 8, 8]);
+    for b in 0..2 {
+        for s in 0..2 {
+            let conv = |n: &Network| n.encoder[b][s].iter().map(|m| m.conv.clone()).collect::<Vec<_>>();
+            assert_eq!(conv(&grown.network), conv(&best.network), "encoder {b} stage {s}");
+        }
+    }
+    assert_eq!(grown.network.decoder[1][0].conv, best.network.decoder[0][0].conv);
+    assert_eq!(grown.network.classifier, best.network.classifier);
+    let record = Model::load(&deep).unwrap().training.init.expect("init recorded");
+    assert_eq!(record.grown_from, Some(vec![4, 8]));
+    let info = bin().args(["info", "--model"]).arg(&deep).output().unwrap();
+    assert!(
+        String::from_utf8_lossy(&info.stdout).contains("grown from widths [4, 8]"),
+        "{}",
+        String::from_utf8_lossy(&info.stdout)
+    );
 
     // A map model for the label command.
     let map_out = t.join("map.vmnet");

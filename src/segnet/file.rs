@@ -97,6 +97,10 @@ pub struct InitRecord {
     pub config_hash: String,
     pub steps: u64,
     pub test_miou: Option<f64>,
+    /// Widths of the starting model when the run grew it by appending
+    /// stages (`Network::grow`); absent when the architectures are equal.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grown_from: Option<Vec<usize>>,
 }
 
 /// Accuracy of the model.
@@ -300,6 +304,9 @@ impl Model {
                 init.config_hash,
                 init.test_miou.map_or("-".to_string(), |v| format!("{v:.4}"))
             );
+            if let Some(w) = &init.grown_from {
+                out += &format!("  grown from widths {w:?} by appending stages (new stages freshly initialised)\n");
+            }
         }
         let m = &self.metrics;
         if let Some(v) = m.val_miou {

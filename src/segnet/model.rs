@@ -354,6 +354,27 @@ impl Network {
     /// Inference: logits (N, C, H, W) of inputs whose H and W are multiples
     /// of the stride (batch norm on running statistics, no dropout).
     pub fn infer(&self, rgb: &Tensor, geo: &Tensor) -> Tensor {
+        let (mut y, skips) = self.encode(rgb, geo);
+        for (d, step) in self.decoder.iter().enumerate() {
+            let s = self.arch.stages() - 2 - d;
+            y = upsample_forward(&y);
+            y = run_infer(&step[0], &y);
+            y.add_assign(&skips[s]);
+            y = run_infer(&step[1], &y);
+        }
+        conv_forward(
+            &y,
+            &self.classifier.weight,
+            self.classifier.bias.as_deref(),
+            self.arch.classes,
+            1,
+        )
+    }
+
+    /// The encoder in inference mode: the bottleneck (fused features of the
+    /// deepest stage) and the skips (fused features of every other stage,
+    /// shallowest first).
+    fn encode(&self, rgb: &Tensor, geo: &Tensor) -> (Tensor, Vec<Tensor>) {
         let stride = self.arch.stride();
         assert!(
             rgb.h % stride == 0 && rgb.w % stride == 0,
@@ -361,25 +382,16 @@ impl Network {
             rgb.h,
             rgb.w
         );
-        let run = |m: &ConvModule, x: &Tensor| -> Tensor {
-            let (scale, shift): (Vec<f32>, Vec<f32>) = (0..m.conv.cout)
-                .map(|c| {
-                    let s = m.bn.gamma[c] / (m.bn.running_var[c] + BN_EPS).sqrt();
-                    (s, m.bn.beta[c] - m.bn.running_mean[c] * s)
-                })
-                .unzip();
-            conv_affine_relu(x, &m.conv.weight, &scale, &shift, m.conv.cout)
-        };
-        let mut x_rgb = run(&self.encoder[0][0][0], rgb);
-        let mut x_geo = run(&self.encoder[1][0][0], geo);
+        let mut x_rgb = run_infer(&self.encoder[0][0][0], rgb);
+        let mut x_geo = run_infer(&self.encoder[1][0][0], geo);
         let mut skips: Vec<Tensor> = Vec::new();
         for s in 0..self.arch.stages() {
             for j in 0..self.arch.convs_per_stage {
                 if s == 0 && j == 0 {
                     continue; // done above, straight from the inputs
                 }
-                x_rgb = run(&self.encoder[0][s][j], &x_rgb);
-                x_geo = run(&self.encoder[1][s][j], &x_geo);
+                x_rgb = run_infer(&self.encoder[0][s][j], &x_rgb);
+                x_geo = run_infer(&self.encoder[1][s][j], &x_geo);
             }
             x_rgb.add_assign(&x_geo);
             if s + 1 < self.arch.stages() {
@@ -389,21 +401,81 @@ impl Network {
                 x_geo = maxpool_forward(&x_geo).0;
             }
         }
-        let mut y = x_rgb;
-        for (d, step) in self.decoder.iter().enumerate() {
-            let s = self.arch.stages() - 2 - d;
-            y = upsample_forward(&y);
-            y = run(&step[0], &y);
-            y.add_assign(&skips[s]);
-            y = run(&step[1], &y);
+        (x_rgb, skips)
+    }
+
+    /// A deeper network grown from a trained one (fine-tuning with a larger
+    /// receptive field): `arch` is `start`'s architecture with more stages
+    /// appended. The start's encoder stages, decoder steps and classifier
+    /// are copied; the new stages are freshly initialised (seeded), and the
+    /// new decoder step that meets the start's bottleneck begins as a pass
+    /// through, so the grown network first computes what the start did:
+    /// its reduce module's batch-norm scale and shift are zero (it adds
+    /// nothing until training gives it a scale, as in zero-initialised
+    /// residual blocks), and its refine module is an identity convolution
+    /// whose batch norm undoes the normalisation with the statistics of the
+    /// start's bottleneck on the calibration batch `rgb`, `geo` (exact in
+    /// inference mode, where the bottleneck, a sum of ReLU outputs, is
+    /// never negative; close in training mode).
+    pub fn grow(start: &Network, arch: ArchConfig, seed: u64, rgb: &Tensor, geo: &Tensor) -> Result<Network, String> {
+        arch.validate()?;
+        let old = start.arch.stages();
+        let same_rest = ArchConfig {
+            widths: start.arch.widths.clone(),
+            dropout: start.arch.dropout,
+            ..arch.clone()
+        } == start.arch;
+        if arch.stages() <= old || arch.widths[..old] != start.arch.widths[..] || !same_rest {
+            return Err(format!(
+                "cannot grow widths {:?} ({} conv modules per stage, {} classes) into {:?} ({} per stage, {} classes): \
+                 the new architecture must append stages and keep everything else",
+                start.arch.widths,
+                start.arch.convs_per_stage,
+                start.arch.classes,
+                arch.widths,
+                arch.convs_per_stage,
+                arch.classes
+            ));
         }
-        conv_forward(
-            &y,
-            &self.classifier.weight,
-            self.classifier.bias.as_deref(),
-            self.arch.classes,
-            1,
-        )
+        let added = arch.stages() - old;
+        let mut net = Network::new(arch, seed);
+        for b in 0..2 {
+            for s in 0..old {
+                net.encoder[b][s] = start.encoder[b][s].clone();
+            }
+        }
+        for (d, step) in start.decoder.iter().enumerate() {
+            net.decoder[d + added] = step.clone();
+        }
+        net.classifier = start.classifier.clone();
+        // The copied stages alone give the start's bottleneck.
+        let (_, skips) = net.encode(rgb, geo);
+        let x = &skips[old - 1];
+        let [reduce, refine] = &mut net.decoder[added - 1];
+        reduce.bn.gamma.fill(0.0);
+        reduce.bn.beta.fill(0.0);
+        let c = refine.conv.cout;
+        refine.conv.weight.fill(0.0);
+        for ch in 0..c {
+            refine.conv.weight[ch * c * 9 + ch * 9 + 4] = 1.0; // centre tap
+        }
+        let count = (x.n * x.plane()) as f64;
+        for ch in 0..c {
+            let (mut sum, mut sq) = (0.0f64, 0.0f64);
+            for b in 0..x.n {
+                for &v in &x.data[(b * c + ch) * x.plane()..(b * c + ch + 1) * x.plane()] {
+                    sum += f64::from(v);
+                    sq += f64::from(v) * f64::from(v);
+                }
+            }
+            let mean = sum / count;
+            let var = (sq / count - mean * mean).max(0.0);
+            refine.bn.running_mean[ch] = mean as f32;
+            refine.bn.running_var[ch] = var as f32;
+            refine.bn.gamma[ch] = (var as f32 + BN_EPS).sqrt();
+            refine.bn.beta[ch] = mean as f32;
+        }
+        Ok(net)
     }
 
     /// Training forward pass: logits and what backward needs.
@@ -592,6 +664,18 @@ impl Network {
     }
 }
 
+/// A conv module in inference mode: batch norm on running statistics,
+/// folded into the convolution's epilogue with the ReLU.
+fn run_infer(m: &ConvModule, x: &Tensor) -> Tensor {
+    let (scale, shift): (Vec<f32>, Vec<f32>) = (0..m.conv.cout)
+        .map(|c| {
+            let s = m.bn.gamma[c] / (m.bn.running_var[c] + BN_EPS).sqrt();
+            (s, m.bn.beta[c] - m.bn.running_mean[c] * s)
+        })
+        .unzip();
+    conv_affine_relu(x, &m.conv.weight, &scale, &shift, m.conv.cout)
+}
+
 fn push_module(out: &mut Vec<(String, Vec<f32>)>, p: &str, m: &ConvModule) {
     out.push((format!("{p}.weight"), m.conv.weight.clone()));
     out.push((format!("{p}.gamma"), m.bn.gamma.clone()));
@@ -647,6 +731,91 @@ mod tests {
             "{}",
             d.receptive_field()
         );
+    }
+
+    fn random_input(rng: &mut Rng, n: usize, c: usize, h: usize, w: usize) -> Tensor {
+        Tensor::from_vec(
+            n,
+            c,
+            h,
+            w,
+            (0..n * c * h * w).map(|_| rng.uniform_f32(-1.0, 1.0)).collect(),
+        )
+    }
+
+    /// A grown network first computes what its start did (inference mode),
+    /// whatever batch calibrates it; the appended stage is really there.
+    #[test]
+    fn grown_network_starts_as_its_start() {
+        let mut rng = Rng::new(9);
+        let mut start = Network::new(small(), 4);
+        // Batch-norm statistics and affine parameters of a trained network.
+        for branch in start.encoder.iter_mut() {
+            for m in branch.iter_mut().flatten() {
+                for c in 0..m.conv.cout {
+                    m.bn.running_mean[c] = rng.uniform_f32(-0.5, 0.5);
+                    m.bn.running_var[c] = rng.uniform_f32(0.2, 2.0);
+                    m.bn.gamma[c] = rng.uniform_f32(0.5, 1.5);
+                    m.bn.beta[c] = rng.uniform_f32(-0.2, 0.5);
+                }
+            }
+        }
+        let deeper = ArchConfig {
+            widths: vec![3, 4, 5, 6],
+            ..small()
+        };
+        let (calib_rgb, calib_geo) = (
+            random_input(&mut rng, 2, 3, 16, 24),
+            random_input(&mut rng, 2, 2, 16, 24),
+        );
+        let grown = Network::grow(&start, deeper.clone(), 7, &calib_rgb, &calib_geo).expect("grows");
+        assert_eq!(grown.arch.stages(), 4);
+        assert_eq!(grown.decoder.len(), 3);
+        assert!(grown.arch.receptive_field() > start.arch.receptive_field());
+        let (rgb, geo) = (
+            random_input(&mut rng, 1, 3, 32, 16),
+            random_input(&mut rng, 1, 2, 32, 16),
+        );
+        let (a, b) = (start.infer(&rgb, &geo), grown.infer(&rgb, &geo));
+        assert_eq!(a.shape(), b.shape());
+        let scale = a.data.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        let worst = a
+            .data
+            .iter()
+            .zip(&b.data)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0f32, f32::max);
+        assert!(
+            scale > 0.1 && worst <= 1e-4 * scale,
+            "grown differs by {worst} (scale {scale})"
+        );
+        // Once the new reduce module has a scale, the new stage contributes.
+        let mut live = grown.clone();
+        live.decoder[0][0].bn.gamma.fill(1.0);
+        let c = live.infer(&rgb, &geo);
+        let moved = a
+            .data
+            .iter()
+            .zip(&c.data)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0f32, f32::max);
+        assert!(moved > 1e-3 * scale, "the appended stage changes nothing ({moved})");
+        // Anything but appended stages is refused.
+        for bad in [
+            small(),
+            ArchConfig {
+                widths: vec![3, 5, 5, 6],
+                ..small()
+            },
+            ArchConfig {
+                convs_per_stage: 2,
+                ..deeper.clone()
+            },
+            ArchConfig { classes: 3, ..deeper },
+        ] {
+            let err = Network::grow(&start, bad.clone(), 7, &calib_rgb, &calib_geo).expect_err("refused");
+            assert!(err.contains("cannot grow"), "{bad:?}: {err}");
+        }
     }
 
     /// The whole network's backward pass against finite differences.

@@ -295,16 +295,26 @@ pub struct TrainOptions {
     pub time_limit: Option<std::time::Duration>,
 }
 
-/// Loads fine-tuning weights and says where they came from.
+/// Loads fine-tuning weights and says where they came from. The start's
+/// architecture is the configuration's, or the configuration's with fewer
+/// stages (then `train` grows it, see `Network::grow`).
 fn load_init(path: &Path, task: Task, config: &TrainConfig) -> Result<(Model, InitRecord)> {
     // Read once: the hash and the weights come from the same bytes.
     let bytes = read_file(path)?;
     let model = Model::from_bytes_for(path, &bytes, task)?;
-    if model.network.arch != config.arch {
+    let start = &model.network.arch;
+    let grows = start.stages() < config.arch.stages()
+        && ArchConfig {
+            widths: config.arch.widths[..start.stages()].to_vec(),
+            dropout: start.dropout,
+            ..config.arch.clone()
+        } == *start;
+    if *start != config.arch && !grows {
         return Err(Error::Usage(format!(
-            "{}: its architecture {:?} differs from the configuration's {:?}; --init needs the same [arch]",
+            "{}: its architecture {:?} is neither the configuration's {:?} nor its first stages; \
+             --init needs the same [arch], or one that appends stages",
             path.display(),
-            model.network.arch,
+            start,
             config.arch
         )));
     }
@@ -316,6 +326,7 @@ fn load_init(path: &Path, task: Task, config: &TrainConfig) -> Result<(Model, In
         config_hash: model.training.config_hash.clone(),
         steps: model.training.steps,
         test_miou: model.metrics.test_miou,
+        grown_from: grows.then(|| start.widths.clone()),
     };
     Ok((model, record))
 }
@@ -363,7 +374,31 @@ pub fn train(task: Task, data: &Path, out: &Path, config: &TrainConfig, options:
         let (network, init) = match &options.init {
             Some(path) => {
                 let (m, record) = load_init(path, task, config)?;
-                (m.network, Some(record))
+                if record.grown_from.is_some() {
+                    // Calibrated on the first training batch (which step 0 then trains on).
+                    let first = Loader::start(LoaderSpec {
+                        index: train_index.clone(),
+                        input: input.clone(),
+                        batch: config.batch,
+                        crop: config.crop,
+                        seed: config.seed,
+                        first_step: 0,
+                        steps: 1,
+                    })
+                    .next()
+                    .map_err(Error::Usage)?;
+                    let grown = Network::grow(
+                        &m.network,
+                        config.arch.clone(),
+                        config.seed,
+                        &first.rgb,
+                        &first.geometry,
+                    )
+                    .map_err(|e| Error::Usage(format!("{}: {e}", path.display())))?;
+                    (grown, Some(record))
+                } else {
+                    (m.network, Some(record))
+                }
             }
             None => (Network::new(config.arch.clone(), config.seed), None),
         };
