@@ -117,6 +117,15 @@ fn tile_rows(w: usize, h: usize) -> usize {
     (4096 / w.max(1)).clamp(1, h.max(1))
 }
 
+/// Output rows per tile at inference: as `tile_rows`, but at least four
+/// tiles per call, so that the deep, small layers of a single view
+/// (30x40, 15x20) still keep both cores busy. (Training keeps `tile_rows`:
+/// its batches give enough tiles, and its sums stay in the order that
+/// `--resume` reproduces.)
+fn infer_tile_rows(n: usize, w: usize, h: usize) -> usize {
+    tile_rows(w, h).min((n * h).div_ceil(4)).max(1)
+}
+
 /// im2col of rows y0..y1 of image `b`: `col[(ci * k*k + ky*k + kx) * P + p]`.
 fn im2col(x: &Tensor, b: usize, y0: usize, y1: usize, k: usize, col: &mut Vec<f32>) {
     let (c, h, w) = (x.c, x.h, x.w);
@@ -193,11 +202,10 @@ enum Epilogue<'a> {
 }
 
 /// Convolution (stride 1, "same" zero padding) over row tiles in parallel.
-fn conv_tiles(x: &Tensor, weight: &[f32], cout: usize, k: usize, epilogue: Epilogue) -> Tensor {
+fn conv_tiles(x: &Tensor, weight: &[f32], cout: usize, k: usize, epilogue: Epilogue, rows: usize) -> Tensor {
     let (n, cin, h, w) = (x.n, x.c, x.h, x.w);
     assert_eq!(weight.len(), cout * cin * k * k, "conv weight size");
     let mut out = Tensor::zeros(n, cout, h, w);
-    let rows = tile_rows(w, h);
     let tiles: Vec<(usize, usize)> = (0..n).flat_map(|b| (0..h).step_by(rows).map(move |y| (b, y))).collect();
     let dst = SharedMut(out.data.as_mut_ptr());
     let kdim = cin * k * k;
@@ -228,14 +236,28 @@ fn conv_tiles(x: &Tensor, weight: &[f32], cout: usize, k: usize, epilogue: Epilo
 
 /// Convolution with stride 1 and "same" zero padding.
 pub fn conv_forward(x: &Tensor, weight: &[f32], bias: Option<&[f32]>, cout: usize, k: usize) -> Tensor {
-    conv_tiles(x, weight, cout, k, bias.map_or(Epilogue::None, Epilogue::Bias))
+    conv_tiles(
+        x,
+        weight,
+        cout,
+        k,
+        bias.map_or(Epilogue::None, Epilogue::Bias),
+        tile_rows(x.w, x.h),
+    )
 }
 
 /// Inference conv module: 3x3 convolution, then per-channel
 /// `y = max(0, x * scale + shift)` (batch norm on running statistics folded
 /// in) applied to each tile while it is in cache.
 pub fn conv_affine_relu(x: &Tensor, weight: &[f32], scale: &[f32], shift: &[f32], cout: usize) -> Tensor {
-    conv_tiles(x, weight, cout, 3, Epilogue::AffineRelu(scale, shift))
+    conv_tiles(
+        x,
+        weight,
+        cout,
+        3,
+        Epilogue::AffineRelu(scale, shift),
+        infer_tile_rows(x.n, x.w, x.h),
+    )
 }
 
 /// Gradients of a convolution: returns dx, adds to dweight / dbias.
