@@ -134,6 +134,18 @@ impl ArchConfig {
         total + 2.0 * (self.widths[0] * self.classes) as f64 * px
     }
 
+    /// Whether this architecture is `start`'s with stages appended, all
+    /// else equal (dropout, not a weight, may differ): what `Network::grow`
+    /// accepts.
+    pub fn appends_stages_to(&self, start: &ArchConfig) -> bool {
+        self.stages() > start.stages()
+            && ArchConfig {
+                widths: self.widths[..start.stages()].to_vec(),
+                dropout: start.dropout,
+                ..self.clone()
+            } == *start
+    }
+
     pub fn validate(&self) -> Result<(), String> {
         if self.widths.is_empty() || self.widths.len() > 6 || self.widths.contains(&0) {
             return Err(format!(
@@ -420,12 +432,7 @@ impl Network {
     pub fn grow(start: &Network, arch: ArchConfig, seed: u64, rgb: &Tensor, geo: &Tensor) -> Result<Network, String> {
         arch.validate()?;
         let old = start.arch.stages();
-        let same_rest = ArchConfig {
-            widths: start.arch.widths.clone(),
-            dropout: start.arch.dropout,
-            ..arch.clone()
-        } == start.arch;
-        if arch.stages() <= old || arch.widths[..old] != start.arch.widths[..] || !same_rest {
+        if !arch.appends_stages_to(&start.arch) {
             return Err(format!(
                 "cannot grow widths {:?} ({} conv modules per stage, {} classes) into {:?} ({} per stage, {} classes): \
                  the new architecture must append stages and keep everything else",

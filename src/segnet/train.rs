@@ -303,12 +303,7 @@ fn load_init(path: &Path, task: Task, config: &TrainConfig) -> Result<(Model, In
     let bytes = read_file(path)?;
     let model = Model::from_bytes_for(path, &bytes, task)?;
     let start = &model.network.arch;
-    let grows = start.stages() < config.arch.stages()
-        && ArchConfig {
-            widths: config.arch.widths[..start.stages()].to_vec(),
-            dropout: start.dropout,
-            ..config.arch.clone()
-        } == *start;
+    let grows = config.arch.appends_stages_to(start);
     if *start != config.arch && !grows {
         return Err(Error::Usage(format!(
             "{}: its architecture {:?} is neither the configuration's {:?} nor its first stages; \
