@@ -380,14 +380,19 @@ fn train_resume_and_label_commands() {
     let o = fine_tune(&split, &ft_cfg, &tuned, true);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("was not started from"), "{err}");
-    let wide_cfg = t.join("wide.toml");
-    std::fs::write(
-        &wide_cfg,
-        std::fs::read_to_string(&ft_cfg)
-            .unwrap()
-            .replace("widths = [4, 8]", "widths = [4, 4]"),
-    )
-    .unwrap();
+    // The fine-tuning configuration with other widths.
+    let with_widths = |name: &str, widths: &str| {
+        let path = t.join(name);
+        std::fs::write(
+            &path,
+            std::fs::read_to_string(&ft_cfg)
+                .unwrap()
+                .replace("widths = [4, 8]", &format!("widths = {widths}")),
+        )
+        .unwrap();
+        path
+    };
+    let wide_cfg = with_widths("wide.toml", "[4, 4]");
     let o = fine_tune(&straight, &wide_cfg, &t.join("wide.vmnet"), false);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
@@ -396,14 +401,7 @@ fn train_resume_and_label_commands() {
     );
     // Growing: a configuration that appends a stage starts from the
     // start's stages (the new decoder step comes first), and says so.
-    let deep_cfg = t.join("deep.toml");
-    std::fs::write(
-        &deep_cfg,
-        std::fs::read_to_string(&ft_cfg)
-            .unwrap()
-            .replace("widths = [4, 8]", "widths = [4, 8, 8]"),
-    )
-    .unwrap();
+    let deep_cfg = with_widths("deep.toml", "[4, 8, 8]");
     let deep = t.join("deep.vmnet");
     let o = fine_tune(&straight, &deep_cfg, &deep, false);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));

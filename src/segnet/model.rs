@@ -9,9 +9,9 @@
 use serde::{Deserialize, Serialize};
 
 use super::ops::{
-    BN_EPS, BatchNorm, BnCache, ConvWeights, Tensor, bn_backward, bn_forward_train, conv_affine_relu, conv_backward,
-    conv_forward, dropout_mask, maxpool_backward, maxpool_forward, relu_backward, relu_inplace, upsample_backward,
-    upsample_forward,
+    BN_EPS, BatchNorm, BnCache, ConvWeights, Tensor, bn_backward, bn_forward_train, channel_stats, conv_affine_relu,
+    conv_backward, conv_forward, dropout_mask, maxpool_backward, maxpool_forward, relu_backward, relu_inplace,
+    upsample_backward, upsample_forward,
 };
 use crate::random::Rng;
 
@@ -466,21 +466,11 @@ impl Network {
         for ch in 0..c {
             refine.conv.weight[ch * c * 9 + ch * 9 + 4] = 1.0; // centre tap
         }
-        let count = (x.n * x.plane()) as f64;
-        for ch in 0..c {
-            let (mut sum, mut sq) = (0.0f64, 0.0f64);
-            for b in 0..x.n {
-                for &v in &x.data[(b * c + ch) * x.plane()..(b * c + ch + 1) * x.plane()] {
-                    sum += f64::from(v);
-                    sq += f64::from(v) * f64::from(v);
-                }
-            }
-            let mean = sum / count;
-            let var = (sq / count - mean * mean).max(0.0);
-            refine.bn.running_mean[ch] = mean as f32;
-            refine.bn.running_var[ch] = var as f32;
-            refine.bn.gamma[ch] = (var as f32 + BN_EPS).sqrt();
-            refine.bn.beta[ch] = mean as f32;
+        for (ch, (mean, var)) in channel_stats(x).into_iter().enumerate() {
+            refine.bn.running_mean[ch] = mean;
+            refine.bn.running_var[ch] = var;
+            refine.bn.gamma[ch] = (var + BN_EPS).sqrt();
+            refine.bn.beta[ch] = mean;
         }
         Ok(net)
     }
@@ -750,6 +740,14 @@ mod tests {
         )
     }
 
+    fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
+        a.data
+            .iter()
+            .zip(&b.data)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0f32, f32::max)
+    }
+
     /// A grown network first computes what its start did (inference mode),
     /// whatever batch calibrates it; the appended stage is really there.
     #[test]
@@ -786,12 +784,7 @@ mod tests {
         let (a, b) = (start.infer(&rgb, &geo), grown.infer(&rgb, &geo));
         assert_eq!(a.shape(), b.shape());
         let scale = a.data.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-        let worst = a
-            .data
-            .iter()
-            .zip(&b.data)
-            .map(|(x, y)| (x - y).abs())
-            .fold(0.0f32, f32::max);
+        let worst = max_abs_diff(&a, &b);
         assert!(
             scale > 0.1 && worst <= 1e-4 * scale,
             "grown differs by {worst} (scale {scale})"
@@ -800,12 +793,7 @@ mod tests {
         let mut live = grown.clone();
         live.decoder[0][0].bn.gamma.fill(1.0);
         let c = live.infer(&rgb, &geo);
-        let moved = a
-            .data
-            .iter()
-            .zip(&c.data)
-            .map(|(x, y)| (x - y).abs())
-            .fold(0.0f32, f32::max);
+        let moved = max_abs_diff(&a, &c);
         assert!(moved > 1e-3 * scale, "the appended stage changes nothing ({moved})");
         // Anything but appended stages is refused.
         for bad in [

@@ -366,7 +366,7 @@ pub struct BnCache {
 }
 
 /// Per-channel mean and (biased) variance over batch and pixels.
-fn channel_stats(x: &Tensor) -> Vec<(f32, f32)> {
+pub(crate) fn channel_stats(x: &Tensor) -> Vec<(f32, f32)> {
     let (n, c, hw) = (x.n, x.c, x.plane());
     (0..c)
         .into_par_iter()
