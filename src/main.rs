@@ -227,8 +227,10 @@ struct TrainArgs {
     /// Continue from FILE.last and FILE.state.
     #[arg(long)]
     resume: bool,
-    /// Fine-tune: start from this model's weights (same architecture) with a
-    /// fresh optimiser and this configuration's schedule.
+    /// Fine-tune: start from this model's weights with a fresh optimiser and
+    /// this configuration's schedule; the configuration's architecture is the
+    /// model's, or the model's with encoder stages appended (the network is
+    /// grown: the new stages start as a pass-through).
     #[arg(long, value_name = "MODEL")]
     init: Option<PathBuf>,
     /// Override the number of steps.

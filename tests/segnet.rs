@@ -327,6 +327,11 @@ fn train_resume_and_label_commands() {
     let best = Model::load(&straight).unwrap();
     assert!(best.metrics.val_miou.is_some() && best.metrics.test_iou.len() == 4);
     assert_eq!(best.training.batch, 2);
+    // 3 train scenes of 3 views each (tiny_dataset).
+    assert_eq!(
+        (best.training.train_scenes, best.training.train_samples),
+        (Some(3), Some(9))
+    );
     assert!(Path::new(&format!("{}.curve.json", straight.display())).exists());
 
     // Fine-tuning: --init starts from a model's weights. With lr 0 the
@@ -418,11 +423,9 @@ fn train_resume_and_label_commands() {
     let record = Model::load(&deep).unwrap().training.init.expect("init recorded");
     assert_eq!(record.grown_from, Some(vec![4, 8]));
     let info = bin().args(["info", "--model"]).arg(&deep).output().unwrap();
-    assert!(
-        String::from_utf8_lossy(&info.stdout).contains("grown from widths [4, 8]"),
-        "{}",
-        String::from_utf8_lossy(&info.stdout)
-    );
+    let info = String::from_utf8_lossy(&info.stdout);
+    assert!(info.contains("grown from widths [4, 8]"), "{info}");
+    assert!(info.contains("on 3 scenes (9 samples)"), "{info}");
 
     // A map model for the label command.
     let map_out = t.join("map.vmnet");

@@ -32,6 +32,8 @@ pub struct Sample {
 pub struct SampleIndex {
     pub task: Task,
     pub items: Vec<PathBuf>,
+    /// How many scenes the items come from.
+    pub scenes: usize,
     pub dataset_config_hash: String,
     /// Labelled-pixel class frequencies of the split (from the manifest).
     pub class_frequencies: [f64; 4],
@@ -71,6 +73,7 @@ impl SampleIndex {
         Ok(SampleIndex {
             task,
             items,
+            scenes: entry.scenes.len(),
             dataset_config_hash: manifest.config_hash,
             class_frequencies: f,
         })

@@ -80,6 +80,13 @@ pub struct TrainingRecord {
     pub seed: u64,
     pub wall_s: f64,
     pub hardware: String,
+    /// How many training scenes and samples the run drew from (a dataset
+    /// config hash names the whole dataset; a run may see a subset of its
+    /// shards). Absent in files written before it was recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub train_scenes: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub train_samples: Option<usize>,
     /// The model this one was fine-tuned from (`viewmap train --init`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub init: Option<InitRecord>,
@@ -280,8 +287,12 @@ impl Model {
             arch.receptive_radius()
         );
         out += &format!(
-            "  trained {} steps, batch {}, {}, lr {} x {}^(step/{}), {:.1} min on {}\n  dataset config {}, training config {}\n",
+            "  trained {} steps{}, batch {}, {}, lr {} x {}^(step/{}), {:.1} min on {}\n  dataset config {}, training config {}\n",
             t.steps,
+            match (t.train_scenes, t.train_samples) {
+                (Some(scenes), Some(samples)) => format!(" on {scenes} scenes ({samples} samples)"),
+                _ => String::new(),
+            },
             t.batch,
             t.crop.map_or("whole samples".to_string(), |c| format!(
                 "random {}x{} windows",

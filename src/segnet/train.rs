@@ -454,6 +454,8 @@ pub fn train(task: Task, data: &Path, out: &Path, config: &TrainConfig, options:
             seed: config.seed,
             wall_s: wall,
             hardware: hardware(),
+            train_scenes: Some(train_index.scenes),
+            train_samples: Some(train_index.items.len()),
             init: init_record.clone(),
         };
     };
