@@ -321,6 +321,36 @@ fn train_resume_and_label_commands() {
         "{stopped}"
     );
     train(&split, "6", true);
+    // Resuming on other data is refused: batches are drawn from the sample
+    // list, so the run would not continue. `half` indexes 2 of the 3 train scenes.
+    let half = t.join("half");
+    let run = |c: &mut std::process::Command| {
+        let o = c.output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    run(bin()
+        .args(["generate", "--quiet", "--config"])
+        .arg(t.join("tiny.toml"))
+        .arg("--out")
+        .arg(&half)
+        .args(["--split", "train", "--shard", "0/2"]));
+    run(bin().arg("index").arg(&half));
+    let o = bin()
+        .args(["train", "--quiet", "--task", "view", "--data"])
+        .arg(&half)
+        .arg("--out")
+        .arg(&split)
+        .arg("--config")
+        .arg(&cfg)
+        .args(["--steps", "9", "--resume"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{err}");
+    assert!(
+        err.contains("was trained on 3 train scenes (9 samples)") && err.contains("indexes 2 (6)"),
+        "{err}"
+    );
     let a = Model::load(Path::new(&format!("{}.last", straight.display()))).unwrap();
     let b = Model::load(Path::new(&format!("{}.last", split.display()))).unwrap();
     assert_eq!(a.network, b.network, "a resumed run must equal an uninterrupted one");

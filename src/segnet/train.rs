@@ -361,6 +361,20 @@ pub fn train(task: Task, data: &Path, out: &Path, config: &TrainConfig, options:
                 )));
             }
         }
+        // Batches are drawn by index from the sample list, so other data
+        // (e.g. more shards indexed since) would not continue the same run.
+        if let (Some(scenes), Some(samples)) = (model.training.train_scenes, model.training.train_samples)
+            && (scenes, samples) != (train_index.scenes, train_index.items.len())
+        {
+            return Err(Error::Usage(format!(
+                "{}: was trained on {scenes} train scenes ({samples} samples), but {} indexes {} ({}); \
+                 resume on the same data, or start a new run from it with --init",
+                last.display(),
+                data.join("manifest.json").display(),
+                train_index.scenes,
+                train_index.items.len()
+            )));
+        }
         (model, adam, header)
     } else {
         if resume {
