@@ -324,17 +324,15 @@ fn train_resume_and_label_commands() {
     // Resuming on other data is refused: batches are drawn from the sample
     // list, so the run would not continue. `half` indexes 2 of the 3 train scenes.
     let half = t.join("half");
-    let run = |c: &mut std::process::Command| {
-        let o = c.output().unwrap();
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    };
-    run(bin()
-        .args(["generate", "--quiet", "--config"])
-        .arg(t.join("tiny.toml"))
-        .arg("--out")
-        .arg(&half)
-        .args(["--split", "train", "--shard", "0/2"]));
-    run(bin().arg("index").arg(&half));
+    run_ok(
+        bin()
+            .args(["generate", "--quiet", "--config"])
+            .arg(t.join("tiny.toml"))
+            .arg("--out")
+            .arg(&half)
+            .args(["--split", "train", "--shard", "0/2"]),
+    );
+    run_ok(bin().arg("index").arg(&half));
     let o = bin()
         .args(["train", "--quiet", "--task", "view", "--data"])
         .arg(&half)
