@@ -18,7 +18,8 @@ use viewmap::fusion::noise::NoiseConfig;
 use viewmap::render::Backend;
 use viewmap::scene::sample_scene;
 use viewmap::segnet::Task;
-use viewmap::segnet::label::{MapMethod, label_folder, load_model};
+use viewmap::segnet::evaluate::evaluate_split;
+use viewmap::segnet::label::{MapMethod, bundled_model_path, label_folder, load_model};
 use viewmap::segnet::train::{TrainConfig, TrainOptions, train};
 
 #[derive(Parser)]
@@ -47,6 +48,8 @@ enum Command {
     Train(TrainArgs),
     /// Label a folder's views and height map with the view and map networks.
     Label(LabelArgs),
+    /// Per-class IoU, precision and recall of a network on a dataset split.
+    Evaluate(EvaluateArgs),
     /// Print the GPU adapters found, the backend `--backend auto` would use, and the bundled models.
     Info(InfoArgs),
     /// Print the embedded example configuration (all defaults, documented).
@@ -243,6 +246,39 @@ struct TrainArgs {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+}
+
+#[derive(Args)]
+struct EvaluateArgs {
+    /// Which network: views (RGB + depth) or map crops (RGB + height).
+    #[arg(long, value_enum)]
+    task: Task,
+    /// Model file (default: the bundled models/view.vmnet or models/map.vmnet).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Dataset folder written by `viewmap generate` and indexed.
+    #[arg(long)]
+    data: PathBuf,
+    /// Which split's samples (views or crops).
+    #[arg(long, value_enum, default_value_t = EvalSplit::Test)]
+    split: EvalSplit,
+    /// Only this many samples, spread evenly over the split (training's
+    /// validation uses the same subset for its `val_samples`).
+    #[arg(long, value_name = "N")]
+    samples: Option<usize>,
+    /// Also write the figures and the confusion matrix to this JSON file.
+    #[arg(long, value_name = "FILE")]
+    json: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum EvalSplit {
+    Train,
+    Val,
+    Test,
 }
 
 #[derive(Args)]
@@ -619,6 +655,46 @@ fn run_label(args: LabelArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+fn run_evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
+    let model = args.model.clone().unwrap_or_else(|| bundled_model_path(args.task));
+    if args.samples == Some(0) {
+        anyhow::bail!("--samples must be at least 1");
+    }
+    let split = match args.split {
+        EvalSplit::Train => Split::Train,
+        EvalSplit::Val => Split::Val,
+        EvalSplit::Test => Split::Test,
+    };
+    let report = evaluate_split(&model, args.task, &args.data, split.name(), args.samples, args.quiet)?;
+    println!(
+        "{} on {} {} ({} of {} samples, {} scenes): mIoU {:.4}, pixel accuracy {:.4}",
+        report.model,
+        report.data,
+        report.split,
+        report.samples,
+        report.split_samples,
+        report.scenes,
+        report.miou,
+        report.pixel_accuracy
+    );
+    let cell = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.4}"));
+    println!("  {:<16} {:>8} {:>9} {:>8}", "class", "IoU", "precision", "recall");
+    for (c, name) in report.classes.iter().enumerate() {
+        println!(
+            "  {:<16} {:>8} {:>9} {:>8}",
+            name,
+            cell(report.iou[c]),
+            cell(report.precision[c]),
+            cell(report.recall[c])
+        );
+    }
+    if let Some(path) = &args.json {
+        viewmap::io::json::write(path, &report)?;
+        println!("  -> {}", path.display());
+    }
+    Ok(())
+}
+
 fn run_info(args: InfoArgs) -> anyhow::Result<()> {
     if let Some(path) = args.model {
         let model = viewmap::segnet::Model::load(&path)?;
@@ -679,6 +755,7 @@ fn main() -> ExitCode {
         Command::Info(args) => run_info(args),
         Command::Train(args) => run_train(args),
         Command::Label(args) => run_label(args),
+        Command::Evaluate(args) => run_evaluate(args),
         Command::ExampleConfig => {
             print!("{EXAMPLE_TOML}");
             Ok(())

@@ -66,6 +66,24 @@ impl Confusion {
         })
     }
 
+    /// Precision per class, TP / (TP + FP); None for a class never predicted
+    /// on labelled ground truth.
+    pub fn precision(&self) -> [Option<f64>; NUM_CLASSES] {
+        std::array::from_fn(|c| {
+            let predicted: u64 = (0..NUM_CLASSES).map(|t| self.counts[t][c]).sum();
+            (predicted > 0).then(|| self.counts[c][c] as f64 / predicted as f64)
+        })
+    }
+
+    /// Recall per class, TP / (TP + FN) (a prediction of 255 counts as
+    /// missed); None for a class absent from the ground truth.
+    pub fn recall(&self) -> [Option<f64>; NUM_CLASSES] {
+        std::array::from_fn(|c| {
+            let truth: u64 = self.counts[c].iter().sum();
+            (truth > 0).then(|| self.counts[c][c] as f64 / truth as f64)
+        })
+    }
+
     /// Mean IoU over the classes present in truth or prediction.
     pub fn miou(&self) -> f64 {
         let ious: Vec<f64> = self.iou().iter().flatten().copied().collect();
@@ -187,6 +205,11 @@ mod tests {
         assert_eq!(iou[3], None); // 255 truth ignored, so 3 never predicted on labelled truth
         assert!((c.miou() - (2.0 / 3.0 + 1.0 / 3.0 + 1.0) / 3.0).abs() < 1e-12);
         assert!((c.accuracy() - 4.0 / 6.0).abs() < 1e-12);
+        // Precision: class 0 predicted twice, both right; class 1 predicted
+        // twice (one truth 0); class 3 never on labelled truth.
+        assert_eq!(c.precision(), [Some(1.0), Some(0.5), Some(1.0), None]);
+        // Recall: class 0 2 of 3; class 1 1 of 2 (the other unobserved).
+        assert_eq!(c.recall(), [Some(2.0 / 3.0), Some(0.5), Some(1.0), None]);
     }
 
     #[test]

@@ -6,6 +6,7 @@ use std::process::Command;
 
 use viewmap::metrics::Confusion;
 use viewmap::random::Rng;
+use viewmap::segnet::evaluate::EvaluationReport;
 use viewmap::segnet::file::{InputSpec, Metrics, Model, Task, TrainingRecord};
 use viewmap::segnet::infer::{Input, label_map_single, label_map_sliding_window, label_map_tiled, predict};
 use viewmap::segnet::loss::cross_entropy;
@@ -361,6 +362,51 @@ fn train_resume_and_label_commands() {
         (Some(3), Some(9))
     );
     assert!(Path::new(&format!("{}.curve.json", straight.display())).exists());
+
+    // `viewmap evaluate` on the whole test split reproduces the test figures
+    // the run recorded (the model file holds them); its precision and
+    // recall agree with its IoU (1/IoU = 1/p + 1/r - 1); a spread subset
+    // counts fewer pixels; a map evaluation of a view model is refused.
+    let evaluate = |samples: Option<&str>, json: &Path| {
+        let mut c = bin();
+        c.args(["evaluate", "--quiet", "--task", "view", "--data"])
+            .arg(t.join("data"))
+            .arg("--model")
+            .arg(&straight)
+            .arg("--json")
+            .arg(json);
+        if let Some(n) = samples {
+            c.args(["--samples", n]);
+        }
+        run_ok(&mut c);
+        serde_json::from_slice::<EvaluationReport>(&std::fs::read(json).unwrap()).unwrap()
+    };
+    let whole = evaluate(None, &t.join("eval.json"));
+    assert_eq!(
+        (whole.split.as_str(), whole.samples, whole.split_samples),
+        ("test", 3, 3)
+    );
+    assert_eq!(whole.iou, best.metrics.test_iou);
+    assert_eq!(Some(whole.miou), best.metrics.test_miou);
+    for c in 0..4 {
+        if let (Some(iou), Some(p), Some(r)) = (whole.iou[c], whole.precision[c], whole.recall[c])
+            && iou > 0.0
+        {
+            assert!((1.0 / iou - (1.0 / p + 1.0 / r - 1.0)).abs() < 1e-9, "class {c}");
+        }
+    }
+    let part = evaluate(Some("2"), &t.join("eval2.json"));
+    assert_eq!(part.samples, 2);
+    assert!(part.confusion.total() < whole.confusion.total() && part.confusion.total() > 0);
+    let o = bin()
+        .args(["evaluate", "--quiet", "--task", "map", "--data"])
+        .arg(t.join("data"))
+        .arg("--model")
+        .arg(&straight)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("a.vmnet"), "{err}");
 
     // Fine-tuning: --init starts from a model's weights. With lr 0 the
     // weights stay the starting model's (a fresh start would not), and the

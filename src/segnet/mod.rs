@@ -10,6 +10,8 @@
 //! - [`data`]: dataset samples, normalisation, augmentation, the
 //!   background loader.
 //! - [`train`]: `viewmap train` (validation, checkpoints, exact resume).
+//! - [`evaluate`]: `viewmap evaluate` (confusion, IoU, precision, recall
+//!   of a model on a dataset split; training validates and tests with it).
 //! - [`infer`]: probabilities of views (batched) and maps (one pass, the
 //!   exact tiled method, the seed's sliding window).
 //! - [`label`]: `viewmap label` of a folder's views and height map.
@@ -23,6 +25,7 @@
 //! same CPU (see the README for the figures), and build in seconds.
 
 pub mod data;
+pub mod evaluate;
 pub mod file;
 pub mod infer;
 pub mod label;

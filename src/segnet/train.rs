@@ -18,8 +18,8 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
 use super::data::{Batch, Loader, LoaderSpec, SampleIndex, encode_into};
+use super::evaluate::evaluate;
 use super::file::{InitRecord, InputSpec, Metrics, Model, Task, TrainingRecord};
-use super::infer::{Input, predict_batch};
 use super::loss::cross_entropy;
 use super::model::{ArchConfig, Network};
 use super::optim::{Adam, AdamConfig};
@@ -217,57 +217,6 @@ pub fn class_weights(weighting: ClassWeighting, freq: &[f64; 4]) -> Vec<f32> {
                 .collect()
         }
     }
-}
-
-/// Confusion matrix of a model on (the first `limit` of) a split's samples.
-pub fn evaluate(model: &Model, index: &SampleIndex, limit: Option<usize>) -> Result<Confusion> {
-    let n = limit.map_or(index.items.len(), |l| l.min(index.items.len()));
-    // A fixed, spread-out subset when limited.
-    let picks: Vec<usize> = if n < index.items.len() {
-        (0..n).map(|i| i * index.items.len() / n).collect()
-    } else {
-        (0..n).collect()
-    };
-    let mut confusion = Confusion::default();
-    for chunk in picks.chunks(4) {
-        let samples = chunk
-            .iter()
-            .map(|&i| index.load(i))
-            .collect::<std::result::Result<Vec<_>, _>>()?;
-        let inputs: Vec<Input> = samples
-            .iter()
-            .map(|s| Input {
-                width: s.width,
-                height: s.height,
-                rgb: &s.rgb,
-                geometry: &s.geometry,
-            })
-            .collect();
-        let same = inputs
-            .iter()
-            .all(|i| i.width == inputs[0].width && i.height == inputs[0].height);
-        let probs = if same {
-            predict_batch(model, &inputs)
-        } else {
-            inputs.iter().map(|i| predict_batch(model, &[*i]).remove(0)).collect()
-        };
-        for (s, p) in samples.iter().zip(&probs) {
-            let hw = s.width * s.height;
-            let pred: Vec<u8> = (0..hw)
-                .map(|i| {
-                    let mut best = 0;
-                    for c in 1..NUM_CLASSES {
-                        if p[c * hw + i] > p[best * hw + i] {
-                            best = c;
-                        }
-                    }
-                    best as u8
-                })
-                .collect();
-            confusion.add_all(&s.labels, &pred);
-        }
-    }
-    Ok(confusion)
 }
 
 /// What a training run did.
@@ -501,7 +450,7 @@ pub fn train(task: Task, data: &Path, out: &Path, config: &TrainConfig, options:
         let mut val = None;
         if done % config.val_every == 0 || done == config.steps {
             if let Some(vi) = &val_index {
-                let c = evaluate(&model, vi, Some(config.val_samples))?;
+                let c = evaluate(&model, vi, Some(config.val_samples), &ProgressBar::hidden())?;
                 let miou = c.miou();
                 val = Some(miou);
                 if header.best_val.is_none_or(|b| miou > b) {
@@ -551,7 +500,7 @@ pub fn train(task: Task, data: &Path, out: &Path, config: &TrainConfig, options:
     let mut best = Model::load_for(out, task)?;
     let test = match &test_index {
         Some(ti) => {
-            let c = evaluate(&best, ti, None)?;
+            let c = evaluate(&best, ti, None, &ProgressBar::hidden())?;
             best.metrics.test_miou = Some(c.miou());
             best.metrics.test_iou = c.iou().to_vec();
             best.training.wall_s = wall;
