@@ -14,7 +14,7 @@ use super::file::{Model, Task};
 use super::infer::{Input, predict_batch};
 use crate::checksum::sha256_hex;
 use crate::classes::{CLASS_NAMES, NUM_CLASSES};
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::io::read_file;
 use crate::metrics::Confusion;
 
@@ -116,6 +116,13 @@ pub fn evaluate_split(
     let bytes = read_file(model_path)?;
     let model = Model::from_bytes_for(model_path, &bytes, task)?;
     let index = SampleIndex::open(data, split, task)?;
+    if index.items.is_empty() {
+        return Err(Error::Usage(format!(
+            "{}: the '{split}' split has no {} to evaluate",
+            data.join("manifest.json").display(),
+            if task == Task::View { "views" } else { "crops" }
+        )));
+    }
     let chosen = picks(index.items.len(), limit).len();
     let progress = if quiet {
         ProgressBar::with_draw_target(Some(chosen as u64), ProgressDrawTarget::hidden())
