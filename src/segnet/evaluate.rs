@@ -31,9 +31,8 @@ pub fn picks(len: usize, limit: Option<usize>) -> Vec<usize> {
 }
 
 /// Confusion matrix of a model on (a spread subset of `limit` of) a split's
-/// samples, whole samples at their stored size (views 240x320, crops
-/// 240x320), arg-max of the probabilities. `progress` advances by one per
-/// sample.
+/// samples, whole samples at their stored size (320x240 by default),
+/// arg-max of the probabilities. `progress` advances by one per sample.
 pub fn evaluate(model: &Model, index: &SampleIndex, limit: Option<usize>, progress: &ProgressBar) -> Result<Confusion> {
     let mut confusion = Confusion::default();
     for chunk in picks(index.items.len(), limit).chunks(4) {
