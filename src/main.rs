@@ -260,8 +260,8 @@ struct EvaluateArgs {
     #[arg(long)]
     data: PathBuf,
     /// Which split's samples (views or crops).
-    #[arg(long, value_enum, default_value_t = EvalSplit::Test)]
-    split: EvalSplit,
+    #[arg(long, value_enum, default_value_t = Split::Test)]
+    split: Split,
     /// Only this many samples, spread evenly over the split (training's
     /// validation uses the same subset for its `val_samples`).
     #[arg(long, value_name = "N")]
@@ -272,13 +272,6 @@ struct EvaluateArgs {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-enum EvalSplit {
-    Train,
-    Val,
-    Test,
 }
 
 #[derive(Args)]
@@ -660,12 +653,14 @@ fn run_evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
     if args.samples == Some(0) {
         anyhow::bail!("--samples must be at least 1");
     }
-    let split = match args.split {
-        EvalSplit::Train => Split::Train,
-        EvalSplit::Val => Split::Val,
-        EvalSplit::Test => Split::Test,
-    };
-    let report = evaluate_split(&model, args.task, &args.data, split.name(), args.samples, args.quiet)?;
+    let report = evaluate_split(
+        &model,
+        args.task,
+        &args.data,
+        args.split.name(),
+        args.samples,
+        args.quiet,
+    )?;
     println!(
         "{} on {} {} ({} of {} samples, {} scenes): mIoU {:.4}, pixel accuracy {:.4}",
         report.model,

@@ -12,8 +12,9 @@ use serde::{Deserialize, Serialize};
 use super::data::SampleIndex;
 use super::file::{Model, Task};
 use super::infer::{Input, predict_batch};
+use super::label::labels_of;
 use crate::checksum::sha256_hex;
-use crate::classes::{CLASS_NAMES, NUM_CLASSES};
+use crate::classes::CLASS_NAMES;
 use crate::error::{Error, Result};
 use crate::io::read_file;
 use crate::metrics::Confusion;
@@ -58,19 +59,7 @@ pub fn evaluate(model: &Model, index: &SampleIndex, limit: Option<usize>, progre
             inputs.iter().map(|i| predict_batch(model, &[*i]).remove(0)).collect()
         };
         for (s, p) in samples.iter().zip(&probs) {
-            let hw = s.width * s.height;
-            let pred: Vec<u8> = (0..hw)
-                .map(|i| {
-                    let mut best = 0;
-                    for c in 1..NUM_CLASSES {
-                        if p[c * hw + i] > p[best * hw + i] {
-                            best = c;
-                        }
-                    }
-                    best as u8
-                })
-                .collect();
-            confusion.add_all(&s.labels, &pred);
+            confusion.add_all(&s.labels, &labels_of(p, s.width * s.height));
         }
         progress.inc(chunk.len() as u64);
     }
