@@ -726,6 +726,14 @@ fn run_info(args: InfoArgs) -> anyhow::Result<()> {
 }
 
 fn main() -> ExitCode {
+    // Rust ignores SIGPIPE, so `viewmap info | head` would make println!
+    // panic on the closed pipe; restore the Unix default (end quietly, as
+    // cat and grep do).
+    #[cfg(unix)]
+    // SAFETY: no other thread exists yet; SIG_DFL is a valid handler.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     // Mesa's Vulkan drivers warn on every instance unless XDG_RUNTIME_DIR
     // points at a private folder; give them one.
     if std::env::var_os("XDG_RUNTIME_DIR").is_none() {

@@ -430,3 +430,29 @@ fn python_reader_reads_the_dataset() {
         String::from_utf8_lossy(&r.stderr)
     );
 }
+
+/// Output into a pipe nobody reads (`viewmap example-config | head -0`)
+/// ends the process quietly by SIGPIPE, as for other Unix tools, instead
+/// of a println! panic. The read end is closed before the process starts,
+/// so its first write always meets a closed pipe.
+#[cfg(unix)]
+#[test]
+fn closed_stdout_ends_quietly() {
+    use std::os::unix::process::ExitStatusExt;
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let out = bin()
+        .arg("example-config")
+        .stdout(writer)
+        .stderr(Stdio::piped())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!stderr.contains("panicked"), "panicked on a closed pipe: {stderr}");
+    assert_eq!(
+        out.status.signal(),
+        Some(libc::SIGPIPE),
+        "status {:?}, stderr {stderr}",
+        out.status
+    );
+}
