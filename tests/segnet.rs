@@ -291,7 +291,7 @@ fn train_resume_and_label_commands() {
     let cfg = t.join("train.toml");
     std::fs::write(
         &cfg,
-        "batch = 2\nsteps = 6\nval_every = 3\nval_samples = 2\ncheckpoint_every = 3\n\
+        "batch = 2\nsteps = 6\nval_every = 3\nval_samples = 2\ncheckpoint_every = 3\nzoom_in = 1.5\n\
          [arch]\nwidths = [4, 8]\nconvs_per_stage = 1\nrgb_channels = 3\ngeometry_channels = 2\nclasses = 4\ndropout = 0.1\n",
     )
     .unwrap();
@@ -356,6 +356,9 @@ fn train_resume_and_label_commands() {
     let best = Model::load(&straight).unwrap();
     assert!(best.metrics.val_miou.is_some() && best.metrics.test_iou.len() == 4);
     assert_eq!(best.training.batch, 2);
+    // The zoom-in augmentation (drawn per sample like the rest, so the
+    // resumed run above equals the straight one with it) is recorded.
+    assert_eq!(best.training.zoom_in, Some(1.5));
     // 3 train scenes of 3 views each (tiny_dataset).
     assert_eq!(
         (best.training.train_scenes, best.training.train_samples),
@@ -509,7 +512,23 @@ fn train_resume_and_label_commands() {
         .arg("--out")
         .arg(&map_out);
     c.arg("--config").arg(&cfg).args(["--steps", "2"]);
-    assert!(c.output().unwrap().status.success());
+    // Map crops keep their scale: a zoom-in is refused for them.
+    let o = c.output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("zoom_in"), "{err}");
+    let map_cfg = t.join("map.toml");
+    std::fs::write(
+        &map_cfg,
+        std::fs::read_to_string(&cfg).unwrap().replace("zoom_in = 1.5\n", ""),
+    )
+    .unwrap();
+    let mut c = bin();
+    c.args(["train", "--quiet", "--task", "map", "--data"])
+        .arg(t.join("data"))
+        .arg("--out")
+        .arg(&map_out);
+    c.arg("--config").arg(&map_cfg).args(["--steps", "2"]);
+    run_ok(&mut c);
     let scene = t.join("data/test/000000");
     let labelled = t.join("labelled");
     run_ok(
@@ -593,4 +612,27 @@ fn bundled_models_label_a_test_scene() {
     // Measured 0.997 and 0.974 with the 7500-step model.
     assert!(acc > 0.99, "map pixel accuracy {acc}");
     assert!(miou > 0.9, "map IoU {iou:?}");
+}
+
+/// The bundled view model's training configuration still hashes to what
+/// its file records (options added later, such as `zoom_in`, are left out
+/// of the hash when unset), so its run can be resumed as models/README.md
+/// says; out-of-range options are refused naming the file.
+#[test]
+fn bundled_training_configurations_keep_their_hash() {
+    use viewmap::segnet::train::TrainConfig;
+    let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
+    for (config, model) in [("view-full.toml", "view.vmnet"), ("map-train.toml", "map.vmnet")] {
+        let recorded = Model::load(&models.join(model)).unwrap().training.config_hash;
+        assert_eq!(
+            TrainConfig::load(&models.join(config)).unwrap().hash(),
+            recorded,
+            "{config}"
+        );
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let bad = tmp.path().join("bad.toml");
+    std::fs::write(&bad, "zoom_in = 0.5\n").unwrap();
+    let err = TrainConfig::load(&bad).unwrap_err().to_string();
+    assert!(err.contains("bad.toml") && err.contains("zoom_in"), "{err}");
 }

@@ -2,9 +2,10 @@
 //! normalised into network inputs, augmented, batched by a background
 //! loader thread.
 //!
-//! Views get horizontal flips and a small colour jitter; map crops only
-//! flips and 180-degree rotations (of inputs and labels together), since
-//! the map's canonical orientation is the point of the map-based method.
+//! Views get horizontal flips and a small colour jitter, and optionally a
+//! zoom-in ([`zoom_in`]); map crops only flips and 180-degree rotations (of
+//! inputs and labels together), since the map's canonical orientation and
+//! scale are the point of the map-based method.
 
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
@@ -177,6 +178,65 @@ pub fn augment(sample: &mut Sample, task: Task, rng: &mut Rng) {
     }
 }
 
+/// Zoom-in augmentation for views: the window of 1/`scale` of the sample's
+/// size at a random place, resampled to the full size, with the depth
+/// divided by `scale` — roughly the view from `scale` times closer. An
+/// object then covers `scale`² as many pixels at 1/`scale` of the depth, so
+/// the size that pixels and depth imply together is kept (zooming without
+/// the depth change would make a remote look like a larger object). RGB
+/// is resampled bilinearly; depth and labels nearest, so that no depths
+/// or classes are blended across edges (invalid depth stays invalid).
+pub fn zoom_in(sample: &Sample, scale: f32, rng: &mut Rng) -> Sample {
+    let (w, h) = (sample.width as f32, sample.height as f32);
+    let x0 = rng.uniform_f32(0.0, w - w / scale);
+    let y0 = rng.uniform_f32(0.0, h - h / scale);
+    zoom_window(sample, scale, [x0, y0])
+}
+
+/// [`zoom_in`] with the window's top-left corner `origin` (pixels): output
+/// pixel centre (x + ½, y + ½) samples the input at origin + (x + ½) / scale.
+pub fn zoom_window(sample: &Sample, scale: f32, origin: [f32; 2]) -> Sample {
+    let (w, h) = (sample.width, sample.height);
+    let src = |o: f32, i: usize| o + (i as f32 + 0.5) / scale;
+    let nearest = |v: f32, n: usize| (v.max(0.0) as usize).min(n - 1);
+    // Bilinear: the two neighbours of v - ½ and the weight of the second.
+    let linear = |v: f32, n: usize| {
+        let f = (v - 0.5).clamp(0.0, (n - 1) as f32);
+        let i = f as usize;
+        (i, (i + 1).min(n - 1), f - i as f32)
+    };
+    let n = w * h;
+    let (mut rgb, mut geometry, mut labels) = (Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n));
+    for y in 0..h {
+        let sy = src(origin[1], y);
+        let ny = nearest(sy, h);
+        let (y1, y2, ty) = linear(sy, h);
+        for x in 0..w {
+            let sx = src(origin[0], x);
+            let j = ny * w + nearest(sx, w);
+            geometry.push(sample.geometry[j] / scale);
+            labels.push(sample.labels[j]);
+            let (x1, x2, tx) = linear(sx, w);
+            let px = |yy: usize, xx: usize| sample.rgb[yy * w + xx];
+            let (a, b, c, d) = (px(y1, x1), px(y1, x2), px(y2, x1), px(y2, x2));
+            let mut out = [0u8; 3];
+            for k in 0..3 {
+                let top = f32::from(a[k]) * (1.0 - tx) + f32::from(b[k]) * tx;
+                let bottom = f32::from(c[k]) * (1.0 - tx) + f32::from(d[k]) * tx;
+                out[k] = (top * (1.0 - ty) + bottom * ty).round().clamp(0.0, 255.0) as u8;
+            }
+            rgb.push(out);
+        }
+    }
+    Sample {
+        width: w,
+        height: h,
+        rgb,
+        geometry,
+        labels,
+    }
+}
+
 /// A random window of a sample (for training on crops of the samples).
 pub fn random_window(sample: &Sample, size: [usize; 2], rng: &mut Rng) -> Sample {
     let [cw, ch] = size;
@@ -227,6 +287,9 @@ pub struct LoaderSpec {
     pub input: InputSpec,
     pub batch: usize,
     pub crop: Option<[usize; 2]>,
+    /// Views: zoom in (see [`zoom_in`]) half the time, by a factor drawn
+    /// uniformly from [1, this].
+    pub zoom_in: Option<f32>,
     pub seed: u64,
     pub first_step: u64,
     pub steps: u64,
@@ -254,6 +317,13 @@ impl Loader {
                     let mut rng = Rng::derived(spec.seed, "augment", k);
                     match spec.index.load(idx) {
                         Ok(mut s) => {
+                            // Drawn only when configured, so runs without
+                            // it keep their batches.
+                            if let Some(max) = spec.zoom_in
+                                && rng.chance(0.5)
+                            {
+                                s = zoom_in(&s, rng.uniform_f32(1.0, max), &mut rng);
+                            }
                             if let Some(c) = spec.crop {
                                 s = random_window(&s, c, &mut rng);
                             }
@@ -320,5 +390,74 @@ mod tests {
         assert_eq!(idx.len(), 4);
         let epoch: std::collections::BTreeSet<usize> = (0..5).flat_map(|s| batch_indices(1, s, 2, 10)).collect();
         assert_eq!(epoch.len(), 10, "one epoch visits every sample once");
+    }
+
+    /// A 30x30 px object at 1 m on a table at 2 m, in a 320x240 view with
+    /// an RGB ramp (red = x / 2, green = y).
+    fn object_view() -> Sample {
+        let (w, h) = (320, 240);
+        let inside = |x: usize, y: usize| (145..175).contains(&x) && (105..135).contains(&y);
+        let mut s = Sample {
+            width: w,
+            height: h,
+            rgb: Vec::new(),
+            geometry: Vec::new(),
+            labels: Vec::new(),
+        };
+        for y in 0..h {
+            for x in 0..w {
+                s.rgb.push([(x / 2) as u8, y as u8, 7]);
+                s.geometry.push(if inside(x, y) { 1.0 } else { 2.0 });
+                s.labels.push(u8::from(inside(x, y)));
+            }
+        }
+        // One invalid depth pixel inside the object.
+        s.geometry[120 * w + 160] = f32::NAN;
+        s
+    }
+
+    #[test]
+    fn zoom_in_keeps_the_size_that_pixels_and_depth_imply() {
+        let s = object_view();
+        // Scale 1 from the corner is the identity.
+        assert_eq!(
+            format!("{:?}", zoom_window(&s, 1.0, [0.0, 0.0])),
+            format!("{s:?}"),
+            "NaN-aware equality"
+        );
+        // Scale 2 from (80, 60): every input pixel becomes 2x2 output pixels.
+        let z = zoom_window(&s, 2.0, [80.0, 60.0]);
+        let object = z.labels.iter().filter(|&&l| l == 1).count();
+        assert_eq!(object, 4 * 900);
+        for (i, (&l, &d)) in z.labels.iter().zip(&z.geometry).enumerate() {
+            if d.is_nan() {
+                assert_eq!(l, 1, "the invalid pixel stays inside the object");
+            } else {
+                assert_eq!(d, if l == 1 { 0.5 } else { 1.0 }, "pixel {i}");
+            }
+        }
+        assert_eq!(z.geometry.iter().filter(|d| d.is_nan()).count(), 4);
+        // A linear ramp resamples exactly (bilinear), up to rounding:
+        // output x samples input x 80 + (x + 0.5) / 2, i.e. red (79.75 + x / 2) / 2.
+        for x in [10usize, 100, 200, 300] {
+            let want = (80.0 + (x as f32 + 0.5) / 2.0 - 0.5) / 2.0;
+            let got = f32::from(z.rgb[100 * 320 + x][0]);
+            assert!((got - want).abs() <= 1.0, "x {x}: {got} vs {want}");
+            assert_eq!(z.rgb[100 * 320 + x][2], 7);
+        }
+        // Random places and factors: pixels x depth^2 (the object's implied
+        // area) stays 900 px x 1 m^2, up to the outline's rounding.
+        for seed in 0..12 {
+            let mut rng = Rng::new(seed);
+            let scale = 1.0 + 0.5 * (seed as f32 / 11.0);
+            let z = zoom_in(&s, scale, &mut rng);
+            let object = z.labels.iter().filter(|&&l| l == 1).count() as f32;
+            let depth = 1.0 / scale;
+            assert!(
+                (object * depth * depth / 900.0 - 1.0).abs() < 0.1,
+                "scale {scale}: {object} px at {depth} m"
+            );
+            assert!(z.geometry.iter().all(|&d| d.is_nan() || d == depth || d == 2.0 / scale));
+        }
     }
 }

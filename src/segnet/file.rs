@@ -73,6 +73,10 @@ pub struct TrainingRecord {
     pub steps: u64,
     pub batch: usize,
     pub crop: Option<[usize; 2]>,
+    /// Views: the largest zoom-in factor of the augmentation (absent: none,
+    /// and in files written before it was recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub zoom_in: Option<f32>,
     pub lr: f64,
     pub decay_rate: f64,
     pub decay_steps: f64,
@@ -297,7 +301,9 @@ impl Model {
             t.crop.map_or("whole samples".to_string(), |c| format!(
                 "random {}x{} windows",
                 c[0], c[1]
-            )),
+            )) + &t
+                .zoom_in
+                .map_or(String::new(), |z| format!(", half zoomed in by 1 to {z}x")),
             t.lr,
             t.decay_rate,
             t.decay_steps,

@@ -51,6 +51,12 @@ pub struct TrainConfig {
     /// Train on random windows of this [width, height] of the samples
     /// (cheaper steps, same scale); absent: whole samples.
     pub crop: Option<[usize; 2]>,
+    /// Views only: half the samples zoomed in by a factor drawn from
+    /// [1, `zoom_in`], depth divided by it (`segnet::data::zoom_in`);
+    /// absent: no zoom. (Not serialised when absent, so configurations
+    /// written before it keep their hash.)
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub zoom_in: Option<f32>,
     pub seed: u64,
     pub class_weighting: ClassWeighting,
     /// Validate every this many steps, on this many validation samples.
@@ -67,6 +73,7 @@ impl Default for TrainConfig {
             batch: 8,
             steps: 20_000,
             crop: None,
+            zoom_in: None,
             seed: 1,
             class_weighting: ClassWeighting::MedianFrequency,
             val_every: 500,
@@ -99,6 +106,11 @@ impl TrainConfig {
                     "{file}: crop must be positive multiples of the stride {s}"
                 )));
             }
+        }
+        if let Some(z) = c.zoom_in
+            && !(z > 1.0 && z <= 4.0)
+        {
+            return Err(Error::Usage(format!("{file}: zoom_in must be in (1, 4], got {z}")));
         }
         Ok(c)
     }
@@ -284,6 +296,14 @@ pub fn train(task: Task, data: &Path, out: &Path, config: &TrainConfig, options:
         time_limit,
         ..
     } = *options;
+    if task == Task::Map && config.zoom_in.is_some() {
+        // A map's scale is fixed (metres per cell): the point of the
+        // map-based method; zooming would teach the network scales it
+        // never meets.
+        return Err(Error::Usage(
+            "zoom_in is a view augmentation; map crops keep their scale (remove it from the configuration)".into(),
+        ));
+    }
     let train_index = SampleIndex::open(data, "train", task)?;
     let val_index = SampleIndex::open(data, "val", task).ok();
     let test_index = SampleIndex::open(data, "test", task).ok();
@@ -339,6 +359,7 @@ pub fn train(task: Task, data: &Path, out: &Path, config: &TrainConfig, options:
                         input: input.clone(),
                         batch: config.batch,
                         crop: config.crop,
+                        zoom_in: config.zoom_in,
                         seed: config.seed,
                         first_step: 0,
                         steps: 1,
@@ -395,6 +416,7 @@ pub fn train(task: Task, data: &Path, out: &Path, config: &TrainConfig, options:
         input: input.clone(),
         batch: config.batch,
         crop: config.crop,
+        zoom_in: config.zoom_in,
         seed: config.seed,
         first_step: start_step,
         steps: config.steps,
@@ -410,6 +432,7 @@ pub fn train(task: Task, data: &Path, out: &Path, config: &TrainConfig, options:
             steps,
             batch: config.batch,
             crop: config.crop,
+            zoom_in: config.zoom_in,
             lr: config.optimizer.lr,
             decay_rate: config.optimizer.decay_rate,
             decay_steps: config.optimizer.decay_steps,
