@@ -570,6 +570,11 @@ fn run_train(args: TrainArgs) -> anyhow::Result<()> {
     if let Some(s) = args.steps {
         config.steps = s;
     }
+    if let Some(p) = &args.config {
+        config
+            .check_task(args.task)
+            .map_err(|m| anyhow::anyhow!("{}: {m}", p.display()))?;
+    }
     let net = viewmap::segnet::Network::new(config.arch.clone(), config.seed);
     println!(
         "training a {:?} network: widths {:?}, {} parameters, receptive field {} px, {:.2} GFLOP per 240x320 forward",

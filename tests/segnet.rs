@@ -515,7 +515,10 @@ fn train_resume_and_label_commands() {
     // Map crops keep their scale: a zoom-in is refused for them.
     let o = c.output().unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && err.contains("zoom_in"), "{err}");
+    assert!(
+        !o.status.success() && err.contains("zoom_in") && err.contains("train.toml"),
+        "{err}"
+    );
     let map_cfg = t.join("map.toml");
     std::fs::write(
         &map_cfg,

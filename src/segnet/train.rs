@@ -115,6 +115,16 @@ impl TrainConfig {
         Ok(c)
     }
 
+    /// Whether the configuration suits `task` (what [`TrainConfig::load`]
+    /// cannot know): a map's scale is fixed (metres per cell), the point of
+    /// the map-based method, so map crops refuse a zoom-in.
+    pub fn check_task(&self, task: Task) -> std::result::Result<(), String> {
+        if task == Task::Map && self.zoom_in.is_some() {
+            return Err("zoom_in is a view augmentation; map crops keep their scale (remove it)".into());
+        }
+        Ok(())
+    }
+
     /// Hash of everything but the step count (so a run can be extended).
     pub fn hash(&self) -> String {
         let mut c = self.clone();
@@ -296,14 +306,7 @@ pub fn train(task: Task, data: &Path, out: &Path, config: &TrainConfig, options:
         time_limit,
         ..
     } = *options;
-    if task == Task::Map && config.zoom_in.is_some() {
-        // A map's scale is fixed (metres per cell): the point of the
-        // map-based method; zooming would teach the network scales it
-        // never meets.
-        return Err(Error::Usage(
-            "zoom_in is a view augmentation; map crops keep their scale (remove it from the configuration)".into(),
-        ));
-    }
+    config.check_task(task).map_err(Error::Usage)?;
     let train_index = SampleIndex::open(data, "train", task)?;
     let val_index = SampleIndex::open(data, "val", task).ok();
     let test_index = SampleIndex::open(data, "test", task).ok();
