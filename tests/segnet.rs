@@ -506,14 +506,19 @@ fn train_resume_and_label_commands() {
 
     // A map model for the label command.
     let map_out = t.join("map.vmnet");
-    let mut c = bin();
-    c.args(["train", "--quiet", "--task", "map", "--data"])
-        .arg(t.join("data"))
-        .arg("--out")
-        .arg(&map_out);
-    c.arg("--config").arg(&cfg).args(["--steps", "2"]);
+    let train_map = |config: &Path| {
+        let mut c = bin();
+        c.args(["train", "--quiet", "--task", "map", "--data"])
+            .arg(t.join("data"))
+            .arg("--out")
+            .arg(&map_out)
+            .arg("--config")
+            .arg(config)
+            .args(["--steps", "2"]);
+        c
+    };
     // Map crops keep their scale: a zoom-in is refused for them.
-    let o = c.output().unwrap();
+    let o = train_map(&cfg).output().unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
         !o.status.success() && err.contains("zoom_in") && err.contains("train.toml"),
@@ -525,13 +530,7 @@ fn train_resume_and_label_commands() {
         std::fs::read_to_string(&cfg).unwrap().replace("zoom_in = 1.5\n", ""),
     )
     .unwrap();
-    let mut c = bin();
-    c.args(["train", "--quiet", "--task", "map", "--data"])
-        .arg(t.join("data"))
-        .arg("--out")
-        .arg(&map_out);
-    c.arg("--config").arg(&map_cfg).args(["--steps", "2"]);
-    run_ok(&mut c);
+    run_ok(&mut train_map(&map_cfg));
     let scene = t.join("data/test/000000");
     let labelled = t.join("labelled");
     run_ok(

@@ -15,7 +15,7 @@ use super::infer::{Input, predict_batch};
 use super::label::labels_of;
 use crate::checksum::sha256_hex;
 use crate::classes::CLASS_NAMES;
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::io::read_file;
 use crate::metrics::Confusion;
 
@@ -104,13 +104,7 @@ pub fn evaluate_split(
     let bytes = read_file(model_path)?;
     let model = Model::from_bytes_for(model_path, &bytes, task)?;
     let index = SampleIndex::open(data, split, task)?;
-    if index.items.is_empty() {
-        return Err(Error::Usage(format!(
-            "{}: the '{split}' split has no {} to evaluate",
-            data.join("manifest.json").display(),
-            if task == Task::View { "views" } else { "crops" }
-        )));
-    }
+    // (SampleIndex::open refuses a split without samples, naming the manifest.)
     let chosen = picks(index.items.len(), limit).len();
     let progress = if quiet {
         ProgressBar::with_draw_target(Some(chosen as u64), ProgressDrawTarget::hidden())
