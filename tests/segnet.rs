@@ -503,6 +503,22 @@ fn train_resume_and_label_commands() {
     let info = String::from_utf8_lossy(&info.stdout);
     assert!(info.contains("grown from widths [4, 8]"), "{info}");
     assert!(info.contains("on 3 scenes (9 samples)"), "{info}");
+    // Widening: a configuration with wider stages starts from the start's
+    // function (Network::widen), its old channels kept, and says so.
+    let broad_cfg = with_widths("broad.toml", "[6, 8]");
+    let broad = t.join("broad.vmnet");
+    let o = fine_tune(&straight, &broad_cfg, &broad, false);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let record = Model::load(&broad).unwrap().training.init.expect("init recorded");
+    assert_eq!((record.widened_from, record.grown_from), (Some(vec![4, 8]), None));
+    assert_eq!(
+        Model::load(&broad).unwrap().network.arch.widths,
+        [6, 8],
+        "the widened architecture is the configuration's"
+    );
+    let info = bin().args(["info", "--model"]).arg(&broad).output().unwrap();
+    let info = String::from_utf8_lossy(&info.stdout);
+    assert!(info.contains("widened from widths [4, 8]"), "{info}");
 
     // A map model for the label command.
     let map_out = t.join("map.vmnet");

@@ -112,6 +112,10 @@ pub struct InitRecord {
     /// stages (`Network::grow`); absent when the architectures are equal.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub grown_from: Option<Vec<usize>>,
+    /// Widths of the starting model when the run widened its stages
+    /// (`Network::widen`); absent otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub widened_from: Option<Vec<usize>>,
 }
 
 /// Accuracy of the model.
@@ -323,6 +327,11 @@ impl Model {
             );
             if let Some(w) = &init.grown_from {
                 out += &format!("  grown from widths {w:?} by appending stages (new stages freshly initialised)\n");
+            }
+            if let Some(w) = &init.widened_from {
+                out += &format!(
+                    "  widened from widths {w:?} (function kept: new channels copy old ones, outgoing weights split)\n"
+                );
             }
         }
         let m = &self.metrics;

@@ -146,6 +146,20 @@ impl ArchConfig {
             } == *start
     }
 
+    /// Whether this architecture is `start`'s with wider stages (no width
+    /// smaller, at least one larger), all else equal (dropout may differ):
+    /// what `Network::widen` accepts.
+    pub fn widens(&self, start: &ArchConfig) -> bool {
+        self.stages() == start.stages()
+            && self.widths != start.widths
+            && self.widths.iter().zip(&start.widths).all(|(new, old)| new >= old)
+            && ArchConfig {
+                widths: start.widths.clone(),
+                dropout: start.dropout,
+                ..self.clone()
+            } == *start
+    }
+
     pub fn validate(&self) -> Result<(), String> {
         if self.widths.is_empty() || self.widths.len() > 6 || self.widths.contains(&0) {
             return Err(format!(
@@ -475,6 +489,91 @@ impl Network {
         Ok(net)
     }
 
+    /// A wider network made from a trained one (fine-tuning with more
+    /// channels), computing the same function (Net2Net's "wider"
+    /// operation): `arch` is `start`'s architecture with some widths
+    /// larger. A widened stage keeps the start's channels and adds copies
+    /// of randomly chosen ones (seeded): each copy takes its source's
+    /// incoming weights and batch-norm parameters and statistics, so it
+    /// computes the same activation, in training mode too; every layer that
+    /// reads a copied channel splits the source's outgoing weight between
+    /// the source and its copies in random shares that sum to one, so the
+    /// sum it computes is unchanged while the copies get different
+    /// gradients and drift apart (equal shares would keep them equal
+    /// forever). One channel map per stage serves both branches, the
+    /// fusion sum, the skip and the decoder at that resolution, so the
+    /// element-wise sums add matching channels.
+    pub fn widen(start: &Network, arch: ArchConfig, seed: u64) -> Result<Network, String> {
+        arch.validate()?;
+        if !arch.widens(&start.arch) {
+            return Err(format!(
+                "cannot widen widths {:?} ({} conv modules per stage, {} classes) into {:?} ({} per stage, {} classes): \
+                 the new architecture must have the same stages, none narrower, at least one wider, and keep everything else",
+                start.arch.widths,
+                start.arch.convs_per_stage,
+                start.arch.classes,
+                arch.widths,
+                arch.convs_per_stage,
+                arch.classes
+            ));
+        }
+        let mut rng = Rng::derived(seed, "segnet-widen", 0);
+        let maps: Vec<ChannelMap> = start
+            .arch
+            .widths
+            .iter()
+            .zip(&arch.widths)
+            .map(|(&old, &new)| ChannelMap::widened(old, new, &mut rng))
+            .collect();
+        let inputs = [
+            ChannelMap::identity(arch.rgb_channels),
+            ChannelMap::identity(arch.geometry_channels),
+        ];
+        let stages = arch.stages();
+        let mut encoder: [Vec<Vec<ConvModule>>; 2] = [Vec::new(), Vec::new()];
+        for (b, branch) in start.encoder.iter().enumerate() {
+            for (s, stage) in branch.iter().enumerate() {
+                let modules = stage
+                    .iter()
+                    .enumerate()
+                    .map(|(j, m)| {
+                        let from = match (s, j) {
+                            (0, 0) => &inputs[b],
+                            (_, 0) => &maps[s - 1],
+                            _ => &maps[s],
+                        };
+                        m.widened(from, &maps[s], &mut rng)
+                    })
+                    .collect();
+                encoder[b].push(modules);
+            }
+        }
+        let decoder = start
+            .decoder
+            .iter()
+            .enumerate()
+            .map(|(d, [reduce, refine])| {
+                let s = stages - 2 - d;
+                [
+                    reduce.widened(&maps[s + 1], &maps[s], &mut rng),
+                    refine.widened(&maps[s], &maps[s], &mut rng),
+                ]
+            })
+            .collect();
+        let classifier = widen_conv(
+            &start.classifier,
+            &maps[0],
+            &ChannelMap::identity(arch.classes),
+            &mut rng,
+        );
+        Ok(Network {
+            arch,
+            encoder,
+            decoder,
+            classifier,
+        })
+    }
+
     /// Training forward pass: logits and what backward needs.
     fn forward_train(&mut self, rgb: &Tensor, geo: &Tensor, dropout_seed: u32, step: u32) -> (Tensor, ForwardCache) {
         let run = |m: &mut ConvModule, x: Tensor| -> (Tensor, ModuleCache) {
@@ -663,6 +762,85 @@ impl Network {
 
 /// A conv module in inference mode: batch norm on running statistics,
 /// folded into the convolution's epilogue with the ReLU.
+/// Where the channels of a widened layer come from (`Network::widen`).
+struct ChannelMap {
+    /// `source[j]`: the start's channel that new channel j copies.
+    source: Vec<usize>,
+    /// `copies[i]`: the new channels that copy the start's channel i
+    /// (i itself first).
+    copies: Vec<Vec<usize>>,
+}
+
+impl ChannelMap {
+    fn identity(n: usize) -> ChannelMap {
+        ChannelMap::from_source((0..n).collect(), n)
+    }
+
+    /// `old` channels kept, `new - old` copies of random ones added.
+    fn widened(old: usize, new: usize, rng: &mut Rng) -> ChannelMap {
+        let source = (0..new)
+            .map(|j| if j < old { j } else { rng.below(old as u64) as usize })
+            .collect();
+        ChannelMap::from_source(source, old)
+    }
+
+    fn from_source(source: Vec<usize>, old: usize) -> ChannelMap {
+        let mut copies = vec![Vec::new(); old];
+        for (j, &i) in source.iter().enumerate() {
+            copies[i].push(j);
+        }
+        ChannelMap { source, copies }
+    }
+}
+
+impl ConvModule {
+    fn widened(&self, inputs: &ChannelMap, outputs: &ChannelMap, rng: &mut Rng) -> ConvModule {
+        let pick = |v: &[f32]| outputs.source.iter().map(|&o| v[o]).collect::<Vec<f32>>();
+        ConvModule {
+            conv: widen_conv(&self.conv, inputs, outputs, rng),
+            bn: BatchNorm {
+                gamma: pick(&self.bn.gamma),
+                beta: pick(&self.bn.beta),
+                running_mean: pick(&self.bn.running_mean),
+                running_var: pick(&self.bn.running_var),
+            },
+        }
+    }
+}
+
+/// A convolution reading `inputs`' channels and writing `outputs`': an
+/// output copies its source's filter, and each input weight is split
+/// between the input's copies in random shares that sum to one.
+fn widen_conv(conv: &ConvWeights, inputs: &ChannelMap, outputs: &ChannelMap, rng: &mut Rng) -> ConvWeights {
+    let taps = conv.k * conv.k;
+    let (cin, cout) = (inputs.source.len(), outputs.source.len());
+    let mut weight = vec![0.0f32; cout * cin * taps];
+    let mut shares = Vec::new();
+    for (co, &o) in outputs.source.iter().enumerate() {
+        for (i, copies) in inputs.copies.iter().enumerate() {
+            for t in 0..taps {
+                let w = conv.weight[(o * conv.cin + i) * taps + t];
+                shares.clear();
+                shares.extend(copies.iter().map(|_| rng.uniform_f32(0.5, 1.5)));
+                let total: f32 = shares.iter().sum();
+                for (&ci, &share) in copies.iter().zip(&shares) {
+                    weight[(co * cin + ci) * taps + t] = w * (share / total);
+                }
+            }
+        }
+    }
+    ConvWeights {
+        cin,
+        cout,
+        k: conv.k,
+        weight,
+        bias: conv
+            .bias
+            .as_ref()
+            .map(|b| outputs.source.iter().map(|&o| b[o]).collect()),
+    }
+}
+
 fn run_infer(m: &ConvModule, x: &Tensor) -> Tensor {
     let (scale, shift): (Vec<f32>, Vec<f32>) = (0..m.conv.cout)
         .map(|c| {
@@ -810,6 +988,94 @@ mod tests {
         ] {
             let err = Network::grow(&start, bad.clone(), 7, &calib_rgb, &calib_geo).expect_err("refused");
             assert!(err.contains("cannot grow"), "{bad:?}: {err}");
+        }
+    }
+
+    /// A widened network computes what its start did, in inference and in
+    /// training mode, yet its copied channels learn apart; anything but
+    /// wider stages is refused.
+    #[test]
+    fn widened_network_computes_what_its_start_did() {
+        let mut rng = Rng::new(11);
+        let arch = ArchConfig {
+            convs_per_stage: 2,
+            ..small()
+        };
+        let mut start = Network::new(arch.clone(), 4);
+        for m in start
+            .encoder
+            .iter_mut()
+            .flat_map(|b| b.iter_mut().flatten())
+            .chain(start.decoder.iter_mut().flatten())
+        {
+            for c in 0..m.conv.cout {
+                m.bn.running_mean[c] = rng.uniform_f32(-0.5, 0.5);
+                m.bn.running_var[c] = rng.uniform_f32(0.2, 2.0);
+                m.bn.gamma[c] = rng.uniform_f32(0.5, 1.5);
+                m.bn.beta[c] = rng.uniform_f32(-0.2, 0.5);
+            }
+        }
+        let wider = ArchConfig {
+            widths: vec![3, 7, 11],
+            ..arch.clone()
+        };
+        let wide = Network::widen(&start, wider.clone(), 7).expect("widens");
+        assert_eq!(wide.arch, wider);
+        assert!(wide.parameter_count() > start.parameter_count());
+        let (rgb, geo) = (
+            random_input(&mut rng, 2, 3, 16, 24),
+            random_input(&mut rng, 2, 2, 16, 24),
+        );
+        let (a, b) = (start.infer(&rgb, &geo), wide.infer(&rgb, &geo));
+        assert_eq!(a.shape(), b.shape());
+        let scale = a.data.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        let worst = max_abs_diff(&a, &b);
+        assert!(
+            scale > 0.1 && worst <= 1e-5 * scale,
+            "widened differs by {worst} (scale {scale})"
+        );
+        // Training mode (batch statistics): the same loss.
+        let labels: Vec<u8> = (0..2 * 16 * 24).map(|_| rng.below(4) as u8).collect();
+        let loss = |l: &Tensor| cross_entropy(l, &labels, &[1.0; 4]);
+        let (mut s_train, mut w_train) = (start.clone(), wide.clone());
+        let (l_start, _) = s_train.train_step(&rgb, &geo, 1, 0, loss);
+        let (l_wide, grads) = w_train.train_step(&rgb, &geo, 1, 0, loss);
+        assert!((l_start - l_wide).abs() <= 1e-5 * l_start, "{l_start} vs {l_wide}");
+        // Stage 1's first RGB module (parameter 7 is its batch-norm scale):
+        // channel 4 onwards are copies, whose source has the same scale;
+        // the random shares give them a different gradient.
+        let gamma = &wide.encoder[0][1][0].bn.gamma;
+        let grad = &grads[7];
+        assert_eq!(grad.len(), 7);
+        for copy in 4..7 {
+            let source = (0..4).find(|&i| gamma[i] == gamma[copy]).expect("a copy has a source");
+            let gap = (grad[copy] - grad[source]).abs();
+            assert!(
+                gap > 1e-3 * grad[source].abs().max(1e-6),
+                "copy {copy} and source {source} get the same gradient {}",
+                grad[copy]
+            );
+        }
+        // The same seed widens the same way.
+        assert_eq!(Network::widen(&start, wider.clone(), 7).unwrap(), wide);
+        for bad in [
+            arch.clone(),
+            ArchConfig {
+                widths: vec![3, 3, 11],
+                ..arch.clone()
+            },
+            ArchConfig {
+                widths: vec![3, 7, 11, 11],
+                ..arch.clone()
+            },
+            ArchConfig {
+                convs_per_stage: 1,
+                ..wider.clone()
+            },
+            ArchConfig { classes: 3, ..wider },
+        ] {
+            let err = Network::widen(&start, bad.clone(), 7).expect_err("refused");
+            assert!(err.contains("cannot widen"), "{bad:?}: {err}");
         }
     }
 

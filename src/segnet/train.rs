@@ -268,17 +268,19 @@ pub struct TrainOptions {
 
 /// Loads fine-tuning weights and says where they came from. The start's
 /// architecture is the configuration's, or the configuration's with fewer
-/// stages (then `train` grows it, see `Network::grow`).
+/// stages (then `train` grows it, see `Network::grow`), or with narrower
+/// ones (then `train` widens it, see `Network::widen`).
 fn load_init(path: &Path, task: Task, config: &TrainConfig) -> Result<(Model, InitRecord)> {
     // Read once: the hash and the weights come from the same bytes.
     let bytes = read_file(path)?;
     let model = Model::from_bytes_for(path, &bytes, task)?;
     let start = &model.network.arch;
     let grows = config.arch.appends_stages_to(start);
-    if *start != config.arch && !grows {
+    let widens = config.arch.widens(start);
+    if *start != config.arch && !grows && !widens {
         return Err(Error::Usage(format!(
-            "{}: its architecture {:?} is neither the configuration's {:?} nor its first stages; \
-             --init needs the same [arch], or one that appends stages",
+            "{}: its architecture {:?} is neither the configuration's {:?}, nor its first stages, nor narrower; \
+             --init needs the same [arch], one that appends stages, or one with wider stages",
             path.display(),
             start,
             config.arch
@@ -293,6 +295,7 @@ fn load_init(path: &Path, task: Task, config: &TrainConfig) -> Result<(Model, In
         steps: model.training.steps,
         test_miou: model.metrics.test_miou,
         grown_from: grows.then(|| start.widths.clone()),
+        widened_from: widens.then(|| start.widths.clone()),
     };
     Ok((model, record))
 }
@@ -378,6 +381,10 @@ pub fn train(task: Task, data: &Path, out: &Path, config: &TrainConfig, options:
                     )
                     .map_err(|e| Error::Usage(format!("{}: {e}", path.display())))?;
                     (grown, Some(record))
+                } else if record.widened_from.is_some() {
+                    let wide = Network::widen(&m.network, config.arch.clone(), config.seed)
+                        .map_err(|e| Error::Usage(format!("{}: {e}", path.display())))?;
+                    (wide, Some(record))
                 } else {
                     (m.network, Some(record))
                 }
