@@ -232,8 +232,9 @@ struct TrainArgs {
     resume: bool,
     /// Fine-tune: start from this model's weights with a fresh optimiser and
     /// this configuration's schedule; the configuration's architecture is the
-    /// model's, or the model's with encoder stages appended (the network is
-    /// grown: the new stages start as a pass-through).
+    /// model's, the model's with encoder stages appended (the network is
+    /// grown: the new stages start as a pass-through), or the model's with
+    /// wider stages (the network is widened, keeping its function).
     #[arg(long, value_name = "MODEL")]
     init: Option<PathBuf>,
     /// Override the number of steps.
