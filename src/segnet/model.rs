@@ -447,16 +447,7 @@ impl Network {
         arch.validate()?;
         let old = start.arch.stages();
         if !arch.appends_stages_to(&start.arch) {
-            return Err(format!(
-                "cannot grow widths {:?} ({} conv modules per stage, {} classes) into {:?} ({} per stage, {} classes): \
-                 the new architecture must append stages and keep everything else",
-                start.arch.widths,
-                start.arch.convs_per_stage,
-                start.arch.classes,
-                arch.widths,
-                arch.convs_per_stage,
-                arch.classes
-            ));
+            return Err(refusal("grow", &start.arch, &arch, "append stages"));
         }
         let added = arch.stages() - old;
         let mut net = Network::new(arch, seed);
@@ -506,15 +497,11 @@ impl Network {
     pub fn widen(start: &Network, arch: ArchConfig, seed: u64) -> Result<Network, String> {
         arch.validate()?;
         if !arch.widens(&start.arch) {
-            return Err(format!(
-                "cannot widen widths {:?} ({} conv modules per stage, {} classes) into {:?} ({} per stage, {} classes): \
-                 the new architecture must have the same stages, none narrower, at least one wider, and keep everything else",
-                start.arch.widths,
-                start.arch.convs_per_stage,
-                start.arch.classes,
-                arch.widths,
-                arch.convs_per_stage,
-                arch.classes
+            return Err(refusal(
+                "widen",
+                &start.arch,
+                &arch,
+                "have the same stages, none narrower, at least one wider,",
             ));
         }
         let mut rng = Rng::derived(seed, "segnet-widen", 0);
@@ -762,6 +749,16 @@ impl Network {
 
 /// A conv module in inference mode: batch norm on running statistics,
 /// folded into the convolution's epilogue with the ReLU.
+/// Why `Network::grow` or `widen` (`verb`) refuses to turn `start` into
+/// `arch`: the new architecture must `rule` and keep everything else.
+fn refusal(verb: &str, start: &ArchConfig, arch: &ArchConfig, rule: &str) -> String {
+    format!(
+        "cannot {verb} widths {:?} ({} conv modules per stage, {} classes) into {:?} ({} per stage, {} classes): \
+         the new architecture must {rule} and keep everything else",
+        start.widths, start.convs_per_stage, start.classes, arch.widths, arch.convs_per_stage, arch.classes
+    )
+}
+
 /// Where the channels of a widened layer come from (`Network::widen`).
 struct ChannelMap {
     /// `source[j]`: the start's channel that new channel j copies.
@@ -926,23 +923,46 @@ mod tests {
             .fold(0.0f32, f32::max)
     }
 
+    /// Batch-norm statistics and affine parameters like a trained network's.
+    fn randomise_batch_norm(net: &mut Network, rng: &mut Rng) {
+        for m in net
+            .encoder
+            .iter_mut()
+            .flat_map(|b| b.iter_mut().flatten())
+            .chain(net.decoder.iter_mut().flatten())
+        {
+            for c in 0..m.conv.cout {
+                m.bn.running_mean[c] = rng.uniform_f32(-0.5, 0.5);
+                m.bn.running_var[c] = rng.uniform_f32(0.2, 2.0);
+                m.bn.gamma[c] = rng.uniform_f32(0.5, 1.5);
+                m.bn.beta[c] = rng.uniform_f32(-0.2, 0.5);
+            }
+        }
+    }
+
+    /// Asserts that two networks give the same logits (inference mode) to
+    /// `tolerance` of their scale; returns the first's logits and scale.
+    fn assert_same_function(a: &Network, b: &Network, rgb: &Tensor, geo: &Tensor, tolerance: f32) -> (Tensor, f32) {
+        let (ya, yb) = (a.infer(rgb, geo), b.infer(rgb, geo));
+        assert_eq!(ya.shape(), yb.shape());
+        let scale = ya.data.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        let worst = max_abs_diff(&ya, &yb);
+        assert!(
+            scale > 0.1 && worst <= tolerance * scale,
+            "{:?} differs from {:?} by {worst} (scale {scale})",
+            b.arch.widths,
+            a.arch.widths
+        );
+        (ya, scale)
+    }
+
     /// A grown network first computes what its start did (inference mode),
     /// whatever batch calibrates it; the appended stage is really there.
     #[test]
     fn grown_network_starts_as_its_start() {
         let mut rng = Rng::new(9);
         let mut start = Network::new(small(), 4);
-        // Batch-norm statistics and affine parameters of a trained network.
-        for branch in start.encoder.iter_mut() {
-            for m in branch.iter_mut().flatten() {
-                for c in 0..m.conv.cout {
-                    m.bn.running_mean[c] = rng.uniform_f32(-0.5, 0.5);
-                    m.bn.running_var[c] = rng.uniform_f32(0.2, 2.0);
-                    m.bn.gamma[c] = rng.uniform_f32(0.5, 1.5);
-                    m.bn.beta[c] = rng.uniform_f32(-0.2, 0.5);
-                }
-            }
-        }
+        randomise_batch_norm(&mut start, &mut rng);
         let deeper = ArchConfig {
             widths: vec![3, 4, 5, 6],
             ..small()
@@ -959,14 +979,7 @@ mod tests {
             random_input(&mut rng, 1, 3, 32, 16),
             random_input(&mut rng, 1, 2, 32, 16),
         );
-        let (a, b) = (start.infer(&rgb, &geo), grown.infer(&rgb, &geo));
-        assert_eq!(a.shape(), b.shape());
-        let scale = a.data.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-        let worst = max_abs_diff(&a, &b);
-        assert!(
-            scale > 0.1 && worst <= 1e-4 * scale,
-            "grown differs by {worst} (scale {scale})"
-        );
+        let (a, scale) = assert_same_function(&start, &grown, &rgb, &geo, 1e-4);
         // Once the new reduce module has a scale, the new stage contributes.
         let mut live = grown.clone();
         live.decoder[0][0].bn.gamma.fill(1.0);
@@ -1002,19 +1015,7 @@ mod tests {
             ..small()
         };
         let mut start = Network::new(arch.clone(), 4);
-        for m in start
-            .encoder
-            .iter_mut()
-            .flat_map(|b| b.iter_mut().flatten())
-            .chain(start.decoder.iter_mut().flatten())
-        {
-            for c in 0..m.conv.cout {
-                m.bn.running_mean[c] = rng.uniform_f32(-0.5, 0.5);
-                m.bn.running_var[c] = rng.uniform_f32(0.2, 2.0);
-                m.bn.gamma[c] = rng.uniform_f32(0.5, 1.5);
-                m.bn.beta[c] = rng.uniform_f32(-0.2, 0.5);
-            }
-        }
+        randomise_batch_norm(&mut start, &mut rng);
         let wider = ArchConfig {
             widths: vec![3, 7, 11],
             ..arch.clone()
@@ -1026,14 +1027,7 @@ mod tests {
             random_input(&mut rng, 2, 3, 16, 24),
             random_input(&mut rng, 2, 2, 16, 24),
         );
-        let (a, b) = (start.infer(&rgb, &geo), wide.infer(&rgb, &geo));
-        assert_eq!(a.shape(), b.shape());
-        let scale = a.data.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-        let worst = max_abs_diff(&a, &b);
-        assert!(
-            scale > 0.1 && worst <= 1e-5 * scale,
-            "widened differs by {worst} (scale {scale})"
-        );
+        assert_same_function(&start, &wide, &rgb, &geo, 1e-5);
         // Training mode (batch statistics): the same loss.
         let labels: Vec<u8> = (0..2 * 16 * 24).map(|_| rng.below(4) as u8).collect();
         let loss = |l: &Tensor| cross_entropy(l, &labels, &[1.0; 4]);
