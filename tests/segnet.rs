@@ -648,6 +648,30 @@ fn bundled_training_configurations_keep_their_hash() {
             "{config}"
         );
     }
+    // The tried widening (models/README.md) starts from the bundled view
+    // network, as its documented command says, and keeps its function.
+    let view = Model::load(&models.join("view.vmnet")).unwrap().network;
+    let wide = TrainConfig::load(&models.join("view-wide.toml")).unwrap().arch;
+    assert!(wide.widens(&view.arch), "{:?} from {:?}", wide.widths, view.arch.widths);
+    let mut rng = Rng::new(3);
+    let mut input = |c: usize| {
+        let data = (0..c * 32 * 48).map(|_| rng.uniform_f32(0.0, 1.0)).collect();
+        Tensor::from_vec(1, c, 32, 48, data)
+    };
+    let (rgb, geo) = (input(3), input(2));
+    let widened = Network::widen(&view, wide, 8).unwrap();
+    let (a, b) = (view.infer(&rgb, &geo), widened.infer(&rgb, &geo));
+    let worst = a
+        .data
+        .iter()
+        .zip(&b.data)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0f32, f32::max);
+    let scale = a.data.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    assert!(
+        scale > 1.0 && worst <= 1e-5 * scale,
+        "the widened bundled network differs by {worst} (scale {scale})"
+    );
     let tmp = tempfile::tempdir().unwrap();
     let bad = tmp.path().join("bad.toml");
     std::fs::write(&bad, "zoom_in = 0.5\n").unwrap();
