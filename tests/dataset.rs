@@ -9,6 +9,8 @@ use std::time::{Duration, Instant};
 use viewmap::dataset::manifest::Manifest;
 use viewmap::scene::Scene;
 
+mod common;
+
 const QUICK: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/quick.toml");
 
 fn bin() -> Command {
@@ -405,17 +407,7 @@ fn bad_dataset_configs_are_refused() {
 /// they are missing).
 #[test]
 fn python_reader_reads_the_dataset() {
-    let python_ok = Command::new("python3")
-        .args(["-c", "import numpy, PIL"])
-        .output()
-        .map(|o| o.status.success())
-        .unwrap_or(false);
-    if !python_ok {
-        assert!(
-            std::env::var("VIEWMAP_REQUIRE_PYTHON").is_err(),
-            "python3 with numpy and Pillow is required but missing"
-        );
-        eprintln!("skipping: python3 with numpy and Pillow not available");
+    if !common::python_with_numpy_and_pillow() {
         return;
     }
     let tmp = tempfile::tempdir().unwrap();

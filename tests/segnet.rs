@@ -14,6 +14,8 @@ use viewmap::segnet::ops::Tensor;
 use viewmap::segnet::optim::{Adam, AdamConfig};
 use viewmap::segnet::{ArchConfig, Network};
 
+mod common;
+
 fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_viewmap"))
 }
@@ -677,4 +679,49 @@ fn bundled_training_configurations_keep_their_hash() {
     std::fs::write(&bad, "zoom_in = 0.5\n").unwrap();
     let err = TrainConfig::load(&bad).unwrap_err().to_string();
     assert!(err.contains("bad.toml") && err.contains("zoom_in"), "{err}");
+}
+
+/// tools/view_confusion.py --per-scene against a hand count on a 4x2
+/// view (python3 with numpy and Pillow, as the dataset reader's test).
+#[test]
+fn view_confusion_tool_counts_a_scene_by_hand() {
+    if !common::python_with_numpy_and_pillow() {
+        return;
+    }
+    let t = tempfile::tempdir().unwrap();
+    let (truth, predicted) = (t.path().join("data/test/000000"), t.path().join("out/000000"));
+    let write = |dir: &Path, labels: [u8; 8]| {
+        std::fs::create_dir_all(dir.join("views")).unwrap();
+        image::GrayImage::from_raw(4, 2, labels.to_vec())
+            .unwrap()
+            .save(dir.join("views/000000_labels.png"))
+            .unwrap();
+    };
+    // Remote: one found, one called keyboard; two keyboard pixels and one
+    // table pixel called remote; the unlabelled (255) pixel is not counted.
+    write(&truth, [0, 1, 1, 2, 2, 2, 0, 255]);
+    write(&predicted, [0, 1, 2, 1, 1, 2, 1, 0]);
+    std::fs::write(
+        truth.join("scene.json"),
+        r#"{"objects": [{"class_id": 1, "instance": "remote_control/007"}, {"class_id": 2, "instance": "keyboard/003"}]}"#,
+    )
+    .unwrap();
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tools/view_confusion.py");
+    let r = Command::new("python3")
+        .arg(script)
+        .arg("--per-scene")
+        .arg(t.path().join("out"))
+        .arg("000000")
+        .env("VIEWMAP_DATA", t.path().join("data"))
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&r.stdout);
+    assert!(r.status.success(), "{stdout}{}", String::from_utf8_lossy(&r.stderr));
+    assert!(
+        stdout.contains(
+            "000000 remote IoU 0.200 precision 0.250 recall 0.500 pixels 2 false 3 \
+             (keyboard 2, table 1, plane 0) instances remote_control/007"
+        ),
+        "{stdout}"
+    );
 }
