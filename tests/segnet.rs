@@ -703,7 +703,9 @@ fn view_confusion_tool_counts_a_scene_by_hand() {
     write(&predicted, [0, 1, 2, 1, 1, 2, 1, 0]);
     std::fs::write(
         truth.join("scene.json"),
-        r#"{"objects": [{"class_id": 1, "instance": "remote_control/007"}, {"class_id": 2, "instance": "keyboard/003"}]}"#,
+        r#"{"objects": [{"class_id": 1, "instance": "remote_control/007"},
+                         {"class_id": 2, "instance": "keyboard/003", "asset": {"params": {"layout": "compact75"}}},
+                         {"class_id": 2, "instance": "keyboard/004"}]}"#,
     )
     .unwrap();
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tools/view_confusion.py");
@@ -720,7 +722,8 @@ fn view_confusion_tool_counts_a_scene_by_hand() {
     assert!(
         stdout.contains(
             "000000 remote IoU 0.200 precision 0.250 recall 0.500 pixels 2 false 3 \
-             (keyboard 2, table 1, plane 0) instances remote_control/007"
+             (keyboard 2, table 1, plane 0) remotes remote_control/007; \
+             keyboards keyboard/003 (compact75), keyboard/004"
         ),
         "{stdout}"
     );

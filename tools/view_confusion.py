@@ -1,7 +1,8 @@
 # Confusion of `viewmap label` outputs against the label PNGs of test scenes.
 # usage: python3 tools/view_confusion.py [--per-scene] OUTROOT SCENE...  (labels of `viewmap label` in
 #        OUTROOT/SCENE/views; ground truth from data/viewmap/test/SCENE/views, or $VIEWMAP_DATA/test);
-#        --per-scene also prints each scene's remote IoU, precision and recall and its remote instances
+#        --per-scene also prints each scene's remote IoU, precision and recall, its false remotes by true
+#        class, and its remote and keyboard instances (with a procedural keyboard's layout)
 import os, sys, numpy as np
 from PIL import Image
 from pathlib import Path
@@ -29,10 +30,14 @@ for sc in scenes:
         d = C - before
         tp, fn, fp = d[1, 1], d[1].sum() - d[1, 1], d[:, 1].sum() - d[1, 1]
         objects = json.load(open(gt_dir.parent / 'scene.json'))['objects']
-        remotes = [o['instance'] for o in objects if o['class_id'] == 1]
+        def named(o):  # a procedural keyboard's layout, where the scene records it
+            layout = o.get('asset', {}).get('params', {}).get('layout')
+            return o['instance'] + (f' ({layout})' if layout else '')
+        remotes = [named(o) for o in objects if o['class_id'] == 1]
+        keyboards = [named(o) for o in objects if o['class_id'] == 2]
         print(f'{sc} remote IoU {tp / max(tp + fn + fp, 1):.3f} precision {tp / max(tp + fp, 1):.3f} '
               f'recall {tp / max(tp + fn, 1):.3f} pixels {tp + fn} false {fp} (keyboard {d[2, 1]}, table {d[0, 1]}, '
-              f'plane {d[3, 1]}) instances {" ".join(remotes)}')
+              f'plane {d[3, 1]}) remotes {", ".join(remotes)}; keyboards {", ".join(keyboards)}')
 if C.sum() == 0:
     sys.exit(f'no labelled views found (ground truth under {gt_dir.parent.parent}, predictions under {out})')
 iou = np.diag(C) / (C.sum(0) + C.sum(1) - np.diag(C))
