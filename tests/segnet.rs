@@ -1,7 +1,7 @@
 //! Labelling networks: learning, files, receptive field, exact tiling,
 //! refusals, resume, and the label command.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use viewmap::metrics::Confusion;
@@ -521,6 +521,101 @@ fn train_resume_and_label_commands() {
     let info = bin().args(["info", "--model"]).arg(&broad).output().unwrap();
     let info = String::from_utf8_lossy(&info.stdout);
     assert!(info.contains("widened from widths [4, 8]"), "{info}");
+
+    // Hard-example sampling: refused without a starting network; with one,
+    // every training view's loss under it is listed (and equals the
+    // class-weighted cross-entropy of its probabilities, computed here),
+    // and an interrupted run resumes exactly.
+    let hard_cfg = t.join("hard.toml");
+    std::fs::write(
+        &hard_cfg,
+        std::fs::read_to_string(&cfg)
+            .unwrap()
+            .replace("zoom_in = 1.5\n", "hard_examples = 0.5\nseed = 6\n"),
+    )
+    .unwrap();
+    let o = bin()
+        .args(["train", "--quiet", "--task", "view", "--data"])
+        .arg(t.join("data"))
+        .arg("--config")
+        .arg(&hard_cfg)
+        .arg("--out")
+        .arg(t.join("nohard.vmnet"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("needs --init"), "{err}");
+    let hard_run = |out: &Path, resume: bool, stop: bool| {
+        let mut c = bin();
+        c.args(["train", "--quiet", "--task", "view", "--data"])
+            .arg(t.join("data"))
+            .arg("--init")
+            .arg(&straight)
+            .arg("--config")
+            .arg(&hard_cfg)
+            .arg("--out")
+            .arg(out);
+        if resume {
+            c.arg("--resume");
+        }
+        if stop {
+            c.args(["--max-minutes", "0"]);
+        }
+        run_ok(&mut c);
+    };
+    let (hard_a, hard_b) = (t.join("hard-a.vmnet"), t.join("hard-b.vmnet"));
+    hard_run(&hard_a, false, false);
+    hard_run(&hard_b, false, true);
+    hard_run(&hard_b, true, false);
+    let last = |p: &Path| Model::load(Path::new(&format!("{}.last", p.display()))).unwrap();
+    assert!(
+        last(&hard_a).network == last(&hard_b).network,
+        "a resumed hard-example run must equal an uninterrupted one"
+    );
+    assert_eq!(last(&hard_a).training.steps, 6);
+    let hard_model = Model::load(&hard_a).unwrap();
+    assert_eq!(hard_model.training.hard_examples, Some(0.5));
+    let info = bin().args(["info", "--model"]).arg(&hard_a).output().unwrap();
+    let info = String::from_utf8_lossy(&info.stdout);
+    assert!(
+        info.contains("50 % of them from samples drawn by the starting network's loss"),
+        "{info}"
+    );
+    let listing: Vec<serde_json::Value> =
+        serde_json::from_slice(&std::fs::read(format!("{}.hard.json", hard_a.display())).unwrap()).unwrap();
+    assert_eq!(listing.len(), 9, "3 train scenes of 3 views");
+    assert_eq!(listing[4]["sample"], "train/000001/views/000001");
+    let start = Model::load(&straight).unwrap();
+    let weights = &hard_model.training.class_weights;
+    let stem = t.join("data/train/000001/views/000001");
+    let (w, h, rgb) = viewmap::io::png::read_rgb8(&PathBuf::from(format!("{}_rgb.png", stem.display()))).unwrap();
+    let (_, _, depth) = viewmap::io::exr::read_y(&PathBuf::from(format!("{}_depth.exr", stem.display()))).unwrap();
+    let (_, _, labels) =
+        viewmap::io::png::read_gray8(&PathBuf::from(format!("{}_labels.png", stem.display()))).unwrap();
+    let hw = (w * h) as usize;
+    let probs = predict(
+        &start,
+        &Input {
+            width: w as usize,
+            height: h as usize,
+            rgb: &rgb,
+            geometry: &depth,
+        },
+    );
+    let (mut sum, mut total) = (0.0f64, 0.0f64);
+    for (p, &l) in labels.iter().enumerate() {
+        if l != 255 {
+            let wl = f64::from(weights[l as usize]);
+            sum -= wl * f64::from(probs[l as usize * hw + p]).ln();
+            total += wl;
+        }
+    }
+    let listed = listing[4]["loss"].as_f64().unwrap();
+    assert!(
+        listed > 0.0 && (listed - sum / total).abs() < 1e-4 * (sum / total),
+        "{listed} vs {}",
+        sum / total
+    );
 
     // A map model for the label command.
     let map_out = t.join("map.vmnet");

@@ -32,6 +32,9 @@ pub struct Sample {
 #[derive(Clone, Debug)]
 pub struct SampleIndex {
     pub task: Task,
+    /// The dataset folder.
+    pub root: PathBuf,
+    /// Path stems of the samples (`root/split/NNNNNN/views|crops/NNNNNN`).
     pub items: Vec<PathBuf>,
     /// How many scenes the items come from.
     pub scenes: usize,
@@ -73,6 +76,7 @@ impl SampleIndex {
         };
         Ok(SampleIndex {
             task,
+            root: dir.to_path_buf(),
             items,
             scenes: entry.scenes.len(),
             dataset_config_hash: manifest.config_hash,
@@ -261,18 +265,81 @@ pub fn random_window(sample: &Sample, size: [usize; 2], rng: &mut Rng) -> Sample
     }
 }
 
-/// The sample indices of training step `step`: a seeded permutation per epoch.
-pub fn batch_indices(seed: u64, step: u64, batch: usize, n: usize) -> Vec<usize> {
-    (0..batch)
-        .map(|j| {
-            let k = step * batch as u64 + j as u64;
-            let (epoch, pos) = (k / n as u64, (k % n as u64) as usize);
-            // Permutation of epoch `epoch`, evaluated lazily by a shuffle of indices.
-            let mut order: Vec<usize> = (0..n).collect();
-            Rng::derived(seed, "epoch", epoch).shuffle(&mut order);
-            order[pos]
-        })
-        .collect()
+/// Which sample each batch slot of a run draws: slot `k` (step x batch +
+/// position) takes position `k` of a seeded permutation per epoch, or, with
+/// hard-example sampling, with probability `share` a sample drawn in
+/// proportion to its weight (its loss under the starting network, see
+/// `segnet::evaluate::sample_losses`). Both depend only on the seed and
+/// `k`, so a resumed run draws what an uninterrupted one would.
+#[derive(Clone, Debug)]
+pub struct SampleOrder {
+    seed: u64,
+    n: usize,
+    hard: Option<HardSampling>,
+    /// The permutation of the current epoch, cached.
+    epoch: Option<(u64, Vec<usize>)>,
+}
+
+/// Hard-example sampling: the share of slots drawn by weight, and the
+/// weights' cumulative sums.
+#[derive(Clone, Debug)]
+struct HardSampling {
+    share: f64,
+    cumulative: Vec<f64>,
+}
+
+impl SampleOrder {
+    /// Uniform epochs over `n` samples.
+    pub fn new(seed: u64, n: usize) -> SampleOrder {
+        assert!(n > 0, "no samples");
+        SampleOrder {
+            seed,
+            n,
+            hard: None,
+            epoch: None,
+        }
+    }
+
+    /// With a `share` of the slots drawn in proportion to `weights` (one per
+    /// sample, finite, not negative, not all zero).
+    pub fn with_hard_examples(mut self, share: f64, weights: &[f32]) -> SampleOrder {
+        assert_eq!(weights.len(), self.n, "one weight per sample");
+        let mut total = 0.0;
+        let cumulative = weights
+            .iter()
+            .map(|&w| {
+                assert!(w.is_finite() && w >= 0.0, "weights are finite and not negative");
+                total += f64::from(w);
+                total
+            })
+            .collect();
+        assert!(total > 0.0, "some weight is positive");
+        self.hard = Some(HardSampling { share, cumulative });
+        self
+    }
+
+    /// The sample of slot `k`.
+    pub fn sample(&mut self, k: u64) -> usize {
+        if let Some(hard) = &self.hard {
+            let mut rng = Rng::derived(self.seed, "hard", k);
+            if rng.chance(hard.share) {
+                let total = *hard.cumulative.last().expect("not empty");
+                let u = rng.uniform(0.0, total);
+                // The first sample whose cumulative weight exceeds u (never
+                // a zero-weight one).
+                let i = hard.cumulative.partition_point(|&c| c <= u);
+                return i.min(self.n - 1);
+            }
+        }
+        let n = self.n as u64;
+        let (epoch, pos) = (k / n, (k % n) as usize);
+        if self.epoch.as_ref().is_none_or(|(e, _)| *e != epoch) {
+            let mut order: Vec<usize> = (0..self.n).collect();
+            Rng::derived(self.seed, "epoch", epoch).shuffle(&mut order);
+            self.epoch = Some((epoch, order));
+        }
+        self.epoch.as_ref().expect("cached").1[pos]
+    }
 }
 
 /// Loads, augments and encodes batches on a background thread, in step order.
@@ -290,6 +357,9 @@ pub struct LoaderSpec {
     /// Views: zoom in (see [`zoom_in`]) half the time, by a factor drawn
     /// uniformly from [1, this].
     pub zoom_in: Option<f32>,
+    /// Hard-example sampling: the share of batch slots drawn in proportion
+    /// to these per-sample weights (see [`SampleOrder`]).
+    pub hard_examples: Option<(f64, std::sync::Arc<Vec<f32>>)>,
     pub seed: u64,
     pub first_step: u64,
     pub steps: u64,
@@ -299,21 +369,16 @@ impl Loader {
     pub fn start(spec: LoaderSpec) -> Loader {
         let (tx, rx): (SyncSender<_>, _) = sync_channel(3);
         std::thread::spawn(move || {
-            let n = spec.index.items.len();
-            // The permutation of the current epoch, cached.
-            let mut cached: Option<(u64, Vec<usize>)> = None;
+            let mut order = SampleOrder::new(spec.seed, spec.index.items.len());
+            if let Some((share, weights)) = &spec.hard_examples {
+                order = order.with_hard_examples(*share, weights);
+            }
             for step in spec.first_step..spec.steps {
                 let mut samples = Vec::with_capacity(spec.batch);
                 let mut failed = None;
                 for j in 0..spec.batch {
                     let k = step * spec.batch as u64 + j as u64;
-                    let (epoch, pos) = (k / n as u64, (k % n as u64) as usize);
-                    if cached.as_ref().is_none_or(|(e, _)| *e != epoch) {
-                        let mut order: Vec<usize> = (0..n).collect();
-                        Rng::derived(spec.seed, "epoch", epoch).shuffle(&mut order);
-                        cached = Some((epoch, order));
-                    }
-                    let idx = cached.as_ref().expect("cached").1[pos];
+                    let idx = order.sample(k);
                     let mut rng = Rng::derived(spec.seed, "augment", k);
                     match spec.index.load(idx) {
                         Ok(mut s) => {
@@ -386,10 +451,61 @@ mod tests {
                 assert_eq!(a.rgb[i][0], a.labels[i]);
             }
         }
-        let idx = batch_indices(1, 0, 4, 10);
-        assert_eq!(idx.len(), 4);
-        let epoch: std::collections::BTreeSet<usize> = (0..5).flat_map(|s| batch_indices(1, s, 2, 10)).collect();
-        assert_eq!(epoch.len(), 10, "one epoch visits every sample once");
+    }
+
+    #[test]
+    fn sample_order_visits_every_sample_once_per_epoch() {
+        let mut order = SampleOrder::new(1, 10);
+        for epoch in 0..3 {
+            let seen: std::collections::BTreeSet<usize> = (0..10).map(|k| order.sample(epoch * 10 + k)).collect();
+            assert_eq!(seen.len(), 10, "epoch {epoch} visits every sample once");
+        }
+        // Slots are a function of the seed and the slot only (resuming).
+        let first: Vec<usize> = (0..30).map(|k| order.sample(k)).collect();
+        let mut fresh = SampleOrder::new(1, 10);
+        assert_eq!(fresh.sample(17), first[17]);
+        assert_ne!(first[..10], (0..10).collect::<Vec<_>>()[..], "shuffled");
+    }
+
+    #[test]
+    fn hard_examples_are_drawn_in_proportion_to_their_weight() {
+        let weights = [0.0, 1.0, 0.0, 3.0, 0.0, 0.0];
+        let uniform = SampleOrder::new(4, 6);
+        // Share 1: only the weighted samples, 1 : 3.
+        let mut all_hard = uniform.clone().with_hard_examples(1.0, &weights);
+        let slots = 40_000u64;
+        let mut counts = [0usize; 6];
+        for k in 0..slots {
+            counts[all_hard.sample(k)] += 1;
+        }
+        assert_eq!(counts[0] + counts[2] + counts[4] + counts[5], 0, "{counts:?}");
+        let ratio = counts[3] as f64 / counts[1] as f64;
+        assert!((ratio - 3.0).abs() < 0.15, "{counts:?}");
+        // Share 0.5: half the slots uniform (1/12 each), half by weight.
+        let mut half = uniform.clone().with_hard_examples(0.5, &weights);
+        let mut counts = [0usize; 6];
+        for k in 0..slots {
+            counts[half.sample(k)] += 1;
+        }
+        let want = [
+            1.0 / 12.0,
+            1.0 / 12.0 + 0.125,
+            1.0 / 12.0,
+            1.0 / 12.0 + 0.375,
+            1.0 / 12.0,
+            1.0 / 12.0,
+        ];
+        for (i, (&c, w)) in counts.iter().zip(want).enumerate() {
+            let f = c as f64 / slots as f64;
+            assert!((f - w).abs() < 0.01, "sample {i}: {f} vs {w}");
+        }
+        // The same seed and slot draw the same sample; another seed differs.
+        let mut again = uniform.with_hard_examples(0.5, &weights);
+        let a: Vec<usize> = (0..200).map(|k| again.sample(k)).collect();
+        let b: Vec<usize> = (0..200).map(|k| half.sample(k)).collect();
+        assert_eq!(a, b);
+        let mut other = SampleOrder::new(5, 6).with_hard_examples(0.5, &weights);
+        assert_ne!(a, (0..200).map(|k| other.sample(k)).collect::<Vec<_>>());
     }
 
     /// A 30x30 px object at 1 m on a table at 2 m, in a 320x240 view with

@@ -9,10 +9,11 @@ use std::path::Path;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
-use super::data::SampleIndex;
+use super::data::{Sample, SampleIndex};
 use super::file::{Model, Task};
 use super::infer::{Input, predict_batch};
 use super::label::labels_of;
+use super::loss::weighted_nll;
 use crate::checksum::sha256_hex;
 use crate::classes::CLASS_NAMES;
 use crate::error::Result;
@@ -31,11 +32,17 @@ pub fn picks(len: usize, limit: Option<usize>) -> Vec<usize> {
     }
 }
 
-/// Confusion matrix of a model on (a spread subset of `limit` of) a split's
-/// samples, whole samples at their stored size (320x240 by default),
-/// arg-max of the probabilities. `progress` advances by one per sample.
-pub fn evaluate(model: &Model, index: &SampleIndex, limit: Option<usize>, progress: &ProgressBar) -> Result<Confusion> {
-    let mut confusion = Confusion::default();
+/// Runs `model` on (a spread subset of `limit` of) a split's samples, whole
+/// samples at their stored size, four at a time, and hands each sample
+/// with its probabilities (C, H, W) to `each`. `progress` advances by one
+/// per sample.
+fn for_each_prediction(
+    model: &Model,
+    index: &SampleIndex,
+    limit: Option<usize>,
+    progress: &ProgressBar,
+    mut each: impl FnMut(&Sample, &[f32]),
+) -> Result<()> {
     for chunk in picks(index.items.len(), limit).chunks(4) {
         let samples = chunk
             .iter()
@@ -59,11 +66,34 @@ pub fn evaluate(model: &Model, index: &SampleIndex, limit: Option<usize>, progre
             inputs.iter().map(|i| predict_batch(model, &[*i]).remove(0)).collect()
         };
         for (s, p) in samples.iter().zip(&probs) {
-            confusion.add_all(&s.labels, &labels_of(p, s.width * s.height));
+            each(s, p);
         }
         progress.inc(chunk.len() as u64);
     }
+    Ok(())
+}
+
+/// Confusion matrix of a model on (a spread subset of `limit` of) a split's
+/// samples, whole samples at their stored size (320x240 by default),
+/// arg-max of the probabilities. `progress` advances by one per sample.
+pub fn evaluate(model: &Model, index: &SampleIndex, limit: Option<usize>, progress: &ProgressBar) -> Result<Confusion> {
+    let mut confusion = Confusion::default();
+    for_each_prediction(model, index, limit, progress, |s, p| {
+        confusion.add_all(&s.labels, &labels_of(p, s.width * s.height));
+    })?;
     Ok(confusion)
+}
+
+/// Each of a split's samples' loss under `model` (inference mode, whole
+/// samples): the class-weighted cross-entropy of training with `weights`
+/// ([`weighted_nll`]), in the index's order. Hard-example sampling draws
+/// training samples in proportion to it.
+pub fn sample_losses(model: &Model, index: &SampleIndex, weights: &[f32], progress: &ProgressBar) -> Result<Vec<f32>> {
+    let mut losses = Vec::with_capacity(index.items.len());
+    for_each_prediction(model, index, None, progress, |s, p| {
+        losses.push(weighted_nll(p, &s.labels, weights) as f32);
+    })?;
+    Ok(losses)
 }
 
 /// What `viewmap evaluate` measured (written as JSON with `--json`).

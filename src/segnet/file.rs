@@ -77,6 +77,10 @@ pub struct TrainingRecord {
     /// and in files written before it was recorded).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub zoom_in: Option<f32>,
+    /// The share of batch slots drawn by hard-example sampling (absent:
+    /// none, and in files written before it was recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hard_examples: Option<f32>,
     pub lr: f64,
     pub decay_rate: f64,
     pub decay_steps: f64,
@@ -307,7 +311,11 @@ impl Model {
                 c[0], c[1]
             )) + &t
                 .zoom_in
-                .map_or(String::new(), |z| format!(", half zoomed in by 1 to {z}x")),
+                .map_or(String::new(), |z| format!(", half zoomed in by 1 to {z}x"))
+                + &t.hard_examples.map_or(String::new(), |h| format!(
+                    ", {:.0} % of them from samples drawn by the starting network's loss",
+                    100.0 * h
+                )),
             t.lr,
             t.decay_rate,
             t.decay_steps,

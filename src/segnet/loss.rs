@@ -68,6 +68,26 @@ pub fn cross_entropy(logits: &Tensor, labels: &[u8], weights: &[f32]) -> (f64, T
     }
 }
 
+/// The loss [`cross_entropy`] gives one image, from its probabilities
+/// (C, H, W) instead of logits: the class-weighted mean of -ln p over the
+/// labelled pixels (0 when none is labelled). Hard-example sampling ranks
+/// training samples by it.
+pub fn weighted_nll(probs: &[f32], labels: &[u8], weights: &[f32]) -> f64 {
+    let hw = labels.len();
+    let c = probs.len() / hw.max(1);
+    assert_eq!(probs.len(), c * hw, "probabilities size");
+    let (mut loss, mut total) = (0.0f64, 0.0f64);
+    for (p, &l) in labels.iter().enumerate() {
+        if l == NO_LABEL || (l as usize) >= c {
+            continue;
+        }
+        let w = f64::from(weights[l as usize]);
+        loss -= w * f64::from(probs[l as usize * hw + p].max(1e-30)).ln();
+        total += w;
+    }
+    if total > 0.0 { loss / total } else { 0.0 }
+}
+
 /// Arg-max labels of logits or probabilities (N, C, H, W) -> N x H x W.
 pub fn argmax(t: &Tensor) -> Vec<u8> {
     let (c, hw) = (t.c, t.plane());
@@ -108,5 +128,19 @@ mod tests {
         let (l2, _) = cross_entropy(&lp, &[1, 255], &[1.0, 1.0, 1.0]);
         assert!(((l2 - loss) / f64::from(eps) - f64::from(grad.data[0])).abs() < 1e-3);
         assert_eq!(argmax(&logits), vec![1, 0]);
+    }
+
+    #[test]
+    fn weighted_nll_of_probabilities_is_the_training_loss() {
+        // 4 classes, 3x2 pixels, one unlabelled, uneven class weights.
+        let logits = Tensor::from_vec(1, 4, 2, 3, (0..24).map(|i| ((i * 7) % 11) as f32 * 0.3 - 1.0).collect());
+        let labels = [0, 3, 255, 1, 1, 2];
+        let weights = [0.5, 2.0, 1.0, 4.0];
+        let (want, _) = cross_entropy(&logits, &labels, &weights);
+        let got = weighted_nll(&softmax(&logits).data, &labels, &weights);
+        assert!((got - want).abs() < 1e-6, "{got} vs {want}");
+        // By hand for one pixel: label 3 with p = 1/4 everywhere.
+        assert!((weighted_nll(&[0.25; 4], &[3], &weights) - 4.0f64.ln()).abs() < 1e-9);
+        assert_eq!(weighted_nll(&[0.25; 4], &[255], &weights), 0.0);
     }
 }

@@ -18,7 +18,7 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
 use super::data::{Batch, Loader, LoaderSpec, SampleIndex, encode_into};
-use super::evaluate::evaluate;
+use super::evaluate::{evaluate, sample_losses};
 use super::file::{InitRecord, InputSpec, Metrics, Model, Task, TrainingRecord};
 use super::loss::cross_entropy;
 use super::model::{ArchConfig, Network};
@@ -57,6 +57,13 @@ pub struct TrainConfig {
     /// written before it keep their hash.)
     #[serde(skip_serializing_if = "Option::is_none")]
     pub zoom_in: Option<f32>,
+    /// Hard-example sampling (needs `--init`): this share of the batch
+    /// slots draws a training sample in proportion to its loss under the
+    /// starting network (measured once, over the whole train split, before
+    /// the first step), the rest the usual shuffled epochs; absent: none.
+    /// (Not serialised when absent, like `zoom_in`.)
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub hard_examples: Option<f32>,
     pub seed: u64,
     pub class_weighting: ClassWeighting,
     /// Validate every this many steps, on this many validation samples.
@@ -74,6 +81,7 @@ impl Default for TrainConfig {
             steps: 20_000,
             crop: None,
             zoom_in: None,
+            hard_examples: None,
             seed: 1,
             class_weighting: ClassWeighting::MedianFrequency,
             val_every: 500,
@@ -111,6 +119,13 @@ impl TrainConfig {
             && !(z > 1.0 && z <= 4.0)
         {
             return Err(Error::Usage(format!("{file}: zoom_in must be in (1, 4], got {z}")));
+        }
+        if let Some(h) = c.hard_examples
+            && !(h > 0.0 && h <= 1.0)
+        {
+            return Err(Error::Usage(format!(
+                "{file}: hard_examples must be in (0, 1], got {h}"
+            )));
         }
         Ok(c)
     }
@@ -155,6 +170,10 @@ struct StateHeader {
     lens: Vec<usize>,
     #[serde(default)]
     init: Option<InitRecord>,
+    /// Hard-example sampling: each training sample's loss under the
+    /// starting network (kept here so that `--resume` draws the same).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    sample_losses: Option<Vec<f32>>,
 }
 
 fn sibling(out: &Path, suffix: &str) -> PathBuf {
@@ -300,6 +319,56 @@ fn load_init(path: &Path, task: Task, config: &TrainConfig) -> Result<(Model, In
     Ok((model, record))
 }
 
+/// One training sample's loss under the starting network (FILE.hard.json).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SampleLoss {
+    /// The sample's path stem, relative to the dataset folder.
+    pub sample: String,
+    pub loss: f32,
+}
+
+/// Hard-example sampling's weights: every training sample's loss under the
+/// network that training starts from, also written to FILE.hard.json (so
+/// that one can see which samples are hard).
+fn mine_hard_examples(
+    model: &Model,
+    index: &SampleIndex,
+    weights: &[f32],
+    out: &Path,
+    quiet: bool,
+) -> Result<Vec<f32>> {
+    let n = index.items.len() as u64;
+    let progress = if quiet {
+        ProgressBar::with_draw_target(Some(n), ProgressDrawTarget::hidden())
+    } else {
+        ProgressBar::new(n)
+    };
+    progress.set_style(
+        ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} samples, {per_sec}, ETA {eta}")
+            .expect("static template")
+            .progress_chars("=> "),
+    );
+    progress.set_message("finding hard examples (loss of the starting network)");
+    let losses = sample_losses(model, index, weights, &progress)?;
+    progress.finish_and_clear();
+    if losses.iter().all(|&l| l <= 0.0) {
+        return Err(Error::Usage(
+            "hard_examples: the starting network labels every training sample perfectly; nothing to weight by".into(),
+        ));
+    }
+    let listing: Vec<SampleLoss> = index
+        .items
+        .iter()
+        .zip(&losses)
+        .map(|(item, &loss)| SampleLoss {
+            sample: item.strip_prefix(&index.root).unwrap_or(item).display().to_string(),
+            loss,
+        })
+        .collect();
+    json::write(&sibling(out, ".hard.json"), &listing)?;
+    Ok(losses)
+}
+
 /// Trains a network for `task` on the dataset in `data`; `options.resume`
 /// continues an interrupted run exactly.
 pub fn train(task: Task, data: &Path, out: &Path, config: &TrainConfig, options: &TrainOptions) -> Result<TrainReport> {
@@ -310,6 +379,11 @@ pub fn train(task: Task, data: &Path, out: &Path, config: &TrainConfig, options:
         ..
     } = *options;
     config.check_task(task).map_err(Error::Usage)?;
+    if config.hard_examples.is_some() && options.init.is_none() {
+        return Err(Error::Usage(
+            "hard_examples ranks the training samples by the starting network's loss, so it needs --init MODEL".into(),
+        ));
+    }
     let train_index = SampleIndex::open(data, "train", task)?;
     let val_index = SampleIndex::open(data, "val", task).ok();
     let test_index = SampleIndex::open(data, "test", task).ok();
@@ -350,6 +424,15 @@ pub fn train(task: Task, data: &Path, out: &Path, config: &TrainConfig, options:
                 train_index.items.len()
             )));
         }
+        if config.hard_examples.is_some()
+            && header.sample_losses.as_ref().map(Vec::len) != Some(train_index.items.len())
+        {
+            return Err(Error::Usage(format!(
+                "{}: holds no loss for each of the {} training samples, which hard_examples draws by",
+                state_path.display(),
+                train_index.items.len()
+            )));
+        }
         (model, adam, header)
     } else {
         if resume {
@@ -366,6 +449,7 @@ pub fn train(task: Task, data: &Path, out: &Path, config: &TrainConfig, options:
                         batch: config.batch,
                         crop: config.crop,
                         zoom_in: config.zoom_in,
+                        hard_examples: None,
                         seed: config.seed,
                         first_step: 0,
                         steps: 1,
@@ -398,6 +482,10 @@ pub fn train(task: Task, data: &Path, out: &Path, config: &TrainConfig, options:
             training: TrainingRecord::default(),
             metrics: Metrics::default(),
         };
+        let sample_losses = match config.hard_examples {
+            Some(_) => Some(mine_hard_examples(&model, &train_index, &weights, out, quiet)?),
+            None => None,
+        };
         let header = StateHeader {
             step: 0,
             config_hash: config_hash.clone(),
@@ -407,6 +495,7 @@ pub fn train(task: Task, data: &Path, out: &Path, config: &TrainConfig, options:
             adam_t: 0,
             lens: Vec::new(),
             init,
+            sample_losses,
         };
         (model, Adam::default(), header)
     };
@@ -427,6 +516,10 @@ pub fn train(task: Task, data: &Path, out: &Path, config: &TrainConfig, options:
         batch: config.batch,
         crop: config.crop,
         zoom_in: config.zoom_in,
+        hard_examples: config
+            .hard_examples
+            .zip(header.sample_losses.clone())
+            .map(|(share, losses)| (f64::from(share), std::sync::Arc::new(losses))),
         seed: config.seed,
         first_step: start_step,
         steps: config.steps,
@@ -443,6 +536,7 @@ pub fn train(task: Task, data: &Path, out: &Path, config: &TrainConfig, options:
             batch: config.batch,
             crop: config.crop,
             zoom_in: config.zoom_in,
+            hard_examples: config.hard_examples,
             lr: config.optimizer.lr,
             decay_rate: config.optimizer.decay_rate,
             decay_steps: config.optimizer.decay_steps,
@@ -572,4 +666,39 @@ pub fn batch_of(samples: &[super::data::Sample], input: &InputSpec) -> Batch {
         encode_into(s, input, &mut b, i);
     }
     b
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn configurations_out_of_range_are_refused_with_the_file_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let load = |text: &str| {
+            let path = dir.path().join("train.toml");
+            std::fs::write(&path, text).unwrap();
+            TrainConfig::load(&path).map_err(|e| e.to_string())
+        };
+        let ok = load("hard_examples = 0.5\nzoom_in = 1.5\n").unwrap();
+        assert_eq!((ok.hard_examples, ok.zoom_in), (Some(0.5), Some(1.5)));
+        for (text, what) in [
+            ("hard_examples = 0.0\n", "hard_examples must be in (0, 1]"),
+            ("hard_examples = 1.5\n", "hard_examples must be in (0, 1]"),
+            ("zoom_in = 1.0\n", "zoom_in must be in (1, 4]"),
+            ("batch = 0\n", "must be positive"),
+            ("crop = [250, 192]\n", "multiples of the stride"),
+            ("hard_examples = \"yes\"\n", "hard_examples"),
+            ("hard_example = 0.5\n", "unknown field"),
+        ] {
+            let err = load(text).unwrap_err();
+            assert!(err.contains("train.toml") && err.contains(what), "{text}: {err}");
+        }
+        // Unset, it leaves the hash of configurations written before it.
+        let mut with = TrainConfig::default();
+        assert!(!serde_json::to_string(&with).unwrap().contains("hard_examples"));
+        let before = with.hash();
+        with.hard_examples = Some(0.5);
+        assert_ne!(with.hash(), before);
+    }
 }
