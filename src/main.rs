@@ -224,7 +224,8 @@ struct TrainArgs {
     /// and FILE.curve.json beside it).
     #[arg(long)]
     out: PathBuf,
-    /// Training configuration TOML (architecture, optimiser, batch, steps, crop, ...).
+    /// Training configuration TOML (architecture, optimiser, batch, steps, crop,
+    /// zoom_in, hard_examples, ...; see README.md, "Labelling networks").
     #[arg(long)]
     config: Option<PathBuf>,
     /// Continue from FILE.last and FILE.state.
@@ -234,7 +235,9 @@ struct TrainArgs {
     /// this configuration's schedule; the configuration's architecture is the
     /// model's, the model's with encoder stages appended (the network is
     /// grown: the new stages start as a pass-through), or the model's with
-    /// wider stages (the network is widened, keeping its function).
+    /// wider stages (the network is widened, keeping its function). A
+    /// configuration with `hard_examples` ranks the training samples by
+    /// this model's loss (listed in FILE.hard.json).
     #[arg(long, value_name = "MODEL")]
     init: Option<PathBuf>,
     /// Override the number of steps.

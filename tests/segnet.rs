@@ -610,12 +610,55 @@ fn train_resume_and_label_commands() {
             total += wl;
         }
     }
-    let listed = listing[4]["loss"].as_f64().unwrap();
+    let listed = listing[4]["score"].as_f64().unwrap();
     assert!(
         listed > 0.0 && (listed - sum / total).abs() < 1e-4 * (sum / total),
         "{listed} vs {}",
         sum / total
     );
+    // Scored by the share of wrongly labelled pixels instead, counted here.
+    let errors_cfg = t.join("hard-errors.toml");
+    std::fs::write(
+        &errors_cfg,
+        std::fs::read_to_string(&hard_cfg).unwrap().replace(
+            "hard_examples = 0.5\n",
+            "hard_examples = 0.5\nhard_example_score = \"errors\"\n",
+        ),
+    )
+    .unwrap();
+    let hard_errors = t.join("hard-errors.vmnet");
+    run_ok(
+        bin()
+            .args(["train", "--quiet", "--task", "view", "--steps", "3", "--data"])
+            .arg(t.join("data"))
+            .arg("--init")
+            .arg(&straight)
+            .arg("--config")
+            .arg(&errors_cfg)
+            .arg("--out")
+            .arg(&hard_errors),
+    );
+    let listing: Vec<serde_json::Value> =
+        serde_json::from_slice(&std::fs::read(format!("{}.hard.json", hard_errors.display())).unwrap()).unwrap();
+    let (mut wrong, mut labelled) = (0usize, 0usize);
+    for (p, &l) in labels.iter().enumerate() {
+        if l != 255 {
+            let best = (0..4)
+                .max_by(|&a, &b| probs[a * hw + p].total_cmp(&probs[b * hw + p]))
+                .unwrap();
+            wrong += usize::from(best != l as usize);
+            labelled += 1;
+        }
+    }
+    let share = wrong as f64 / labelled as f64;
+    assert!(
+        (listing[4]["score"].as_f64().unwrap() - share).abs() < 1e-6,
+        "{} vs {share}",
+        listing[4]["score"]
+    );
+    let info = bin().args(["info", "--model"]).arg(&hard_errors).output().unwrap();
+    let info = String::from_utf8_lossy(&info.stdout);
+    assert!(info.contains("drawn by the starting network's error share"), "{info}");
 
     // A map model for the label command.
     let map_out = t.join("map.vmnet");

@@ -9,11 +9,11 @@ use std::path::Path;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
-use super::data::{Sample, SampleIndex};
+use super::data::{HardExampleScore, Sample, SampleIndex};
 use super::file::{Model, Task};
 use super::infer::{Input, predict_batch};
 use super::label::labels_of;
-use super::loss::weighted_nll;
+use super::loss::{error_share, weighted_nll};
 use crate::checksum::sha256_hex;
 use crate::classes::CLASS_NAMES;
 use crate::error::Result;
@@ -84,16 +84,26 @@ pub fn evaluate(model: &Model, index: &SampleIndex, limit: Option<usize>, progre
     Ok(confusion)
 }
 
-/// Each of a split's samples' loss under `model` (inference mode, whole
-/// samples): the class-weighted cross-entropy of training with `weights`
-/// ([`weighted_nll`]), in the index's order. Hard-example sampling draws
-/// training samples in proportion to it.
-pub fn sample_losses(model: &Model, index: &SampleIndex, weights: &[f32], progress: &ProgressBar) -> Result<Vec<f32>> {
-    let mut losses = Vec::with_capacity(index.items.len());
+/// Each of a split's samples' hardness under `model` (inference mode, whole
+/// samples), in the index's order: the class-weighted cross-entropy of
+/// training with `weights` ([`weighted_nll`]) or the share of wrongly
+/// labelled pixels ([`error_share`]). Hard-example sampling draws training
+/// samples in proportion to it.
+pub fn sample_scores(
+    model: &Model,
+    index: &SampleIndex,
+    score: HardExampleScore,
+    weights: &[f32],
+    progress: &ProgressBar,
+) -> Result<Vec<f32>> {
+    let mut scores = Vec::with_capacity(index.items.len());
     for_each_prediction(model, index, None, progress, |s, p| {
-        losses.push(weighted_nll(p, &s.labels, weights) as f32);
+        scores.push(match score {
+            HardExampleScore::Loss => weighted_nll(p, &s.labels, weights),
+            HardExampleScore::Errors => error_share(p, &s.labels),
+        } as f32);
     })?;
-    Ok(losses)
+    Ok(scores)
 }
 
 /// What `viewmap evaluate` measured (written as JSON with `--json`).

@@ -9,6 +9,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use super::data::HardExampleScore;
 use super::model::{ArchConfig, Network};
 use crate::checksum::sha256_hex;
 use crate::classes::{ClassEntry, class_table};
@@ -81,6 +82,9 @@ pub struct TrainingRecord {
     /// none, and in files written before it was recorded).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub hard_examples: Option<f32>,
+    /// What made a sample hard (with `hard_examples`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hard_example_score: Option<HardExampleScore>,
     pub lr: f64,
     pub decay_rate: f64,
     pub decay_steps: f64,
@@ -313,8 +317,12 @@ impl Model {
                 .zoom_in
                 .map_or(String::new(), |z| format!(", half zoomed in by 1 to {z}x"))
                 + &t.hard_examples.map_or(String::new(), |h| format!(
-                    ", {:.0} % of them from samples drawn by the starting network's loss",
-                    100.0 * h
+                    ", {:.0} % of them from samples drawn by the starting network's {}",
+                    100.0 * h,
+                    match t.hard_example_score.unwrap_or_default() {
+                        HardExampleScore::Loss => "loss",
+                        HardExampleScore::Errors => "error share",
+                    }
                 )),
             t.lr,
             t.decay_rate,

@@ -88,6 +88,24 @@ pub fn weighted_nll(probs: &[f32], labels: &[u8], weights: &[f32]) -> f64 {
     if total > 0.0 { loss / total } else { 0.0 }
 }
 
+/// The share of an image's labelled pixels whose arg-max class under
+/// `probs` (C, H, W) is not the label (0 when none is labelled).
+pub fn error_share(probs: &[f32], labels: &[u8]) -> f64 {
+    let hw = labels.len();
+    let c = probs.len() / hw.max(1);
+    assert_eq!(probs.len(), c * hw, "probabilities size");
+    let (mut wrong, mut total) = (0usize, 0usize);
+    for (p, &l) in labels.iter().enumerate() {
+        if l == NO_LABEL || (l as usize) >= c {
+            continue;
+        }
+        let best = (1..c).fold(0, |b, k| if probs[k * hw + p] > probs[b * hw + p] { k } else { b });
+        wrong += usize::from(best != l as usize);
+        total += 1;
+    }
+    if total > 0 { wrong as f64 / total as f64 } else { 0.0 }
+}
+
 /// Arg-max labels of logits or probabilities (N, C, H, W) -> N x H x W.
 pub fn argmax(t: &Tensor) -> Vec<u8> {
     let (c, hw) = (t.c, t.plane());
@@ -142,5 +160,18 @@ mod tests {
         // By hand for one pixel: label 3 with p = 1/4 everywhere.
         assert!((weighted_nll(&[0.25; 4], &[3], &weights) - 4.0f64.ln()).abs() < 1e-9);
         assert_eq!(weighted_nll(&[0.25; 4], &[255], &weights), 0.0);
+        // Arg-max per pixel (argmax below) against the labels: count by hand.
+        let probs = softmax(&logits);
+        let predicted = argmax(&probs);
+        let wrong = labels
+            .iter()
+            .zip(&predicted)
+            .filter(|&(&l, &p)| l != 255 && l != p)
+            .count();
+        assert!(wrong > 0 && wrong < 5, "{predicted:?}");
+        assert_eq!(error_share(&probs.data, &labels), wrong as f64 / 5.0);
+        assert_eq!(error_share(&[0.1, 0.2, 0.3, 0.4], &[3]), 0.0);
+        assert_eq!(error_share(&[0.1, 0.2, 0.3, 0.4], &[1]), 1.0);
+        assert_eq!(error_share(&[0.1, 0.2, 0.3, 0.4], &[255]), 0.0);
     }
 }

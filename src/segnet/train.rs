@@ -9,7 +9,9 @@
 //! the seed and the step, so a resumed run sees exactly the batches an
 //! uninterrupted one would. `--init MODEL` fine-tunes: the weights start
 //! from MODEL (same architecture), the optimiser and the schedule start
-//! afresh from this configuration, and the file records where it came from.
+//! afresh from this configuration, and the file records where it came from;
+//! with `hard_examples`, a share of the batch slots draws samples in
+//! proportion to their loss under that starting network.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -17,8 +19,8 @@ use std::time::Instant;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
-use super::data::{Batch, Loader, LoaderSpec, SampleIndex, encode_into};
-use super::evaluate::{evaluate, sample_losses};
+use super::data::{Batch, HardExampleScore, Loader, LoaderSpec, SampleIndex, encode_into};
+use super::evaluate::{evaluate, sample_scores};
 use super::file::{InitRecord, InputSpec, Metrics, Model, Task, TrainingRecord};
 use super::loss::cross_entropy;
 use super::model::{ArchConfig, Network};
@@ -64,6 +66,9 @@ pub struct TrainConfig {
     /// (Not serialised when absent, like `zoom_in`.)
     #[serde(skip_serializing_if = "Option::is_none")]
     pub hard_examples: Option<f32>,
+    /// What makes a sample hard (with `hard_examples`; absent: the loss).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub hard_example_score: Option<HardExampleScore>,
     pub seed: u64,
     pub class_weighting: ClassWeighting,
     /// Validate every this many steps, on this many validation samples.
@@ -82,6 +87,7 @@ impl Default for TrainConfig {
             crop: None,
             zoom_in: None,
             hard_examples: None,
+            hard_example_score: None,
             seed: 1,
             class_weighting: ClassWeighting::MedianFrequency,
             val_every: 500,
@@ -127,6 +133,11 @@ impl TrainConfig {
                 "{file}: hard_examples must be in (0, 1], got {h}"
             )));
         }
+        if c.hard_example_score.is_some() && c.hard_examples.is_none() {
+            return Err(Error::Usage(format!(
+                "{file}: hard_example_score needs hard_examples (the share of slots drawn by it)"
+            )));
+        }
         Ok(c)
     }
 
@@ -170,8 +181,9 @@ struct StateHeader {
     lens: Vec<usize>,
     #[serde(default)]
     init: Option<InitRecord>,
-    /// Hard-example sampling: each training sample's loss under the
-    /// starting network (kept here so that `--resume` draws the same).
+    /// Hard-example sampling: each training sample's score (loss or error
+    /// share) under the starting network (kept so that `--resume` draws the
+    /// same).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     sample_losses: Option<Vec<f32>>,
 }
@@ -319,20 +331,22 @@ fn load_init(path: &Path, task: Task, config: &TrainConfig) -> Result<(Model, In
     Ok((model, record))
 }
 
-/// One training sample's loss under the starting network (FILE.hard.json).
+/// One training sample's hardness under the starting network (FILE.hard.json).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct SampleLoss {
+pub struct SampleScore {
     /// The sample's path stem, relative to the dataset folder.
     pub sample: String,
-    pub loss: f32,
+    /// Its loss or error share (the configuration's `hard_example_score`).
+    pub score: f32,
 }
 
-/// Hard-example sampling's weights: every training sample's loss under the
-/// network that training starts from, also written to FILE.hard.json (so
-/// that one can see which samples are hard).
+/// Hard-example sampling's weights: every training sample's score under
+/// the network that training starts from, also written to FILE.hard.json
+/// (so that one can see which samples are hard).
 fn mine_hard_examples(
     model: &Model,
     index: &SampleIndex,
+    score: HardExampleScore,
     weights: &[f32],
     out: &Path,
     quiet: bool,
@@ -348,21 +362,21 @@ fn mine_hard_examples(
             .expect("static template")
             .progress_chars("=> "),
     );
-    progress.set_message("finding hard examples (loss of the starting network)");
-    let losses = sample_losses(model, index, weights, &progress)?;
+    progress.set_message(format!("finding hard examples ({score:?} of the starting network)").to_lowercase());
+    let losses = sample_scores(model, index, score, weights, &progress)?;
     progress.finish_and_clear();
     if losses.iter().all(|&l| l <= 0.0) {
         return Err(Error::Usage(
             "hard_examples: the starting network labels every training sample perfectly; nothing to weight by".into(),
         ));
     }
-    let listing: Vec<SampleLoss> = index
+    let listing: Vec<SampleScore> = index
         .items
         .iter()
         .zip(&losses)
-        .map(|(item, &loss)| SampleLoss {
+        .map(|(item, &score)| SampleScore {
             sample: item.strip_prefix(&index.root).unwrap_or(item).display().to_string(),
-            loss,
+            score,
         })
         .collect();
     json::write(&sibling(out, ".hard.json"), &listing)?;
@@ -483,7 +497,14 @@ pub fn train(task: Task, data: &Path, out: &Path, config: &TrainConfig, options:
             metrics: Metrics::default(),
         };
         let sample_losses = match config.hard_examples {
-            Some(_) => Some(mine_hard_examples(&model, &train_index, &weights, out, quiet)?),
+            Some(_) => Some(mine_hard_examples(
+                &model,
+                &train_index,
+                config.hard_example_score.unwrap_or_default(),
+                &weights,
+                out,
+                quiet,
+            )?),
             None => None,
         };
         let header = StateHeader {
@@ -537,6 +558,9 @@ pub fn train(task: Task, data: &Path, out: &Path, config: &TrainConfig, options:
             crop: config.crop,
             zoom_in: config.zoom_in,
             hard_examples: config.hard_examples,
+            hard_example_score: config
+                .hard_examples
+                .map(|_| config.hard_example_score.unwrap_or_default()),
             lr: config.optimizer.lr,
             decay_rate: config.optimizer.decay_rate,
             decay_steps: config.optimizer.decay_steps,
@@ -689,6 +713,11 @@ mod tests {
             ("batch = 0\n", "must be positive"),
             ("crop = [250, 192]\n", "multiples of the stride"),
             ("hard_examples = \"yes\"\n", "hard_examples"),
+            ("hard_example_score = \"errors\"\n", "needs hard_examples"),
+            (
+                "hard_examples = 0.5\nhard_example_score = \"pixels\"\n",
+                "hard_example_score",
+            ),
             ("hard_example = 0.5\n", "unknown field"),
         ] {
             let err = load(text).unwrap_err();
