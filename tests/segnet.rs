@@ -812,6 +812,18 @@ fn bundled_training_configurations_keep_their_hash() {
         scale > 1.0 && worst <= 1e-5 * scale,
         "the widened bundled network differs by {worst} (scale {scale})"
     );
+    // The tried hard-example runs fine-tune the bundled view network as it is.
+    for (config, score) in [
+        ("view-hard.toml", None),
+        (
+            "view-hard-errors.toml",
+            Some(viewmap::segnet::data::HardExampleScore::Errors),
+        ),
+    ] {
+        let c = TrainConfig::load(&models.join(config)).unwrap();
+        assert_eq!((c.hard_examples, c.hard_example_score), (Some(0.5), score), "{config}");
+        assert_eq!(c.arch, view.arch, "{config}");
+    }
     let tmp = tempfile::tempdir().unwrap();
     let bad = tmp.path().join("bad.toml");
     std::fs::write(&bad, "zoom_in = 0.5\n").unwrap();

@@ -8,10 +8,12 @@
 //!   training pass, and the receptive field computed from the layers.
 //! - [`loss`], [`optim`]: cross-entropy (ignores 255), Adam with decay.
 //! - [`data`]: dataset samples, normalisation, augmentation, the
-//!   background loader.
+//!   background loader and which sample each batch slot draws
+//!   (shuffled epochs, optionally hard-example sampling).
 //! - [`train`]: `viewmap train` (validation, checkpoints, exact resume).
 //! - [`evaluate`]: `viewmap evaluate` (confusion, IoU, precision, recall
-//!   of a model on a dataset split; training validates and tests with it).
+//!   of a model on a dataset split; training validates and tests with it,
+//!   and scores samples for hard-example sampling).
 //! - [`infer`]: probabilities of views (batched) and maps (one pass, the
 //!   exact tiled method, the seed's sliding window).
 //! - [`label`]: `viewmap label` of a folder's views and height map.
