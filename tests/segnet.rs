@@ -545,14 +545,14 @@ fn train_resume_and_label_commands() {
         .unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("needs --init"), "{err}");
-    let hard_run = |out: &Path, resume: bool, stop: bool| {
+    let hard_run = |config: &Path, out: &Path, resume: bool, stop: bool| {
         let mut c = bin();
         c.args(["train", "--quiet", "--task", "view", "--data"])
             .arg(t.join("data"))
             .arg("--init")
             .arg(&straight)
             .arg("--config")
-            .arg(&hard_cfg)
+            .arg(config)
             .arg("--out")
             .arg(out);
         if resume {
@@ -564,9 +564,9 @@ fn train_resume_and_label_commands() {
         run_ok(&mut c);
     };
     let (hard_a, hard_b) = (t.join("hard-a.vmnet"), t.join("hard-b.vmnet"));
-    hard_run(&hard_a, false, false);
-    hard_run(&hard_b, false, true);
-    hard_run(&hard_b, true, false);
+    hard_run(&hard_cfg, &hard_a, false, false);
+    hard_run(&hard_cfg, &hard_b, false, true);
+    hard_run(&hard_cfg, &hard_b, true, false);
     let last = |p: &Path| Model::load(Path::new(&format!("{}.last", p.display()))).unwrap();
     assert!(
         last(&hard_a).network == last(&hard_b).network,
@@ -627,17 +627,7 @@ fn train_resume_and_label_commands() {
     )
     .unwrap();
     let hard_errors = t.join("hard-errors.vmnet");
-    run_ok(
-        bin()
-            .args(["train", "--quiet", "--task", "view", "--steps", "3", "--data"])
-            .arg(t.join("data"))
-            .arg("--init")
-            .arg(&straight)
-            .arg("--config")
-            .arg(&errors_cfg)
-            .arg("--out")
-            .arg(&hard_errors),
-    );
+    hard_run(&errors_cfg, &hard_errors, false, false);
     let listing: Vec<serde_json::Value> =
         serde_json::from_slice(&std::fs::read(format!("{}.hard.json", hard_errors.display())).unwrap()).unwrap();
     let (mut wrong, mut labelled) = (0usize, 0usize);
