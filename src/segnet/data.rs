@@ -285,8 +285,8 @@ pub enum HardExampleScore {
 /// Which sample each batch slot of a run draws: slot `k` (step x batch +
 /// position) takes position `k` of a seeded permutation per epoch, or, with
 /// hard-example sampling, with probability `share` a sample drawn in
-/// proportion to its weight (its loss under the starting network, see
-/// `segnet::evaluate::sample_losses`). Both depend only on the seed and
+/// proportion to its weight (its hardness under the starting network, see
+/// `segnet::evaluate::sample_scores`). Both depend only on the seed and
 /// `k`, so a resumed run draws what an uninterrupted one would.
 #[derive(Clone, Debug)]
 pub struct SampleOrder {

@@ -184,8 +184,8 @@ struct StateHeader {
     /// Hard-example sampling: each training sample's score (loss or error
     /// share) under the starting network (kept so that `--resume` draws the
     /// same).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    sample_losses: Option<Vec<f32>>,
+    #[serde(default, skip_serializing_if = "Option::is_none", alias = "sample_losses")]
+    sample_scores: Option<Vec<f32>>,
 }
 
 fn sibling(out: &Path, suffix: &str) -> PathBuf {
@@ -363,9 +363,9 @@ fn mine_hard_examples(
             .progress_chars("=> "),
     );
     progress.set_message(format!("finding hard examples ({score:?} of the starting network)").to_lowercase());
-    let losses = sample_scores(model, index, score, weights, &progress)?;
+    let scores = sample_scores(model, index, score, weights, &progress)?;
     progress.finish_and_clear();
-    if losses.iter().all(|&l| l <= 0.0) {
+    if scores.iter().all(|&l| l <= 0.0) {
         return Err(Error::Usage(
             "hard_examples: the starting network labels every training sample perfectly; nothing to weight by".into(),
         ));
@@ -373,14 +373,14 @@ fn mine_hard_examples(
     let listing: Vec<SampleScore> = index
         .items
         .iter()
-        .zip(&losses)
+        .zip(&scores)
         .map(|(item, &score)| SampleScore {
             sample: item.strip_prefix(&index.root).unwrap_or(item).display().to_string(),
             score,
         })
         .collect();
     json::write(&sibling(out, ".hard.json"), &listing)?;
-    Ok(losses)
+    Ok(scores)
 }
 
 /// Trains a network for `task` on the dataset in `data`; `options.resume`
@@ -395,7 +395,7 @@ pub fn train(task: Task, data: &Path, out: &Path, config: &TrainConfig, options:
     config.check_task(task).map_err(Error::Usage)?;
     if config.hard_examples.is_some() && options.init.is_none() {
         return Err(Error::Usage(
-            "hard_examples ranks the training samples by the starting network's loss, so it needs --init MODEL".into(),
+            "hard_examples ranks the training samples by how well the starting network labels them, so it needs --init MODEL".into(),
         ));
     }
     let train_index = SampleIndex::open(data, "train", task)?;
@@ -439,10 +439,10 @@ pub fn train(task: Task, data: &Path, out: &Path, config: &TrainConfig, options:
             )));
         }
         if config.hard_examples.is_some()
-            && header.sample_losses.as_ref().map(Vec::len) != Some(train_index.items.len())
+            && header.sample_scores.as_ref().map(Vec::len) != Some(train_index.items.len())
         {
             return Err(Error::Usage(format!(
-                "{}: holds no loss for each of the {} training samples, which hard_examples draws by",
+                "{}: holds no score for each of the {} training samples, which hard_examples draws by",
                 state_path.display(),
                 train_index.items.len()
             )));
@@ -496,7 +496,7 @@ pub fn train(task: Task, data: &Path, out: &Path, config: &TrainConfig, options:
             training: TrainingRecord::default(),
             metrics: Metrics::default(),
         };
-        let sample_losses = match config.hard_examples {
+        let sample_scores = match config.hard_examples {
             Some(_) => Some(mine_hard_examples(
                 &model,
                 &train_index,
@@ -516,7 +516,7 @@ pub fn train(task: Task, data: &Path, out: &Path, config: &TrainConfig, options:
             adam_t: 0,
             lens: Vec::new(),
             init,
-            sample_losses,
+            sample_scores,
         };
         (model, Adam::default(), header)
     };
@@ -539,8 +539,8 @@ pub fn train(task: Task, data: &Path, out: &Path, config: &TrainConfig, options:
         zoom_in: config.zoom_in,
         hard_examples: config
             .hard_examples
-            .zip(header.sample_losses.clone())
-            .map(|(share, losses)| (f64::from(share), std::sync::Arc::new(losses))),
+            .zip(header.sample_scores.clone())
+            .map(|(share, scores)| (f64::from(share), std::sync::Arc::new(scores))),
         seed: config.seed,
         first_step: start_step,
         steps: config.steps,
