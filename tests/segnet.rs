@@ -534,27 +534,25 @@ fn train_resume_and_label_commands() {
             .replace("zoom_in = 1.5\n", "hard_examples = 0.5\nseed = 6\n"),
     )
     .unwrap();
-    let o = bin()
-        .args(["train", "--quiet", "--task", "view", "--data"])
-        .arg(t.join("data"))
-        .arg("--config")
-        .arg(&hard_cfg)
-        .arg("--out")
-        .arg(t.join("nohard.vmnet"))
+    // `viewmap train --task TASK` on the tiny dataset.
+    let train_on_tiny = |task: &str, config: &Path, out: &Path| {
+        let mut c = bin();
+        c.args(["train", "--quiet", "--task", task, "--data"])
+            .arg(t.join("data"))
+            .arg("--config")
+            .arg(config)
+            .arg("--out")
+            .arg(out);
+        c
+    };
+    let o = train_on_tiny("view", &hard_cfg, &t.join("nohard.vmnet"))
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("needs --init"), "{err}");
     let hard_run = |config: &Path, out: &Path, resume: bool, stop: bool| {
-        let mut c = bin();
-        c.args(["train", "--quiet", "--task", "view", "--data"])
-            .arg(t.join("data"))
-            .arg("--init")
-            .arg(&straight)
-            .arg("--config")
-            .arg(config)
-            .arg("--out")
-            .arg(out);
+        let mut c = train_on_tiny("view", config, out);
+        c.arg("--init").arg(&straight);
         if resume {
             c.arg("--resume");
         }
@@ -653,14 +651,8 @@ fn train_resume_and_label_commands() {
     // A map model for the label command.
     let map_out = t.join("map.vmnet");
     let train_map = |config: &Path| {
-        let mut c = bin();
-        c.args(["train", "--quiet", "--task", "map", "--data"])
-            .arg(t.join("data"))
-            .arg("--out")
-            .arg(&map_out)
-            .arg("--config")
-            .arg(config)
-            .args(["--steps", "2"]);
+        let mut c = train_on_tiny("map", config, &map_out);
+        c.args(["--steps", "2"]);
         c
     };
     // Map crops keep their scale: a zoom-in is refused for them.

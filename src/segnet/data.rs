@@ -278,7 +278,7 @@ pub enum HardExampleScore {
     #[default]
     Loss,
     /// The share of labelled pixels whose arg-max class is wrong
-    /// (`segnet::loss::error_share`): every pixel counts alike.
+    /// (`segnet::loss::error_share` of the arg-max labels): every pixel counts alike.
     Errors,
 }
 

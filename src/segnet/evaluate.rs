@@ -100,10 +100,26 @@ pub fn sample_scores(
     for_each_prediction(model, index, None, progress, |s, p| {
         scores.push(match score {
             HardExampleScore::Loss => weighted_nll(p, &s.labels, weights),
-            HardExampleScore::Errors => error_share(p, &s.labels),
+            HardExampleScore::Errors => error_share(&labels_of(p, s.width * s.height), &s.labels),
         } as f32);
     })?;
     Ok(scores)
+}
+
+/// A progress bar over `len` samples (hidden when `quiet`).
+pub fn sample_progress(len: usize, quiet: bool, message: String) -> ProgressBar {
+    let progress = if quiet {
+        ProgressBar::with_draw_target(Some(len as u64), ProgressDrawTarget::hidden())
+    } else {
+        ProgressBar::new(len as u64)
+    };
+    progress.set_style(
+        ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} samples, {per_sec}, ETA {eta}")
+            .expect("static template")
+            .progress_chars("=> "),
+    );
+    progress.set_message(message);
+    progress
 }
 
 /// What `viewmap evaluate` measured (written as JSON with `--json`).
@@ -146,17 +162,7 @@ pub fn evaluate_split(
     let index = SampleIndex::open(data, split, task)?;
     // (SampleIndex::open refuses a split without samples, naming the manifest.)
     let chosen = picks(index.items.len(), limit).len();
-    let progress = if quiet {
-        ProgressBar::with_draw_target(Some(chosen as u64), ProgressDrawTarget::hidden())
-    } else {
-        ProgressBar::new(chosen as u64)
-    };
-    progress.set_style(
-        ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} samples, {per_sec}, ETA {eta}")
-            .expect("static template")
-            .progress_chars("=> "),
-    );
-    progress.set_message(format!("evaluating on {split}"));
+    let progress = sample_progress(chosen, quiet, format!("evaluating on {split}"));
     let confusion = evaluate(&model, &index, limit, &progress)?;
     progress.finish_and_clear();
     Ok(EvaluationReport {

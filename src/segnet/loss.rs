@@ -88,20 +88,16 @@ pub fn weighted_nll(probs: &[f32], labels: &[u8], weights: &[f32]) -> f64 {
     if total > 0.0 { loss / total } else { 0.0 }
 }
 
-/// The share of an image's labelled pixels whose arg-max class under
-/// `probs` (C, H, W) is not the label (0 when none is labelled).
-pub fn error_share(probs: &[f32], labels: &[u8]) -> f64 {
-    let hw = labels.len();
-    let c = probs.len() / hw.max(1);
-    assert_eq!(probs.len(), c * hw, "probabilities size");
+/// The share of an image's labelled pixels whose `predicted` class is not
+/// the label (0 when none is labelled).
+pub fn error_share(predicted: &[u8], labels: &[u8]) -> f64 {
+    assert_eq!(predicted.len(), labels.len(), "one prediction per pixel");
     let (mut wrong, mut total) = (0usize, 0usize);
-    for (p, &l) in labels.iter().enumerate() {
-        if l == NO_LABEL || (l as usize) >= c {
-            continue;
+    for (&p, &l) in predicted.iter().zip(labels) {
+        if l != NO_LABEL {
+            wrong += usize::from(p != l);
+            total += 1;
         }
-        let best = (1..c).fold(0, |b, k| if probs[k * hw + p] > probs[b * hw + p] { k } else { b });
-        wrong += usize::from(best != l as usize);
-        total += 1;
     }
     if total > 0 { wrong as f64 / total as f64 } else { 0.0 }
 }
@@ -169,9 +165,9 @@ mod tests {
             .filter(|&(&l, &p)| l != 255 && l != p)
             .count();
         assert!(wrong > 0 && wrong < 5, "{predicted:?}");
-        assert_eq!(error_share(&probs.data, &labels), wrong as f64 / 5.0);
-        assert_eq!(error_share(&[0.1, 0.2, 0.3, 0.4], &[3]), 0.0);
-        assert_eq!(error_share(&[0.1, 0.2, 0.3, 0.4], &[1]), 1.0);
-        assert_eq!(error_share(&[0.1, 0.2, 0.3, 0.4], &[255]), 0.0);
+        assert_eq!(error_share(&predicted, &labels), wrong as f64 / 5.0);
+        assert_eq!(error_share(&[3], &[3]), 0.0);
+        assert_eq!(error_share(&[3], &[1]), 1.0);
+        assert_eq!(error_share(&[3], &[255]), 0.0);
     }
 }

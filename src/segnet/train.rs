@@ -20,7 +20,7 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
 use super::data::{Batch, HardExampleScore, Loader, LoaderSpec, SampleIndex, encode_into};
-use super::evaluate::{evaluate, sample_scores};
+use super::evaluate::{evaluate, sample_progress, sample_scores};
 use super::file::{InitRecord, InputSpec, Metrics, Model, Task, TrainingRecord};
 use super::loss::cross_entropy;
 use super::model::{ArchConfig, Network};
@@ -351,18 +351,11 @@ fn mine_hard_examples(
     out: &Path,
     quiet: bool,
 ) -> Result<Vec<f32>> {
-    let n = index.items.len() as u64;
-    let progress = if quiet {
-        ProgressBar::with_draw_target(Some(n), ProgressDrawTarget::hidden())
-    } else {
-        ProgressBar::new(n)
-    };
-    progress.set_style(
-        ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} samples, {per_sec}, ETA {eta}")
-            .expect("static template")
-            .progress_chars("=> "),
+    let progress = sample_progress(
+        index.items.len(),
+        quiet,
+        format!("finding hard examples ({score:?} of the starting network)").to_lowercase(),
     );
-    progress.set_message(format!("finding hard examples ({score:?} of the starting network)").to_lowercase());
     let scores = sample_scores(model, index, score, weights, &progress)?;
     progress.finish_and_clear();
     if scores.iter().all(|&l| l <= 0.0) {
