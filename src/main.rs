@@ -234,10 +234,12 @@ struct TrainArgs {
     /// Fine-tune: start from this model's weights with a fresh optimiser and
     /// this configuration's schedule; the configuration's architecture is the
     /// model's, the model's with encoder stages appended (the network is
-    /// grown: the new stages start as a pass-through), or the model's with
-    /// wider stages (the network is widened, keeping its function). A
-    /// configuration with `hard_examples` ranks the training samples by
-    /// this model's loss (listed in FILE.hard.json).
+    /// grown: the new stages start as a pass-through), the model's with
+    /// wider stages (the network is widened, keeping its function), or the
+    /// model's with `global_context = true` (a view network gets a
+    /// global-context module whose output starts at zero). A configuration
+    /// with `hard_examples` ranks the training samples by this model's
+    /// score (listed in FILE.hard.json).
     #[arg(long, value_name = "MODEL")]
     init: Option<PathBuf>,
     /// Override the number of steps.

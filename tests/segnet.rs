@@ -153,6 +153,30 @@ fn model_files_round_trip_and_refuse_bad_input() {
     wrong.save(&pw).unwrap();
     let e = Model::load(&pw).unwrap_err().to_string();
     assert!(e.contains("height_m") && e.contains("z_depth_m"), "{e}");
+    // A view model with a global-context module round-trips (its weights
+    // live); a map model with one is refused (maps need a bounded
+    // receptive field).
+    let context_arch = ArchConfig {
+        global_context: true,
+        ..small_arch()
+    };
+    let mut v = model(context_arch.clone(), Task::View, 5);
+    let g = v.network.context.as_mut().expect("has the module");
+    g.out_weight
+        .iter_mut()
+        .enumerate()
+        .for_each(|(i, w)| *w = 0.01 * (i % 7) as f32);
+    let pv = tmp.path().join("context.vmnet");
+    v.save(&pv).unwrap();
+    let back = Model::load(&pv).unwrap();
+    assert_eq!(back, v);
+    assert_eq!(predict(&v, &img), predict(&back, &img));
+    assert!(predict(&v, &img) != predict(&model(small_arch(), Task::View, 5), &img));
+    let map_with_context = model(context_arch, Task::Map, 5);
+    let pm = tmp.path().join("map-context.vmnet");
+    map_with_context.save(&pm).unwrap();
+    let e = Model::load(&pm).unwrap_err().to_string();
+    assert!(e.contains("map-context.vmnet") && e.contains("global_context"), "{e}");
     // The CLI says the same and exits 1.
     let out = bin()
         .args(["label", "--map-only", "--map-model"])
@@ -521,6 +545,21 @@ fn train_resume_and_label_commands() {
     let info = bin().args(["info", "--model"]).arg(&broad).output().unwrap();
     let info = String::from_utf8_lossy(&info.stdout);
     assert!(info.contains("widened from widths [4, 8]"), "{info}");
+    // Global context: the start's layers are copied and the module added
+    // (its output layer at zero until trained), and the file says so.
+    let context_cfg = with_widths("context.toml", "[4, 8]\nglobal_context = true");
+    let context = t.join("context.vmnet");
+    let o = fine_tune(&straight, &context_cfg, &context, false);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let with_context = Model::load(&context).unwrap();
+    assert!(with_context.training.init.expect("init recorded").context_added);
+    assert!(with_context.network.context.is_some());
+    let info = bin().args(["info", "--model"]).arg(&context).output().unwrap();
+    let info = String::from_utf8_lossy(&info.stdout);
+    assert!(
+        info.contains("and global context") && info.contains("given a global-context module"),
+        "{info}"
+    );
 
     // Hard-example sampling: refused without a starting network; with one,
     // every training view's loss under it is listed (and equals the
@@ -668,6 +707,21 @@ fn train_resume_and_label_commands() {
         std::fs::read_to_string(&cfg).unwrap().replace("zoom_in = 1.5\n", ""),
     )
     .unwrap();
+    // A map network must keep a bounded receptive field.
+    let map_context_cfg = t.join("map-context.toml");
+    std::fs::write(
+        &map_context_cfg,
+        std::fs::read_to_string(&map_cfg)
+            .unwrap()
+            .replace("widths = [4, 8]", "widths = [4, 8]\nglobal_context = true"),
+    )
+    .unwrap();
+    let o = train_map(&map_context_cfg).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("global_context is for view networks"),
+        "{err}"
+    );
     run_ok(&mut train_map(&map_cfg));
     let scene = t.join("data/test/000000");
     let labelled = t.join("labelled");
@@ -806,6 +860,12 @@ fn bundled_training_configurations_keep_their_hash() {
         assert_eq!((c.hard_examples, c.hard_example_score), (Some(0.5), score), "{config}");
         assert_eq!(c.arch, view.arch, "{config}");
     }
+    // The global-context run adds the module to the bundled view network,
+    // which first computes what it did.
+    let context = TrainConfig::load(&models.join("view-context.toml")).unwrap().arch;
+    assert!(context.adds_global_context_to(&view.arch), "{context:?}");
+    let with_context = Network::add_global_context(&view, context, 10).unwrap();
+    assert_eq!(with_context.infer(&rgb, &geo), a);
     let tmp = tempfile::tempdir().unwrap();
     let bad = tmp.path().join("bad.toml");
     std::fs::write(&bad, "zoom_in = 0.5\n").unwrap();

@@ -124,7 +124,15 @@ pub struct InitRecord {
     /// (`Network::widen`); absent otherwise.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub widened_from: Option<Vec<usize>>,
+    /// Whether the run added a global-context module to the start
+    /// (`Network::add_global_context`); absent when not.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub context_added: bool,
 }
+
+/// Why a map model may not have a global-context module.
+pub const GLOBAL_CONTEXT_ON_MAPS: &str = "global_context is for view networks: a map is labelled in tiles or \
+     windows, which needs a bounded receptive field (set global_context = false)";
 
 /// Accuracy of the model.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -261,6 +269,9 @@ impl Model {
         }
         let mut network = Network::new(header.arch.clone(), 0);
         network.load_named(&tensors)?;
+        if header.task == Task::Map && header.arch.global_context {
+            return Err(format!("model architecture: {GLOBAL_CONTEXT_ON_MAPS}"));
+        }
         let expected = InputSpec::for_task(header.task);
         if header.input.geometry != expected.geometry {
             return Err(format!(
@@ -293,14 +304,19 @@ impl Model {
         };
         let t = &self.training;
         let mut out = format!(
-            "{:?} network: widths {:?}, {} conv modules per stage, {} parameters, {:.2} GFLOP per 240x320, receptive field {} px (r = {})\n",
+            "{:?} network: widths {:?}, {} conv modules per stage, {} parameters, {:.2} GFLOP per 240x320, receptive field {} px (r = {}){}\n",
             self.task,
             arch.widths,
             arch.convs_per_stage,
             self.network.parameter_count(),
             arch.flops(240, 320) / 1e9,
             arch.receptive_field(),
-            arch.receptive_radius()
+            arch.receptive_radius(),
+            if arch.global_context {
+                " and global context (the whole input)"
+            } else {
+                ""
+            }
         );
         out += &format!(
             "  trained {} steps{}, batch {}, {}, lr {} x {}^(step/{}), {:.1} min on {}\n  dataset config {}, training config {}\n",
@@ -348,6 +364,9 @@ impl Model {
                 out += &format!(
                     "  widened from widths {w:?} (function kept: new channels copy old ones, outgoing weights split)\n"
                 );
+            }
+            if init.context_added {
+                out += "  given a global-context module (function kept: its output layer started at zero)\n";
             }
         }
         let m = &self.metrics;

@@ -29,6 +29,14 @@ pub struct ArchConfig {
     pub geometry_channels: usize,
     pub classes: usize,
     pub dropout: f32,
+    /// A global-context module at the bottleneck ([`GlobalContext`]): the
+    /// mean of the deepest features over the whole input, through a small
+    /// MLP, added back at every position, so every output sees the whole
+    /// input. Views only: map labelling tiles a map and needs a bounded
+    /// receptive field. (Not serialised when off, so older files and
+    /// configuration hashes are unchanged.)
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub global_context: bool,
 }
 
 impl Default for ArchConfig {
@@ -40,6 +48,7 @@ impl Default for ArchConfig {
             geometry_channels: 2,
             classes: crate::classes::NUM_CLASSES,
             dropout: 0.1,
+            global_context: false,
         }
     }
 }
@@ -83,8 +92,10 @@ impl ArchConfig {
         (lo, hi)
     }
 
-    /// Receptive field size (pixels along an axis): the widest input
-    /// interval an output depends on, over the pooling phases.
+    /// Receptive field size (pixels along an axis) of the convolutions: the
+    /// widest input interval an output depends on, over the pooling phases.
+    /// With `global_context`, every output also depends on the whole input
+    /// through the bottleneck's mean; this is the local part.
     pub fn receptive_field(&self) -> usize {
         let s = self.stride() as i64;
         (0..s)
@@ -131,14 +142,23 @@ impl ArchConfig {
             px *= 4.0;
             total += conv(self.widths[s + 1], self.widths[s], px) + conv(self.widths[s], self.widths[s], px);
         }
-        total + 2.0 * (self.widths[0] * self.classes) as f64 * px
+        let context = if self.global_context {
+            let c = self.widths[self.stages() - 1] as f64;
+            // The mean, the two layers and the broadcast sum.
+            4.0 * c * c + 2.0 * c * px / (1u64 << (2 * (self.stages() - 1))) as f64
+        } else {
+            0.0
+        };
+        total + context + 2.0 * (self.widths[0] * self.classes) as f64 * px
     }
 
     /// Whether this architecture is `start`'s with stages appended, all
     /// else equal (dropout, not a weight, may differ): what `Network::grow`
     /// accepts.
     pub fn appends_stages_to(&self, start: &ArchConfig) -> bool {
-        self.stages() > start.stages()
+        // A global-context module is as wide as the bottleneck: grow first, then add it.
+        !self.global_context
+            && self.stages() > start.stages()
             && ArchConfig {
                 widths: self.widths[..start.stages()].to_vec(),
                 dropout: start.dropout,
@@ -150,11 +170,25 @@ impl ArchConfig {
     /// smaller, at least one larger), all else equal (dropout may differ):
     /// what `Network::widen` accepts.
     pub fn widens(&self, start: &ArchConfig) -> bool {
-        self.stages() == start.stages()
+        !self.global_context
+            && self.stages() == start.stages()
             && self.widths != start.widths
             && self.widths.iter().zip(&start.widths).all(|(new, old)| new >= old)
             && ArchConfig {
                 widths: start.widths.clone(),
+                dropout: start.dropout,
+                ..self.clone()
+            } == *start
+    }
+
+    /// Whether this architecture is `start`'s with a global-context module
+    /// added, all else equal (dropout may differ): what
+    /// `Network::add_global_context` accepts.
+    pub fn adds_global_context_to(&self, start: &ArchConfig) -> bool {
+        self.global_context
+            && !start.global_context
+            && ArchConfig {
+                global_context: false,
                 dropout: start.dropout,
                 ..self.clone()
             } == *start
@@ -209,12 +243,139 @@ impl ConvModule {
     }
 }
 
+/// Global context at the bottleneck (ParseNet / PSPNet's image-level
+/// feature, in its cheapest form): per sample, the mean m of the deepest
+/// fused features over all positions, a hidden layer a = ReLU(W1 m + b1)
+/// and z = W2 a + b2 added to the features at every position. The
+/// decoder then sees, everywhere, what the whole input holds (a keyboard's
+/// keys look like a remote's buttons to a window smaller than the
+/// keyboard). It costs two C x C products per sample. The output layer
+/// starts at zero, so a network given the module first computes what it
+/// did without it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GlobalContext {
+    /// C, the bottleneck's channels (hidden units too).
+    pub channels: usize,
+    /// W1 (C x C, row per hidden unit) and b1.
+    pub hidden_weight: Vec<f32>,
+    pub hidden_bias: Vec<f32>,
+    /// W2 (C x C, row per output channel) and b2.
+    pub out_weight: Vec<f32>,
+    pub out_bias: Vec<f32>,
+}
+
+/// What the context module's backward pass needs: per sample, the mean
+/// and the hidden activations (N x C each).
+struct ContextCache {
+    mean: Vec<f32>,
+    hidden: Vec<f32>,
+}
+
+impl GlobalContext {
+    fn new(channels: usize, rng: &mut Rng) -> GlobalContext {
+        let std = (2.0 / channels as f64).sqrt();
+        GlobalContext {
+            channels,
+            hidden_weight: (0..channels * channels).map(|_| (rng.normal() * std) as f32).collect(),
+            hidden_bias: vec![0.0; channels],
+            out_weight: vec![0.0; channels * channels],
+            out_bias: vec![0.0; channels],
+        }
+    }
+
+    /// Adds the context to `x` (N, C, H, W) in place.
+    fn forward(&self, x: &mut Tensor) -> ContextCache {
+        let c = self.channels;
+        assert_eq!(x.c, c, "context module width");
+        let plane = x.h * x.w;
+        let mut mean = vec![0.0f32; x.n * c];
+        for (m, values) in mean.iter_mut().zip(x.data.chunks_exact(plane)) {
+            *m = (values.iter().map(|&v| f64::from(v)).sum::<f64>() / plane as f64) as f32;
+        }
+        let mut hidden = vec![0.0f32; x.n * c];
+        let mut z = vec![0.0f32; c];
+        for b in 0..x.n {
+            let m = &mean[b * c..(b + 1) * c];
+            let a = &mut hidden[b * c..(b + 1) * c];
+            for (k, a_k) in a.iter_mut().enumerate() {
+                let row = &self.hidden_weight[k * c..(k + 1) * c];
+                *a_k = (self.hidden_bias[k] + dot(row, m)).max(0.0);
+            }
+            for (ch, z_ch) in z.iter_mut().enumerate() {
+                *z_ch = self.out_bias[ch] + dot(&self.out_weight[ch * c..(ch + 1) * c], a);
+            }
+            for (ch, &shift) in z.iter().enumerate() {
+                let start = (b * c + ch) * plane;
+                for v in &mut x.data[start..start + plane] {
+                    *v += shift;
+                }
+            }
+        }
+        ContextCache { mean, hidden }
+    }
+
+    /// Given the gradient `dy` of the module's output, turns it into the
+    /// gradient of its input (the identity path plus the mean's share) and
+    /// returns the gradients of W1, b1, W2, b2.
+    fn backward(&self, dy: &mut Tensor, cache: &ContextCache) -> [Vec<f32>; 4] {
+        let c = self.channels;
+        let plane = dy.h * dy.w;
+        let (mut dw1, mut db1) = (vec![0.0f32; c * c], vec![0.0f32; c]);
+        let (mut dw2, mut db2) = (vec![0.0f32; c * c], vec![0.0f32; c]);
+        let mut dz = vec![0.0f32; c];
+        let mut dpre = vec![0.0f32; c];
+        for b in 0..dy.n {
+            for (ch, d) in dz.iter_mut().enumerate() {
+                let start = (b * c + ch) * plane;
+                *d = dy.data[start..start + plane].iter().map(|&v| f64::from(v)).sum::<f64>() as f32;
+            }
+            let a = &cache.hidden[b * c..(b + 1) * c];
+            let m = &cache.mean[b * c..(b + 1) * c];
+            for ch in 0..c {
+                db2[ch] += dz[ch];
+                for k in 0..c {
+                    dw2[ch * c + k] += dz[ch] * a[k];
+                }
+            }
+            for (k, d) in dpre.iter_mut().enumerate() {
+                *d = if a[k] > 0.0 {
+                    (0..c).map(|ch| self.out_weight[ch * c + k] * dz[ch]).sum()
+                } else {
+                    0.0
+                };
+            }
+            for k in 0..c {
+                db1[k] += dpre[k];
+                for j in 0..c {
+                    dw1[k * c + j] += dpre[k] * m[j];
+                }
+            }
+            // dL/dm_j = sum_k W1[k, j] dpre_k, spread evenly over the positions.
+            for j in 0..c {
+                let dm: f32 = (0..c).map(|k| self.hidden_weight[k * c + j] * dpre[k]).sum();
+                let share = dm / plane as f32;
+                let start = (b * c + j) * plane;
+                for v in &mut dy.data[start..start + plane] {
+                    *v += share;
+                }
+            }
+        }
+        [dw1, db1, dw2, db2]
+    }
+}
+
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
 /// All parameters of the network.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Network {
     pub arch: ArchConfig,
     /// encoder[branch][stage][module]; branch 0 RGB, 1 geometry.
     pub encoder: [Vec<Vec<ConvModule>>; 2],
+    /// The global-context module at the bottleneck (`arch.global_context`).
+    pub context: Option<GlobalContext>,
     /// decoder[step] = [reduce, refine], step 0 the deepest.
     pub decoder: Vec<[ConvModule; 2]>,
     pub classifier: ConvWeights,
@@ -230,6 +391,7 @@ struct ModuleCache {
 struct ForwardCache {
     encoder: [Vec<Vec<ModuleCache>>; 2],
     pool_idx: [Vec<Vec<u8>>; 2],
+    context: Option<ContextCache>,
     decoder: Vec<[ModuleCache; 2]>,
     dropout_in: Tensor,
     dropout_mask: Vec<f32>,
@@ -276,9 +438,14 @@ impl Network {
             weight: (0..arch.classes * c0).map(|_| (rng.normal() * std) as f32).collect(),
             bias: Some(vec![0.0; arch.classes]),
         };
+        // Drawn last, so a network without it initialises as before.
+        let context = arch
+            .global_context
+            .then(|| GlobalContext::new(arch.widths[arch.stages() - 1], &mut rng));
         Network {
             arch,
             encoder: [rgb, geo],
+            context,
             decoder,
             classifier,
         }
@@ -305,6 +472,13 @@ impl Network {
         }
         out.push(&mut self.classifier.weight);
         out.push(self.classifier.bias.as_mut().expect("classifier has a bias"));
+        // Last, so the other parameters keep their places (and Adam state).
+        if let Some(g) = self.context.as_mut() {
+            out.push(&mut g.hidden_weight);
+            out.push(&mut g.hidden_bias);
+            out.push(&mut g.out_weight);
+            out.push(&mut g.out_bias);
+        }
         out
     }
 
@@ -329,6 +503,12 @@ impl Network {
             "classifier.bias".into(),
             self.classifier.bias.clone().unwrap_or_default(),
         ));
+        if let Some(g) = &self.context {
+            out.push(("context.hidden.weight".into(), g.hidden_weight.clone()));
+            out.push(("context.hidden.bias".into(), g.hidden_bias.clone()));
+            out.push(("context.out.weight".into(), g.out_weight.clone()));
+            out.push(("context.out.bias".into(), g.out_bias.clone()));
+        }
         out
     }
 
@@ -366,7 +546,14 @@ impl Network {
             }
         }
         take("classifier.weight", &mut self.classifier.weight)?;
-        take("classifier.bias", self.classifier.bias.as_mut().expect("bias"))
+        take("classifier.bias", self.classifier.bias.as_mut().expect("bias"))?;
+        if let Some(g) = self.context.as_mut() {
+            take("context.hidden.weight", &mut g.hidden_weight)?;
+            take("context.hidden.bias", &mut g.hidden_bias)?;
+            take("context.out.weight", &mut g.out_weight)?;
+            take("context.out.bias", &mut g.out_bias)?;
+        }
+        Ok(())
     }
 
     pub fn parameter_count(&self) -> usize {
@@ -381,6 +568,9 @@ impl Network {
     /// of the stride (batch norm on running statistics, no dropout).
     pub fn infer(&self, rgb: &Tensor, geo: &Tensor) -> Tensor {
         let (mut y, skips) = self.encode(rgb, geo);
+        if let Some(g) = &self.context {
+            g.forward(&mut y);
+        }
         for (d, step) in self.decoder.iter().enumerate() {
             let s = self.arch.stages() - 2 - d;
             y = upsample_forward(&y);
@@ -556,8 +746,34 @@ impl Network {
         Ok(Network {
             arch,
             encoder,
+            context: None,
             decoder,
             classifier,
+        })
+    }
+
+    /// A trained network given a global-context module (fine-tuning with
+    /// whole-input context): `arch` is `start`'s with `global_context`.
+    /// Every layer is copied; the module's output layer starts at zero, so
+    /// the network first computes what the start did, in training mode
+    /// too, while its hidden layer starts random (seeded) so that the output
+    /// layer's first gradients are not zero.
+    pub fn add_global_context(start: &Network, arch: ArchConfig, seed: u64) -> Result<Network, String> {
+        arch.validate()?;
+        if !arch.adds_global_context_to(&start.arch) {
+            return Err(refusal(
+                "add a global-context module to",
+                &start.arch,
+                &arch,
+                "set global_context (the start has none)",
+            ));
+        }
+        let mut rng = Rng::derived(seed, "segnet-context", 0);
+        let channels = arch.widths[arch.stages() - 1];
+        Ok(Network {
+            arch,
+            context: Some(GlobalContext::new(channels, &mut rng)),
+            ..start.clone()
         })
     }
 
@@ -604,6 +820,7 @@ impl Network {
             }
         }
         let mut y = std::mem::replace(&mut x[0], Tensor::zeros(0, 0, 0, 0));
+        let context = self.context.as_ref().map(|g| g.forward(&mut y));
         let mut dec = Vec::new();
         for d in 0..stages - 1 {
             let s = stages - 2 - d;
@@ -635,6 +852,7 @@ impl Network {
             ForwardCache {
                 encoder: enc,
                 pool_idx,
+                context,
                 decoder: dec,
                 dropout_in: dropped,
                 dropout_mask: mask,
@@ -692,6 +910,10 @@ impl Network {
             dy = upsample_backward(&dup);
             dec_grads[d] = [g0, g1];
         }
+        let context_grads = match (&self.context, &cache.context) {
+            (Some(g), Some(c)) => Some(g.backward(&mut dy, c)),
+            _ => None,
+        };
         // Encoder: dy is the gradient of the bottleneck (fused RGB at the last stage).
         let mut enc_grads: [Vec<Vec<[Vec<f32>; 3]>>; 2] = [vec![Vec::new(); stages], vec![Vec::new(); stages]];
         let mut d_rgb = dy;
@@ -743,6 +965,7 @@ impl Network {
         }
         out.push(dw_cls);
         out.push(db_cls);
+        out.extend(context_grads.into_iter().flatten());
         out
     }
 }
@@ -1073,11 +1296,107 @@ mod tests {
         }
     }
 
-    /// The whole network's backward pass against finite differences.
+    /// A network given a global-context module computes what its start did
+    /// (inference and training mode); once the module's output layer has
+    /// weights, one pixel moves outputs beyond the convolutions' receptive
+    /// field; anything but adding the module is refused.
     #[test]
-    fn network_gradients_match_finite_differences() {
+    fn global_context_starts_as_its_start_and_sees_the_whole_input() {
+        let mut rng = Rng::new(13);
+        let mut start = Network::new(small(), 4);
+        randomise_batch_norm(&mut start, &mut rng);
+        let arch = ArchConfig {
+            global_context: true,
+            ..small()
+        };
+        let net = Network::add_global_context(&start, arch.clone(), 7).expect("adds the module");
+        assert_eq!(net.parameter_count(), start.parameter_count() + 2 * (5 * 5 + 5));
+        let (h, w) = (64, 64);
+        let (rgb, geo) = (random_input(&mut rng, 2, 3, h, w), random_input(&mut rng, 2, 2, h, w));
+        assert_same_function(&start, &net, &rgb, &geo, 1e-6);
+        let labels: Vec<u8> = (0..2 * h * w).map(|_| rng.below(4) as u8).collect();
+        let loss = |l: &Tensor| cross_entropy(l, &labels, &[1.0; 4]);
+        let (l_start, _) = start.clone().train_step(&rgb, &geo, 1, 0, loss);
+        let (l_net, grads) = net.clone().train_step(&rgb, &geo, 1, 0, loss);
+        assert!((l_start - l_net).abs() <= 1e-6 * l_start, "{l_start} vs {l_net}");
+        // The output layer learns first (the hidden layer's gradient goes
+        // through it, zero at the start).
+        let n = grads.len();
+        assert!(
+            grads[n - 2].iter().any(|g| g.abs() > 0.0),
+            "no gradient for the output layer"
+        );
+        // With weights in the output layer, a pixel in one corner moves
+        // the logits in the opposite corner, far outside the receptive
+        // field of the convolutions (which the start respects).
+        let mut live = net.clone();
+        let g = live.context.as_mut().expect("has the module");
+        for v in g.out_weight.iter_mut().chain(&mut g.out_bias) {
+            *v = rng.uniform_f32(-0.5, 0.5);
+        }
+        let (r, patch) = (small().receptive_radius(), 8);
+        assert!(r + patch < h, "the test image must exceed the receptive field ({r})");
+        let one = |x: &Tensor| Tensor::from_vec(1, x.c, h, w, x.data[..x.c * h * w].to_vec());
+        let (rgb1, geo1) = (one(&rgb), one(&geo));
+        // A patch, not one pixel: pooling may drop a single pixel's change.
+        let mut poked = rgb1.clone();
+        for c in 0..3 {
+            for y in 0..patch {
+                for x in 0..patch {
+                    poked.data[(c * h + y) * w + x] = rng.uniform_f32(-3.0, 3.0);
+                }
+            }
+        }
+        // The largest change of a logit beyond the patch's reach (a single
+        // position may sit behind ReLUs that are off).
+        let far_change = |net: &Network| {
+            let (a, b) = (net.infer(&rgb1, &geo1), net.infer(&poked, &geo1));
+            let mut most = 0.0f32;
+            for c in 0..4 {
+                for y in patch + r..h {
+                    for x in patch + r..w {
+                        most = most.max((a.at(0, c, y, x) - b.at(0, c, y, x)).abs());
+                    }
+                }
+            }
+            most
+        };
+        assert_eq!(far_change(&start), 0.0, "the start is local");
+        let moved = far_change(&live);
+        assert!(moved > 1e-4, "the context does not carry the patch ({moved})");
+        // Anything else is refused: a start that has one, other widths, and
+        // growing or widening into a network with the module.
+        for (start_arch, bad) in [
+            (arch.clone(), arch.clone()),
+            (
+                small(),
+                ArchConfig {
+                    widths: vec![3, 4, 6],
+                    ..arch.clone()
+                },
+            ),
+        ] {
+            let from = Network::new(start_arch, 1);
+            let err = Network::add_global_context(&from, bad.clone(), 7).expect_err("refused");
+            assert!(err.contains("cannot add a global-context module"), "{bad:?}: {err}");
+        }
+        let deeper = ArchConfig {
+            widths: vec![3, 4, 5, 6],
+            ..arch.clone()
+        };
+        assert!(Network::grow(&start, deeper, 7, &rgb, &geo).is_err());
+        let wider = ArchConfig {
+            widths: vec![3, 4, 7],
+            ..arch
+        };
+        assert!(Network::widen(&start, wider, 7).is_err());
+    }
+
+    /// Checks a network's backward pass against central finite
+    /// differences on a small batch, for every third parameter vector and
+    /// those in `also` (three entries of each).
+    fn check_gradients(net: &Network, also: std::ops::Range<usize>) {
         let mut rng = Rng::new(5);
-        let mut net = Network::new(small(), 3);
         let (n, h, w) = (2, 8, 12);
         let rgb = Tensor::from_vec(
             n,
@@ -1097,7 +1416,7 @@ mod tests {
             .map(|i| if i % 11 == 0 { 255 } else { (i % 4) as u8 })
             .collect();
         let weights = [1.0f32, 2.0, 0.5, 1.0];
-        let loss_of = |net: &mut Network| -> f64 {
+        let loss_of = |net: &Network| -> f64 {
             let mut copy = net.clone();
             copy.train_step(&rgb, &geo, 0, 0, |l| cross_entropy(l, &labels, &weights))
                 .0
@@ -1109,15 +1428,19 @@ mod tests {
         // few entries noisy, so most must agree closely and all roughly.
         let eps = 1e-3f32;
         let (mut checked, mut close) = (0, 0);
-        let n_params = net.parameters_mut().len();
-        for p in (0..n_params).step_by(3) {
-            let len = net.parameters_mut()[p].len();
+        let n_params = net.clone().parameters_mut().len();
+        assert_eq!(grads.len(), n_params);
+        let mut which: Vec<usize> = (0..n_params).step_by(3).chain(also).collect();
+        which.sort_unstable();
+        which.dedup();
+        for p in which {
+            let len = grads[p].len();
             for i in [0, len / 2, len - 1] {
                 let mut plus = net.clone();
                 plus.parameters_mut()[p][i] += eps;
                 let mut minus = net.clone();
                 minus.parameters_mut()[p][i] -= eps;
-                let num = (loss_of(&mut plus) - loss_of(&mut minus)) / (2.0 * f64::from(eps));
+                let num = (loss_of(&plus) - loss_of(&minus)) / (2.0 * f64::from(eps));
                 let ana = f64::from(grads[p][i]);
                 let err = (num - ana).abs() / (2e-3 + num.abs().max(ana.abs()));
                 assert!(err < 0.3, "param {p}[{i}]: numeric {num}, analytic {ana}");
@@ -1129,5 +1452,29 @@ mod tests {
             checked >= 30 && close * 10 >= checked * 8,
             "{close} of {checked} gradients within 3 %"
         );
+    }
+
+    /// The whole network's backward pass against finite differences.
+    #[test]
+    fn network_gradients_match_finite_differences() {
+        check_gradients(&Network::new(small(), 3), 0..0);
+    }
+
+    /// The same with a global-context module whose output layer is live
+    /// (all four of its parameter vectors checked).
+    #[test]
+    fn global_context_gradients_match_finite_differences() {
+        let mut rng = Rng::new(8);
+        let arch = ArchConfig {
+            global_context: true,
+            ..small()
+        };
+        let mut net = Network::new(arch, 3);
+        let g = net.context.as_mut().expect("has the module");
+        for v in g.out_weight.iter_mut().chain(&mut g.out_bias).chain(&mut g.hidden_bias) {
+            *v = rng.uniform_f32(-0.5, 0.5);
+        }
+        let n = net.parameters_mut().len();
+        check_gradients(&net, n - 4..n);
     }
 }

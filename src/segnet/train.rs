@@ -21,7 +21,7 @@ use serde::{Deserialize, Serialize};
 
 use super::data::{Batch, HardExampleScore, Loader, LoaderSpec, SampleIndex, encode_into};
 use super::evaluate::{evaluate, sample_progress, sample_scores};
-use super::file::{InitRecord, InputSpec, Metrics, Model, Task, TrainingRecord};
+use super::file::{GLOBAL_CONTEXT_ON_MAPS, InitRecord, InputSpec, Metrics, Model, Task, TrainingRecord};
 use super::loss::cross_entropy;
 use super::model::{ArchConfig, Network};
 use super::optim::{Adam, AdamConfig};
@@ -143,10 +143,14 @@ impl TrainConfig {
 
     /// Whether the configuration suits `task` (what [`TrainConfig::load`]
     /// cannot know): a map's scale is fixed (metres per cell), the point of
-    /// the map-based method, so map crops refuse a zoom-in.
+    /// the map-based method, so map crops refuse a zoom-in; and a map
+    /// network must have a bounded receptive field (no global context).
     pub fn check_task(&self, task: Task) -> std::result::Result<(), String> {
         if task == Task::Map && self.zoom_in.is_some() {
             return Err("zoom_in is a view augmentation; map crops keep their scale (remove it)".into());
+        }
+        if task == Task::Map && self.arch.global_context {
+            return Err(GLOBAL_CONTEXT_ON_MAPS.into());
         }
         Ok(())
     }
@@ -308,10 +312,12 @@ fn load_init(path: &Path, task: Task, config: &TrainConfig) -> Result<(Model, In
     let start = &model.network.arch;
     let grows = config.arch.appends_stages_to(start);
     let widens = config.arch.widens(start);
-    if *start != config.arch && !grows && !widens {
+    let adds_context = config.arch.adds_global_context_to(start);
+    if *start != config.arch && !grows && !widens && !adds_context {
         return Err(Error::Usage(format!(
-            "{}: its architecture {:?} is neither the configuration's {:?}, nor its first stages, nor narrower; \
-             --init needs the same [arch], one that appends stages, or one with wider stages",
+            "{}: its architecture {:?} is neither the configuration's {:?}, nor its first stages, nor narrower, \
+             nor the same without global context; --init needs the same [arch], one that appends stages, \
+             one with wider stages, or one that adds global_context",
             path.display(),
             start,
             config.arch
@@ -327,6 +333,7 @@ fn load_init(path: &Path, task: Task, config: &TrainConfig) -> Result<(Model, In
         test_miou: model.metrics.test_miou,
         grown_from: grows.then(|| start.widths.clone()),
         widened_from: widens.then(|| start.widths.clone()),
+        context_added: adds_context,
     };
     Ok((model, record))
 }
@@ -476,6 +483,10 @@ pub fn train(task: Task, data: &Path, out: &Path, config: &TrainConfig, options:
                     let wide = Network::widen(&m.network, config.arch.clone(), config.seed)
                         .map_err(|e| Error::Usage(format!("{}: {e}", path.display())))?;
                     (wide, Some(record))
+                } else if record.context_added {
+                    let with_context = Network::add_global_context(&m.network, config.arch.clone(), config.seed)
+                        .map_err(|e| Error::Usage(format!("{}: {e}", path.display())))?;
+                    (with_context, Some(record))
                 } else {
                     (m.network, Some(record))
                 }
@@ -716,11 +727,28 @@ mod tests {
             let err = load(text).unwrap_err();
             assert!(err.contains("train.toml") && err.contains(what), "{text}: {err}");
         }
-        // Unset, it leaves the hash of configurations written before it.
+        // Global context: for views, refused for maps.
+        let context = load("[arch]\nwidths = [8, 16]\nconvs_per_stage = 1\nrgb_channels = 3\ngeometry_channels = 2\nclasses = 4\ndropout = 0.1\nglobal_context = true\n").unwrap();
+        assert!(context.arch.global_context);
+        assert_eq!(context.check_task(Task::View), Ok(()));
+        assert!(
+            context
+                .check_task(Task::Map)
+                .unwrap_err()
+                .contains("global_context is for view networks")
+        );
+        // Unset, they leave the hash of configurations written before them.
         let mut with = TrainConfig::default();
-        assert!(!serde_json::to_string(&with).unwrap().contains("hard_examples"));
+        let json = serde_json::to_string(&with).unwrap();
+        assert!(
+            !json.contains("hard_examples") && !json.contains("global_context"),
+            "{json}"
+        );
         let before = with.hash();
         with.hard_examples = Some(0.5);
+        assert_ne!(with.hash(), before);
+        let mut with = TrainConfig::default();
+        with.arch.global_context = true;
         assert_ne!(with.hash(), before);
     }
 }
