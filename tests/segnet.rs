@@ -837,12 +837,14 @@ fn bundled_training_configurations_keep_their_hash() {
     let (rgb, geo) = (input(3), input(2));
     let widened = Network::widen(&view, wide, 8).unwrap();
     let (a, b) = (view.infer(&rgb, &geo), widened.infer(&rgb, &geo));
-    let worst = a
-        .data
-        .iter()
-        .zip(&b.data)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0f32, f32::max);
+    let max_diff = |a: &Tensor, b: &Tensor| {
+        a.data
+            .iter()
+            .zip(&b.data)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0f32, f32::max)
+    };
+    let worst = max_diff(&a, &b);
     let scale = a.data.iter().fold(0.0f32, |m, v| m.max(v.abs()));
     assert!(
         scale > 1.0 && worst <= 1e-5 * scale,
@@ -866,6 +868,12 @@ fn bundled_training_configurations_keep_their_hash() {
     assert!(context.adds_global_context_to(&view.arch), "{context:?}");
     let with_context = Network::add_global_context(&view, context, 10).unwrap();
     assert_eq!(with_context.infer(&rgb, &geo), a);
+    // The bundled network's pass-through is dead (grown before it had a
+    // shift); revived, as `--init` does, it computes nearly the same.
+    let mut revived = view.clone();
+    assert_eq!(revived.revive_pass_through(), vec![0]);
+    let moved = max_diff(&revived.infer(&rgb, &geo), &a);
+    assert!(moved > 0.0 && moved <= 1e-2 * scale, "revived: {moved} (scale {scale})");
     let tmp = tempfile::tempdir().unwrap();
     let bad = tmp.path().join("bad.toml");
     std::fs::write(&bad, "zoom_in = 0.5\n").unwrap();

@@ -128,6 +128,10 @@ pub struct InitRecord {
     /// (`Network::add_global_context`); absent when not.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub context_added: bool,
+    /// Decoder steps of the start whose reduce module was dead and was
+    /// revived (`Network::revive_pass_through`); absent when none.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub revived_steps: Vec<usize>,
 }
 
 /// Why a map model may not have a global-context module.
@@ -365,9 +369,23 @@ impl Model {
                     "  widened from widths {w:?} (function kept: new channels copy old ones, outgoing weights split)\n"
                 );
             }
+            if !init.revived_steps.is_empty() {
+                out += &format!(
+                    "  the start's dead pass-through in decoder step {:?} revived (batch-norm shift {}, so its ReLU passes gradient)\n",
+                    init.revived_steps,
+                    super::model::PASS_THROUGH_SHIFT
+                );
+            }
             if init.context_added {
                 out += "  given a global-context module (function kept: its output layer started at zero)\n";
             }
+        }
+        for d in self.network.dead_reduce_modules() {
+            out += &format!(
+                "  note: decoder step {d}'s reduce module is dead (batch-norm scale and shift 0: ReLU passes no gradient), \
+                 so encoder stage {} (from 0) and any deeper add nothing; fine-tuning with --init revives it\n",
+                self.network.arch.stages() - 1 - d
+            );
         }
         let m = &self.metrics;
         if let Some(v) = m.val_miou {

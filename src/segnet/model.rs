@@ -214,6 +214,11 @@ impl ArchConfig {
     }
 }
 
+/// What a pass-through reduce module outputs (`Network::grow`): small, so
+/// the grown network computes what its start did, but positive, so its
+/// ReLU passes gradient.
+pub const PASS_THROUGH_SHIFT: f32 = 1e-3;
+
 /// A conv module: conv3x3 (no bias: batch norm follows) + batch norm + ReLU.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ConvModule {
@@ -654,20 +659,63 @@ impl Network {
         let (_, skips) = net.encode(rgb, geo);
         let x = &skips[old - 1];
         let [reduce, refine] = &mut net.decoder[added - 1];
+        // Scale 0 and a small positive shift: the module outputs the
+        // constant PASS_THROUGH_SHIFT, so its ReLU is on and passes the
+        // gradient that makes the scale grow. (Scale and shift both 0 kill
+        // it for good: ReLU(0) passes no gradient. The files grown before
+        // this have such a dead module; `revive_pass_through` mends them.)
         reduce.bn.gamma.fill(0.0);
-        reduce.bn.beta.fill(0.0);
+        reduce.bn.beta.fill(PASS_THROUGH_SHIFT);
         let c = refine.conv.cout;
         refine.conv.weight.fill(0.0);
         for ch in 0..c {
             refine.conv.weight[ch * c * 9 + ch * 9 + 4] = 1.0; // centre tap
         }
         for (ch, (mean, var)) in channel_stats(x).into_iter().enumerate() {
-            refine.bn.running_mean[ch] = mean;
+            // The refine module sees the skip plus the shift; its running
+            // mean takes the shift back out.
+            refine.bn.running_mean[ch] = mean + PASS_THROUGH_SHIFT;
             refine.bn.running_var[ch] = var;
             refine.bn.gamma[ch] = (var + BN_EPS).sqrt();
             refine.bn.beta[ch] = mean;
         }
         Ok(net)
+    }
+
+    /// Decoder steps whose first (reduce) module is dead: batch-norm scale
+    /// and shift all zero, so it outputs ReLU(0) = 0 and passes no
+    /// gradient, and the encoder stage below it never learns (what
+    /// `grow` made before its pass-through had a shift).
+    pub fn dead_reduce_modules(&self) -> Vec<usize> {
+        self.decoder
+            .iter()
+            .enumerate()
+            .filter(|(_, [reduce, _])| {
+                reduce.bn.gamma.iter().all(|&g| g == 0.0) && reduce.bn.beta.iter().all(|&b| b == 0.0)
+            })
+            .map(|(d, _)| d)
+            .collect()
+    }
+
+    /// Brings dead reduce modules (`dead_reduce_modules`) to life as
+    /// `grow` now starts them: shift PASS_THROUGH_SHIFT, so the ReLU passes
+    /// gradient, and the refine module that reads it takes the shift back
+    /// out of its running mean (by the shift times the sum of each output
+    /// channel's weights: exact away from the border, where zero padding
+    /// drops taps, so the function moves there by about the shift).
+    /// Returns the steps revived.
+    pub fn revive_pass_through(&mut self) -> Vec<usize> {
+        let dead = self.dead_reduce_modules();
+        for &d in &dead {
+            let [reduce, refine] = &mut self.decoder[d];
+            reduce.bn.beta.fill(PASS_THROUGH_SHIFT);
+            let per_out = refine.conv.cin * refine.conv.k * refine.conv.k;
+            for (co, mean) in refine.bn.running_mean.iter_mut().enumerate() {
+                let taps: f32 = refine.conv.weight[co * per_out..(co + 1) * per_out].iter().sum();
+                *mean += PASS_THROUGH_SHIFT * taps;
+            }
+        }
+        dead
     }
 
     /// A wider network made from a trained one (fine-tuning with more
@@ -1209,6 +1257,31 @@ mod tests {
         let c = live.infer(&rgb, &geo);
         let moved = max_abs_diff(&a, &c);
         assert!(moved > 1e-3 * scale, "the appended stage changes nothing ({moved})");
+        // And training reaches it: the pass-through's scale gets a gradient
+        // at once, and after a few Adam steps so does the new encoder stage
+        // (parameters 25 and 9: decoder step 0's reduce scale, the RGB
+        // branch's stage-3 weights).
+        let labels: Vec<u8> = (0..2 * 16 * 24).map(|_| rng.below(4) as u8).collect();
+        let loss = |l: &Tensor| cross_entropy(l, &labels, &[1.0; 4]);
+        let mut learning = grown.clone();
+        let mut adam = crate::segnet::optim::Adam::default();
+        let config = crate::segnet::optim::AdamConfig {
+            lr: 1e-2,
+            ..Default::default()
+        };
+        let norm = |g: &[f32]| g.iter().map(|v| v.abs()).sum::<f32>();
+        for step in 0..3 {
+            let (_, grads) = learning.train_step(&calib_rgb, &calib_geo, 1, step, loss);
+            assert!(
+                norm(&grads[25]) > 0.0,
+                "step {step}: the pass-through's scale gets no gradient"
+            );
+            if step == 2 {
+                assert!(norm(&grads[9]) > 0.0, "the new encoder stage gets no gradient");
+            }
+            adam.step(&config, &mut learning.parameters_mut(), &grads);
+        }
+        assert!(grown.dead_reduce_modules().is_empty());
         // Anything but appended stages is refused.
         for bad in [
             small(),
@@ -1294,6 +1367,52 @@ mod tests {
             let err = Network::widen(&start, bad.clone(), 7).expect_err("refused");
             assert!(err.contains("cannot widen"), "{bad:?}: {err}");
         }
+    }
+
+    /// A reduce module with batch-norm scale and shift 0 (what `grow` made
+    /// before) is dead: no gradient reaches it or the stage below. Revived,
+    /// it learns, and the function moves by about the pass-through shift.
+    #[test]
+    fn dead_pass_through_is_found_and_revived() {
+        let mut rng = Rng::new(21);
+        let mut start = Network::new(small(), 4);
+        randomise_batch_norm(&mut start, &mut rng);
+        let deeper = ArchConfig {
+            widths: vec![3, 4, 5, 6],
+            ..small()
+        };
+        let (rgb, geo) = (
+            random_input(&mut rng, 2, 3, 16, 24),
+            random_input(&mut rng, 2, 2, 16, 24),
+        );
+        let mut dead = Network::grow(&start, deeper, 7, &rgb, &geo).expect("grows");
+        // As the old pass-through: shift 0; and a refine module that has
+        // learnt (random weights), as in a trained file.
+        dead.decoder[0][0].bn.beta.fill(0.0);
+        for w in dead.decoder[0][1].conv.weight.iter_mut() {
+            *w = rng.uniform_f32(-0.3, 0.3);
+        }
+        assert_eq!(dead.dead_reduce_modules(), vec![0]);
+        let labels: Vec<u8> = (0..2 * 16 * 24).map(|_| rng.below(4) as u8).collect();
+        let loss = |l: &Tensor| cross_entropy(l, &labels, &[1.0; 4]);
+        let norm = |g: &[f32]| g.iter().map(|v| v.abs()).sum::<f32>();
+        let (_, grads) = dead.clone().train_step(&rgb, &geo, 1, 0, loss);
+        assert_eq!((norm(&grads[25]), norm(&grads[26]), norm(&grads[9])), (0.0, 0.0, 0.0));
+        let mut revived = dead.clone();
+        assert_eq!(revived.revive_pass_through(), vec![0]);
+        assert!(revived.dead_reduce_modules().is_empty());
+        assert!(revived.revive_pass_through().is_empty(), "a live module is left alone");
+        let (_, grads) = revived.clone().train_step(&rgb, &geo, 1, 0, loss);
+        assert!(norm(&grads[25]) > 0.0, "the revived scale gets no gradient");
+        // The running mean takes the shift back out: equal in the
+        // interior, and within a few shifts at the border.
+        let (a, b) = (dead.infer(&rgb, &geo), revived.infer(&rgb, &geo));
+        let worst = max_abs_diff(&a, &b);
+        let scale = a.data.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        assert!(
+            worst > 0.0 && worst <= 0.05 * scale,
+            "revived network moved by {worst} (scale {scale})"
+        );
     }
 
     /// A network given a global-context module computes what its start did

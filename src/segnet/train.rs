@@ -308,7 +308,16 @@ pub struct TrainOptions {
 fn load_init(path: &Path, task: Task, config: &TrainConfig) -> Result<(Model, InitRecord)> {
     // Read once: the hash and the weights come from the same bytes.
     let bytes = read_file(path)?;
-    let model = Model::from_bytes_for(path, &bytes, task)?;
+    let mut model = Model::from_bytes_for(path, &bytes, task)?;
+    let revived_steps = model.network.revive_pass_through();
+    if !revived_steps.is_empty() {
+        eprintln!(
+            "note: {}: decoder step {revived_steps:?}'s reduce module is dead (batch-norm scale and shift 0, \
+             so no gradient passes its ReLU); revived with shift {} so the stage below it can learn",
+            path.display(),
+            super::model::PASS_THROUGH_SHIFT
+        );
+    }
     let start = &model.network.arch;
     let grows = config.arch.appends_stages_to(start);
     let widens = config.arch.widens(start);
@@ -334,6 +343,7 @@ fn load_init(path: &Path, task: Task, config: &TrainConfig) -> Result<(Model, In
         grown_from: grows.then(|| start.widths.clone()),
         widened_from: widens.then(|| start.widths.clone()),
         context_added: adds_context,
+        revived_steps,
     };
     Ok((model, record))
 }
