@@ -251,6 +251,10 @@ impl Model {
             ));
         }
         header.arch.validate().map_err(|e| format!("model architecture: {e}"))?;
+        // Checked with the architecture, before any tensor is read.
+        if header.task == Task::Map && header.arch.global_context {
+            return Err(format!("model architecture: {GLOBAL_CONTEXT_ON_MAPS}"));
+        }
         let mut data = &body[24 + len..];
         let mut tensors = BTreeMap::new();
         for t in &header.tensors {
@@ -273,9 +277,6 @@ impl Model {
         }
         let mut network = Network::new(header.arch.clone(), 0);
         network.load_named(&tensors)?;
-        if header.task == Task::Map && header.arch.global_context {
-            return Err(format!("model architecture: {GLOBAL_CONTEXT_ON_MAPS}"));
-        }
         let expected = InputSpec::for_task(header.task);
         if header.input.geometry != expected.geometry {
             return Err(format!(
