@@ -77,6 +77,7 @@ fn bench_arch(arch: ArchConfig, reps: usize, forward_only: bool) {
         input: InputSpec::for_task(Task::View),
         training: TrainingRecord::default(),
         metrics: Metrics::default(),
+        calibration: None,
     };
     let mut rng = Rng::new(1);
     let (w, h) = (320usize, 240usize);

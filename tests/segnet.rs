@@ -33,6 +33,7 @@ fn model(arch: ArchConfig, task: Task, seed: u64) -> Model {
         input: InputSpec::for_task(task),
         training: TrainingRecord::default(),
         metrics: Metrics::default(),
+        calibration: None,
     }
 }
 
@@ -437,6 +438,92 @@ fn train_resume_and_label_commands() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("a.vmnet"), "{err}");
 
+    // `viewmap calibrate` fits class offsets on val (into a new folder) and
+    // writes a model that differs from its input only by those offsets on
+    // the classifier bias; its val mIoU with them (as `viewmap evaluate`
+    // measures it) is the recorded one and not below the input's; its test
+    // figures are what `viewmap evaluate` measures; it names the input's
+    // hash; writing over the input is refused.
+    let calibrated = t.join("cal/a-cal.vmnet");
+    let o = bin()
+        .args([
+            "calibrate",
+            "--quiet",
+            "--task",
+            "view",
+            "--range",
+            "2",
+            "--step",
+            "0.05",
+            "--data",
+        ])
+        .arg(t.join("data"))
+        .arg("--model")
+        .arg(&straight)
+        .arg("--out")
+        .arg(&calibrated)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(stdout.contains("val mIoU") && stdout.contains("test mIoU"), "{stdout}");
+    let cal = Model::load(&calibrated).unwrap();
+    let record = cal.calibration.clone().expect("a calibration record");
+    assert_eq!(
+        record.uncalibrated_sha256,
+        viewmap::checksum::sha256_hex(&std::fs::read(&straight).unwrap())
+    );
+    assert_eq!((record.split.as_str(), record.samples), ("val", 3));
+    assert!(record.miou_after >= record.miou_before, "{record:?}");
+    let mut expected = best.network.clone();
+    for (b, o) in expected
+        .classifier
+        .bias
+        .as_mut()
+        .unwrap()
+        .iter_mut()
+        .zip(&record.offsets)
+    {
+        *b += o;
+    }
+    assert_eq!(cal.network, expected);
+    assert_eq!(
+        (&cal.training, &cal.metrics.val_miou),
+        (&best.training, &best.metrics.val_miou)
+    );
+    let evaluate_model = |model: &Path, split: &str, json: &Path| {
+        run_ok(
+            bin()
+                .args(["evaluate", "--quiet", "--task", "view", "--split", split, "--data"])
+                .arg(t.join("data"))
+                .arg("--model")
+                .arg(model)
+                .arg("--json")
+                .arg(json),
+        );
+        serde_json::from_slice::<EvaluationReport>(&std::fs::read(json).unwrap()).unwrap()
+    };
+    let val_before = evaluate_model(&straight, "val", &t.join("val-a.json"));
+    let val_after = evaluate_model(&calibrated, "val", &t.join("val-cal.json"));
+    assert!((val_before.miou - record.miou_before).abs() < 1e-12);
+    assert!((val_after.miou - record.miou_after).abs() < 1e-12);
+    let test_after = evaluate_model(&calibrated, "test", &t.join("test-cal.json"));
+    assert_eq!(Some(test_after.miou), cal.metrics.test_miou);
+    assert_eq!(test_after.iou, cal.metrics.test_iou);
+    let info = bin().arg("info").arg("--model").arg(&calibrated).output().unwrap();
+    assert!(String::from_utf8_lossy(&info.stdout).contains("calibrated: class offsets"));
+    let o = bin()
+        .args(["calibrate", "--quiet", "--task", "view", "--data"])
+        .arg(t.join("data"))
+        .arg("--model")
+        .arg(&calibrated)
+        .arg("--out")
+        .arg(&calibrated)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("is the input model"), "{err}");
+
     // Fine-tuning: --init starts from a model's weights. With lr 0 the
     // weights stay the starting model's (a fresh start would not), and the
     // file records the start's hash and steps.
@@ -816,7 +903,12 @@ fn bundled_models_label_a_test_scene() {
 fn bundled_training_configurations_keep_their_hash() {
     use viewmap::segnet::train::TrainConfig;
     let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
-    for (config, model) in [("view-full.toml", "view.vmnet"), ("map-train.toml", "map.vmnet")] {
+    for (config, model) in [
+        ("view-full.toml", "view-stage5.vmnet"),
+        ("view-full.toml", "view.vmnet"),
+        ("map-train.toml", "map-uncalibrated.vmnet"),
+        ("map-train.toml", "map.vmnet"),
+    ] {
         let recorded = Model::load(&models.join(model)).unwrap().training.config_hash;
         assert_eq!(
             TrainConfig::load(&models.join(config)).unwrap().hash(),
@@ -824,9 +916,37 @@ fn bundled_training_configurations_keep_their_hash() {
             "{config}"
         );
     }
-    // The tried widening (models/README.md) starts from the bundled view
-    // network, as its documented command says, and keeps its function.
-    let view = Model::load(&models.join("view.vmnet")).unwrap().network;
+    // The bundled models are their trained networks with the calibration
+    // offsets on the classifier bias and nothing else changed, and they
+    // name the trained files by hash.
+    for (trained, bundled) in [
+        ("view-stage5.vmnet", "view.vmnet"),
+        ("map-uncalibrated.vmnet", "map.vmnet"),
+    ] {
+        let bytes = std::fs::read(models.join(trained)).unwrap();
+        let trained = Model::from_bytes(&bytes).unwrap();
+        let bundled = Model::load(&models.join(bundled)).unwrap();
+        let record = bundled.calibration.clone().expect("calibrated");
+        assert_eq!(record.uncalibrated_sha256, viewmap::checksum::sha256_hex(&bytes));
+        assert!(record.miou_after > record.miou_before, "{record:?}");
+        let mut expected = trained.network.clone();
+        for (b, o) in expected
+            .classifier
+            .bias
+            .as_mut()
+            .unwrap()
+            .iter_mut()
+            .zip(&record.offsets)
+        {
+            *b += o;
+        }
+        assert_eq!(bundled.network, expected);
+        assert_eq!(bundled.training, trained.training);
+    }
+    // The tried widening (models/README.md) starts from the trained view
+    // network (stage 5), as its documented command says, and keeps its
+    // function.
+    let view = Model::load(&models.join("view-stage5.vmnet")).unwrap().network;
     let wide = TrainConfig::load(&models.join("view-wide.toml")).unwrap().arch;
     assert!(wide.widens(&view.arch), "{:?} from {:?}", wide.widths, view.arch.widths);
     let mut rng = Rng::new(3);

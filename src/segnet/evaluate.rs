@@ -36,7 +36,7 @@ pub fn picks(len: usize, limit: Option<usize>) -> Vec<usize> {
 /// samples at their stored size, four at a time, and hands each sample
 /// with its probabilities (C, H, W) to `each`. `progress` advances by one
 /// per sample.
-fn for_each_prediction(
+pub(crate) fn for_each_prediction(
     model: &Model,
     index: &SampleIndex,
     limit: Option<usize>,

@@ -9,6 +9,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use super::calibrate::CalibrationRecord;
 use super::data::HardExampleScore;
 use super::model::{ArchConfig, Network};
 use crate::checksum::sha256_hex;
@@ -166,6 +167,10 @@ struct Header {
     input: InputSpec,
     training: TrainingRecord,
     metrics: Metrics,
+    /// Class offsets folded into the classifier bias (`viewmap calibrate`);
+    /// absent in uncalibrated models.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    calibration: Option<CalibrationRecord>,
     tensors: Vec<TensorEntry>,
 }
 
@@ -177,6 +182,8 @@ pub struct Model {
     pub input: InputSpec,
     pub training: TrainingRecord,
     pub metrics: Metrics,
+    /// Class offsets folded into the classifier bias, if calibrated.
+    pub calibration: Option<CalibrationRecord>,
 }
 
 impl Model {
@@ -190,6 +197,7 @@ impl Model {
             input: self.input.clone(),
             training: self.training.clone(),
             metrics: self.metrics.clone(),
+            calibration: self.calibration.clone(),
             tensors: tensors
                 .iter()
                 .map(|(name, v)| TensorEntry {
@@ -290,6 +298,7 @@ impl Model {
             input: header.input,
             training: header.training,
             metrics: header.metrics,
+            calibration: header.calibration,
         })
     }
 
@@ -396,8 +405,36 @@ impl Model {
                 fmt_iou(&m.val_iou)
             );
         }
+        if let Some(c) = &self.calibration {
+            out += &format!(
+                "  calibrated: class offsets {} added to the classifier bias, fitted on {} {} samples \
+                 ({} pixels, dataset config {}): mIoU {:.4} -> {:.4} ({} -> {}); uncalibrated file sha256 {}\n",
+                c.offsets
+                    .iter()
+                    .map(|o| format!("{o:+.2}"))
+                    .collect::<Vec<_>>()
+                    .join(" / "),
+                c.samples,
+                c.split,
+                c.pixels,
+                c.dataset_config_hash,
+                c.miou_before,
+                c.miou_after,
+                fmt_iou(&c.iou_before),
+                fmt_iou(&c.iou_after),
+                c.uncalibrated_sha256
+            );
+        }
         if let Some(v) = m.test_miou {
-            out += &format!("  test mIoU {v:.4} ({})\n", fmt_iou(&m.test_iou));
+            out += &format!(
+                "  test mIoU {v:.4} ({}){}\n",
+                fmt_iou(&m.test_iou),
+                if self.calibration.is_some() {
+                    ", with the offsets"
+                } else {
+                    ""
+                }
+            );
         }
         out
     }

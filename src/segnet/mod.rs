@@ -14,6 +14,9 @@
 //! - [`evaluate`]: `viewmap evaluate` (confusion, IoU, precision, recall
 //!   of a model on a dataset split; training validates and tests with it,
 //!   and scores samples for hard-example sampling).
+//! - [`calibrate`]: `viewmap calibrate` (per-class offsets on the
+//!   classifier bias fitted to validation mIoU, undoing the tilt of
+//!   class-weighted training).
 //! - [`infer`]: probabilities of views (batched) and maps (one pass, the
 //!   exact tiled method, the seed's sliding window).
 //! - [`label`]: `viewmap label` of a folder's views and height map.
@@ -26,6 +29,7 @@
 //! the `gemm` crate's kernels do the same work several times faster on the
 //! same CPU (see the README for the figures), and build in seconds.
 
+pub mod calibrate;
 pub mod data;
 pub mod evaluate;
 pub mod file;

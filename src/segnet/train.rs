@@ -509,6 +509,7 @@ pub fn train(task: Task, data: &Path, out: &Path, config: &TrainConfig, options:
             input: input.clone(),
             training: TrainingRecord::default(),
             metrics: Metrics::default(),
+            calibration: None,
         };
         let sample_scores = match config.hard_examples {
             Some(_) => Some(mine_hard_examples(
