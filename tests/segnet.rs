@@ -37,6 +37,18 @@ fn model(arch: ArchConfig, task: Task, seed: u64) -> Model {
     }
 }
 
+/// `net` with `offsets` added to its classifier's bias, by hand (what a
+/// calibrated model must be).
+fn with_class_offsets(net: &Network, offsets: &[f32]) -> Network {
+    let mut out = net.clone();
+    let bias = out.classifier.bias.as_mut().expect("the classifier has a bias");
+    assert_eq!(bias.len(), offsets.len());
+    for (b, o) in bias.iter_mut().zip(offsets) {
+        *b += o;
+    }
+    out
+}
+
 fn small_arch() -> ArchConfig {
     ArchConfig {
         widths: vec![4, 6, 8],
@@ -475,18 +487,7 @@ fn train_resume_and_label_commands() {
     );
     assert_eq!((record.split.as_str(), record.samples), ("val", 3));
     assert!(record.miou_after >= record.miou_before, "{record:?}");
-    let mut expected = best.network.clone();
-    for (b, o) in expected
-        .classifier
-        .bias
-        .as_mut()
-        .unwrap()
-        .iter_mut()
-        .zip(&record.offsets)
-    {
-        *b += o;
-    }
-    assert_eq!(cal.network, expected);
+    assert_eq!(cal.network, with_class_offsets(&best.network, &record.offsets));
     assert_eq!(
         (&cal.training, &cal.metrics.val_miou),
         (&best.training, &best.metrics.val_miou)
@@ -929,18 +930,7 @@ fn bundled_training_configurations_keep_their_hash() {
         let record = bundled.calibration.clone().expect("calibrated");
         assert_eq!(record.uncalibrated_sha256, viewmap::checksum::sha256_hex(&bytes));
         assert!(record.miou_after > record.miou_before, "{record:?}");
-        let mut expected = trained.network.clone();
-        for (b, o) in expected
-            .classifier
-            .bias
-            .as_mut()
-            .unwrap()
-            .iter_mut()
-            .zip(&record.offsets)
-        {
-            *b += o;
-        }
-        assert_eq!(bundled.network, expected);
+        assert_eq!(bundled.network, with_class_offsets(&trained.network, &record.offsets));
         assert_eq!(bundled.training, trained.training);
     }
     // The tried widening (models/README.md) starts from the trained view
