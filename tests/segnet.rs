@@ -906,7 +906,8 @@ fn bundled_training_configurations_keep_their_hash() {
     let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
     for (config, model) in [
         ("view-full.toml", "view-stage5.vmnet"),
-        ("view-full.toml", "view.vmnet"),
+        ("view-context.toml", "view-context.vmnet"),
+        ("view-context.toml", "view.vmnet"),
         ("map-train.toml", "map-uncalibrated.vmnet"),
         ("map-train.toml", "map.vmnet"),
     ] {
@@ -921,7 +922,7 @@ fn bundled_training_configurations_keep_their_hash() {
     // offsets on the classifier bias and nothing else changed, and they
     // name the trained files by hash.
     for (trained, bundled) in [
-        ("view-stage5.vmnet", "view.vmnet"),
+        ("view-context.vmnet", "view.vmnet"),
         ("map-uncalibrated.vmnet", "map.vmnet"),
     ] {
         let bytes = std::fs::read(models.join(trained)).unwrap();
