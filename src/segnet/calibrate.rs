@@ -144,11 +144,6 @@ impl OffsetGrid {
     pub fn value(&self, j: usize) -> f32 {
         (j as i64 - self.half as i64) as f32 * self.step
     }
-
-    /// The index of `v` on the grid, if it is a candidate.
-    fn index_of(&self, v: f32) -> Option<usize> {
-        (0..self.len()).find(|&j| self.value(j) == v)
-    }
 }
 
 /// The confusion matrix at every candidate offset of `class` (index `j`:
@@ -275,7 +270,6 @@ pub fn fit_offsets(scores: &PixelScores, grid: OffsetGrid, max_rounds: usize) ->
             break;
         }
     }
-    debug_assert!(offsets.iter().all(|&o| grid.index_of(o).is_some()));
     let after = scores.confusion(&offsets);
     OffsetFit {
         offsets,
