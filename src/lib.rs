@@ -17,11 +17,13 @@
 //! | [`fusion`] | height-map fusion of depth, Bayesian label fusion, noise models |
 //! | [`dataset`] | scene folders, fused maps, whole datasets, shards, manifests |
 //! | [`segnet`] | the FuseNet-style labelling networks: layers, training, inference |
+//! | [`bench`] | the comparison: view-based vs map-based vs hybrid, statistics, report, plots |
 //!
 //! Conventions (frames, units, class ids, file formats) follow
 //! `CONVENTIONS.md`, summarised in the README.
 
 pub mod assets;
+pub mod bench;
 pub mod checksum;
 pub mod classes;
 pub mod config;

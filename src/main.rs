@@ -7,6 +7,7 @@ use anyhow::Context;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
 use viewmap::assets::{AssetLibrary, Split, SplitSelection};
+use viewmap::bench::{BenchOptions, Preset};
 use viewmap::config::{Config, EXAMPLE_TOML};
 use viewmap::dataset::fused::{
     FuseOptions, LabelSource, TimingSummary, fuse_folder, fuse_scene, parse_map_arg, summarize, write_fused,
@@ -36,6 +37,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// The end-to-end comparison: view-based vs map-based vs hybrid labelling on the test scenes (results.json, report.md, plots).
+    Bench(BenchArgs),
     /// Render one scene (height map, views, crops, mesh, previews) for inspection.
     Render(RenderArgs),
     /// Generate a dataset (train/val/test scene folders) from a config.
@@ -122,6 +125,41 @@ enum SplitArg {
 #[derive(Clone, Copy, ValueEnum)]
 enum SequenceFormat {
     Tum,
+}
+
+#[derive(Args)]
+struct BenchArgs {
+    /// Protocol defaults: quick (2 scenes, every method, about 3 min) or paper (27 scenes x 1000 frames, full studies).
+    #[arg(long, value_enum, default_value_t = Preset::Quick)]
+    preset: Preset,
+    /// TOML file: a [bench] section over the preset, other sections over scenes/dataset.toml.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// A dataset folder (viewmap generate) whose test split Table I is measured on.
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// View network (default: the bundled models/view.vmnet).
+    #[arg(long)]
+    view_model: Option<PathBuf>,
+    /// Map network (default: the bundled models/map.vmnet).
+    #[arg(long)]
+    map_model: Option<PathBuf>,
+    /// Renderer of the frames.
+    #[arg(long, value_enum, default_value_t = Backend::Cpu)]
+    backend: Backend,
+    /// This process's shard K/N of the scene list (positions p with p mod N == K); a final run without --shard merges.
+    /// Default: from SLURM_ARRAY_TASK_ID/COUNT or JOB_COMPLETION_INDEX + VIEWMAP_SHARD_COUNT, else the whole list.
+    #[arg(long)]
+    shard: Option<Shard>,
+    /// Start over when --out holds results of another configuration or model.
+    #[arg(long)]
+    force: bool,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+    /// Output folder (resumed when it holds the same run).
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(Args)]
@@ -426,6 +464,63 @@ fn run_render(args: RenderArgs) -> anyhow::Result<()> {
     if overview.exists() {
         println!("  look at {}", overview.display());
     }
+    Ok(())
+}
+
+fn run_bench(args: BenchArgs) -> anyhow::Result<()> {
+    let shard = match args.shard {
+        Some(s) => Some(s),
+        None => Shard::from_env(|k| std::env::var(k).ok())?,
+    };
+    let options = BenchOptions {
+        preset: args.preset,
+        config: args.config,
+        data: args.data,
+        view_model: args.view_model,
+        map_model: args.map_model,
+        shard,
+        force: args.force,
+        out: args.out,
+        quiet: args.quiet,
+    };
+    let t0 = std::time::Instant::now();
+    let outcome = viewmap::bench::run(&options, &args.backend.resolve()?)?;
+    println!(
+        "bench: {} scenes run, {} already complete, in {:.1} s -> {}",
+        outcome.scenes_run,
+        outcome.scenes_skipped,
+        t0.elapsed().as_secs_f64(),
+        outcome.out.display()
+    );
+    let Some(r) = &outcome.results else {
+        println!(
+            "  {} scenes of the list still pending (other shards); run without --shard once they are done to merge and report",
+            outcome.scenes_pending
+        );
+        return Ok(());
+    };
+    let m = &r.methods;
+    println!(
+        "  final mIoU after {} frames, mean over {} scenes [95 % CI]:",
+        r.bench.frames,
+        r.scenes.len()
+    );
+    let mut rows = vec![("view-based", &m.view), ("map-based (sliding window)", &m.map_window)];
+    if let Some(t) = &m.map_tiled {
+        rows.push(("map-based (tiled)", t));
+    }
+    rows.push(("hybrid", &m.hybrid));
+    for (name, x) in rows {
+        println!(
+            "    {name:<28} {:.3} [{:.3}, {:.3}]",
+            x.final_miou, x.final_miou_ci[0], x.final_miou_ci[1]
+        );
+    }
+    println!("  findings:");
+    for f in &r.findings {
+        println!("    - {f}");
+    }
+    println!("  report: {}", outcome.out.join("report.md").display());
     Ok(())
 }
 
@@ -881,6 +976,7 @@ fn main() -> ExitCode {
     }
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Bench(args) => run_bench(args),
         Command::Render(args) => run_render(args),
         Command::Generate(args) => run_generate(args),
         Command::Index(args) => run_index(args),

@@ -93,6 +93,23 @@ impl Confusion {
         ious.iter().sum::<f64>() / ious.len() as f64
     }
 
+    /// Mean IoU over the classes present in the ground truth (0 when none
+    /// is): the per-scene score of the benchmark. A class absent from a
+    /// scene would otherwise enter with IoU 0 from a single false vertex
+    /// (or not at all without one); its false positives still count, as
+    /// misses of the true class.
+    pub fn miou_present(&self) -> f64 {
+        let iou = self.iou();
+        let present: Vec<f64> = (0..NUM_CLASSES)
+            .filter(|&c| self.counts[c].iter().sum::<u64>() > 0)
+            .filter_map(|c| iou[c])
+            .collect();
+        if present.is_empty() {
+            return 0.0;
+        }
+        present.iter().sum::<f64>() / present.len() as f64
+    }
+
     /// Fraction of labelled ground truth predicted correctly.
     pub fn accuracy(&self) -> f64 {
         let total = self.total();

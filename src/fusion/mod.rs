@@ -260,6 +260,41 @@ impl HeightMapFusion {
         Ok(count)
     }
 
+    /// The arg-max labels the map would have if `probabilities` (C, rows,
+    /// cols) were fused now by [`integrate_vertex_probabilities`]
+    /// (the same update, d = 0), without changing the map: the hybrid
+    /// method's view-based posterior plus only the *latest* map pass, so a
+    /// new pass replaces the previous one instead of piling correlated
+    /// evidence up. NaN entries (vertices not admitted) keep their
+    /// posterior; unobserved vertices are `NO_LABEL`.
+    ///
+    /// [`integrate_vertex_probabilities`]: HeightMapFusion::integrate_vertex_probabilities
+    pub fn labels_with_vertex_probabilities(&self, probabilities: &[f32]) -> Result<Vec<u8>, FusionError> {
+        let n = self.grid.len();
+        if probabilities.len() != n * NUM_CLASSES {
+            return Err(FusionError::VertexProbabilities);
+        }
+        let alpha = self.config.alpha as f32;
+        Ok(self
+            .states
+            .par_iter()
+            .zip(self.label_states.par_iter())
+            .enumerate()
+            .map(|(v, (s, label))| {
+                if !s.observed() {
+                    return NO_LABEL;
+                }
+                let mut lp = label.log_post;
+                let m: [f32; NUM_CLASSES] = std::array::from_fn(|c| probabilities[c * n + v]);
+                if m.iter().all(|p| p.is_finite() && *p >= 0.0) {
+                    semantic::accumulate(&mut lp, &m, 0.0, alpha);
+                    semantic::normalize(&mut lp);
+                }
+                semantic::argmax(&lp)
+            })
+            .collect())
+    }
+
     pub fn states(&self) -> &[VertexState] {
         &self.states
     }

@@ -1,0 +1,322 @@
+//! The report's plots (PNG and SVG, drawn with plotters): mIoU over frames
+//! and over compute time (the seed's Fig. 5), noise sweeps (Fig. 6) and
+//! noise heat maps (Fig. 7). Text is drawn with an embedded DejaVu Sans
+//! (Bitstream Vera licence, `font/LICENSE-DejaVu.txt`), so no system font
+//! is needed.
+
+use std::path::Path;
+use std::sync::Once;
+
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+use super::results::{NoiseStudy, Results};
+use super::runner::{CurvePoint, SceneResult};
+use crate::error::{Error, Result};
+use crate::io::{png, preview, write_atomic};
+
+static FONT: &[u8] = include_bytes!("font/DejaVuSans.ttf");
+const SIZE: (u32, u32) = (960, 600);
+
+fn register_font() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| {
+        plotters::style::register_font("sans-serif", FontStyle::Normal, FONT)
+            .unwrap_or_else(|_| panic!("the embedded font parses"));
+    });
+}
+
+type Curve = fn(&SceneResult) -> &[CurvePoint];
+
+/// The methods in plot order: name, colour, per-scene curve.
+fn methods(r: &Results) -> Vec<(&'static str, RGBColor, Curve, &super::results::MethodResult)> {
+    let m = &r.methods;
+    let mut v: Vec<(&'static str, RGBColor, Curve, &super::results::MethodResult)> = vec![
+        ("view-based", RGBColor(31, 119, 180), |s| &s.view, &m.view),
+        (
+            "map-based (window)",
+            RGBColor(214, 39, 40),
+            |s| &s.map_window,
+            &m.map_window,
+        ),
+    ];
+    if let Some(t) = &m.map_tiled {
+        v.push(("map-based (tiled)", RGBColor(255, 127, 14), |s| &s.map_tiled, t));
+    }
+    v.push(("hybrid", RGBColor(44, 160, 44), |s| &s.hybrid, &m.hybrid));
+    v
+}
+
+fn err<E: std::fmt::Debug>(what: &str) -> impl Fn(E) -> Error + '_ {
+    move |e| Error::Usage(format!("drawing {what}: {e:?}"))
+}
+
+fn write_png(dir: &Path, name: &str, buf: &[u8]) -> Result<()> {
+    let rgb: Vec<[u8; 3]> = buf.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+    let bytes = png::encode_rgb8(SIZE.0, SIZE.1, &rgb).map_err(Error::Usage)?;
+    Ok(write_atomic(&dir.join(format!("{name}.png")), &bytes)?)
+}
+
+/// Draws `$body` (using the drawing area `$root`) into `$dir/$name.svg` and `.png`.
+macro_rules! plot_both {
+    ($dir:expr, $name:expr, |$root:ident| $body:expr) => {{
+        register_font();
+        let mut svg = String::new();
+        {
+            let $root = SVGBackend::with_string(&mut svg, SIZE).into_drawing_area();
+            $body.map_err(err($name))?;
+            $root.present().map_err(err($name))?;
+        }
+        write_atomic(&$dir.join(format!("{}.svg", $name)), svg.as_bytes())?;
+        let mut buf = vec![0u8; (SIZE.0 * SIZE.1 * 3) as usize];
+        {
+            let $root = BitMapBackend::with_buffer(&mut buf, SIZE).into_drawing_area();
+            $body.map_err(err($name))?;
+            $root.present().map_err(err($name))?;
+        }
+        write_png($dir, $name, &buf)?;
+    }};
+}
+
+fn s<E: std::fmt::Debug>(e: E) -> String {
+    format!("{e:?}")
+}
+
+/// mIoU against frames (`by_time` false) or compute seconds: each scene
+/// thin, the mean bold, its interval shaded (frames only).
+fn curves<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    r: &Results,
+    scenes: &[SceneResult],
+    by_time: bool,
+) -> std::result::Result<(), String> {
+    root.fill(&WHITE).map_err(s)?;
+    let ms = methods(r);
+    let x_of = |p: &CurvePoint| if by_time { p.compute_s } else { f64::from(p.frames) };
+    let xmax = scenes
+        .iter()
+        .flat_map(|sc| ms.iter().flat_map(move |m| (m.2)(sc).iter().map(x_of)))
+        .fold(1e-9, f64::max);
+    let (caption, xdesc) = if by_time {
+        (
+            "mIoU over compute time (reconstruction + labelling + fusion)",
+            "compute time (s)",
+        )
+    } else {
+        ("mIoU over frames fused", "frames")
+    };
+    let mut chart = ChartBuilder::on(root)
+        .caption(caption, ("sans-serif", 22))
+        .margin(12)
+        .x_label_area_size(44)
+        .y_label_area_size(56)
+        .build_cartesian_2d(0f64..xmax * 1.02, 0f64..1f64)
+        .map_err(s)?;
+    chart
+        .configure_mesh()
+        .x_desc(xdesc)
+        .y_desc("mIoU (all vertices)")
+        .label_style(("sans-serif", 15))
+        .draw()
+        .map_err(s)?;
+    for (name, color, curve, method) in &ms {
+        for sc in scenes {
+            chart
+                .draw_series(LineSeries::new(
+                    curve(sc).iter().map(|p| (x_of(p), p.score.miou_all)),
+                    color.mix(0.3).stroke_width(1),
+                ))
+                .map_err(s)?;
+        }
+        if !by_time && method.curve.len() > 1 {
+            let mut band: Vec<(f64, f64)> = method.curve.iter().map(|p| (f64::from(p.frames), p.ci[1])).collect();
+            band.extend(method.curve.iter().rev().map(|p| (f64::from(p.frames), p.ci[0])));
+            chart
+                .draw_series(std::iter::once(Polygon::new(band, color.mix(0.15))))
+                .map_err(s)?;
+        }
+        let mean: Vec<(f64, f64)> = method
+            .curve
+            .iter()
+            .map(|p| (if by_time { p.compute_s } else { f64::from(p.frames) }, p.mean))
+            .collect();
+        let c = *color;
+        chart
+            .draw_series(LineSeries::new(mean.clone(), c.stroke_width(3)))
+            .map_err(s)?
+            .label(*name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], c.stroke_width(3)));
+        if mean.len() == 1 {
+            chart
+                .draw_series(mean.iter().map(|&p| Circle::new(p, 4, c.filled())))
+                .map_err(s)?;
+        }
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::LowerRight)
+        .label_font(("sans-serif", 16))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(s)?;
+    Ok(())
+}
+
+/// Final mIoU per method against one noise kind's level (the other at 0).
+fn sweep<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    noise: &NoiseStudy,
+    pose: bool,
+) -> std::result::Result<(), String> {
+    root.fill(&WHITE).map_err(s)?;
+    let levels = if pose {
+        &noise.pose_noise_t_m
+    } else {
+        &noise.depth_noise_m
+    };
+    let xmax = levels.last().copied().unwrap_or(1.0).max(1e-6) * 1e3;
+    let mut chart = ChartBuilder::on(root)
+        .caption(
+            if pose {
+                "Pose noise (depth exact)"
+            } else {
+                "Depth noise (poses exact)"
+            },
+            ("sans-serif", 22),
+        )
+        .margin(12)
+        .x_label_area_size(44)
+        .y_label_area_size(56)
+        .build_cartesian_2d(0f64..xmax * 1.05, 0f64..1f64)
+        .map_err(s)?;
+    let xdesc = if pose {
+        format!(
+            "translation sigma per axis (mm); rotation {} deg per m",
+            noise.pose_rotation_deg_per_m
+        )
+    } else {
+        "depth sigma per pixel (mm)".to_string()
+    };
+    chart
+        .configure_mesh()
+        .x_desc(xdesc)
+        .y_desc("final mIoU")
+        .label_style(("sans-serif", 15))
+        .draw()
+        .map_err(s)?;
+    let cells: Vec<_> = noise
+        .cells
+        .iter()
+        .filter(|c| if pose { c.depth_m == 0.0 } else { c.pose_t_m == 0.0 })
+        .collect();
+    type Pick = fn(&super::results::NoiseCell) -> &super::stats::Estimate;
+    let series: [(&str, RGBColor, Pick); 3] = [
+        ("view-based", RGBColor(31, 119, 180), |c| &c.view),
+        ("map-based (window)", RGBColor(214, 39, 40), |c| &c.map_window),
+        ("hybrid", RGBColor(44, 160, 44), |c| &c.hybrid),
+    ];
+    for (name, color, pick) in series {
+        let x = |c: &super::results::NoiseCell| 1e3 * if pose { c.pose_t_m } else { c.depth_m };
+        let mut band: Vec<(f64, f64)> = cells.iter().map(|c| (x(c), pick(c).ci[1])).collect();
+        band.extend(cells.iter().rev().map(|c| (x(c), pick(c).ci[0])));
+        chart
+            .draw_series(std::iter::once(Polygon::new(band, color.mix(0.15))))
+            .map_err(s)?;
+        let pts: Vec<(f64, f64)> = cells.iter().map(|c| (x(c), pick(c).mean)).collect();
+        chart
+            .draw_series(LineSeries::new(pts.clone(), color.stroke_width(3)))
+            .map_err(s)?
+            .label(name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], color.stroke_width(3)));
+        chart
+            .draw_series(pts.iter().map(|&p| Circle::new(p, 4, color.filled())))
+            .map_err(s)?;
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::LowerLeft)
+        .label_font(("sans-serif", 16))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(s)?;
+    Ok(())
+}
+
+/// One method's final mIoU over the pose x depth grid.
+fn heatmap<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    noise: &NoiseStudy,
+    title: &str,
+    pick: fn(&super::results::NoiseCell) -> f64,
+) -> std::result::Result<(), String> {
+    root.fill(&WHITE).map_err(s)?;
+    let (np, nd) = (noise.pose_noise_t_m.len(), noise.depth_noise_m.len());
+    let mut chart = ChartBuilder::on(root)
+        .caption(format!("{title}: final mIoU (darker is better)"), ("sans-serif", 22))
+        .margin(12)
+        .x_label_area_size(48)
+        .y_label_area_size(70)
+        .build_cartesian_2d(0f64..np as f64, 0f64..nd as f64)
+        .map_err(s)?;
+    // Cells are labelled with their levels (axis ticks would fall between cells).
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .disable_x_axis()
+        .disable_y_axis()
+        .x_desc("pose translation sigma per axis (mm), left to right")
+        .y_desc("depth sigma (mm), bottom to top")
+        .label_style(("sans-serif", 15))
+        .draw()
+        .map_err(s)?;
+    for c in &noise.cells {
+        let i = noise.pose_noise_t_m.iter().position(|&p| p == c.pose_t_m).unwrap_or(0);
+        let j = noise.depth_noise_m.iter().position(|&d| d == c.depth_m).unwrap_or(0);
+        let v = pick(c);
+        let [r, g, b] = preview::turbo((1.0 - v as f32).clamp(0.0, 1.0));
+        let (x0, y0) = (i as f64, j as f64);
+        chart
+            .draw_series(std::iter::once(Rectangle::new(
+                [(x0, y0), (x0 + 1.0, y0 + 1.0)],
+                RGBColor(r, g, b).filled(),
+            )))
+            .map_err(s)?;
+        chart
+            .draw_series(std::iter::once(Text::new(
+                format!("{v:.3}"),
+                (x0 + 0.4, y0 + 0.6),
+                ("sans-serif", 22).into_font().color(&WHITE),
+            )))
+            .map_err(s)?;
+        chart
+            .draw_series(std::iter::once(Text::new(
+                format!("pose {:.1} mm, depth {:.1} mm", c.pose_t_m * 1e3, c.depth_m * 1e3),
+                (x0 + 0.1, y0 + 0.35),
+                ("sans-serif", 15).into_font().color(&WHITE),
+            )))
+            .map_err(s)?;
+    }
+    Ok(())
+}
+
+/// Writes every plot of the report into `dir`.
+pub fn write_plots(dir: &Path, r: &Results, scenes: &[SceneResult]) -> Result<()> {
+    plot_both!(dir, "miou_vs_frames", |root| curves(&root, r, scenes, false));
+    plot_both!(dir, "miou_vs_time", |root| curves(&root, r, scenes, true));
+    if let Some(noise) = &r.noise {
+        plot_both!(dir, "noise_pose", |root| sweep(&root, noise, true));
+        plot_both!(dir, "noise_depth", |root| sweep(&root, noise, false));
+        type Pick = fn(&super::results::NoiseCell) -> f64;
+        let maps: [(&str, &str, Pick); 3] = [
+            ("noise_heatmap_view", "view-based", |c| c.view.mean),
+            ("noise_heatmap_map_window", "map-based", |c| c.map_window.mean),
+            ("noise_heatmap_hybrid", "hybrid", |c| c.hybrid.mean),
+        ];
+        for (file, title, pick) in maps {
+            plot_both!(dir, file, |root| heatmap(&root, noise, title, pick));
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,336 @@
+//! report.md and its `## Findings`: sentences written from the measured
+//! numbers and their intervals (never from expectations), so flipping the
+//! inputs flips the sentences.
+
+use std::fmt::Write as _;
+
+use super::results::{Difference, MethodResult, Results, Robustness, SEED_FINAL, TimingRow};
+use super::stats::{Estimate, Sign};
+use crate::classes::CLASS_NAMES;
+
+fn f3(x: f64) -> String {
+    format!("{x:.3}")
+}
+
+fn ci(c: [f64; 2]) -> String {
+    format!("[{:.3}, {:.3}]", c[0], c[1])
+}
+
+fn est(e: &Estimate) -> String {
+    format!("{:.3} {}", e.mean, ci(e.ci))
+}
+
+fn method_est(m: &MethodResult) -> String {
+    format!("{:.3} {}", m.final_miou, ci(m.final_miou_ci))
+}
+
+fn difference<'a>(r: &'a Results, prefix: &str) -> Option<&'a Difference> {
+    r.differences.iter().find(|d| d.name.starts_with(prefix))
+}
+
+fn robustness_sentence(kind: &str, rb: &Robustness, claim: &str) -> String {
+    let d = &rb.map_minus_view_drop;
+    let verdict = match d.sign() {
+        Sign::Positive => format!("view-based is more robust to {kind} noise than map-based"),
+        Sign::Negative => format!("map-based is more robust to {kind} noise than view-based"),
+        Sign::Unclear => format!("the two methods' robustness to {kind} noise cannot be told apart"),
+    };
+    format!(
+        "{claim}: {verdict} — from no noise to {:.4} m, view-based drops {}, map-based {}; map drop − view drop {} (n = {}).",
+        rb.level_m,
+        est(&rb.view_drop),
+        est(&rb.map_drop),
+        est(d),
+        d.n
+    )
+}
+
+/// The findings, each stated as measured with its interval.
+pub fn findings(r: &Results) -> Vec<String> {
+    let m = &r.methods;
+    let mut out = Vec::new();
+    if let Some(d) = difference(r, "map_window - view") {
+        let verdict = match d.estimate.sign() {
+            Sign::Positive => "map-based beats view-based",
+            Sign::Negative => "view-based beats map-based",
+            Sign::Unclear => "map-based and view-based cannot be told apart",
+        };
+        out.push(format!(
+            "Without noise, {verdict}: final mIoU map-based (sliding window) {} vs view-based {} after {} frames; paired difference map − view {} over {} scenes (the seed: 0.922 vs 0.889).",
+            method_est(&m.map_window),
+            method_est(&m.view),
+            r.bench.frames,
+            est(&d.estimate),
+            d.estimate.n
+        ));
+    }
+    if let Some(noise) = &r.noise {
+        match &noise.pose {
+            Some(rb) => out.push(robustness_sentence(
+                "pose",
+                rb,
+                "Pose noise (the seed: view-based is the more robust)",
+            )),
+            None => out.push("Pose noise: not measured (one pose level).".into()),
+        }
+        match &noise.depth {
+            Some(rb) => {
+                let d = &rb.map_minus_view_drop;
+                let verdict = match d.sign() {
+                    Sign::Negative => "view-based degrades faster with depth noise than map-based",
+                    Sign::Positive => "map-based degrades faster with depth noise than view-based",
+                    Sign::Unclear => "neither method degrades measurably faster with depth noise",
+                };
+                out.push(format!(
+                    "Depth noise (the seed: view-based degrades faster): {verdict} — from no noise to {:.4} m, view-based drops {}, map-based {}; map drop − view drop {} (n = {}).",
+                    rb.level_m,
+                    est(&rb.view_drop),
+                    est(&rb.map_drop),
+                    est(d),
+                    d.n
+                ));
+            }
+            None => out.push("Depth noise: not measured (one depth level).".into()),
+        }
+    } else {
+        out.push("Noise: no noise study in this run.".into());
+    }
+    if let Some(d) = difference(r, "hybrid - ") {
+        let best = d.name.trim_start_matches("hybrid - ");
+        let verdict = match d.estimate.sign() {
+            Sign::Positive => "the hybrid beats both single methods",
+            Sign::Negative => "the hybrid does not beat the better single method; it is worse",
+            Sign::Unclear => "the hybrid cannot be told apart from the better single method",
+        };
+        out.push(format!(
+            "Hybrid: {verdict}: final mIoU {} vs {best} {}; paired difference hybrid − {best} {} over {} scenes.",
+            method_est(&m.hybrid),
+            if best == "view" {
+                method_est(&m.view)
+            } else {
+                method_est(&m.map_window)
+            },
+            est(&d.estimate),
+            d.estimate.n
+        ));
+    }
+    if !r.scenes_not_started.is_empty() {
+        out.push(format!(
+            "{} of {} scenes never reached the map-based start coverage ({}); they were labelled once, at the last frame.",
+            r.scenes_not_started.len(),
+            r.scenes.len(),
+            r.scenes_not_started.iter().map(u32::to_string).collect::<Vec<_>>().join(", ")
+        ));
+    }
+    out
+}
+
+fn ms(v: Option<f64>) -> String {
+    v.map_or("–".into(), |x| format!("{x:.2}"))
+}
+
+fn timing_line(s: &mut String, t: &TimingRow, scale: f64, unit: &str) {
+    let scaled = |v: Option<f64>| v.map(|x| x / scale);
+    let _ = writeln!(
+        s,
+        "| {} | {} | {} | {} | {} |",
+        t.name,
+        ms(scaled(t.median_ms)),
+        ms(scaled(t.p90_ms)),
+        t.samples,
+        t.seed_ms.map_or("–".into(), |x| format!("{:.2} {unit}", x / scale))
+    );
+}
+
+/// report.md.
+pub fn markdown(r: &Results) -> String {
+    let mut s = String::new();
+    let b = &r.bench;
+    let _ = writeln!(s, "# viewmap bench: view-based vs map-based semantic labelling\n");
+    let _ = writeln!(
+        s,
+        "{} test scenes x {} frames; a view-network pass every {} frame(s) ({:?}); map-based labelling every {} frames from {:.0} % observed; hybrid pass every {} frames. Fractions, 3 decimals; intervals are 95 % bootstrap intervals over scenes ({} resamples). Machine: {} ({} threads, {} rendering). Wall time {:.0} s.\n",
+        r.scenes.len(),
+        b.frames,
+        b.keyframe_every,
+        b.view_labels,
+        b.map_eval_every,
+        100.0 * b.start_coverage,
+        b.hybrid_every,
+        b.bootstrap_resamples,
+        r.machine.cpu_model,
+        r.machine.threads,
+        r.machine.backend,
+        r.wall_s
+    );
+    let _ = writeln!(s, "## Findings\n");
+    for f in &r.findings {
+        let _ = writeln!(s, "- {f}");
+    }
+    let _ = writeln!(s, "\n## Final mIoU after {} frames\n", b.frames);
+    let _ = writeln!(
+        s,
+        "| method | mean over scenes [95 % CI] | pooled | observed vertices | interior (> 2 cells from a boundary) | {} | seed |",
+        CLASS_NAMES.join(" | ")
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
+    let m = &r.methods;
+    let rows: Vec<(&str, &MethodResult, Option<f64>)> = [
+        ("view-based", &m.view, Some(SEED_FINAL[0])),
+        ("map-based (sliding window)", &m.map_window, Some(SEED_FINAL[1])),
+    ]
+    .into_iter()
+    .chain(m.map_tiled.as_ref().map(|t| ("map-based (tiled, exact)", t, None)))
+    .chain([("hybrid", &m.hybrid, None)])
+    .collect();
+    for (name, x, seed) in rows {
+        let _ = writeln!(
+            s,
+            "| {name} | {} | {} | {} | {} | {} | {} |",
+            method_est(x),
+            f3(x.final_miou_pooled),
+            est(&x.final_miou_observed),
+            est(&x.final_miou_interior),
+            x.final_iou.map(|v| v.map_or("–".into(), f3)).join(" | "),
+            seed.map_or("–".into(), f3)
+        );
+    }
+    let _ = writeln!(s, "\nPaired differences of final mIoU (per scene):\n");
+    for d in &r.differences {
+        let _ = writeln!(s, "- {}: {} (n = {})", d.name, est(&d.estimate), d.estimate.n);
+    }
+    let _ = writeln!(
+        s,
+        "\nScores count every map vertex, unobserved ones as wrong. Before a scene's map-based start its map curve is undefined; the map curves average the scenes started by then (n in curve_*.csv). The map-based start waits for {:.0} % coverage, as the seed waits for full coverage: labelling an incomplete map shows the network windows unlike its training crops. A scene that never reaches it is labelled once, at the last frame, as its map is then.\n",
+        100.0 * b.start_coverage
+    );
+    let _ = writeln!(
+        s,
+        "![mIoU over frames](miou_vs_frames.png)\n\n![mIoU over compute time](miou_vs_time.png)\n"
+    );
+    let _ = writeln!(
+        s,
+        "## Hybrid\n\nView-based fusion from the start; every {} frames the map network labels the map and its output is fused (d = 0) into the vertices admitted: observed, posterior height standard deviation <= {} m, alternative hypothesis <= {} of the estimate's information, and every vertex within {} cells observed. Each pass replaces the previous pass's contribution.\n",
+        b.hybrid_every, b.hybrid_max_height_std_m, b.hybrid_max_alt_share, b.hybrid_context_cells
+    );
+    let _ = writeln!(s, "| frames | admitted fraction of all vertices | n |\n|---|---|---|");
+    for p in &r.hybrid_admitted {
+        let _ = writeln!(s, "| {} | {} {} | {} |", p.frames, f3(p.mean), ci(p.ci), p.n);
+    }
+    let _ = writeln!(s, "\n## Table I: networks on the test split\n");
+    let _ = writeln!(
+        s,
+        "| network | mIoU | {} | seed mIoU | seed per class | counted |",
+        CLASS_NAMES.join(" | ")
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|");
+    for t in &r.table_i {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} | {} |",
+            t.network,
+            f3(t.miou),
+            t.iou.map(|v| v.map_or("–".into(), f3)).join(" | "),
+            f3(t.seed[0]),
+            t.seed[1..]
+                .iter()
+                .map(|x| format!("{x:.2}"))
+                .collect::<Vec<_>>()
+                .join(" / "),
+            t.source
+        );
+    }
+    let t2 = &r.table_ii;
+    let _ = writeln!(
+        s,
+        "\n## Table II: computation ({}, {} threads, {})\n",
+        t2.machine.cpu_model, t2.machine.threads, t2.machine.backend
+    );
+    let _ = writeln!(
+        s,
+        "| per frame | median ms | p90 ms | samples | seed (GPU) |\n|---|---|---|---|---|"
+    );
+    for t in &t2.per_frame {
+        timing_line(&mut s, t, 1.0, "ms");
+    }
+    let _ = writeln!(
+        s,
+        "\n| one map labelling | median s | p90 s | samples | seed (GPU) |\n|---|---|---|---|---|"
+    );
+    for t in &t2.map_labelling {
+        timing_line(&mut s, t, 1e3, "s");
+    }
+    let _ = writeln!(
+        s,
+        "\nMap labelling as repeated during a run: {} s per scene (median; the seed labels a map once in {} s). Rendering is our synthetic sensor, not the seed's data loading (6.13 ms, frames read from disk); the compute-time axis leaves it out, as the seed does.\n",
+        ms(t2.map_labelling_per_run_s),
+        t2.seed_map_label_s
+    );
+    let _ = writeln!(s, "## Alpha (label decay rate)\n");
+    let _ = writeln!(
+        s,
+        "The decay distance d is at most a cell diagonal (~{:.1} mm), so alpha can only matter at large values.\n",
+        1.5
+    );
+    let _ = writeln!(s, "| alpha (1/m) | final mIoU [95 % CI] | observed |\n|---|---|---|");
+    for a in &r.alpha {
+        let _ = writeln!(s, "| {} | {} | {} |", a.alpha, est(&a.miou_all), est(&a.miou_observed));
+    }
+    if let Some(n) = &r.noise {
+        let _ = writeln!(
+            s,
+            "\n## Noise\n\nScenes {:?} x {} noise seeds, {} frames. Pose noise perturbs only the poses used for fusion, independently per frame: translation sigma per axis, rotation sigma per axis = {} degrees per metre of translation sigma. Depth noise perturbs the depth the system sees, the view network's input included. Pose levels {:?} m, depth levels {:?} m.\n",
+            n.scenes, n.seeds, b.frames, n.pose_rotation_deg_per_m, n.pose_noise_t_m, n.depth_noise_m
+        );
+        let _ = writeln!(
+            s,
+            "| pose t (m) | depth (m) | view-based | map-based | hybrid | n |\n|---|---|---|---|---|---|"
+        );
+        for c in &n.cells {
+            let _ = writeln!(
+                s,
+                "| {} | {} | {} | {} | {} | {} |",
+                c.pose_t_m,
+                c.depth_m,
+                est(&c.view),
+                est(&c.map_window),
+                est(&c.hybrid),
+                c.view.n
+            );
+        }
+        let _ = writeln!(
+            s,
+            "\n![pose noise](noise_pose.png) ![depth noise](noise_depth.png)\n\n![view-based](noise_heatmap_view.png) ![map-based](noise_heatmap_map_window.png) ![hybrid](noise_heatmap_hybrid.png)\n"
+        );
+    }
+    let _ = writeln!(
+        s,
+        "## Qualitative (first scene)\n\nRows: frame counts; columns: ground truth, view-based, map-based (its latest labelling, black before its start), hybrid, then their errors (green right, red wrong, black unobserved).\n\n![labels](figure.png)\n"
+    );
+    let _ = writeln!(
+        s,
+        "## Per scene\n\n| scene | start frame | final coverage | view | map (window) | map (tiled) | hybrid |\n|---|---|---|---|---|---|---|"
+    );
+    for sc in &r.scenes {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} | {} | {} |",
+            sc.index,
+            sc.start_frame.map_or("never".into(), |f| f.to_string()),
+            f3(sc.final_coverage),
+            f3(sc.view),
+            f3(sc.map_window),
+            sc.map_tiled.map_or("–".into(), f3),
+            f3(sc.hybrid)
+        );
+    }
+    let _ = writeln!(
+        s,
+        "\nModels: view {} (sha256 {}), map {} (sha256 {}).",
+        r.models.view,
+        &r.models.view_sha256[..16.min(r.models.view_sha256.len())],
+        r.models.map,
+        &r.models.map_sha256[..16.min(r.models.map_sha256.len())]
+    );
+    s
+}

@@ -1,0 +1,871 @@
+//! results.json: the per-scene results combined into the comparison —
+//! final mIoU per method with intervals, curves over frames and over
+//! compute time, paired differences, Tables I and II, the alpha and noise
+//! studies — and the CSV files beside it.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use super::protocol::BenchConfig;
+use super::runner::{CurvePoint, SceneResult, Score};
+use super::stats::{Estimate, bootstrap, mean, paired_difference, quantile};
+use crate::classes::{CLASS_NAMES, NUM_CLASSES};
+use crate::config::Config;
+use crate::error::Result;
+use crate::io::write_atomic;
+use crate::metrics::Confusion;
+
+/// The seed's Table I (test IoU: mean, surface, remote, keyboard, plane).
+pub const SEED_TABLE_I_VIEW: [f64; 5] = [0.95, 0.99, 0.89, 0.74, 0.51];
+pub const SEED_TABLE_I_MAP: [f64; 5] = [0.93, 0.99, 0.68, 0.91, 0.78];
+/// The seed's Table II (GPU, ms per frame) and map labelling time (s).
+pub const SEED_TABLE_II_MS: [(&str, f64); 4] = [
+    ("data loading", 6.13),
+    ("reconstruction", 1.78),
+    ("semantic segmentation (1 forward pass)", 77.0),
+    ("semantic fusion", 31.05),
+];
+pub const SEED_MAP_LABEL_S: f64 = 8.3;
+/// The seed's final mIoU at 1000 frames (view-based, map-based).
+pub const SEED_FINAL: [f64; 2] = [0.889, 0.922];
+
+/// Where the run happened (timings depend on it).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Machine {
+    pub cpu_model: String,
+    pub threads: usize,
+    pub backend: String,
+}
+
+impl Machine {
+    pub fn here(backend: &str) -> Machine {
+        let cpu_model = std::fs::read_to_string("/proc/cpuinfo")
+            .ok()
+            .and_then(|s| {
+                s.lines()
+                    .find(|l| l.starts_with("model name"))
+                    .and_then(|l| l.split(':').nth(1))
+                    .map(|m| m.trim().to_string())
+            })
+            .unwrap_or_else(|| std::env::consts::ARCH.to_string());
+        Machine {
+            cpu_model,
+            threads: rayon::current_num_threads(),
+            backend: backend.to_string(),
+        }
+    }
+}
+
+/// The networks used.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ModelInfo {
+    pub view: String,
+    pub view_sha256: String,
+    pub map: String,
+    pub map_sha256: String,
+}
+
+/// A method's mean curve point over the scenes scored at `frames`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CurveMean {
+    pub frames: u32,
+    pub mean: f64,
+    pub ci: [f64; 2],
+    pub n: usize,
+    /// Mean compute time so far over the same scenes (seconds; varies by run).
+    pub compute_s: f64,
+}
+
+/// One method over all scenes.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MethodResult {
+    /// Mean over scenes of the final per-scene mIoU (all vertices).
+    pub final_miou: f64,
+    pub final_miou_ci: [f64; 2],
+    /// mIoU of the confusion pooled over scenes (CONVENTIONS.md's figure).
+    pub final_miou_pooled: f64,
+    pub final_miou_observed: Estimate,
+    pub final_miou_interior: Estimate,
+    /// Mean over scenes of the final per-class IoU (scenes where defined).
+    pub final_iou: [Option<f64>; NUM_CLASSES],
+    pub curve: Vec<CurveMean>,
+}
+
+/// A paired difference of final mIoU over scenes.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Difference {
+    pub name: String,
+    #[serde(flatten)]
+    pub estimate: Estimate,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Methods {
+    pub view: MethodResult,
+    pub map_window: MethodResult,
+    pub map_tiled: Option<MethodResult>,
+    pub hybrid: MethodResult,
+}
+
+/// One network's row of Table I.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TableIRow {
+    pub network: String,
+    pub miou: f64,
+    pub iou: [Option<f64>; NUM_CLASSES],
+    pub seed: [f64; 5],
+    /// What was counted.
+    pub source: String,
+}
+
+/// One row of Table II.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TimingRow {
+    pub name: String,
+    pub median_ms: Option<f64>,
+    pub p90_ms: Option<f64>,
+    pub samples: usize,
+    pub seed_ms: Option<f64>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TableII {
+    pub per_frame: Vec<TimingRow>,
+    /// One map labelling (sliding window / tiled / hybrid pass), ms.
+    pub map_labelling: Vec<TimingRow>,
+    /// Median over scenes of the time spent labelling the map during a run (s).
+    pub map_labelling_per_run_s: Option<f64>,
+    pub seed_map_label_s: f64,
+    pub machine: Machine,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AlphaRow {
+    pub alpha: f64,
+    pub miou_all: Estimate,
+    pub miou_observed: Estimate,
+}
+
+/// A noise cell: per method the mean over (scene, seed).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NoiseCell {
+    pub pose_t_m: f64,
+    pub pose_r_deg: f64,
+    pub depth_m: f64,
+    pub view: Estimate,
+    pub map_window: Estimate,
+    pub hybrid: Estimate,
+}
+
+/// Paired drops of final mIoU from no noise to the largest level of one noise kind.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Robustness {
+    /// The largest level (metres).
+    pub level_m: f64,
+    pub view_drop: Estimate,
+    pub map_drop: Estimate,
+    pub hybrid_drop: Estimate,
+    /// Map drop minus view drop: > 0 means view-based is more robust.
+    pub map_minus_view_drop: Estimate,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NoiseStudy {
+    pub scenes: Vec<u32>,
+    pub seeds: u32,
+    pub pose_noise_t_m: Vec<f64>,
+    pub pose_rotation_deg_per_m: f64,
+    pub depth_noise_m: Vec<f64>,
+    pub cells: Vec<NoiseCell>,
+    pub pose: Option<Robustness>,
+    pub depth: Option<Robustness>,
+}
+
+/// Per-scene final figures.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SceneSummary {
+    pub index: u32,
+    pub seed: u64,
+    pub start_frame: Option<u32>,
+    pub final_coverage: f64,
+    pub view: f64,
+    pub map_window: f64,
+    pub map_tiled: Option<f64>,
+    pub hybrid: f64,
+}
+
+/// results.json.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Results {
+    pub format_version: u32,
+    pub tool_version: String,
+    pub config: Config,
+    pub bench: BenchConfig,
+    pub models: ModelInfo,
+    pub machine: Machine,
+    pub scenes: Vec<SceneSummary>,
+    /// Scenes whose map never reached the start coverage (labelled once at the last frame).
+    pub scenes_not_started: Vec<u32>,
+    pub methods: Methods,
+    pub differences: Vec<Difference>,
+    /// Mean over scenes of the hybrid passes' admitted fraction (of all vertices).
+    pub hybrid_admitted: Vec<CurveMean>,
+    pub table_i: Vec<TableIRow>,
+    pub table_ii: TableII,
+    pub alpha: Vec<AlphaRow>,
+    pub noise: Option<NoiseStudy>,
+    pub findings: Vec<String>,
+    /// Wall time of the scenes (sum, seconds; varies by run).
+    pub wall_s: f64,
+}
+
+fn final_score(curve: &[CurvePoint]) -> &Score {
+    &curve.last().expect("every method is scored at the last frame").score
+}
+
+fn estimate(values: &[f64], bench: &BenchConfig, tag: u64) -> Estimate {
+    bootstrap(values, bench.bootstrap_resamples, bench.seed ^ tag).unwrap_or(Estimate {
+        mean: f64::NAN,
+        ci: [f64::NAN, f64::NAN],
+        n: 0,
+    })
+}
+
+fn method_result(
+    scenes: &[SceneResult],
+    bench: &BenchConfig,
+    curve_of: fn(&SceneResult) -> &[CurvePoint],
+) -> MethodResult {
+    let finals: Vec<&Score> = scenes.iter().map(|s| final_score(curve_of(s))).collect();
+    let all: Vec<f64> = finals.iter().map(|s| s.miou_all).collect();
+    let e = estimate(&all, bench, 1);
+    let mut pooled = Confusion::default();
+    for s in &finals {
+        pooled.merge(&s.confusion_all);
+    }
+    let final_iou = std::array::from_fn(|c| {
+        let v: Vec<f64> = finals.iter().filter_map(|s| s.iou_all[c]).collect();
+        mean(&v)
+    });
+    let mut frames: Vec<u32> = scenes
+        .iter()
+        .flat_map(|s| curve_of(s).iter().map(|p| p.frames))
+        .collect();
+    frames.sort_unstable();
+    frames.dedup();
+    let curve = frames
+        .iter()
+        .map(|&f| {
+            let points: Vec<&CurvePoint> = scenes
+                .iter()
+                .filter_map(|s| curve_of(s).iter().find(|p| p.frames == f))
+                .collect();
+            let v: Vec<f64> = points.iter().map(|p| p.score.miou_all).collect();
+            let t: Vec<f64> = points.iter().map(|p| p.compute_s).collect();
+            let e = estimate(&v, bench, 2 + u64::from(f));
+            CurveMean {
+                frames: f,
+                mean: e.mean,
+                ci: e.ci,
+                n: e.n,
+                compute_s: mean(&t).unwrap_or(0.0),
+            }
+        })
+        .collect();
+    MethodResult {
+        final_miou: e.mean,
+        final_miou_ci: e.ci,
+        final_miou_pooled: pooled.miou(),
+        final_miou_observed: estimate(&finals.iter().map(|s| s.miou_observed).collect::<Vec<_>>(), bench, 3),
+        final_miou_interior: estimate(&finals.iter().map(|s| s.miou_interior).collect::<Vec<_>>(), bench, 4),
+        final_iou,
+        curve,
+    }
+}
+
+fn timing_row(name: &str, values: Vec<f64>, seed_ms: Option<f64>) -> TimingRow {
+    TimingRow {
+        name: name.to_string(),
+        median_ms: quantile(&values, 0.5),
+        p90_ms: quantile(&values, 0.9),
+        samples: values.len(),
+        seed_ms,
+    }
+}
+
+fn table_i_row(network: &str, c: &Confusion, seed: [f64; 5], source: &str) -> TableIRow {
+    TableIRow {
+        network: network.to_string(),
+        miou: c.miou(),
+        iou: c.iou(),
+        seed,
+        source: source.to_string(),
+    }
+}
+
+/// Combines the per-scene results (in scene-list order).
+pub fn combine(
+    scenes: &[SceneResult],
+    config: &Config,
+    bench: &BenchConfig,
+    models: ModelInfo,
+    machine: Machine,
+    table_i_override: Option<Vec<TableIRow>>,
+) -> Results {
+    let view = method_result(scenes, bench, |s| &s.view);
+    let map_window = method_result(scenes, bench, |s| &s.map_window);
+    let map_tiled = bench.map_tiled.then(|| method_result(scenes, bench, |s| &s.map_tiled));
+    let hybrid = method_result(scenes, bench, |s| &s.hybrid);
+    let finals = |f: fn(&SceneResult) -> &[CurvePoint]| -> Vec<f64> {
+        scenes.iter().map(|s| final_score(f(s)).miou_all).collect()
+    };
+    let (v, mw, h) = (finals(|s| &s.view), finals(|s| &s.map_window), finals(|s| &s.hybrid));
+    let diff = |name: &str, a: &[f64], b: &[f64], tag: u64| Difference {
+        name: name.to_string(),
+        estimate: paired_difference(a, b, bench.bootstrap_resamples, bench.seed ^ tag).expect("at least one scene"),
+    };
+    let mut differences = vec![diff("map_window - view", &mw, &v, 11)];
+    if bench.map_tiled {
+        let mt = finals(|s| &s.map_tiled);
+        differences.push(diff("map_tiled - view", &mt, &v, 12));
+        differences.push(diff("map_tiled - map_window", &mt, &mw, 13));
+    }
+    let (best_name, best) = if map_window.final_miou >= view.final_miou {
+        ("map_window", &mw)
+    } else {
+        ("view", &v)
+    };
+    differences.push(diff(&format!("hybrid - {best_name}"), &h, best, 14));
+
+    let summaries = scenes
+        .iter()
+        .map(|s| SceneSummary {
+            index: s.index,
+            seed: s.seed,
+            start_frame: s.start_frame,
+            final_coverage: s.coverage.last().map_or(0.0, |c| c.1),
+            view: final_score(&s.view).miou_all,
+            map_window: final_score(&s.map_window).miou_all,
+            map_tiled: bench.map_tiled.then(|| final_score(&s.map_tiled).miou_all),
+            hybrid: final_score(&s.hybrid).miou_all,
+        })
+        .collect();
+    let mut pass_frames: Vec<u32> = scenes
+        .iter()
+        .flat_map(|s| s.hybrid_passes.iter().map(|p| p.frames))
+        .collect();
+    pass_frames.sort_unstable();
+    pass_frames.dedup();
+    let hybrid_admitted = pass_frames
+        .iter()
+        .map(|&f| {
+            let v: Vec<f64> = scenes
+                .iter()
+                .filter_map(|s| s.hybrid_passes.iter().find(|p| p.frames == f))
+                .map(|p| p.admitted_fraction)
+                .collect();
+            let e = estimate(&v, bench, 20 + u64::from(f));
+            CurveMean {
+                frames: f,
+                mean: e.mean,
+                ci: e.ci,
+                n: e.n,
+                compute_s: 0.0,
+            }
+        })
+        .collect();
+
+    let table_i = table_i_override.unwrap_or_else(|| {
+        let mut cv = Confusion::default();
+        let mut cm = Confusion::default();
+        for s in scenes {
+            cv.merge(&s.table_i_view);
+            cm.merge(&s.table_i_map);
+        }
+        vec![
+            table_i_row(
+                "view",
+                &cv,
+                SEED_TABLE_I_VIEW,
+                "the bench's keyframes against their rendered labels",
+            ),
+            table_i_row(
+                "map",
+                &cm,
+                SEED_TABLE_I_MAP,
+                "the final sliding-window labelling of the fused maps, observed vertices",
+            ),
+        ]
+    });
+
+    let gather = |f: fn(&SceneResult) -> &Vec<f64>| -> Vec<f64> { scenes.iter().flat_map(|s| f(s).clone()).collect() };
+    let seed_ms = |i: usize| Some(SEED_TABLE_II_MS[i].1);
+    let table_ii = TableII {
+        per_frame: vec![
+            timing_row("rendering", gather(|s| &s.timings.render_ms), None),
+            timing_row("reconstruction", gather(|s| &s.timings.reconstruction_ms), seed_ms(1)),
+            timing_row(
+                "semantic segmentation (1 forward pass)",
+                gather(|s| &s.timings.segmentation_ms),
+                seed_ms(2),
+            ),
+            timing_row("semantic fusion", gather(|s| &s.timings.semantic_fusion_ms), seed_ms(3)),
+        ],
+        map_labelling: vec![
+            timing_row(
+                "map labelling, sliding window",
+                gather(|s| &s.timings.map_window_ms),
+                Some(SEED_MAP_LABEL_S * 1e3),
+            ),
+            timing_row("map labelling, tiled", gather(|s| &s.timings.map_tiled_ms), None),
+            timing_row(
+                "hybrid pass (labelling + admission)",
+                gather(|s| &s.timings.hybrid_pass_ms),
+                None,
+            ),
+        ],
+        map_labelling_per_run_s: quantile(
+            &scenes
+                .iter()
+                .map(|s| s.timings.map_window_ms.iter().sum::<f64>() / 1e3)
+                .collect::<Vec<_>>(),
+            0.5,
+        ),
+        seed_map_label_s: SEED_MAP_LABEL_S,
+        machine: machine.clone(),
+    };
+
+    let alpha = bench
+        .alphas
+        .iter()
+        .enumerate()
+        .map(|(i, &a)| {
+            let pick = |f: fn(&Score) -> f64| -> Vec<f64> { scenes.iter().map(|s| f(&s.alpha[i].score)).collect() };
+            AlphaRow {
+                alpha: a,
+                miou_all: estimate(&pick(|s| s.miou_all), bench, 30 + i as u64),
+                miou_observed: estimate(&pick(|s| s.miou_observed), bench, 40 + i as u64),
+            }
+        })
+        .collect();
+
+    let noise = noise_study(scenes, bench);
+    let mut results = Results {
+        format_version: 1,
+        tool_version: env!("CARGO_PKG_VERSION").to_string(),
+        config: config.clone(),
+        bench: bench.clone(),
+        models,
+        machine,
+        scenes: summaries,
+        scenes_not_started: scenes
+            .iter()
+            .filter(|s| s.start_frame.is_none())
+            .map(|s| s.index)
+            .collect(),
+        methods: Methods {
+            view,
+            map_window,
+            map_tiled,
+            hybrid,
+        },
+        differences,
+        hybrid_admitted,
+        table_i,
+        table_ii,
+        alpha,
+        noise,
+        findings: Vec::new(),
+        wall_s: scenes.iter().map(|s| s.timings.wall_s).sum(),
+    };
+    results.findings = super::report::findings(&results);
+    results
+}
+
+fn noise_study(scenes: &[SceneResult], bench: &BenchConfig) -> Option<NoiseStudy> {
+    let noisy: Vec<&SceneResult> = scenes.iter().filter(|s| !s.noise.is_empty()).collect();
+    if noisy.is_empty() {
+        return None;
+    }
+    type Pick = fn(&super::runner::NoiseResult) -> f64;
+    let picks: [Pick; 3] = [|c| c.view.miou_all, |c| c.map_window.miou_all, |c| c.hybrid.miou_all];
+    // Samples of a cell: one per (scene, seed); the noise-free cell once per scene.
+    let samples = |p: f64, d: f64, pick: Pick| -> Vec<(u32, u32, f64)> {
+        noisy
+            .iter()
+            .flat_map(|s| {
+                s.noise
+                    .iter()
+                    .filter(move |c| c.pose_t_m == p && c.depth_m == d)
+                    .map(move |c| (s.index, c.seed_index, pick(c)))
+            })
+            .collect()
+    };
+    let mut cells = Vec::new();
+    for (di, &d) in bench.depth_noise_m.iter().enumerate() {
+        for (pi, &p) in bench.pose_noise_t_m.iter().enumerate() {
+            let tag = 100 + (di * 64 + pi) as u64 * 4;
+            let est = |k: usize| {
+                let v: Vec<f64> = samples(p, d, picks[k]).iter().map(|x| x.2).collect();
+                estimate(&v, bench, tag + k as u64)
+            };
+            cells.push(NoiseCell {
+                pose_t_m: p,
+                pose_r_deg: p * bench.pose_rotation_deg_per_m,
+                depth_m: d,
+                view: est(0),
+                map_window: est(1),
+                hybrid: est(2),
+            });
+        }
+    }
+    // Paired drops: zero-noise score of the scene minus the noisy (scene, seed) score.
+    let robustness = |p: f64, d: f64, level: f64, tag: u64| -> Option<Robustness> {
+        if level == 0.0 {
+            return None;
+        }
+        let drops = |pick: Pick| -> Vec<f64> {
+            let zero = samples(0.0, 0.0, pick);
+            samples(p, d, pick)
+                .iter()
+                .filter_map(|(scene, _, v)| zero.iter().find(|z| z.0 == *scene).map(|z| z.2 - v))
+                .collect()
+        };
+        let (dv, dm, dh) = (drops(picks[0]), drops(picks[1]), drops(picks[2]));
+        Some(Robustness {
+            level_m: level,
+            view_drop: estimate(&dv, bench, tag),
+            map_drop: estimate(&dm, bench, tag + 1),
+            hybrid_drop: estimate(&dh, bench, tag + 2),
+            map_minus_view_drop: paired_difference(&dm, &dv, bench.bootstrap_resamples, bench.seed ^ (tag + 3))?,
+        })
+    };
+    let pmax = *bench.pose_noise_t_m.last().expect("validated non-empty");
+    let dmax = *bench.depth_noise_m.last().expect("validated non-empty");
+    Some(NoiseStudy {
+        scenes: noisy.iter().map(|s| s.index).collect(),
+        seeds: bench.noise_seeds,
+        pose_noise_t_m: bench.pose_noise_t_m.clone(),
+        pose_rotation_deg_per_m: bench.pose_rotation_deg_per_m,
+        depth_noise_m: bench.depth_noise_m.clone(),
+        cells,
+        pose: robustness(pmax, 0.0, pmax, 500),
+        depth: robustness(0.0, dmax, dmax, 600),
+    })
+}
+
+fn opt(v: Option<f64>) -> String {
+    v.map_or(String::new(), |x| format!("{x}"))
+}
+
+fn write_csv(path: &Path, header: &str, rows: impl IntoIterator<Item = String>) -> Result<()> {
+    let mut text = String::from(header);
+    text.push('\n');
+    for r in rows {
+        text.push_str(&r);
+        text.push('\n');
+    }
+    Ok(write_atomic(path, text.as_bytes())?)
+}
+
+/// One CSV per curve and table into `dir`.
+pub fn write_csvs(dir: &Path, r: &Results) -> Result<()> {
+    let m = &r.methods;
+    let mut curves = vec![("view", &m.view), ("map_window", &m.map_window), ("hybrid", &m.hybrid)];
+    if let Some(t) = &m.map_tiled {
+        curves.push(("map_tiled", t));
+    }
+    for (name, method) in curves {
+        write_csv(
+            &dir.join(format!("curve_{name}.csv")),
+            "frames,mean_miou,ci_lo,ci_hi,n,compute_s",
+            method.curve.iter().map(|p| {
+                format!(
+                    "{},{},{},{},{},{}",
+                    p.frames, p.mean, p.ci[0], p.ci[1], p.n, p.compute_s
+                )
+            }),
+        )?;
+    }
+    write_csv(
+        &dir.join("final.csv"),
+        "method,final_miou,ci_lo,ci_hi,pooled_miou,observed_miou,interior_miou",
+        [("view", &m.view), ("map_window", &m.map_window), ("hybrid", &m.hybrid)]
+            .into_iter()
+            .chain(m.map_tiled.as_ref().map(|t| ("map_tiled", t)))
+            .map(|(n, x)| {
+                format!(
+                    "{n},{},{},{},{},{},{}",
+                    x.final_miou,
+                    x.final_miou_ci[0],
+                    x.final_miou_ci[1],
+                    x.final_miou_pooled,
+                    x.final_miou_observed.mean,
+                    x.final_miou_interior.mean
+                )
+            }),
+    )?;
+    write_csv(
+        &dir.join("scenes.csv"),
+        "index,seed,start_frame,final_coverage,view,map_window,map_tiled,hybrid",
+        r.scenes.iter().map(|s| {
+            format!(
+                "{},{},{},{},{},{},{},{}",
+                s.index,
+                s.seed,
+                s.start_frame.map_or(String::new(), |f| f.to_string()),
+                s.final_coverage,
+                s.view,
+                s.map_window,
+                opt(s.map_tiled),
+                s.hybrid
+            )
+        }),
+    )?;
+    write_csv(
+        &dir.join("differences.csv"),
+        "difference,mean,ci_lo,ci_hi,n",
+        r.differences.iter().map(|d| {
+            format!(
+                "{},{},{},{},{}",
+                d.name, d.estimate.mean, d.estimate.ci[0], d.estimate.ci[1], d.estimate.n
+            )
+        }),
+    )?;
+    write_csv(
+        &dir.join("table_i.csv"),
+        &format!(
+            "network,miou,{},seed_miou,{}",
+            CLASS_NAMES.join(","),
+            CLASS_NAMES.map(|c| format!("seed_{c}")).join(",")
+        ),
+        r.table_i.iter().map(|t| {
+            format!(
+                "{},{},{},{}",
+                t.network,
+                t.miou,
+                t.iou.map(opt).join(","),
+                t.seed.map(|x| x.to_string()).join(",")
+            )
+        }),
+    )?;
+    write_csv(
+        &dir.join("table_ii.csv"),
+        "step,median_ms,p90_ms,samples,seed_ms",
+        r.table_ii.per_frame.iter().chain(&r.table_ii.map_labelling).map(|t| {
+            format!(
+                "{},{},{},{},{}",
+                t.name,
+                opt(t.median_ms),
+                opt(t.p90_ms),
+                t.samples,
+                opt(t.seed_ms)
+            )
+        }),
+    )?;
+    write_csv(
+        &dir.join("alpha.csv"),
+        "alpha_per_m,miou_all,ci_lo,ci_hi,miou_observed,n",
+        r.alpha.iter().map(|a| {
+            format!(
+                "{},{},{},{},{},{}",
+                a.alpha, a.miou_all.mean, a.miou_all.ci[0], a.miou_all.ci[1], a.miou_observed.mean, a.miou_all.n
+            )
+        }),
+    )?;
+    write_csv(
+        &dir.join("hybrid_admitted.csv"),
+        "frames,mean_admitted_fraction,ci_lo,ci_hi,n",
+        r.hybrid_admitted
+            .iter()
+            .map(|p| format!("{},{},{},{},{}", p.frames, p.mean, p.ci[0], p.ci[1], p.n)),
+    )?;
+    if let Some(n) = &r.noise {
+        write_csv(
+            &dir.join("noise.csv"),
+            "pose_t_m,pose_r_deg,depth_m,view,view_lo,view_hi,map_window,map_lo,map_hi,hybrid,hybrid_lo,hybrid_hi,n",
+            n.cells.iter().map(|c| {
+                format!(
+                    "{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                    c.pose_t_m,
+                    c.pose_r_deg,
+                    c.depth_m,
+                    c.view.mean,
+                    c.view.ci[0],
+                    c.view.ci[1],
+                    c.map_window.mean,
+                    c.map_window.ci[0],
+                    c.map_window.ci[1],
+                    c.hybrid.mean,
+                    c.hybrid.ci[0],
+                    c.hybrid.ci[1],
+                    c.view.n
+                )
+            }),
+        )?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bench::protocol::Preset;
+    use crate::bench::runner::{NoiseResult, SceneTimings};
+
+    fn score(miou: f64) -> Score {
+        Score {
+            miou_all: miou,
+            miou_observed: miou,
+            miou_interior: miou,
+            iou_all: [Some(miou); NUM_CLASSES],
+            confusion_all: Confusion::default(),
+        }
+    }
+
+    fn point(frames: u32, miou: f64) -> CurvePoint {
+        CurvePoint {
+            frames,
+            score: score(miou),
+            compute_s: f64::from(frames),
+        }
+    }
+
+    /// A scene whose final view / map / hybrid mIoU are given, and whose
+    /// noise cells drop view-based by `view_drop` (pose) and map-based by
+    /// `map_drop` (pose); depth the other way round.
+    fn scene(index: u32, view: f64, map: f64, hybrid: f64, view_drop: f64, map_drop: f64) -> SceneResult {
+        let cell = |p: f64, d: f64, dv: f64, dm: f64| NoiseResult {
+            pose_t_m: p,
+            pose_r_deg: 0.0,
+            depth_m: d,
+            seed_index: 0,
+            view: score(view - dv),
+            map_window: score(map - dm),
+            hybrid: score(hybrid - dv.min(dm)),
+        };
+        SceneResult {
+            format_version: 1,
+            index,
+            position: index,
+            seed: 0,
+            frames: 100,
+            start_frame: Some(60),
+            coverage: vec![(100, 1.0)],
+            view: vec![point(50, view - 0.1), point(100, view)],
+            map_window: vec![point(100, map)],
+            map_tiled: vec![point(100, map)],
+            hybrid: vec![point(50, view - 0.1), point(100, hybrid)],
+            hybrid_passes: Vec::new(),
+            table_i_view: Confusion::default(),
+            table_i_map: Confusion::default(),
+            alpha: Vec::new(),
+            noise: vec![
+                cell(0.0, 0.0, 0.0, 0.0),
+                cell(0.01, 0.0, view_drop, map_drop),
+                cell(0.0, 0.01, map_drop, view_drop),
+            ],
+            timings: SceneTimings::default(),
+        }
+    }
+
+    fn combine_scenes(scenes: &[SceneResult]) -> Results {
+        let bench = BenchConfig {
+            frames: 100,
+            alphas: Vec::new(),
+            pose_noise_t_m: vec![0.0, 0.01],
+            depth_noise_m: vec![0.0, 0.01],
+            ..BenchConfig::preset(Preset::Quick)
+        };
+        let models = ModelInfo {
+            view: "v".into(),
+            view_sha256: "0".repeat(64),
+            map: "m".into(),
+            map_sha256: "0".repeat(64),
+        };
+        let machine = Machine {
+            cpu_model: "test".into(),
+            threads: 1,
+            backend: "cpu".into(),
+        };
+        combine(scenes, &Config::default(), &bench, models, machine, None)
+    }
+
+    #[test]
+    fn means_intervals_and_pairs_by_hand() {
+        let r = combine_scenes(&[
+            scene(0, 0.80, 0.90, 0.92, 0.05, 0.3),
+            scene(1, 0.70, 0.82, 0.85, 0.06, 0.2),
+            scene(2, 0.90, 0.95, 0.96, 0.04, 0.25),
+        ]);
+        assert!((r.methods.view.final_miou - 0.8).abs() < 1e-12);
+        assert!((r.methods.map_window.final_miou - 0.89).abs() < 1e-12);
+        let d = &r.differences[0];
+        assert_eq!(d.name, "map_window - view");
+        assert!((d.estimate.mean - 0.09).abs() < 1e-12);
+        // Differences 0.10, 0.12, 0.05: the interval lies within them.
+        assert!(d.estimate.ci[0] >= 0.05 - 1e-12 && d.estimate.ci[1] <= 0.12 + 1e-12);
+        // The view curve at 50 frames averages three scenes; the map curve starts later.
+        assert_eq!(r.methods.view.curve[0].frames, 50);
+        assert_eq!(r.methods.view.curve[0].n, 3);
+        assert!((r.methods.view.curve[0].mean - 0.7).abs() < 1e-12);
+        assert_eq!(r.methods.map_window.curve.len(), 1);
+        let pose = r.noise.as_ref().unwrap().pose.as_ref().unwrap();
+        assert!((pose.view_drop.mean - 0.05).abs() < 1e-12);
+        assert!((pose.map_drop.mean - 0.25).abs() < 1e-12);
+    }
+
+    #[test]
+    fn findings_follow_the_numbers() {
+        // Map better, view more robust to pose noise, view worse with depth
+        // noise, hybrid better than both: the seed's story.
+        let seedlike = combine_scenes(&[
+            scene(0, 0.80, 0.90, 0.95, 0.05, 0.3),
+            scene(1, 0.70, 0.82, 0.88, 0.06, 0.2),
+            scene(2, 0.90, 0.95, 0.99, 0.04, 0.25),
+        ]);
+        let f = seedlike.findings.join("\n");
+        assert!(f.contains("Without noise, map-based beats view-based"), "{f}");
+        assert!(
+            f.contains("view-based is more robust to pose noise than map-based"),
+            "{f}"
+        );
+        assert!(
+            f.contains("view-based degrades faster with depth noise than map-based"),
+            "{f}"
+        );
+        assert!(f.contains("the hybrid beats both single methods"), "{f}");
+        // Flip every input: every sentence flips.
+        let flipped = combine_scenes(&[
+            scene(0, 0.90, 0.80, 0.70, 0.3, 0.05),
+            scene(1, 0.82, 0.70, 0.60, 0.2, 0.06),
+            scene(2, 0.95, 0.90, 0.80, 0.25, 0.04),
+        ]);
+        let f = flipped.findings.join("\n");
+        assert!(f.contains("Without noise, view-based beats map-based"), "{f}");
+        assert!(
+            f.contains("map-based is more robust to pose noise than view-based"),
+            "{f}"
+        );
+        assert!(
+            f.contains("map-based degrades faster with depth noise than view-based"),
+            "{f}"
+        );
+        assert!(f.contains("the hybrid does not beat the better single method"), "{f}");
+        assert!(
+            f.contains("hybrid − view"),
+            "the better single method is view-based here: {f}"
+        );
+        // Mixed signs: cannot be told apart.
+        let mixed = combine_scenes(&[
+            scene(0, 0.80, 0.90, 0.85, 0.1, 0.1),
+            scene(1, 0.90, 0.80, 0.85, 0.1, 0.1),
+        ]);
+        let f = mixed.findings.join("\n");
+        assert!(f.contains("cannot be told apart"), "{f}");
+        // The report prints the findings and the numbers as results.json holds them.
+        let md = crate::bench::report::markdown(&seedlike);
+        assert!(md.contains("## Findings") && md.contains("0.890"), "{md}");
+    }
+}

@@ -1,0 +1,426 @@
+//! `viewmap bench` end to end on a tiny protocol (one or two scenes, 60
+//! frames, a 257² map): every output, the ground-truth upper bound, the
+//! hybrid's replace-not-accumulate rule against the fusion engine's own
+//! update, resume and shard merging, and bad input.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use serde_json::Value;
+use viewmap::assets::{AssetLibrary, Split};
+use viewmap::bench::runner::{admitted_vertices, hybrid_labels, view_labels};
+use viewmap::bench::{BenchSetup, Preset};
+use viewmap::dataset::fused::{FuseOptions, LabelSource, fuse_scene};
+use viewmap::dataset::sample_dataset_scene;
+use viewmap::fusion::noise::NoiseConfig;
+use viewmap::render::ResolvedBackend;
+
+const TINY: &str = r#"
+[render]
+heightmap_resolution = 257
+crop_size = [128, 96]
+
+[bench]
+scenes = [0]
+frames = 60
+keyframe_every = 5
+start_coverage = 0.3
+map_eval_every = 20
+hybrid_every = 30
+hybrid_max_height_std_m = 0.001
+hybrid_context_cells = 2
+alphas = [0.0, 1000.0]
+noise_scenes = [0]
+pose_noise_t_m = [0.0, 0.01]
+depth_noise_m = [0.0, 0.01]
+figure_frames = [20, 60]
+bootstrap_resamples = 200
+"#;
+
+fn viewmap(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_viewmap"))
+        .args(args)
+        .env("RAYON_NUM_THREADS", "2")
+        .output()
+        .expect("viewmap runs")
+}
+
+fn write_config(dir: &Path, name: &str, text: &str) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+fn bench(config: &Path, out: &Path, extra: &[&str]) -> Output {
+    let mut args = vec![
+        "bench",
+        "--quiet",
+        "--config",
+        config.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    viewmap(&args)
+}
+
+fn ok(o: &Output) {
+    assert!(
+        o.status.success(),
+        "viewmap failed:\n{}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+fn json(path: &Path) -> Value {
+    serde_json::from_slice(&std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))).unwrap()
+}
+
+/// results.json without what varies between runs (timings, machine).
+fn deterministic(mut v: Value) -> Value {
+    fn strip(v: &mut Value) {
+        match v {
+            Value::Object(m) => {
+                for k in ["compute_s", "table_ii", "machine", "timings", "wall_s", "findings"] {
+                    m.remove(k);
+                }
+                m.values_mut().for_each(strip);
+            }
+            Value::Array(a) => a.iter_mut().for_each(strip),
+            _ => {}
+        }
+    }
+    strip(&mut v);
+    v
+}
+
+#[test]
+fn tiny_run_writes_every_output() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = write_config(dir.path(), "tiny.toml", TINY);
+    let out = dir.path().join("out");
+    let o = bench(&config, &out, &[]);
+    ok(&o);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("final mIoU after 60 frames"), "{stdout}");
+    for f in [
+        "bench.json",
+        "results.json",
+        "report.md",
+        "figure.png",
+        "curve_view.csv",
+        "curve_map_window.csv",
+        "curve_map_tiled.csv",
+        "curve_hybrid.csv",
+        "final.csv",
+        "scenes.csv",
+        "differences.csv",
+        "table_i.csv",
+        "table_ii.csv",
+        "alpha.csv",
+        "noise.csv",
+        "hybrid_admitted.csv",
+        "miou_vs_frames.png",
+        "miou_vs_frames.svg",
+        "miou_vs_time.png",
+        "noise_pose.png",
+        "noise_depth.svg",
+        "noise_heatmap_view.png",
+        "noise_heatmap_map_window.png",
+        "noise_heatmap_hybrid.png",
+        "scenes/000000/result.json",
+    ] {
+        assert!(out.join(f).is_file(), "missing {f}");
+    }
+    let r = json(&out.join("results.json"));
+    assert_eq!(r["format_version"], 1);
+    for m in ["view", "map_window", "map_tiled", "hybrid"] {
+        let method = &r["methods"][m];
+        let f = method["final_miou"].as_f64().unwrap_or_else(|| panic!("{m}: {method}"));
+        assert!((0.0..=1.0).contains(&f), "{m}: {f}");
+        let ci = method["final_miou_ci"].as_array().unwrap();
+        assert!(ci[0].as_f64().unwrap() <= f && f <= ci[1].as_f64().unwrap());
+        let curve = method["curve"].as_array().unwrap();
+        assert!(!curve.is_empty());
+        assert_eq!(curve.last().unwrap()["frames"], 60);
+    }
+    // The view curve is scored every 20 frames; the map one from its start.
+    let frames: Vec<u64> = r["methods"]["view"]["curve"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["frames"].as_u64().unwrap())
+        .collect();
+    assert_eq!(frames, [20, 40, 60]);
+    assert_eq!(r["table_i"].as_array().unwrap().len(), 2);
+    assert_eq!(r["table_ii"]["per_frame"].as_array().unwrap().len(), 4);
+    assert_eq!(r["alpha"].as_array().unwrap().len(), 2);
+    assert_eq!(r["noise"]["cells"].as_array().unwrap().len(), 4);
+    assert!(r["noise"]["pose"]["map_minus_view_drop"]["mean"].is_number());
+    assert!(r["findings"].as_array().unwrap().len() >= 4);
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    for heading in [
+        "## Findings",
+        "## Table I",
+        "## Table II",
+        "## Alpha",
+        "## Noise",
+        "## Hybrid",
+    ] {
+        assert!(report.contains(heading), "report lacks {heading}");
+    }
+    // Coverage never falls, and the start is where it first reached the threshold.
+    let scene = json(&out.join("scenes/000000/result.json"));
+    let cov: Vec<f64> = scene["coverage"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c[1].as_f64().unwrap())
+        .collect();
+    assert!(cov.windows(2).all(|w| w[1] >= w[0]), "{cov:?}");
+    let start = scene["start_frame"].as_u64().expect("a 0.3 start coverage is reached");
+    let map_frames: Vec<u64> = scene["map_window"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["frames"].as_u64().unwrap())
+        .collect();
+    assert!(map_frames.iter().all(|&f| f >= start), "{map_frames:?} start {start}");
+    assert_eq!(*map_frames.last().unwrap(), 60);
+    // Hybrid passes at 30 and 60 frames, each admitting part of the map.
+    let passes = scene["hybrid_passes"].as_array().unwrap();
+    assert_eq!(passes.len(), 2);
+    for p in passes {
+        let a = p["admitted_fraction"].as_f64().unwrap();
+        assert!(a > 0.0 && a < 1.0, "{p}");
+    }
+    // A second run finds everything done and changes nothing but timings.
+    let before = deterministic(r);
+    ok(&bench(&config, &out, &[]));
+    assert_eq!(deterministic(json(&out.join("results.json"))), before);
+}
+
+#[test]
+fn ground_truth_labels_bound_the_view_based_method() {
+    // Every frame labelled with its rendered ground truth, on the full 1 mm
+    // map, until the scene is well covered: what is left wrong is fusion's
+    // own (label boundaries, overhangs a height map cannot hold).
+    let dir = tempfile::tempdir().unwrap();
+    let text = r#"
+[bench]
+scenes = [1]
+frames = 200
+view_spp = 1
+keyframe_every = 1
+view_labels = "ground_truth"
+start_coverage = 0.3
+map_eval_every = 200
+map_tiled = false
+hybrid_every = 200
+alphas = []
+noise_scenes = []
+figure_frames = [200]
+bootstrap_resamples = 100
+"#;
+    let config = write_config(dir.path(), "gt.toml", text);
+    let out = dir.path().join("out");
+    ok(&bench(&config, &out, &[]));
+    let r = json(&out.join("results.json"));
+    let view = &r["methods"]["view"];
+    let observed = view["final_miou_observed"]["mean"].as_f64().unwrap();
+    let interior = view["final_miou_interior"]["mean"].as_f64().unwrap();
+    assert!(
+        observed >= 0.95,
+        "view-based with ground-truth labels, observed vertices: {observed}"
+    );
+    assert!(interior >= 0.99, "interior: {interior}");
+    // Coverage shows in the all-vertex score, which is lower.
+    assert!(view["final_miou"].as_f64().unwrap() < observed);
+    // Table I of ground-truth labels is perfect.
+    assert_eq!(r["table_i"][0]["miou"].as_f64().unwrap(), 1.0);
+    assert!(r["noise"].is_null());
+}
+
+#[test]
+fn resumed_and_sharded_runs_equal_one_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = TINY
+        .replace("scenes = [0]", "scenes = [0, 1]")
+        .replace("alphas = [0.0, 1000.0]", "alphas = [1000.0]")
+        .replace("pose_noise_t_m = [0.0, 0.01]", "pose_noise_t_m = [0.0]");
+    let config = write_config(dir.path(), "two.toml", &text);
+    let whole = dir.path().join("whole");
+    ok(&bench(&config, &whole, &[]));
+    let one_run = deterministic(json(&whole.join("results.json")));
+
+    // Stopped after its first scene (shard 0/2 runs only it), then resumed.
+    let resumed = dir.path().join("resumed");
+    let o = bench(&config, &resumed, &["--shard", "0/2"]);
+    ok(&o);
+    assert!(String::from_utf8_lossy(&o.stdout).contains("1 scenes of the list still pending"));
+    assert!(!resumed.join("results.json").exists(), "a shard does not report");
+    let sharded = dir.path().join("sharded");
+    copy_dir(&resumed, &sharded);
+    let o = Command::new(env!("CARGO_BIN_EXE_viewmap"))
+        .args(["bench", "--quiet", "--config", config.to_str().unwrap(), "--out"])
+        .arg(&resumed)
+        .env("RAYON_NUM_THREADS", "1")
+        .output()
+        .unwrap();
+    ok(&o);
+    assert!(String::from_utf8_lossy(&o.stdout).contains("1 scenes run, 1 already complete"));
+    assert_eq!(deterministic(json(&resumed.join("results.json"))), one_run);
+
+    // Shard 1/2 into the same folder, then a merging run that runs nothing.
+    ok(&bench(&config, &sharded, &["--shard", "1/2"]));
+    let o = bench(&config, &sharded, &[]);
+    ok(&o);
+    assert!(String::from_utf8_lossy(&o.stdout).contains("0 scenes run, 2 already complete"));
+    assert_eq!(deterministic(json(&sharded.join("results.json"))), one_run);
+
+    // A changed protocol under the same folder is refused unless --force.
+    let changed = write_config(dir.path(), "changed.toml", &text.replace("frames = 60", "frames = 40"));
+    let o = bench(&changed, &whole, &[]);
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("bench.json") && err.contains("--force"), "{err}");
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let target = to.join(e.file_name());
+        if e.file_type().unwrap().is_dir() {
+            copy_dir(&e.path(), &target);
+        } else {
+            std::fs::copy(e.path(), target).unwrap();
+        }
+    }
+}
+
+#[test]
+fn bad_input_is_refused_naming_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let cases: Vec<(Vec<String>, &str)> = vec![
+        (
+            vec![
+                "--config".into(),
+                write_config(dir.path(), "broken.toml", "[bench\nframes = 3")
+                    .display()
+                    .to_string(),
+            ],
+            "broken.toml",
+        ),
+        (
+            vec![
+                "--config".into(),
+                write_config(dir.path(), "unknown.toml", "[bench]\nframez = 3\n")
+                    .display()
+                    .to_string(),
+            ],
+            "framez",
+        ),
+        (
+            vec![
+                "--view-model".into(),
+                concat!(env!("CARGO_MANIFEST_DIR"), "/models/map.vmnet").into(),
+            ],
+            "map.vmnet",
+        ),
+        (
+            vec!["--data".into(), dir.path().join("empty").display().to_string()],
+            "manifest.json",
+        ),
+    ];
+    std::fs::create_dir_all(dir.path().join("empty")).unwrap();
+    for (args, needle) in cases {
+        let mut all = vec![
+            "bench".to_string(),
+            "--quiet".into(),
+            "--out".into(),
+            out.display().to_string(),
+        ];
+        all.extend(args);
+        let o = Command::new(env!("CARGO_BIN_EXE_viewmap")).args(&all).output().unwrap();
+        assert_eq!(o.status.code(), Some(1), "{all:?}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains(needle), "{all:?}: {err}");
+        assert!(!err.contains("panicked"), "{err}");
+        assert!(!out.exists(), "{all:?} wrote {}", out.display());
+    }
+}
+
+/// The hybrid's labels are the view-based posterior plus only the latest
+/// map pass: exactly what the fusion engine's own
+/// `integrate_vertex_probabilities` gives when applied once to the same
+/// map, and exactly the view-based labels when nothing is admitted.
+#[test]
+fn hybrid_pass_equals_the_engine_update_and_an_empty_mask_is_view_based() {
+    let setup = BenchSetup::from_toml(Preset::Quick, TINY, "tiny").unwrap();
+    let library = AssetLibrary::from_config(&setup.config.assets).unwrap();
+    let scene = sample_dataset_scene(&setup.config, &library, Split::Test, 0).unwrap();
+    let options = FuseOptions {
+        frames: 30,
+        // Geometry only: a uniform posterior, so a pass decides the admitted labels.
+        labels: LabelSource::None,
+        noise: NoiseConfig::default(),
+        fusion: setup.config.fusion.clone(),
+        spp: 1,
+        stop_at_observed: None,
+    };
+    let a = fuse_scene(&scene, &options, &ResolvedBackend::Cpu).unwrap();
+    let mut b = fuse_scene(&scene, &options, &ResolvedBackend::Cpu).unwrap();
+    let n = a.fusion.grid.len();
+    // A confident map pass that says "keyboard" everywhere.
+    let mut probs = vec![0.0f32; 4 * n];
+    probs[2 * n..3 * n].fill(0.97);
+    for c in [0, 1, 3] {
+        probs[c * n..(c + 1) * n].fill(0.01);
+    }
+    let mask = admitted_vertices(&a.fusion, &setup.bench);
+    let admitted = mask.iter().filter(|&&m| m).count();
+    assert!(admitted > 0 && admitted < a.fusion.observed_count(), "{admitted}");
+    let mut masked = probs.clone();
+    for (v, &m) in mask.iter().enumerate() {
+        if !m {
+            for c in 0..4 {
+                masked[c * n + v] = f32::NAN;
+            }
+        }
+    }
+    let hybrid = a.fusion.labels_with_vertex_probabilities(&masked).unwrap();
+    b.fusion.integrate_vertex_probabilities(&masked).unwrap();
+    assert_eq!(hybrid, b.fusion.labels());
+    assert_ne!(hybrid, a.fusion.labels(), "the pass changed labels");
+    // Nothing admitted: exactly view-based.
+    let empty = vec![f32::NAN; 4 * n];
+    assert_eq!(
+        a.fusion.labels_with_vertex_probabilities(&empty).unwrap(),
+        a.fusion.labels()
+    );
+    assert_eq!(hybrid_labels(&a.fusion, &empty).unwrap(), view_labels(&a.fusion));
+    // No label was fused: the view-based method has labelled nothing (an
+    // arg-max of the uniform posterior would say "surface"), the hybrid
+    // exactly the admitted vertices.
+    assert!(view_labels(&a.fusion).iter().all(|&l| l == 255));
+    let h = hybrid_labels(&a.fusion, &masked).unwrap();
+    assert!(h.iter().zip(&mask).all(|(&l, &m)| if m { l == 2 } else { l == 255 }));
+    // Admission: observed, low height variance, a fully observed neighbourhood.
+    let states = a.fusion.states();
+    let cols = a.fusion.grid.cols as usize;
+    let k = setup.bench.hybrid_context_cells as usize;
+    for (v, &m) in mask.iter().enumerate() {
+        if m {
+            assert!(states[v].observed() && states[v].weight >= 1e6 - 1.0);
+            let (r, c) = (v / cols, v % cols);
+            for rr in r.saturating_sub(k)..=(r + k).min(a.fusion.grid.rows as usize - 1) {
+                for cc in c.saturating_sub(k)..=(c + k).min(cols - 1) {
+                    assert!(states[rr * cols + cc].observed());
+                }
+            }
+        }
+    }
+}
