@@ -135,9 +135,13 @@ fn curves<DB: DrawingBackend>(
                 .draw_series(std::iter::once(Polygon::new(band, color.mix(0.15))))
                 .map_err(s)?;
         }
+        // Over time, only where every scene of the curve is scored: a mean
+        // time over a changing set of scenes would zigzag.
+        let full = method.curve.iter().map(|p| p.n).max().unwrap_or(0);
         let mean: Vec<(f64, f64)> = method
             .curve
             .iter()
+            .filter(|p| !by_time || p.n == full)
             .map(|p| (if by_time { p.compute_s } else { f64::from(p.frames) }, p.mean))
             .collect();
         let c = *color;

@@ -64,6 +64,21 @@ pub fn findings(r: &Results) -> Vec<String> {
             d.estimate.n
         ));
     }
+    if let Some(d) = difference(r, "contour loss") {
+        let loss = |x: &MethodResult| x.final_miou_interior.mean - x.final_miou_observed.mean;
+        let verdict = match d.estimate.sign() {
+            Sign::Negative => "map-based loses less at object contours than view-based",
+            Sign::Positive => "view-based loses less at object contours than map-based",
+            Sign::Unclear => "the methods' losses at object contours cannot be told apart",
+        };
+        out.push(format!(
+            "Contours (the seed: map-based is better at object borders): {verdict} — interior minus observed mIoU is {:.3} for map-based and {:.3} for view-based; paired difference {} over {} scenes.",
+            loss(&m.map_window),
+            loss(&m.view),
+            est(&d.estimate),
+            d.estimate.n
+        ));
+    }
     if let Some(noise) = &r.noise {
         match &noise.pose {
             Some(rb) => out.push(robustness_sentence(

@@ -87,7 +87,7 @@ pub struct MethodResult {
     pub final_miou_pooled: f64,
     pub final_miou_observed: Estimate,
     pub final_miou_interior: Estimate,
-    /// Mean over scenes of the final per-class IoU (scenes where defined).
+    /// Mean of the final per-class IoU over the scenes whose ground truth has the class.
     pub final_iou: [Option<f64>; NUM_CLASSES],
     pub curve: Vec<CurveMean>,
 }
@@ -244,8 +244,14 @@ fn method_result(
     for s in &finals {
         pooled.merge(&s.confusion_all);
     }
+    // Per class over the scenes that have the class (an absent class's IoU
+    // is 0 or undefined, whatever the method does on the others).
     let final_iou = std::array::from_fn(|c| {
-        let v: Vec<f64> = finals.iter().filter_map(|s| s.iou_all[c]).collect();
+        let v: Vec<f64> = finals
+            .iter()
+            .filter(|s| s.confusion_all.counts[c].iter().sum::<u64>() > 0)
+            .filter_map(|s| s.iou_all[c])
+            .collect();
         mean(&v)
     });
     let mut frames: Vec<u32> = scenes
@@ -331,6 +337,22 @@ pub fn combine(
         differences.push(diff("map_tiled - view", &mt, &v, 12));
         differences.push(diff("map_tiled - map_window", &mt, &mw, 13));
     }
+    // What each method loses at object contours: interior minus observed mIoU.
+    let contour = |f: fn(&SceneResult) -> &[CurvePoint]| -> Vec<f64> {
+        scenes
+            .iter()
+            .map(|s| {
+                let sc = final_score(f(s));
+                sc.miou_interior - sc.miou_observed
+            })
+            .collect()
+    };
+    differences.push(diff(
+        "contour loss map_window - view",
+        &contour(|s| &s.map_window),
+        &contour(|s| &s.view),
+        15,
+    ));
     let (best_name, best) = if map_window.final_miou >= view.final_miou {
         ("map_window", &mw)
     } else {
