@@ -287,14 +287,12 @@ pub fn view_labels(fusion: &HeightMapFusion) -> Vec<u8> {
 /// (`probs`, NaN where not admitted); `NO_LABEL` where neither labelled.
 pub fn hybrid_labels(fusion: &HeightMapFusion, probs: &[f32]) -> Result<Vec<u8>> {
     let mut labels = fusion.labels_with_vertex_probabilities(probs).map_err(fusion_error)?;
-    let n = labels.len();
     for (v, l) in labels.iter_mut().enumerate() {
         let lp = fusion.log_posterior(v);
         if probs[v].is_nan() && lp.iter().all(|x| *x == lp[0]) {
             *l = NO_LABEL;
         }
     }
-    debug_assert_eq!(probs.len(), n * NUM_CLASSES);
     Ok(labels)
 }
 
