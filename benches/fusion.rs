@@ -45,7 +45,7 @@ fn main() {
     let mut config = Config::default();
     config.scene.objects = [8, 8];
     let library = AssetLibrary::from_config(&config.assets).unwrap();
-    let scene = sample_scene(&config, &library, 1, SplitSelection::Test).unwrap();
+    let scene = sample_scene(&config.scene_settings(), &library, 1, SplitSelection::Test).unwrap();
     let tracer = CpuTracer::new(World::build(&scene).unwrap());
     let k = Intrinsics::from_fov(320, 240, 60.0, 45.0);
     let mut trajectory = Trajectory::of_scene(&scene);

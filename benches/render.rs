@@ -13,8 +13,8 @@ use obvhs::ray::{Ray, RayHit};
 use obvhs::triangle::Triangle;
 use viewmap::assets::{AssetLibrary, SplitSelection};
 use viewmap::config::Config;
+use viewmap::dataset::scene_folder;
 use viewmap::geometry::{Grid, Intrinsics};
-use viewmap::io::scene_folder;
 use viewmap::render::camera::{OrthoCamera, PerspectiveCamera};
 use viewmap::render::{CpuTracer, World, sample_seed};
 use viewmap::scene::{sample_scene, view_poses};
@@ -40,7 +40,7 @@ fn main() {
     let mut config = Config::default();
     config.scene.objects = [8, 8];
     let library = AssetLibrary::from_config(&config.assets).unwrap();
-    let scene = sample_scene(&config, &library, 1, SplitSelection::All).unwrap();
+    let scene = sample_scene(&config.scene_settings(), &library, 1, SplitSelection::All).unwrap();
     let world = World::build(&scene).unwrap();
     let triangles = world.triangle_count();
 

@@ -1,4 +1,5 @@
-//! The class table of CONVENTIONS.md: ids, names and preview colours.
+//! The class table of the data contract (docs/conventions.md): ids, names,
+//! preview colours, and the object [`Category`] behind each non-surface class.
 
 use serde::{Deserialize, Serialize};
 
@@ -40,4 +41,53 @@ pub fn class_table() -> Vec<ClassEntry> {
 /// Preview colour of a label (black for `NO_LABEL` or unknown ids).
 pub fn class_color(label: u8) -> [u8; 3] {
     CLASS_COLORS.get(label as usize).copied().unwrap_or([0, 0, 0])
+}
+
+/// An object category; its class id is its row of the class table.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Category {
+    /// Remote controls (class 1).
+    RemoteControl,
+    /// Computer keyboards (class 2).
+    Keyboard,
+    /// Model aeroplanes (class 3).
+    ModelPlane,
+}
+
+impl Category {
+    /// Every category, in class-id order.
+    pub const ALL: [Category; 3] = [Category::RemoteControl, Category::Keyboard, Category::ModelPlane];
+
+    /// The category's class id.
+    pub fn class_id(self) -> u8 {
+        match self {
+            Category::RemoteControl => 1,
+            Category::Keyboard => 2,
+            Category::ModelPlane => 3,
+        }
+    }
+
+    /// The class name (as in the class table).
+    pub fn name(self) -> &'static str {
+        CLASS_NAMES[self.class_id() as usize]
+    }
+
+    /// Real-world size range of the longest horizontal extent (metres).
+    pub fn size_range_m(self) -> (f32, f32) {
+        match self {
+            Category::RemoteControl => (0.15, 0.25),
+            Category::Keyboard => (0.30, 0.45),
+            Category::ModelPlane => (0.15, 0.40),
+        }
+    }
+
+    /// ShapeNetCore synset id of the category.
+    pub fn shapenet_synset(self) -> &'static str {
+        match self {
+            Category::RemoteControl => "04074963",
+            Category::Keyboard => "03085013",
+            Category::ModelPlane => "02691156",
+        }
+    }
 }

@@ -3,32 +3,43 @@
 //! height-map SLAM system (Landgraf et al., "Comparing View-Based and
 //! Map-Based Semantic Labelling in Real-Time SLAM").
 //!
-//! Data flows one way; a module imports only modules above it here:
+//! Data flows one way; a module imports only modules above it here (the
+//! test `tests/layering.rs` reads every `crate::` path and enforces it):
 //!
 //! | module | owns |
 //! | --- | --- |
-//! | [`random`], [`checksum`], [`classes`], [`config`] | seeded randomness, SHA-256, the class table, TOML configuration |
+//! | [`random`], [`checksum`] | seeded randomness, SHA-256 |
+//! | [`classes`] | the class table and the object categories behind it |
+//! | [`settings`] | configuration errors that name file and key; range checks |
+//! | [`colour`] | sRGB and linear colour |
 //! | [`metrics`] | confusion matrices, IoU / mIoU, height errors |
 //! | [`geometry`] | meshes, shapes, poses, intrinsics, grids, footprints |
-//! | [`assets`] | object categories, procedural instances, mesh loaders, the split |
-//! | [`scene`] | scene and view sampling, scene.json |
-//! | [`render`] | the world, cameras, the CPU BVH tracer, shading, textures |
-//! | [`io`] | EXR, PNG, JSON, .npy, PLY, TUM, previews, the scene folder layout |
-//! | [`fusion`] | height-map fusion of depth, Bayesian label fusion, noise models |
-//! | [`dataset`] | scene folders, fused maps, whole datasets, shards, manifests |
+//! | [`frame`] | what a camera or a height map yields in memory |
+//! | [`fusion`] | height-map fusion of depth, Bayesian label fusion, noise models, `[fusion]` |
+//! | [`assets`] | procedural instances, mesh loaders, the split, `[assets]` |
+//! | [`scene`] | scene and view sampling, scene.json, `[scene]` `[lights]` `[camera]` `[render]` `[trajectory]` |
+//! | [`config`] | the configuration file: every section, plus `[dataset]` |
+//! | [`render`] | the world, cameras, the CPU and GPU tracers, shading, textures |
+//! | [`io`] | formats: EXR, PNG, JSON, .npy, PLY, TUM, previews, atomic writes |
+//! | [`error`] | the library's top-level error |
+//! | [`dataset`] | scene folders and their layout, fused maps, whole datasets, shards, manifests |
 //! | [`segnet`] | the FuseNet-style labelling networks: layers, training, inference |
 //! | [`bench`] | the comparison: view-based vs map-based vs hybrid, statistics, report, plots |
 //!
-//! Conventions (frames, units, class ids, file formats) follow
-//! `CONVENTIONS.md`, summarised in the README.
+//! The fusion sits above the synthetic side on purpose: it knows frames,
+//! poses and grids and nothing of how they were made, so a real sensor's
+//! frames go through it unchanged. Conventions (frames, units, class ids,
+//! file formats) are the data contract in `docs/conventions.md`.
 
 pub mod assets;
 pub mod bench;
 pub mod checksum;
 pub mod classes;
+pub mod colour;
 pub mod config;
 pub mod dataset;
 pub mod error;
+pub mod frame;
 pub mod fusion;
 pub mod geometry;
 pub mod io;
@@ -37,5 +48,6 @@ pub mod random;
 pub mod render;
 pub mod scene;
 pub mod segnet;
+pub mod settings;
 
 pub use error::{Error, Result};

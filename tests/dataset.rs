@@ -243,7 +243,7 @@ fn splits_are_disjoint_and_counted() {
         serde_json::from_slice(&std::fs::read(out.join("train/000002/crops/crops.json")).unwrap()).unwrap();
     assert_eq!(crops.source, viewmap::config::CropSource::Fused);
     assert_eq!(crops.fused_frames, Some(60));
-    let (_, map) = viewmap::io::scene_folder::read_heightmap(&out.join("train/000002/heightmap")).unwrap();
+    let (_, map) = viewmap::dataset::scene_folder::read_heightmap(&out.join("train/000002/heightmap")).unwrap();
     let c = &crops.crops[3];
     assert!(c.observed >= crops.min_observed);
     let (w, _, labels) = viewmap::io::png::read_gray8(&out.join("train/000002/crops/000003_labels.png")).unwrap();

@@ -21,7 +21,7 @@ fn bin() -> Command {
 fn scene(seed: u64) -> Scene {
     let config = Config::default();
     let library = AssetLibrary::from_config(&config.assets).unwrap();
-    sample_scene(&config, &library, seed, SplitSelection::Test).unwrap()
+    sample_scene(&config.scene_settings(), &library, seed, SplitSelection::Test).unwrap()
 }
 
 fn options(frames: u32, labels: LabelSource) -> FuseOptions {
@@ -293,7 +293,7 @@ fn fuse_command_is_deterministic_and_reads_folders() {
     }
     let (shape, probs) = viewmap::io::npy::read_f32(&a.join("heightmap/probs.npy")).unwrap();
     assert_eq!(shape, vec![4, 1025, 1025]);
-    let (_, labels) = viewmap::io::scene_folder::read_heightmap(&a.join("heightmap")).unwrap();
+    let (_, labels) = viewmap::dataset::scene_folder::read_heightmap(&a.join("heightmap")).unwrap();
     let n = 1025 * 1025;
     for v in (0..n).step_by(997) {
         let p: Vec<f32> = (0..4).map(|c| probs[c * n + v]).collect();
@@ -362,7 +362,7 @@ fn fuse_command_is_deterministic_and_reads_folders() {
             f3.to_str().unwrap(),
         ],
     );
-    let (meta, _) = viewmap::io::scene_folder::read_heightmap(&f3.join("heightmap")).unwrap();
+    let (meta, _) = viewmap::dataset::scene_folder::read_heightmap(&f3.join("heightmap")).unwrap();
     assert_eq!((meta.rows, meta.source.as_str()), (513, "fused"));
 }
 

@@ -40,7 +40,7 @@ fn gpu() -> Option<Arc<GpuContext>> {
 fn scene(seed: u64) -> Scene {
     let config = Config::default();
     let library = AssetLibrary::from_config(&config.assets).unwrap();
-    sample_scene(&config, &library, seed, SplitSelection::All).unwrap()
+    sample_scene(&config.scene_settings(), &library, seed, SplitSelection::All).unwrap()
 }
 
 /// Test 1: random scenes, views and height maps, GPU vs CPU.

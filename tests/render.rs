@@ -8,8 +8,9 @@ use std::process::Command;
 use glam::{DVec3, Vec3A, dvec3};
 use viewmap::assets::{AssetLibrary, AssetSource, Category, Material, SplitSelection};
 use viewmap::config::Config;
+use viewmap::dataset::scene_folder;
 use viewmap::geometry::{Grid, Intrinsics};
-use viewmap::io::{exr, png, scene_folder};
+use viewmap::io::{exr, png};
 use viewmap::render::bvh::TriangleEdges;
 use viewmap::render::cpu::HIT_TABLE;
 use viewmap::render::{CpuTracer, World};
@@ -22,7 +23,7 @@ fn bin() -> Command {
 fn base_scene(seed: u64) -> Scene {
     let config = Config::default();
     let library = AssetLibrary::from_config(&config.assets).unwrap();
-    sample_scene(&config, &library, seed, SplitSelection::All).unwrap()
+    sample_scene(&config.scene_settings(), &library, seed, SplitSelection::All).unwrap()
 }
 
 fn box_object(size: [f32; 3], position: [f64; 3], yaw_rad: f64) -> SceneObject {

@@ -6,6 +6,7 @@
 //! coordinates for the table. Evaluation lives in `render::texture`; this
 //! module only describes materials and samples them.
 
+use crate::colour::srgb_to_linear;
 use serde::{Deserialize, Serialize};
 
 use crate::random::Rng;
@@ -150,15 +151,6 @@ pub fn mix(a: Rgb, b: Rgb, t: f32) -> Rgb {
         a[1] + (b[1] - a[1]) * t,
         a[2] + (b[2] - a[2]) * t,
     ]
-}
-
-/// sRGB (0..1) to linear.
-pub fn srgb_to_linear(c: f32) -> f32 {
-    if c <= 0.04045 {
-        c / 12.92
-    } else {
-        ((c + 0.055) / 1.055).powf(2.4)
-    }
 }
 
 /// A colour given as sRGB bytes, in linear RGB.

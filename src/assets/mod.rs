@@ -2,7 +2,10 @@
 //! for user meshes (OBJ, glTF, ShapeNet folders), and the instance library
 //! with its deterministic train/val/test split.
 //!
-//! - [`Category`]: remote control (class 1), keyboard (2), model plane (3).
+//! - [`AssetsConfig`]: the `[assets]` section (library seed, counts, split,
+//!   where each category comes from).
+//! - [`Category`] (from the class table): remote control (class 1),
+//!   keyboard (2), model plane (3).
 //! - [`AssetSource`]: how one instance is made — procedural parameters, a
 //!   mesh file, or an analytic box (tests). It is what `scene.json` records,
 //!   so a scene can be rebuilt without the library that produced it.
@@ -13,6 +16,7 @@
 //! Procedural generators live one per file (`keyboard.rs`, `remote.rs`,
 //! `plane.rs`); materials and colour families in `material.rs`.
 
+mod config;
 pub mod keyboard;
 mod loader;
 pub mod material;
@@ -24,54 +28,12 @@ use std::path::{Path, PathBuf};
 use glam::{Affine3A, Vec3};
 use serde::{Deserialize, Serialize};
 
-use crate::config::{AssetsConfig, CategorySource};
+pub use crate::classes::Category;
 use crate::geometry::{Mesh, shapes};
 use crate::random::Rng;
+pub use config::{AssetsConfig, CategorySource};
 pub use loader::{MeshFormat, file_sha256, load_mesh_file};
 pub use material::{Material, Rgb, Texture};
-
-/// An object category; its class id follows CONVENTIONS.md.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Category {
-    RemoteControl,
-    Keyboard,
-    ModelPlane,
-}
-
-impl Category {
-    pub const ALL: [Category; 3] = [Category::RemoteControl, Category::Keyboard, Category::ModelPlane];
-
-    pub fn class_id(self) -> u8 {
-        match self {
-            Category::RemoteControl => 1,
-            Category::Keyboard => 2,
-            Category::ModelPlane => 3,
-        }
-    }
-
-    pub fn name(self) -> &'static str {
-        crate::classes::CLASS_NAMES[self.class_id() as usize]
-    }
-
-    /// Real-world size range of the longest horizontal extent (metres).
-    pub fn size_range_m(self) -> (f32, f32) {
-        match self {
-            Category::RemoteControl => (0.15, 0.25),
-            Category::Keyboard => (0.30, 0.45),
-            Category::ModelPlane => (0.15, 0.40),
-        }
-    }
-
-    /// ShapeNetCore synset id of the category.
-    pub fn shapenet_synset(self) -> &'static str {
-        match self {
-            Category::RemoteControl => "04074963",
-            Category::Keyboard => "03085013",
-            Category::ModelPlane => "02691156",
-        }
-    }
-}
 
 /// A data split.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize, clap::ValueEnum)]

@@ -9,13 +9,13 @@ use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
+use super::scene_folder::{self, CamerasFile, HeightMapMeta};
 use crate::classes::{NO_LABEL, NUM_CLASSES};
 use crate::error::{Error, Result};
 use crate::fusion::noise::NoiseConfig;
 use crate::fusion::{FrameInput, FusionConfig, HeightMapFusion};
 use crate::geometry::{Grid, Intrinsics, Pose};
 use crate::io::ply::PlyVertex;
-use crate::io::scene_folder::{self, CamerasFile, HeightMapMeta};
 use crate::io::{IoError, StagedDir, json, npy, ply, png, preview, write_atomic};
 use crate::metrics::{Confusion, HeightErrors, away_from_label_boundaries, height_errors};
 use crate::render::{CpuTracer, Frame, HeightMapImage, Renderer, ResolvedBackend, World, sample_seed};

@@ -100,7 +100,7 @@ fn scene_count(config: &Config, split: Split) -> u32 {
 /// Samples the scene descriptions (cheap; fails before anything is written).
 pub fn sample_dataset_scene(config: &Config, library: &AssetLibrary, split: Split, index: u32) -> Result<Scene> {
     Ok(sample_scene(
-        config,
+        &config.scene_settings(),
         library,
         scene_seed(config, split, index),
         split.into(),

@@ -22,7 +22,6 @@ use glam::{Mat3A, Vec3A};
 use rayon::prelude::*;
 
 use super::{FrameInput, FrameStats, FusionConfig, STRIPE_ROWS, VertexState};
-use crate::assets::material::srgb_to_linear;
 use crate::geometry::Grid;
 
 /// Image row chunks measured in parallel (each appends to its own buckets).
@@ -320,12 +319,6 @@ impl Projection {
         // nz / |n| < cos(max slope), without the square root.
         nz < 0.0 || nz * nz < self.cos2 * n.length_squared()
     }
-}
-
-/// sRGB byte to linear, as a table.
-pub fn srgb_lut() -> &'static [f32; 256] {
-    static LUT: std::sync::OnceLock<[f32; 256]> = std::sync::OnceLock::new();
-    LUT.get_or_init(|| std::array::from_fn(|i| srgb_to_linear(i as f32 / 255.0)))
 }
 
 impl Scratch {

@@ -32,6 +32,7 @@
 //! detail, ORB-SLAM tracking and monocular motion stereo; poses are ground
 //! truth or perturbed ground truth.
 
+mod config;
 mod correspondence;
 mod height;
 pub mod noise;
@@ -42,12 +43,12 @@ use rayon::prelude::*;
 pub use correspondence::Measurement;
 pub use height::{UpdateRule, VertexState};
 
-pub use crate::config::FusionConfig;
+pub use config::FusionConfig;
 
 use crate::classes::{NO_LABEL, NUM_CLASSES};
+use crate::colour::{encode_rgb, srgb_lut};
+use crate::frame::HeightMapImage;
 use crate::geometry::{Grid, Intrinsics, Pose, PoseError};
-use crate::render::HeightMapImage;
-use crate::render::shade::encode_rgb;
 
 /// Grid rows per stripe: the unit of parallel, deterministic updates.
 const STRIPE_ROWS: usize = 16;
@@ -385,7 +386,7 @@ fn update_geometry_stripe<'a>(
     rule: UpdateRule,
 ) -> usize {
     let (lo, hi) = (first as u32, (first + states.len()) as u32);
-    let lut = correspondence::srgb_lut();
+    let lut = srgb_lut();
     let mut newly = 0;
     for bucket in measurements {
         for (i, m) in bucket.iter().enumerate() {

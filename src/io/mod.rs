@@ -1,7 +1,8 @@
 //! The data contract in code (CONVENTIONS.md): readers and writers for
 //! OpenEXR depth/height, 8/16-bit PNG, JSON, binary PLY and TUM
-//! trajectories, atomic writes of files and folders, colourised previews,
-//! and the scene folder layout (`scene_folder`).
+//! trajectories, atomic writes of files and folders, colourised previews.
+//! Formats only: which files a scene folder holds is the dataset's
+//! (`dataset::scene_folder`).
 //!
 //! Every writer produces bytes that depend only on its input (no
 //! timestamps, fixed key order, sequential EXR blocks in increasing line
@@ -13,7 +14,6 @@ pub mod npy;
 pub mod ply;
 pub mod png;
 pub mod preview;
-pub mod scene_folder;
 pub mod tum;
 
 use std::path::{Path, PathBuf};

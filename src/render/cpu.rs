@@ -17,6 +17,7 @@ use super::shade::{self, Surface};
 use super::world::{TABLE_MATERIAL, World};
 use super::{Frame, HeightMapImage};
 use crate::classes::SURFACE;
+use crate::colour::encode_rgb;
 use crate::geometry::{Grid, Intrinsics, Pose};
 use crate::random::{sample_hash, unit_f32};
 
@@ -230,7 +231,7 @@ impl CpuTracer {
                         let dir = cam.direction(col as f32 + du, row as f32 + dv);
                         color += self.radiance(cam.origin, dir).2;
                     }
-                    rgb[col] = shade::encode_rgb(color / spp as f32);
+                    rgb[col] = encode_rgb(color / spp as f32);
                 }
             });
         debug_assert_eq!(frame.rgb.len(), w * h);
@@ -278,7 +279,7 @@ impl CpuTracer {
                         let o = cam.origin(row as f64 + f64::from(dr), col as f64 + f64::from(dc));
                         color += self.radiance(o, dir).2;
                     }
-                    rgb[col] = shade::encode_rgb(color / spp as f32);
+                    rgb[col] = encode_rgb(color / spp as f32);
                 }
             });
         map

@@ -13,8 +13,13 @@
 //! - [`Trajectory`]: the evaluation trajectory, a smooth hand-held-like path
 //!   over the whole map, prefix-stable.
 //!
+//! - [`SceneLayoutConfig`], [`LightsConfig`], [`CameraConfig`],
+//!   [`RenderConfig`], [`TrajectoryConfig`]: the config sections a scene is
+//!   sampled and re-rendered with.
+//!
 //! Nothing here knows how a scene is rendered.
 
+mod config;
 mod sampling;
 mod trajectory;
 
@@ -22,8 +27,13 @@ use glam::DVec2;
 use serde::{Deserialize, Serialize};
 
 use crate::assets::{AssetError, AssetSource, Category, Material, Rgb, Split, SplitSelection};
-use crate::config::{CameraConfig, Checker, ConfigError, FusionConfig, RenderConfig, TrajectoryConfig};
+use crate::fusion::FusionConfig;
 use crate::geometry::Footprint;
+use crate::settings::{Checker, ConfigError};
+pub use config::{
+    Background, CameraConfig, CropSource, LightsConfig, RenderConfig, SceneLayoutConfig, SceneSettings,
+    TrajectoryConfig,
+};
 pub use sampling::{look_at_pose, sample_scene, view_pose, view_poses};
 pub use trajectory::Trajectory;
 
@@ -197,17 +207,11 @@ impl Scene {
                 return Err(bad(format!("objects[{i}]: position and yaw_rad must be finite")));
             }
         }
-        // Camera and render settings share the config's checks.
-        let mut config = crate::config::Config {
-            camera: self.camera.clone(),
-            render: self.render.clone(),
-            trajectory: self.trajectory.clone(),
-            fusion: self.fusion.clone(),
-            ..Default::default()
-        };
-        config.scene.map_size_m = self.map.size;
-        config.scene.table_size_m = self.table.size_m.max(self.map.size);
-        config.validate(file)?;
+        // The embedded settings pass the same checks as in a config file.
+        self.camera.validate(&c)?;
+        self.render.validate(&c)?;
+        self.trajectory.validate(&c)?;
+        self.fusion.validate(&c)?;
         Ok(())
     }
 

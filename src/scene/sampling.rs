@@ -2,10 +2,10 @@
 
 use glam::{DVec2, DVec3, dvec3};
 
+use super::{Background, CameraConfig, LightsConfig, SceneSettings};
 use super::{Light, MapArea, SCENE_FORMAT_VERSION, Scene, SceneError, SceneObject, Table};
 use crate::assets::material::{Palette, Texture, mix, rgb8};
 use crate::assets::{AssetLibrary, Category, Material, SplitSelection};
-use crate::config::{Background, CameraConfig, Config};
 use crate::geometry::{Footprint, Pose};
 use crate::random::Rng;
 
@@ -16,12 +16,12 @@ const INSTANCE_TRIES: usize = 8;
 
 /// Samples the scene for `seed` from the instances of `selection`.
 pub fn sample_scene(
-    config: &Config,
+    settings: &SceneSettings<'_>,
     library: &AssetLibrary,
     seed: u64,
     selection: SplitSelection,
 ) -> Result<Scene, SceneError> {
-    let s = &config.scene;
+    let s = settings.layout;
     let half = 0.5 * s.map_size_m;
     let map = MapArea {
         x_min: s.map_center_m[0] - half,
@@ -35,7 +35,7 @@ pub fn sample_scene(
         material: sample_table_material(&mut rng, family),
     };
     let background_color = Palette::DarkGrey.sample(&mut rng);
-    let (ambient, lights) = sample_lights(&mut rng, config);
+    let (ambient, lights) = sample_lights(&mut rng, settings.lights);
 
     let pools: Vec<_> = Category::ALL.iter().map(|&c| library.pool(c, selection)).collect();
     let count = rng.range_inclusive(s.objects[0].into(), s.objects[1].into()) as usize;
@@ -110,15 +110,14 @@ pub fn sample_scene(
         ambient,
         lights,
         objects,
-        camera: config.camera.clone(),
-        render: config.render.clone(),
-        trajectory: config.trajectory.clone(),
-        fusion: config.fusion.clone(),
+        camera: settings.camera.clone(),
+        render: settings.render.clone(),
+        trajectory: settings.trajectory.clone(),
+        fusion: settings.fusion.clone(),
     })
 }
 
-fn sample_lights(rng: &mut Rng, config: &Config) -> ([f32; 3], Vec<Light>) {
-    let l = &config.lights;
+fn sample_lights(rng: &mut Rng, l: &LightsConfig) -> ([f32; 3], Vec<Light>) {
     // A shared colour temperature: warm to cool white.
     let warmth = rng.uniform(-1.0, 1.0) as f32;
     let tint = [1.0 + 0.06 * warmth, 1.0, 1.0 - 0.08 * warmth];
@@ -256,6 +255,33 @@ pub fn view_poses(scene: &Scene, count: usize) -> Vec<Pose> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::assets::AssetsConfig;
+    use crate::fusion::FusionConfig;
+    use crate::scene::{RenderConfig, SceneLayoutConfig, TrajectoryConfig};
+
+    /// Default sections, owned, to lend as [`SceneSettings`].
+    #[derive(Default)]
+    struct Sections {
+        layout: SceneLayoutConfig,
+        lights: LightsConfig,
+        camera: CameraConfig,
+        render: RenderConfig,
+        trajectory: TrajectoryConfig,
+        fusion: FusionConfig,
+    }
+
+    impl Sections {
+        fn settings(&self) -> SceneSettings<'_> {
+            SceneSettings {
+                layout: &self.layout,
+                lights: &self.lights,
+                camera: &self.camera,
+                render: &self.render,
+                trajectory: &self.trajectory,
+                fusion: &self.fusion,
+            }
+        }
+    }
 
     #[test]
     fn look_at_pose_geometry() {
@@ -277,10 +303,10 @@ mod tests {
 
     #[test]
     fn scenes_are_reproducible_and_valid() {
-        let config = Config::default();
-        let library = AssetLibrary::from_config(&config.assets).unwrap();
-        let a = sample_scene(&config, &library, 5, SplitSelection::Test).unwrap();
-        let b = sample_scene(&config, &library, 5, SplitSelection::Test).unwrap();
+        let config = Sections::default();
+        let library = AssetLibrary::from_config(&AssetsConfig::default()).unwrap();
+        let a = sample_scene(&config.settings(), &library, 5, SplitSelection::Test).unwrap();
+        let b = sample_scene(&config.settings(), &library, 5, SplitSelection::Test).unwrap();
         assert_eq!(a, b);
         a.validate("test").unwrap();
         assert!((4..=8).contains(&a.objects.len()));
@@ -293,17 +319,17 @@ mod tests {
                 assert!(!x.footprint().overlaps(&y.footprint(), 0.0));
             }
         }
-        let c = sample_scene(&config, &library, 6, SplitSelection::Test).unwrap();
+        let c = sample_scene(&config.settings(), &library, 6, SplitSelection::Test).unwrap();
         assert_ne!(a, c);
     }
 
     #[test]
     fn impossible_placement_is_an_error() {
-        let mut config = Config::default();
-        config.scene.objects = [40, 40];
-        config.scene.map_size_m = 0.5;
-        let library = AssetLibrary::from_config(&config.assets).unwrap();
-        let e = sample_scene(&config, &library, 1, SplitSelection::All)
+        let mut config = Sections::default();
+        config.layout.objects = [40, 40];
+        config.layout.map_size_m = 0.5;
+        let library = AssetLibrary::from_config(&AssetsConfig::default()).unwrap();
+        let e = sample_scene(&config.settings(), &library, 1, SplitSelection::All)
             .unwrap_err()
             .to_string();
         assert!(e.contains("could not place"), "{e}");

@@ -11,8 +11,8 @@
 
 use glam::{DVec2, dvec2, dvec3};
 
+use super::TrajectoryConfig;
 use super::{MapArea, Scene, look_at_pose};
-use crate::config::TrajectoryConfig;
 use crate::geometry::Pose;
 use crate::random::Rng;
 

@@ -30,7 +30,8 @@ use serde::{Deserialize, Serialize};
 use super::data::SampleIndex;
 use super::evaluate::{evaluate, for_each_prediction, picks, sample_progress};
 use super::file::{Model, Task};
-use super::label::labels_of;
+use super::infer::labels_of;
+pub use super::record::CalibrationRecord;
 use crate::checksum::sha256_hex;
 use crate::classes::NUM_CLASSES;
 use crate::error::{Error, Result};
@@ -277,33 +278,6 @@ pub fn fit_offsets(scores: &PixelScores, grid: OffsetGrid, max_rounds: usize) ->
         before,
         after,
     }
-}
-
-/// How a model's class offsets were fitted (`viewmap calibrate`), kept in
-/// its file.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct CalibrationRecord {
-    /// Added to the classifier's bias, per class (the total, if the model
-    /// was calibrated more than once).
-    pub offsets: Vec<f32>,
-    /// The split fitted on, its samples and pixels, and its dataset.
-    pub split: String,
-    pub samples: usize,
-    pub pixels: usize,
-    pub dataset_config_hash: String,
-    /// SHA-256 of the uncalibrated model file.
-    pub uncalibrated_sha256: String,
-    /// The fit split's mIoU and per-class IoU without and with the offsets,
-    /// as `viewmap evaluate` measures them (with them it is an in-sample
-    /// figure: the offsets were chosen on it).
-    pub miou_before: f64,
-    pub miou_after: f64,
-    pub iou_before: Vec<Option<f64>>,
-    pub iou_after: Vec<Option<f64>>,
-    pub grid_step: f32,
-    pub grid_range: f32,
-    pub rounds: usize,
 }
 
 /// What [`calibrate_model`] did.

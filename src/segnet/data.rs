@@ -10,10 +10,9 @@
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 
-use serde::{Deserialize, Serialize};
-
-use super::file::{InputSpec, Task};
 use super::ops::Tensor;
+pub use super::record::HardExampleScore;
+use super::record::{InputSpec, Task};
 use crate::dataset::manifest::Manifest;
 use crate::error::{Error, Result};
 use crate::io::{IoError, exr, json, png};
@@ -265,21 +264,6 @@ pub fn random_window(sample: &Sample, size: [usize; 2], rng: &mut Rng) -> Sample
         geometry: pick(&sample.geometry, w, x0, y0, cw, ch),
         labels: pick(&sample.labels, w, x0, y0, cw, ch),
     }
-}
-
-/// What makes a training sample hard, for hard-example sampling (measured
-/// with the starting network in inference mode, on the whole sample).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum HardExampleScore {
-    /// The training loss: class-weighted cross-entropy
-    /// (`segnet::loss::weighted_nll`). With median-frequency weights a
-    /// missed remote pixel counts about 5x a keyboard pixel taken for one.
-    #[default]
-    Loss,
-    /// The share of labelled pixels whose arg-max class is wrong
-    /// (`segnet::loss::error_share` of the arg-max labels): every pixel counts alike.
-    Errors,
 }
 
 /// Which sample each batch slot of a run draws: slot `k` (step x batch +

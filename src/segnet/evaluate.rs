@@ -11,8 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use super::data::{HardExampleScore, Sample, SampleIndex};
 use super::file::{Model, Task};
-use super::infer::{Input, predict_batch};
-use super::label::labels_of;
+use super::infer::{Input, labels_of, predict_batch};
 use super::loss::{error_share, weighted_nll};
 use crate::checksum::sha256_hex;
 use crate::classes::CLASS_NAMES;

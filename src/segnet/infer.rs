@@ -18,7 +18,7 @@ use rayon::prelude::*;
 use super::file::Model;
 use super::loss::softmax;
 use super::ops::Tensor;
-use crate::classes::NUM_CLASSES;
+use crate::classes::{NO_LABEL, NUM_CLASSES};
 
 /// An image to label: sRGB pixels and geometry (metres, NaN invalid).
 #[derive(Clone, Copy, Debug)]
@@ -254,6 +254,24 @@ pub fn sliding_window_cost(model: &Model, w: usize, h: usize, size: [usize; 2]) 
     let xs = sliding_starts(w, size[0], size[0] - 2 * r);
     let ys = sliding_starts(h, size[1], size[1] - 2 * r);
     (xs.len() * ys.len(), xs.len() * ys.len() * size[0] * size[1])
+}
+
+/// Arg-max labels of (C, H, W) probabilities; NaN (unobserved) -> 255.
+pub fn labels_of(probs: &[f32], hw: usize) -> Vec<u8> {
+    (0..hw)
+        .map(|i| {
+            if probs[i].is_nan() {
+                return NO_LABEL;
+            }
+            let mut best = 0;
+            for c in 1..NUM_CLASSES {
+                if probs[c * hw + i] > probs[best * hw + i] {
+                    best = c;
+                }
+            }
+            best as u8
+        })
+        .collect()
 }
 
 #[cfg(test)]

@@ -9,10 +9,11 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use super::file::{Model, Task};
+pub use super::infer::labels_of;
 use super::infer::{Input, label_map_single, label_map_sliding_window, label_map_tiled, predict_batch};
-use crate::classes::{NO_LABEL, NUM_CLASSES};
+use crate::classes::NUM_CLASSES;
+use crate::dataset::scene_folder::{CamerasFile, HeightMapMeta, view_stem};
 use crate::error::{Error, Result};
-use crate::io::scene_folder::{CamerasFile, HeightMapMeta, view_stem};
 use crate::io::{StagedDir, exr, json, npy, png};
 
 /// How to label a height map.
@@ -49,24 +50,6 @@ pub fn load_model(path: Option<&Path>, task: Task) -> Result<Model> {
         )));
     }
     Ok(Model::load_for(&p, task)?)
-}
-
-/// Arg-max labels of (C, H, W) probabilities; NaN (unobserved) -> 255.
-pub fn labels_of(probs: &[f32], hw: usize) -> Vec<u8> {
-    (0..hw)
-        .map(|i| {
-            if probs[i].is_nan() {
-                return NO_LABEL;
-            }
-            let mut best = 0;
-            for c in 1..NUM_CLASSES {
-                if probs[c * hw + i] > probs[best * hw + i] {
-                    best = c;
-                }
-            }
-            best as u8
-        })
-        .collect()
 }
 
 /// What `label_folder` did.

@@ -21,7 +21,11 @@
 //!   exact tiled method, the seed's sliding window).
 //! - [`label`]: `viewmap label` of a folder's views and height map.
 //! - [`file`]: the model file ([`Model`]: network, task, input
-//!   normalisation, training record, metrics).
+//!   normalisation, training record, metrics); [`record`]: the records it
+//!   carries (its schema), which train / calibrate / evaluate fill in.
+//!
+//! Inside, the stack is one way: ops -> model -> record -> file -> infer ->
+//! data -> evaluate -> label / calibrate -> train.
 //!
 //! Why not burn: the design proposed burn 0.22 with its `flex` CPU backend,
 //! measured here at ~20 GFLOP/s (12 s per training step of the reference
@@ -39,6 +43,7 @@ pub mod loss;
 pub mod model;
 pub mod ops;
 pub mod optim;
+pub mod record;
 pub mod train;
 
 pub use file::{Model, Task};

@@ -12,11 +12,11 @@ use std::path::Path;
 use glam::Vec3;
 use serde::{Deserialize, Serialize};
 
-use super::ply::PlyVertex;
-use super::{IoError, exr, json, ply, png, preview, tum, write_atomic};
 use crate::classes::{ClassEntry, class_table};
+use crate::colour::encode_rgb;
 use crate::geometry::{Grid, Intrinsics, Pose};
-use crate::render::shade::encode_rgb;
+use crate::io::ply::PlyVertex;
+use crate::io::{IoError, exr, json, ply, png, preview, tum, write_atomic};
 use crate::render::{Frame, HeightMapImage, World, texture};
 
 /// Version of cameras.json and meta.json.

@@ -1,0 +1,62 @@
+//! The `label` command: a folder's views and height map, labelled.
+
+use std::path::PathBuf;
+
+use clap::Args;
+
+use viewmap::segnet::Task;
+use viewmap::segnet::label::{MapMethod, label_folder, load_model};
+
+#[derive(Args)]
+pub struct LabelArgs {
+    /// View network (default: the bundled models/view.vmnet).
+    #[arg(long)]
+    view_model: Option<PathBuf>,
+    /// Map network (default: the bundled models/map.vmnet).
+    #[arg(long)]
+    map_model: Option<PathBuf>,
+    /// Folder in the scene-folder layout (cameras.json + views/, and/or heightmap/).
+    #[arg(long)]
+    input: PathBuf,
+    /// Output folder.
+    #[arg(long)]
+    out: PathBuf,
+    /// How to label the height map.
+    #[arg(long, value_enum, default_value_t = MapMethod::Single)]
+    map_method: MapMethod,
+    /// Views per forward pass.
+    #[arg(long, default_value_t = 4)]
+    batch: usize,
+    /// Only the views / only the height map.
+    #[arg(long, conflicts_with = "map_only")]
+    views_only: bool,
+    #[arg(long)]
+    map_only: bool,
+}
+
+pub fn run(args: LabelArgs) -> anyhow::Result<()> {
+    let view = (!args.map_only)
+        .then(|| load_model(args.view_model.as_deref(), Task::View))
+        .transpose()?;
+    let map = (!args.views_only)
+        .then(|| load_model(args.map_model.as_deref(), Task::Map))
+        .transpose()?;
+    let report = label_folder(
+        &args.input,
+        &args.out,
+        view.as_ref(),
+        map.as_ref(),
+        args.map_method,
+        args.batch,
+    )?;
+    println!(
+        "labelled {} views ({:.1} ms each) -> {}",
+        report.views,
+        report.view_ms_per_frame,
+        report.out.display()
+    );
+    if let Some((r, c)) = report.map {
+        println!("  height map {r}x{c} ({:?}) in {:.2} s", args.map_method, report.map_s);
+    }
+    Ok(())
+}

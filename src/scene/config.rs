@@ -1,0 +1,373 @@
+//! The scene's configuration sections: `[scene]` (map area, table, object
+//! placement), `[lights]`, `[camera]`, `[render]` and `[trajectory]`.
+//!
+//! They live with the scene because scene.json embeds camera, render and
+//! trajectory settings, so that a scene re-renders bit for bit from its file
+//! alone. [`SceneSettings`] borrows what [`super::sample_scene`] reads.
+
+use serde::{Deserialize, Serialize};
+
+use crate::fusion::FusionConfig;
+use crate::settings::{Checker, ConfigError};
+
+/// A family of procedural table textures.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Background {
+    Wood,
+    Noise,
+    Checker,
+    Plain,
+}
+
+/// `[scene]`: the map area, the table and object placement.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SceneLayoutConfig {
+    /// Side of the square mapped area (metres).
+    pub map_size_m: f64,
+    /// Centre of the mapped area on the table (metres).
+    pub map_center_m: [f64; 2],
+    /// Side of the square table top, centred on the map (metres).
+    pub table_size_m: f64,
+    /// Objects per scene, [min, max] inclusive.
+    pub objects: [u32; 2],
+    /// Minimum gap between object footprints (metres).
+    pub placement_margin_m: f64,
+    /// Table texture families to draw from.
+    pub backgrounds: Vec<Background>,
+}
+
+impl Default for SceneLayoutConfig {
+    fn default() -> Self {
+        SceneLayoutConfig {
+            map_size_m: 1.024,
+            map_center_m: [0.0, 0.0],
+            table_size_m: 4.0,
+            objects: [4, 8],
+            placement_margin_m: 0.01,
+            backgrounds: vec![
+                Background::Wood,
+                Background::Noise,
+                Background::Checker,
+                Background::Plain,
+            ],
+        }
+    }
+}
+
+/// `[lights]`: directional lights and ambient light.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LightsConfig {
+    /// Number of directional lights, [min, max] inclusive.
+    pub count: [u32; 2],
+    /// Elevation of each light above the table plane (degrees).
+    pub elevation_deg: [f64; 2],
+    /// Irradiance of each light (1 = a white surface facing it is white).
+    pub intensity: [f64; 2],
+    /// Ambient term, [min, max].
+    pub ambient: [f64; 2],
+}
+
+impl Default for LightsConfig {
+    fn default() -> Self {
+        LightsConfig {
+            count: [1, 2],
+            elevation_deg: [35.0, 80.0],
+            intensity: [0.45, 0.85],
+            ambient: [0.15, 0.35],
+        }
+    }
+}
+
+/// `[camera]`: the pinhole camera and how view poses are sampled.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CameraConfig {
+    pub width: u32,
+    pub height: u32,
+    pub hfov_deg: f64,
+    pub vfov_deg: f64,
+    /// Camera height above the table, [min, max] (metres).
+    pub height_m: [f64; 2],
+    /// Tilt of the optical axis from straight down, [min, max] (degrees).
+    pub tilt_deg: [f64; 2],
+    /// Frame rate used for TUM timestamps.
+    pub fps: f64,
+}
+
+impl Default for CameraConfig {
+    fn default() -> Self {
+        CameraConfig {
+            width: 320,
+            height: 240,
+            hfov_deg: 60.0,
+            vfov_deg: 45.0,
+            height_m: [0.18, 0.40],
+            tilt_deg: [0.0, 40.0],
+            fps: 30.0,
+        }
+    }
+}
+
+/// `[render]`: sampling and height-map resolution.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RenderConfig {
+    /// RGB samples per pixel of perspective views (labels and depth always
+    /// come from the pixel-centre ray).
+    pub view_spp: u32,
+    /// RGB samples per height-map vertex.
+    pub heightmap_spp: u32,
+    /// Vertices per side of the (square) height map.
+    pub heightmap_resolution: u32,
+    /// Random views per scene (`viewmap render` and `viewmap generate`).
+    pub views: u32,
+    /// Height-map crops per scene; absent: as many as views.
+    pub crops: Option<u32>,
+    /// Crop size [width, height] in height-map cells.
+    pub crop_size: [u32; 2],
+    /// Where crops are cut from: the rendered height map, or (the seed's
+    /// choice) a height map fused along the scene's evaluation trajectory
+    /// with ground-truth poses.
+    pub crop_source: CropSource,
+    /// Fused crops: fuse until this fraction of the vertices is observed ...
+    pub crop_fuse_coverage: f64,
+    /// ... or at most this many trajectory frames.
+    pub crop_fuse_frames: u32,
+    /// Fused crops are cut only where at least this fraction of the crop's
+    /// vertices is observed.
+    pub crop_min_observed: f64,
+}
+
+impl Default for RenderConfig {
+    fn default() -> Self {
+        RenderConfig {
+            view_spp: 4,
+            heightmap_spp: 1,
+            heightmap_resolution: 1025,
+            views: 4,
+            crops: None,
+            crop_size: [320, 240],
+            crop_source: CropSource::Fused,
+            crop_fuse_coverage: 0.99,
+            crop_fuse_frames: 600,
+            crop_min_observed: 0.95,
+        }
+    }
+}
+
+impl RenderConfig {
+    /// Number of crops per scene (defaults to the number of views).
+    pub fn crop_count(&self) -> u32 {
+        self.crops.unwrap_or(self.views)
+    }
+}
+
+/// `[trajectory]`: the evaluation trajectory every scene carries: a camera
+/// wandering smoothly over the table, through waypoints that visit the
+/// cells of a grid over the map in a random, mostly-neighbouring order.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrajectoryConfig {
+    /// Frames of the trajectory (coverage is tracked over them).
+    pub frames: u32,
+    /// Frames between consecutive waypoints (speed).
+    pub frames_per_waypoint: u32,
+    /// Waypoint cells per side of the map.
+    pub cells: u32,
+    /// The waypoint grid extends this far beyond the map on every side, so
+    /// the map's edges and corners are seen as often as its middle (metres).
+    pub margin_m: f64,
+    /// Camera height above the table at waypoints, [min, max] (metres).
+    pub height_m: [f64; 2],
+    /// Tilt from straight down at waypoints, [min, max] (degrees).
+    pub tilt_deg: [f64; 2],
+    /// Largest change of heading between waypoints (degrees).
+    pub yaw_step_deg: f64,
+}
+
+impl Default for TrajectoryConfig {
+    fn default() -> Self {
+        TrajectoryConfig {
+            frames: 1000,
+            frames_per_waypoint: 20,
+            cells: 4,
+            margin_m: 0.05,
+            height_m: [0.18, 0.40],
+            tilt_deg: [0.0, 30.0],
+            yaw_step_deg: 60.0,
+        }
+    }
+}
+
+/// Where map crops are cut from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CropSource {
+    /// The rendered (ground-truth) height map.
+    Rendered,
+    /// A height map fused from the evaluation trajectory (labels: ground truth).
+    Fused,
+}
+
+/// The sections that sampling a scene reads (the file-level
+/// `config::Config` lends them with `Config::scene_settings`).
+#[derive(Clone, Copy, Debug)]
+pub struct SceneSettings<'a> {
+    /// `[scene]`.
+    pub layout: &'a SceneLayoutConfig,
+    /// `[lights]`.
+    pub lights: &'a LightsConfig,
+    /// `[camera]`, embedded into the scene.
+    pub camera: &'a CameraConfig,
+    /// `[render]`, embedded into the scene.
+    pub render: &'a RenderConfig,
+    /// `[trajectory]`, embedded into the scene.
+    pub trajectory: &'a TrajectoryConfig,
+    /// `[fusion]`, embedded into the scene (fused crops).
+    pub fusion: &'a FusionConfig,
+}
+
+impl SceneLayoutConfig {
+    /// Checks the section's ranges; errors name the key.
+    pub(crate) fn validate(&self, c: &Checker) -> Result<(), ConfigError> {
+        let s = self;
+        c.positive("scene.map_size_m", s.map_size_m)?;
+        if !(s.map_center_m[0].is_finite() && s.map_center_m[1].is_finite()) {
+            return Err(c.fail("scene.map_center_m", "must be finite"));
+        }
+        c.positive("scene.table_size_m", s.table_size_m)?;
+        if s.table_size_m < s.map_size_m {
+            return Err(c.fail(
+                "scene.table_size_m",
+                format!(
+                    "the table ({} m) must be at least as large as the map ({} m)",
+                    s.table_size_m, s.map_size_m
+                ),
+            ));
+        }
+        if s.objects[0] > s.objects[1] {
+            return Err(c.fail(
+                "scene.objects",
+                format!("minimum {} is larger than maximum {}", s.objects[0], s.objects[1]),
+            ));
+        }
+        if s.objects[1] > 64 {
+            return Err(c.fail(
+                "scene.objects",
+                format!("at most 64 objects per scene, got {}", s.objects[1]),
+            ));
+        }
+        if !(s.placement_margin_m.is_finite() && s.placement_margin_m >= 0.0) {
+            return Err(c.fail("scene.placement_margin_m", "must be >= 0"));
+        }
+        if s.backgrounds.is_empty() {
+            return Err(c.fail("scene.backgrounds", "list at least one background family"));
+        }
+        // A quick feasibility bound: the smallest footprints must fit.
+        let smallest = 0.15 * 0.038; // remote control, m^2
+        if f64::from(s.objects[1]) * smallest > 0.6 * s.map_size_m * s.map_size_m {
+            return Err(c.fail(
+                "scene.objects",
+                format!(
+                    "{} objects cannot fit without overlap in a {} m map",
+                    s.objects[1], s.map_size_m
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl LightsConfig {
+    /// Checks the section's ranges; errors name the key.
+    pub(crate) fn validate(&self, c: &Checker) -> Result<(), ConfigError> {
+        let l = self;
+        if l.count[0] > l.count[1] || l.count[1] == 0 || l.count[1] > 8 {
+            return Err(c.fail(
+                "lights.count",
+                format!("must be [min, max] with 1 <= max <= 8, got {:?}", l.count),
+            ));
+        }
+        c.range("lights.elevation_deg", l.elevation_deg, 1.0, 90.0)?;
+        c.range("lights.intensity", l.intensity, 0.0, 10.0)?;
+        c.range("lights.ambient", l.ambient, 0.0, 10.0)?;
+        Ok(())
+    }
+}
+
+impl CameraConfig {
+    /// Checks the section's ranges; errors name the key.
+    pub(crate) fn validate(&self, c: &Checker) -> Result<(), ConfigError> {
+        let k = self;
+        c.at_least("camera.width", k.width.into(), 1)?;
+        c.at_least("camera.height", k.height.into(), 1)?;
+        if k.width > 8192 || k.height > 8192 {
+            return Err(c.fail("camera", format!("image size {}x{} exceeds 8192", k.width, k.height)));
+        }
+        c.range("camera.hfov_deg", [k.hfov_deg; 2], 1.0, 170.0)?;
+        c.range("camera.vfov_deg", [k.vfov_deg; 2], 1.0, 170.0)?;
+        c.range("camera.height_m", k.height_m, 0.01, 100.0)?;
+        c.range("camera.tilt_deg", k.tilt_deg, 0.0, 89.0)?;
+        c.positive("camera.fps", k.fps)?;
+        Ok(())
+    }
+}
+
+impl RenderConfig {
+    /// Checks the section's ranges; errors name the key.
+    pub(crate) fn validate(&self, c: &Checker) -> Result<(), ConfigError> {
+        let r = self;
+        c.at_least("render.view_spp", r.view_spp.into(), 1)?;
+        c.at_least("render.heightmap_spp", r.heightmap_spp.into(), 1)?;
+        c.at_least("render.heightmap_resolution", r.heightmap_resolution.into(), 2)?;
+        if r.view_spp > 1024 || r.heightmap_spp > 1024 {
+            return Err(c.fail("render", "at most 1024 samples per pixel"));
+        }
+        if r.views > 100_000 {
+            return Err(c.fail("render.views", "at most 100000 views"));
+        }
+        if r.heightmap_resolution > 16385 {
+            return Err(c.fail("render.heightmap_resolution", "at most 16385 vertices per side"));
+        }
+        if r.crop_count() > 100_000 {
+            return Err(c.fail("render.crops", "at most 100000 crops"));
+        }
+        let [cw, ch] = r.crop_size;
+        if cw == 0 || ch == 0 || cw > r.heightmap_resolution || ch > r.heightmap_resolution {
+            return Err(c.fail(
+                "render.crop_size",
+                format!(
+                    "[{cw}, {ch}] must be positive and fit the {0}x{0} height map",
+                    r.heightmap_resolution
+                ),
+            ));
+        }
+        c.range("render.crop_fuse_coverage", [r.crop_fuse_coverage; 2], 0.0, 1.0)?;
+        c.at_least("render.crop_fuse_frames", r.crop_fuse_frames.into(), 1)?;
+        c.range("render.crop_min_observed", [r.crop_min_observed; 2], 0.0, 1.0)?;
+        Ok(())
+    }
+}
+
+impl TrajectoryConfig {
+    /// Checks the section's ranges; errors name the key.
+    pub(crate) fn validate(&self, c: &Checker) -> Result<(), ConfigError> {
+        let t = self;
+        c.at_least("trajectory.frames", t.frames.into(), 1)?;
+        c.at_least("trajectory.frames_per_waypoint", t.frames_per_waypoint.into(), 1)?;
+        c.at_least("trajectory.cells", t.cells.into(), 1)?;
+        if t.cells > 64 {
+            return Err(c.fail("trajectory.cells", "at most 64 cells per side"));
+        }
+        if !(t.margin_m.is_finite() && t.margin_m >= 0.0) {
+            return Err(c.fail("trajectory.margin_m", "must be >= 0"));
+        }
+        c.range("trajectory.height_m", t.height_m, 0.01, 100.0)?;
+        c.range("trajectory.tilt_deg", t.tilt_deg, 0.0, 80.0)?;
+        c.range("trajectory.yaw_step_deg", [t.yaw_step_deg; 2], 0.0, 180.0)?;
+        Ok(())
+    }
+}
