@@ -1,4 +1,4 @@
-//! Metrics (CONVENTIONS.md): one confusion matrix pooled over everything
+//! Metrics (docs/conventions.md): one confusion matrix pooled over everything
 //! evaluated, label 255 ignored in the ground truth, IoU = TP / (TP + FP +
 //! FN) per class, mIoU over the classes present in the ground truth or the
 //! prediction; a prediction of 255 (unobserved) counts as wrong. Also

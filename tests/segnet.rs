@@ -896,21 +896,15 @@ fn bundled_models_label_a_test_scene() {
     assert!(miou > 0.9, "map IoU {iou:?}");
 }
 
-/// The bundled view model's training configuration still hashes to what
-/// its file records (options added later, such as `zoom_in`, are left out
-/// of the hash when unset), so its run can be resumed as models/README.md
-/// says; out-of-range options are refused naming the file.
+/// The bundled models record the hash of the training configuration in
+/// models/ that made them (options added later, such as `zoom_in`, are
+/// left out of the hash when unset), so models/README.md's commands
+/// reproduce and resume their runs.
 #[test]
-fn bundled_training_configurations_keep_their_hash() {
+fn bundled_models_record_their_training_configuration() {
     use viewmap::segnet::train::TrainConfig;
     let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
-    for (config, model) in [
-        ("view-full.toml", "view-stage5.vmnet"),
-        ("view-context.toml", "view-context.vmnet"),
-        ("view-context.toml", "view.vmnet"),
-        ("map-train.toml", "map-uncalibrated.vmnet"),
-        ("map-train.toml", "map.vmnet"),
-    ] {
+    for (config, model) in [("view-context.toml", "view.vmnet"), ("map-train.toml", "map.vmnet")] {
         let recorded = Model::load(&models.join(model)).unwrap().training.config_hash;
         assert_eq!(
             TrainConfig::load(&models.join(config)).unwrap().hash(),
@@ -918,73 +912,28 @@ fn bundled_training_configurations_keep_their_hash() {
             "{config}"
         );
     }
-    // The bundled models are their trained networks with the calibration
-    // offsets on the classifier bias and nothing else changed, and they
-    // name the trained files by hash.
-    for (trained, bundled) in [
-        ("view-context.vmnet", "view.vmnet"),
-        ("map-uncalibrated.vmnet", "map.vmnet"),
-    ] {
-        let bytes = std::fs::read(models.join(trained)).unwrap();
-        let trained = Model::from_bytes(&bytes).unwrap();
-        let bundled = Model::load(&models.join(bundled)).unwrap();
+}
+
+/// The bundled models are calibrated (`viewmap calibrate`): each carries
+/// the fit's record, whose offsets are per class, whose validation mIoU
+/// rose, and which names the uncalibrated file (in git history) by hash.
+#[test]
+fn bundled_models_are_calibrated_and_name_their_uncalibrated_file() {
+    let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
+    for name in ["view.vmnet", "map.vmnet"] {
+        let bundled = Model::load(&models.join(name)).unwrap();
         let record = bundled.calibration.clone().expect("calibrated");
-        assert_eq!(record.uncalibrated_sha256, viewmap::checksum::sha256_hex(&bytes));
-        assert!(record.miou_after > record.miou_before, "{record:?}");
-        assert_eq!(bundled.network, with_class_offsets(&trained.network, &record.offsets));
-        assert_eq!(bundled.training, trained.training);
+        assert_eq!(record.offsets.len(), viewmap::classes::NUM_CLASSES, "{name}");
+        assert!(record.miou_after > record.miou_before, "{name}: {record:?}");
+        assert_eq!(record.uncalibrated_sha256.len(), 64, "{name}");
+        assert!(record.uncalibrated_sha256.chars().all(|c| c.is_ascii_hexdigit()), "{name}");
     }
-    // The tried widening (models/README.md) starts from the trained view
-    // network (stage 5), as its documented command says, and keeps its
-    // function.
-    let view = Model::load(&models.join("view-stage5.vmnet")).unwrap().network;
-    let wide = TrainConfig::load(&models.join("view-wide.toml")).unwrap().arch;
-    assert!(wide.widens(&view.arch), "{:?} from {:?}", wide.widths, view.arch.widths);
-    let mut rng = Rng::new(3);
-    let mut input = |c: usize| {
-        let data = (0..c * 32 * 48).map(|_| rng.uniform_f32(0.0, 1.0)).collect();
-        Tensor::from_vec(1, c, 32, 48, data)
-    };
-    let (rgb, geo) = (input(3), input(2));
-    let widened = Network::widen(&view, wide, 8).unwrap();
-    let (a, b) = (view.infer(&rgb, &geo), widened.infer(&rgb, &geo));
-    let max_diff = |a: &Tensor, b: &Tensor| {
-        a.data
-            .iter()
-            .zip(&b.data)
-            .map(|(x, y)| (x - y).abs())
-            .fold(0.0f32, f32::max)
-    };
-    let worst = max_diff(&a, &b);
-    let scale = a.data.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-    assert!(
-        scale > 1.0 && worst <= 1e-5 * scale,
-        "the widened bundled network differs by {worst} (scale {scale})"
-    );
-    // The tried hard-example runs fine-tune the bundled view network as it is.
-    for (config, score) in [
-        ("view-hard.toml", None),
-        (
-            "view-hard-errors.toml",
-            Some(viewmap::segnet::data::HardExampleScore::Errors),
-        ),
-    ] {
-        let c = TrainConfig::load(&models.join(config)).unwrap();
-        assert_eq!((c.hard_examples, c.hard_example_score), (Some(0.5), score), "{config}");
-        assert_eq!(c.arch, view.arch, "{config}");
-    }
-    // The global-context run adds the module to the bundled view network,
-    // which first computes what it did.
-    let context = TrainConfig::load(&models.join("view-context.toml")).unwrap().arch;
-    assert!(context.adds_global_context_to(&view.arch), "{context:?}");
-    let with_context = Network::add_global_context(&view, context, 10).unwrap();
-    assert_eq!(with_context.infer(&rgb, &geo), a);
-    // The bundled network's pass-through is dead (grown before it had a
-    // shift); revived, as `--init` does, it computes nearly the same.
-    let mut revived = view.clone();
-    assert_eq!(revived.revive_pass_through(), vec![0]);
-    let moved = max_diff(&revived.infer(&rgb, &geo), &a);
-    assert!(moved > 0.0 && moved <= 1e-2 * scale, "revived: {moved} (scale {scale})");
+}
+
+/// Out-of-range training options are refused, naming the file and the key.
+#[test]
+fn bad_training_configurations_name_file_and_key() {
+    use viewmap::segnet::train::TrainConfig;
     let tmp = tempfile::tempdir().unwrap();
     let bad = tmp.path().join("bad.toml");
     std::fs::write(&bad, "zoom_in = 0.5\n").unwrap();

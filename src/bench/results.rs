@@ -83,7 +83,7 @@ pub struct MethodResult {
     /// Mean over scenes of the final per-scene mIoU (all vertices).
     pub final_miou: f64,
     pub final_miou_ci: [f64; 2],
-    /// mIoU of the confusion pooled over scenes (CONVENTIONS.md's figure).
+    /// mIoU of the confusion pooled over scenes (docs/conventions.md's figure).
     pub final_miou_pooled: f64,
     pub final_miou_observed: Estimate,
     pub final_miou_interior: Estimate,

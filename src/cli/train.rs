@@ -20,7 +20,7 @@ pub struct TrainArgs {
     #[arg(long)]
     out: PathBuf,
     /// Training configuration TOML (architecture, optimiser, batch, steps, crop,
-    /// zoom_in, hard_examples, ...; see README.md, "Labelling networks").
+    /// zoom_in, hard_examples, ...; see docs/networks.md).
     #[arg(long)]
     config: Option<PathBuf>,
     /// Continue from FILE.last and FILE.state.

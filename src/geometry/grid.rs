@@ -1,6 +1,6 @@
 use serde::{Deserialize, Serialize};
 
-/// A regular grid of height-map vertices (CONVENTIONS.md): vertex (row r,
+/// A regular grid of height-map vertices (docs/conventions.md): vertex (row r,
 /// col c) is at x = x_min + c * cell, y = y_max - r * cell, so row 0 is the
 /// far (+y) edge and images look like a photo from above.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

@@ -6,7 +6,7 @@
 //! - [`shapes`]: boxes and lofts (rings of points joined into a surface),
 //!   from which every procedural asset is made.
 //! - [`Intrinsics`] and [`Pose`]: the pinhole model and `T_world_camera`
-//!   of CONVENTIONS.md (OpenCV camera frame, z-up world).
+//!   of docs/conventions.md (OpenCV camera frame, z-up world).
 //! - [`Grid`]: the regular vertex grid of height maps (rows, cols, cell).
 //! - [`Footprint`]: an oriented rectangle on the table, used to reject
 //!   interpenetrating object placements.

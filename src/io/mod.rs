@@ -1,4 +1,4 @@
-//! The data contract in code (CONVENTIONS.md): readers and writers for
+//! The data contract in code (docs/conventions.md): readers and writers for
 //! OpenEXR depth/height, 8/16-bit PNG, JSON, binary PLY and TUM
 //! trajectories, atomic writes of files and folders, colourised previews.
 //! Formats only: which files a scene folder holds is the dataset's

@@ -31,7 +31,7 @@
 //! measured here at ~20 GFLOP/s (12 s per training step of the reference
 //! network, 0.34 s per 240x320 inference). These hand-written layers on
 //! the `gemm` crate's kernels do the same work several times faster on the
-//! same CPU (see the README for the figures), and build in seconds.
+//! same CPU (docs/performance.md has the figures), and build in seconds.
 
 pub mod calibrate;
 pub mod data;
