@@ -926,7 +926,10 @@ fn bundled_models_are_calibrated_and_name_their_uncalibrated_file() {
         assert_eq!(record.offsets.len(), viewmap::classes::NUM_CLASSES, "{name}");
         assert!(record.miou_after > record.miou_before, "{name}: {record:?}");
         assert_eq!(record.uncalibrated_sha256.len(), 64, "{name}");
-        assert!(record.uncalibrated_sha256.chars().all(|c| c.is_ascii_hexdigit()), "{name}");
+        assert!(
+            record.uncalibrated_sha256.chars().all(|c| c.is_ascii_hexdigit()),
+            "{name}"
+        );
     }
 }
 

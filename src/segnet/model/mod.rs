@@ -1,0 +1,287 @@
+//! The FuseNet-style network: two encoder branches (RGB; depth or height
+//! with a validity mask) of `stages` groups of `convs_per_stage`
+//! conv3x3 + batch norm + ReLU modules, the depth branch summed into the
+//! RGB branch after every group, 2x2 max pooling between groups with a
+//! skip connection at every downsampling step, a decoder of
+//! (nearest 2x upsampling, two conv modules) per step with the skip added
+//! after the first, dropout, and a 1x1 classifier to C classes.
+//!
+//! One concern per file: [`arch`] (the architecture, its receptive field
+//! and cost), [`layers`] (conv modules and the global-context module),
+//! this file (the parameters and inference), [`training`] (the training
+//! forward and backward passes), [`surgery`] (grow, widen, revive, add
+//! global context: new networks that start computing what an old one did).
+
+use super::ops::{
+    BN_EPS, BatchNorm, BnCache, ConvWeights, Tensor, bn_backward, bn_forward_train, channel_stats, conv_affine_relu,
+    conv_backward, conv_forward, dropout_mask, maxpool_backward, maxpool_forward, relu_backward, relu_inplace,
+    upsample_backward, upsample_forward,
+};
+use crate::random::Rng;
+
+mod arch;
+mod layers;
+mod surgery;
+#[cfg(test)]
+mod test_util;
+mod training;
+
+pub use arch::ArchConfig;
+pub use layers::{ConvModule, GlobalContext, PASS_THROUGH_SHIFT};
+
+/// All parameters of the network.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Network {
+    pub arch: ArchConfig,
+    /// encoder[branch][stage][module]; branch 0 RGB, 1 geometry.
+    pub encoder: [Vec<Vec<ConvModule>>; 2],
+    /// The global-context module at the bottleneck (`arch.global_context`).
+    pub context: Option<GlobalContext>,
+    /// decoder[step] = [reduce, refine], step 0 the deepest.
+    pub decoder: Vec<[ConvModule; 2]>,
+    pub classifier: ConvWeights,
+}
+
+/// Gradients, with the same layout as the parameters (flattened).
+pub type Gradients = Vec<Vec<f32>>;
+
+impl Network {
+    pub fn new(arch: ArchConfig, seed: u64) -> Network {
+        let mut rng = Rng::derived(seed, "segnet-init", 0);
+        let branch = |cin0: usize, rng: &mut Rng| {
+            let mut cin = cin0;
+            arch.widths
+                .iter()
+                .map(|&w| {
+                    (0..arch.convs_per_stage)
+                        .map(|_| {
+                            let m = ConvModule::new(cin, w, rng);
+                            cin = w;
+                            m
+                        })
+                        .collect()
+                })
+                .collect::<Vec<Vec<ConvModule>>>()
+        };
+        let rgb = branch(arch.rgb_channels, &mut rng);
+        let geo = branch(arch.geometry_channels, &mut rng);
+        let decoder = (0..arch.stages() - 1)
+            .rev()
+            .map(|s| {
+                [
+                    ConvModule::new(arch.widths[s + 1], arch.widths[s], &mut rng),
+                    ConvModule::new(arch.widths[s], arch.widths[s], &mut rng),
+                ]
+            })
+            .collect();
+        let c0 = arch.widths[0];
+        let std = (1.0 / c0 as f64).sqrt();
+        let classifier = ConvWeights {
+            cin: c0,
+            cout: arch.classes,
+            k: 1,
+            weight: (0..arch.classes * c0).map(|_| (rng.normal() * std) as f32).collect(),
+            bias: Some(vec![0.0; arch.classes]),
+        };
+        // Drawn last, so a network without it initialises as before.
+        let context = arch
+            .global_context
+            .then(|| GlobalContext::new(arch.widths[arch.stages() - 1], &mut rng));
+        Network {
+            arch,
+            encoder: [rgb, geo],
+            context,
+            decoder,
+            classifier,
+        }
+    }
+
+    /// Every parameter vector, in a fixed order (for the optimiser and files).
+    pub fn parameters_mut(&mut self) -> Vec<&mut Vec<f32>> {
+        let mut out: Vec<&mut Vec<f32>> = Vec::new();
+        for branch in self.encoder.iter_mut() {
+            for stage in branch.iter_mut() {
+                for m in stage.iter_mut() {
+                    out.push(&mut m.conv.weight);
+                    out.push(&mut m.bn.gamma);
+                    out.push(&mut m.bn.beta);
+                }
+            }
+        }
+        for step in self.decoder.iter_mut() {
+            for m in step.iter_mut() {
+                out.push(&mut m.conv.weight);
+                out.push(&mut m.bn.gamma);
+                out.push(&mut m.bn.beta);
+            }
+        }
+        out.push(&mut self.classifier.weight);
+        out.push(self.classifier.bias.as_mut().expect("classifier has a bias"));
+        // Last, so the other parameters keep their places (and Adam state).
+        if let Some(g) = self.context.as_mut() {
+            out.push(&mut g.hidden_weight);
+            out.push(&mut g.hidden_bias);
+            out.push(&mut g.out_weight);
+            out.push(&mut g.out_bias);
+        }
+        out
+    }
+
+    /// Named tensors for the model file: trainable parameters and running statistics.
+    pub fn named_tensors(&self) -> Vec<(String, Vec<f32>)> {
+        let mut out = Vec::new();
+        for (b, branch) in self.encoder.iter().enumerate() {
+            for (s, stage) in branch.iter().enumerate() {
+                for (j, m) in stage.iter().enumerate() {
+                    let p = format!("encoder.{b}.{s}.{j}");
+                    push_module(&mut out, &p, m);
+                }
+            }
+        }
+        for (s, step) in self.decoder.iter().enumerate() {
+            for (j, m) in step.iter().enumerate() {
+                push_module(&mut out, &format!("decoder.{s}.{j}"), m);
+            }
+        }
+        out.push(("classifier.weight".into(), self.classifier.weight.clone()));
+        out.push((
+            "classifier.bias".into(),
+            self.classifier.bias.clone().unwrap_or_default(),
+        ));
+        if let Some(g) = &self.context {
+            out.push(("context.hidden.weight".into(), g.hidden_weight.clone()));
+            out.push(("context.hidden.bias".into(), g.hidden_bias.clone()));
+            out.push(("context.out.weight".into(), g.out_weight.clone()));
+            out.push(("context.out.bias".into(), g.out_bias.clone()));
+        }
+        out
+    }
+
+    /// Loads tensors by name (shapes must match this architecture).
+    pub fn load_named(&mut self, tensors: &std::collections::BTreeMap<String, Vec<f32>>) -> Result<(), String> {
+        let take = |name: &str, dst: &mut Vec<f32>| -> Result<(), String> {
+            let src = tensors.get(name).ok_or_else(|| format!("tensor {name} is missing"))?;
+            if src.len() != dst.len() {
+                return Err(format!(
+                    "tensor {name} has {} values, the architecture needs {}",
+                    src.len(),
+                    dst.len()
+                ));
+            }
+            dst.copy_from_slice(src);
+            Ok(())
+        };
+        let module = |p: &str, m: &mut ConvModule| -> Result<(), String> {
+            take(&format!("{p}.weight"), &mut m.conv.weight)?;
+            take(&format!("{p}.gamma"), &mut m.bn.gamma)?;
+            take(&format!("{p}.beta"), &mut m.bn.beta)?;
+            take(&format!("{p}.running_mean"), &mut m.bn.running_mean)?;
+            take(&format!("{p}.running_var"), &mut m.bn.running_var)
+        };
+        for (b, branch) in self.encoder.iter_mut().enumerate() {
+            for (s, stage) in branch.iter_mut().enumerate() {
+                for (j, m) in stage.iter_mut().enumerate() {
+                    module(&format!("encoder.{b}.{s}.{j}"), m)?;
+                }
+            }
+        }
+        for (s, step) in self.decoder.iter_mut().enumerate() {
+            for (j, m) in step.iter_mut().enumerate() {
+                module(&format!("decoder.{s}.{j}"), m)?;
+            }
+        }
+        take("classifier.weight", &mut self.classifier.weight)?;
+        take("classifier.bias", self.classifier.bias.as_mut().expect("bias"))?;
+        if let Some(g) = self.context.as_mut() {
+            take("context.hidden.weight", &mut g.hidden_weight)?;
+            take("context.hidden.bias", &mut g.hidden_bias)?;
+            take("context.out.weight", &mut g.out_weight)?;
+            take("context.out.bias", &mut g.out_bias)?;
+        }
+        Ok(())
+    }
+
+    pub fn parameter_count(&self) -> usize {
+        self.named_tensors()
+            .iter()
+            .filter(|(n, _)| !n.ends_with("running_mean") && !n.ends_with("running_var"))
+            .map(|(_, v)| v.len())
+            .sum()
+    }
+
+    /// Inference: logits (N, C, H, W) of inputs whose H and W are multiples
+    /// of the stride (batch norm on running statistics, no dropout).
+    pub fn infer(&self, rgb: &Tensor, geo: &Tensor) -> Tensor {
+        let (mut y, skips) = self.encode(rgb, geo);
+        if let Some(g) = &self.context {
+            g.forward(&mut y);
+        }
+        for (d, step) in self.decoder.iter().enumerate() {
+            let s = self.arch.stages() - 2 - d;
+            y = upsample_forward(&y);
+            y = run_infer(&step[0], &y);
+            y.add_assign(&skips[s]);
+            y = run_infer(&step[1], &y);
+        }
+        conv_forward(
+            &y,
+            &self.classifier.weight,
+            self.classifier.bias.as_deref(),
+            self.arch.classes,
+            1,
+        )
+    }
+
+    /// The encoder in inference mode: the bottleneck (fused features of the
+    /// deepest stage) and the skips (fused features of every other stage,
+    /// shallowest first).
+    fn encode(&self, rgb: &Tensor, geo: &Tensor) -> (Tensor, Vec<Tensor>) {
+        let stride = self.arch.stride();
+        assert!(
+            rgb.h % stride == 0 && rgb.w % stride == 0,
+            "input {}x{} not a multiple of {stride}",
+            rgb.h,
+            rgb.w
+        );
+        let mut x_rgb = run_infer(&self.encoder[0][0][0], rgb);
+        let mut x_geo = run_infer(&self.encoder[1][0][0], geo);
+        let mut skips: Vec<Tensor> = Vec::new();
+        for s in 0..self.arch.stages() {
+            for j in 0..self.arch.convs_per_stage {
+                if s == 0 && j == 0 {
+                    continue; // done above, straight from the inputs
+                }
+                x_rgb = run_infer(&self.encoder[0][s][j], &x_rgb);
+                x_geo = run_infer(&self.encoder[1][s][j], &x_geo);
+            }
+            x_rgb.add_assign(&x_geo);
+            if s + 1 < self.arch.stages() {
+                // The fused map is the skip; the pooled copy goes deeper.
+                let pooled = maxpool_forward(&x_rgb).0;
+                skips.push(std::mem::replace(&mut x_rgb, pooled));
+                x_geo = maxpool_forward(&x_geo).0;
+            }
+        }
+        (x_rgb, skips)
+    }
+}
+
+/// A conv module in inference mode: batch norm on running statistics,
+/// folded into the convolution's epilogue with the ReLU.
+fn run_infer(m: &ConvModule, x: &Tensor) -> Tensor {
+    let (scale, shift): (Vec<f32>, Vec<f32>) = (0..m.conv.cout)
+        .map(|c| {
+            let s = m.bn.gamma[c] / (m.bn.running_var[c] + BN_EPS).sqrt();
+            (s, m.bn.beta[c] - m.bn.running_mean[c] * s)
+        })
+        .unzip();
+    conv_affine_relu(x, &m.conv.weight, &scale, &shift, m.conv.cout)
+}
+
+fn push_module(out: &mut Vec<(String, Vec<f32>)>, p: &str, m: &ConvModule) {
+    out.push((format!("{p}.weight"), m.conv.weight.clone()));
+    out.push((format!("{p}.gamma"), m.bn.gamma.clone()));
+    out.push((format!("{p}.beta"), m.bn.beta.clone()));
+    out.push((format!("{p}.running_mean"), m.bn.running_mean.clone()));
+    out.push((format!("{p}.running_var"), m.bn.running_var.clone()));
+}
