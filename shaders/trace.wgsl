@@ -2,6 +2,10 @@
 // per-pixel sample hash as the CPU tracer (src/render/{bvh,cpu,shade,texture}.rs),
 // for perspective views (view_main) and orthographic height maps (ortho_main).
 // Keep the two in step: tests/gpu.rs compares them pixel by pixel.
+// HIT_TABLE, HIT_NONE, SHADOW_EPSILON_M, NO_LABEL, MAX_LIGHTS and the
+// TEXTURE_* kinds come from a prelude generated from Rust
+// (src/render/gpu/layout.rs), and the structs' layouts are checked against
+// the #[repr(C)] twins there.
 
 struct Node {
     min: vec3<f32>,
@@ -31,13 +35,22 @@ struct Object {
     ids: vec4<u32>,
 };
 
-// Texture parameters; see GpuMaterial in src/render/gpu.rs for the packing.
+// A procedural texture (GpuMaterial in src/render/gpu/layout.rs).
 struct Material {
-    a: vec4<f32>,
-    b: vec4<f32>,
-    c: vec4<f32>,
-    d: vec4<f32>,
-    kind: vec4<u32>,
+    color_a: vec3<f32>,
+    pad_a: f32,
+    color_b: vec3<f32>,
+    // noise scale, checker square, ring spacing or fleck cell (m)
+    scale_m: f32,
+    band_axis: vec3<f32>,
+    band_offset_m: f32,
+    // wood distortion, speckle density or band half width
+    amount: f32,
+    pad_b: array<f32, 3>,
+    // a TEXTURE_* kind, and noise octaves or wood seed
+    kind: u32,
+    kind_param: u32,
+    pad_c: array<u32, 2>,
 };
 
 struct Light {
@@ -52,7 +65,7 @@ struct SceneInfo {
     background: vec4<f32>,
     // lights, nodes, triangles, unused
     counts: vec4<u32>,
-    lights: array<Light, 8>,
+    lights: array<Light, MAX_LIGHTS>,
 };
 
 // Columns of T_world_camera's rotation, the origin, intrinsics, and
@@ -67,12 +80,19 @@ struct Camera {
 };
 
 struct Params {
-    // x_min, y_max, cell, z_top (orthographic)
-    ortho: vec4<f32>,
-    // rows, cols, spp, seed
-    grid: vec4<u32>,
-    // sample seed, views in the batch, unused, unused
-    misc: vec4<u32>,
+    // the orthographic grid: x of column 0, y of row 0, spacing, ray start height
+    x_min: f32,
+    y_max: f32,
+    cell_m: f32,
+    z_top: f32,
+    rows: u32,
+    cols: u32,
+    spp: u32,
+    pad_a: u32,
+    // the per-pixel sample hash's seed, views in the batch
+    sample_seed: u32,
+    views: u32,
+    pad_b: vec2<u32>,
 };
 
 @group(0) @binding(0) var<storage, read> nodes: array<Node>;
@@ -89,10 +109,6 @@ struct Params {
 
 const INF: f32 = 3.0e38;
 const F32_EPS: f32 = 1.1920929e-7;
-const HIT_TABLE: u32 = 0xfffffffeu;
-const HIT_NONE: u32 = 0xffffffffu;
-const SHADOW_EPSILON_M: f32 = 1e-4;
-const NO_LABEL: u32 = 255u;
 const NAN_BITS: u32 = 0x7fc00000u;
 
 // ---- randomness (src/random.rs) ----
@@ -355,35 +371,35 @@ fn fbm(p: vec3<f32>, octaves: u32, seed: u32) -> f32 {
 }
 
 fn albedo(m: Material, p: vec3<f32>) -> vec3<f32> {
-    let kind = m.kind.x;
-    if kind == 0u {
-        return m.a.xyz;
+    let kind = m.kind;
+    if kind == TEXTURE_PLAIN {
+        return m.color_a;
     }
-    if kind == 1u {
-        return mix(m.a.xyz, m.b.xyz, fbm(p / m.b.w, m.kind.y, 17u));
+    if kind == TEXTURE_NOISE {
+        return mix(m.color_a, m.color_b, fbm(p / m.scale_m, m.kind_param, 17u));
     }
-    if kind == 2u {
-        let q = floor(p / m.b.w);
+    if kind == TEXTURE_CHECKER {
+        let q = floor(p / m.scale_m);
         let odd = (i32(q.x) + i32(q.y)) & 1;
-        return select(m.b.xyz, m.a.xyz, odd == 0);
+        return select(m.color_b, m.color_a, odd == 0);
     }
-    if kind == 3u {
-        let s = m.b.w;
-        let seed = m.kind.y;
+    if kind == TEXTURE_WOOD {
+        let s = m.scale_m;
+        let seed = m.kind_param;
         let warp = fbm(vec3<f32>(p.x / (40.0 * s), p.y / (6.0 * s), 0.0), 3u, seed);
-        let f = p.y / s + m.d.x * 6.0 * warp;
+        let f = p.y / s + m.amount * 6.0 * warp;
         let ring = 0.5 + 0.5 * sin(6.2831855 * f);
         let fine = value_noise(vec3<f32>(p.x / (4.0 * s), p.y / (0.3 * s), 0.0), seed + 7u);
-        return mix(m.a.xyz, m.b.xyz, min(ring * ring * ring * 0.8 + 0.2 * fine, 1.0));
+        return mix(m.color_a, m.color_b, min(ring * ring * ring * 0.8 + 0.2 * fine, 1.0));
     }
-    if kind == 4u {
-        let q = floor(p / m.b.w);
+    if kind == TEXTURE_SPECKLE {
+        let q = floor(p / m.scale_m);
         let h = lattice(i32(q.x), i32(q.y), i32(q.z), 101u);
-        return select(m.a.xyz, m.b.xyz, h < m.d.x);
+        return select(m.color_a, m.color_b, h < m.amount);
     }
-    // kind 5: band
-    let dist = dot(p, m.c.xyz) - m.c.w;
-    return select(m.a.xyz, m.b.xyz, abs(dist) < m.d.x);
+    // TEXTURE_BAND
+    let dist = dot(p, m.band_axis) - m.band_offset_m;
+    return select(m.color_a, m.color_b, abs(dist) < m.amount);
 }
 
 // ---- shading (src/render/shade.rs) ----
@@ -518,7 +534,7 @@ fn camera_dir(cam: Camera, u: f32, v: f32) -> vec3<f32> {
 
 @compute @workgroup_size(8, 8, 1)
 fn view_main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    if gid.z >= params.misc.y {
+    if gid.z >= params.views {
         return;
     }
     let cam = cameras[gid.z];
@@ -530,7 +546,7 @@ fn view_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let col = gid.x;
     let row = gid.y;
     let pixel = row * w + col;
-    let seed = params.misc.x;
+    let seed = params.sample_seed;
     let view = cam.dims.w;
     let spp = max(cam.dims.z, 1u);
     let o = cam.origin.xyz;
@@ -559,20 +575,20 @@ fn view_main(@builtin(global_invocation_id) gid: vec3<u32>) {
 
 @compute @workgroup_size(8, 8, 1)
 fn ortho_main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let rows = params.grid.x;
-    let cols = params.grid.y;
+    let rows = params.rows;
+    let cols = params.cols;
     if gid.x >= cols || gid.y >= rows {
         return;
     }
     let col = gid.x;
     let row = gid.y;
     let pixel = row * cols + col;
-    let x_min = params.ortho.x;
-    let y_max = params.ortho.y;
-    let cell = params.ortho.z;
-    let z_top = params.ortho.w;
-    let spp = max(params.grid.z, 1u);
-    let seed = params.misc.x;
+    let x_min = params.x_min;
+    let y_max = params.y_max;
+    let cell = params.cell_m;
+    let z_top = params.z_top;
+    let spp = max(params.spp, 1u);
+    let seed = params.sample_seed;
     let d = vec3<f32>(0.0, 0.0, -1.0);
     let o = vec3<f32>(x_min + f32(col) * cell, y_max - f32(row) * cell, z_top);
     let hit = closest(o, d);

@@ -98,7 +98,8 @@ fn violations(src: &Path, rank: &BTreeMap<String, usize>) -> Vec<String> {
         let rel = file.strip_prefix(src).unwrap();
         let top = rel.components().next().unwrap().as_os_str().to_string_lossy();
         let top = top.trim_end_matches(".rs").to_string();
-        if top == "lib" || top == "main" {
+        // The binary (main.rs and its cli/) sits above the whole library.
+        if top == "lib" || top == "main" || top == "cli" {
             continue;
         }
         let Some(&own) = rank.get(&top) else {

@@ -17,6 +17,9 @@ cd "$ROOT"
 q() { "$BIN" "$@" >"$OUT/.log" 2>&1 || { cat "$OUT/.log" >&2; echo "failed: viewmap $*" >&2; exit 1; }; }
 
 q render --seed 11 --split test --views 3 --crops 2 --eval --out "$OUT/render"
+# The GPU path (Mesa llvmpipe where there is no GPU).
+q render --seed 11 --split test --views 2 --crops 1 --backend gpu --out "$OUT/render-gpu"
+q fuse --seed 4 --split test --frames 20 --backend gpu --out "$OUT/fuse-gpu"
 q render --seed 5 --config scenes/quick.toml --views 2 --crops 2 --out "$OUT/render-quick"
 cat > "$OUT/gen.toml" <<'TOML'
 [render]

@@ -7,324 +7,25 @@
 //! [`CpuTracer`] (whose BVH and triangle order it uploads once). Views are
 //! rendered in batches (one dispatch, one readback per batch), and buffers
 //! are reused across the calls of a scene.
+//!
+//! Files: `device` (adapters, device, pipelines, errors), `layout` (the
+//! `#[repr(C)]` structs and the generated shader prelude), this file (scene
+//! upload and dispatch).
 
-use std::sync::{Arc, Mutex};
+mod device;
+mod layout;
+
+use std::sync::Mutex;
 
 use wgpu::util::DeviceExt;
 
+pub use device::{AdapterSummary, GpuContext, GpuError, list_adapters};
+use layout::{GpuCamera, GpuLight, GpuMaterial, GpuObject, GpuParams, GpuSceneInfo, GpuTri, vec4};
+pub use layout::{MAX_LIGHTS, TextureKind, shader_prelude, shader_source};
+
 use super::cpu::CpuTracer;
 use super::{Frame, HeightMapImage};
-use crate::assets::Texture;
 use crate::geometry::{Grid, Intrinsics, Pose};
-
-/// The WGSL source (validated by naga in the unit tests).
-pub const SHADER_SOURCE: &str = include_str!("../../shaders/trace.wgsl");
-
-/// Most lights the shader's uniform holds.
-pub const MAX_LIGHTS: usize = 8;
-
-/// GPU problems, each with a clear message.
-#[derive(Debug, thiserror::Error)]
-pub enum GpuError {
-    #[error(
-        "no GPU adapter found (install a Vulkan driver, e.g. Debian's mesa-vulkan-drivers for the software llvmpipe)"
-    )]
-    NoAdapter,
-    #[error("the GPU adapter {0} is a software renderer; --backend auto uses the CPU tracer instead")]
-    SoftwareOnly(String),
-    #[error("could not open the GPU device: {0}")]
-    Device(String),
-    #[error("GPU out of memory: {0}")]
-    OutOfMemory(String),
-    #[error("GPU error: {0}")]
-    Validation(String),
-    #[error("the GPU device was lost: {0}")]
-    Lost(String),
-    #[error("reading results back from the GPU failed: {0}")]
-    Readback(String),
-    #[error("the scene has {0} lights; the GPU path supports at most {MAX_LIGHTS}")]
-    TooManyLights(usize),
-}
-
-/// A description of one adapter.
-#[derive(Clone, Debug)]
-pub struct AdapterSummary {
-    pub name: String,
-    pub backend: String,
-    pub device_type: String,
-    pub driver: String,
-    /// True for software rasterisers such as llvmpipe.
-    pub software: bool,
-}
-
-fn summarize(info: &wgpu::AdapterInfo) -> AdapterSummary {
-    AdapterSummary {
-        name: info.name.clone(),
-        backend: format!("{:?}", info.backend),
-        device_type: format!("{:?}", info.device_type),
-        driver: format!("{} {}", info.driver, info.driver_info).trim().to_string(),
-        software: info.device_type == wgpu::DeviceType::Cpu,
-    }
-}
-
-fn instance() -> wgpu::Instance {
-    wgpu::Instance::new(wgpu::InstanceDescriptor {
-        backends: wgpu::Backends::VULKAN | wgpu::Backends::METAL | wgpu::Backends::DX12,
-        ..wgpu::InstanceDescriptor::new_without_display_handle_from_env()
-    })
-}
-
-/// Every adapter wgpu finds.
-pub fn list_adapters() -> Vec<AdapterSummary> {
-    let instance = instance();
-    pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()))
-        .iter()
-        .map(|a| summarize(&a.get_info()))
-        .collect()
-}
-
-/// An open device with the tracer's pipelines.
-pub struct GpuContext {
-    device: wgpu::Device,
-    queue: wgpu::Queue,
-    pub adapter: AdapterSummary,
-    layout: wgpu::BindGroupLayout,
-    view_pipeline: wgpu::ComputePipeline,
-    ortho_pipeline: wgpu::ComputePipeline,
-    lost: Arc<Mutex<Option<String>>>,
-    max_binding: u64,
-}
-
-fn storage(binding: u32, read_only: bool) -> wgpu::BindGroupLayoutEntry {
-    wgpu::BindGroupLayoutEntry {
-        binding,
-        visibility: wgpu::ShaderStages::COMPUTE,
-        ty: wgpu::BindingType::Buffer {
-            ty: wgpu::BufferBindingType::Storage { read_only },
-            has_dynamic_offset: false,
-            min_binding_size: None,
-        },
-        count: None,
-    }
-}
-
-fn uniform(binding: u32) -> wgpu::BindGroupLayoutEntry {
-    wgpu::BindGroupLayoutEntry {
-        binding,
-        visibility: wgpu::ShaderStages::COMPUTE,
-        ty: wgpu::BindingType::Buffer {
-            ty: wgpu::BufferBindingType::Uniform,
-            has_dynamic_offset: false,
-            min_binding_size: None,
-        },
-        count: None,
-    }
-}
-
-impl GpuContext {
-    /// Opens the preferred adapter; `allow_software` accepts llvmpipe-like
-    /// CPU adapters (tests, `--backend gpu`), otherwise they are refused.
-    pub fn new(allow_software: bool) -> Result<GpuContext, GpuError> {
-        let instance = instance();
-        let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
-            power_preference: wgpu::PowerPreference::HighPerformance,
-            ..Default::default()
-        }))
-        .map_err(|_| GpuError::NoAdapter)?;
-        let summary = summarize(&adapter.get_info());
-        if summary.software && !allow_software {
-            return Err(GpuError::SoftwareOnly(summary.name));
-        }
-        let limits = adapter.limits();
-        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
-            label: Some("viewmap"),
-            required_features: wgpu::Features::empty(),
-            required_limits: limits.clone(),
-            ..Default::default()
-        }))
-        .map_err(|e| GpuError::Device(e.to_string()))?;
-        let lost = Arc::new(Mutex::new(None));
-        let flag = lost.clone();
-        device.set_device_lost_callback(move |reason, message| {
-            *flag.lock().expect("no poisoning") = Some(format!("{reason:?}: {message}"));
-        });
-        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("trace.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(SHADER_SOURCE.into()),
-        });
-        let mut entries: Vec<wgpu::BindGroupLayoutEntry> = (0..6).map(|b| storage(b, true)).collect();
-        entries.push(uniform(6));
-        entries.push(storage(7, true));
-        entries.push(uniform(8));
-        entries.push(storage(9, false));
-        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("trace"),
-            entries: &entries,
-        });
-        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some("trace"),
-            bind_group_layouts: &[Some(&layout)],
-            immediate_size: 0,
-        });
-        let pipeline = |entry: &str| {
-            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                label: Some(entry),
-                layout: Some(&pipeline_layout),
-                module: &module,
-                entry_point: Some(entry),
-                compilation_options: Default::default(),
-                cache: None,
-            })
-        };
-        let view_pipeline = pipeline("view_main");
-        let ortho_pipeline = pipeline("ortho_main");
-        if let Some(e) = pollster::block_on(scope.pop()) {
-            return Err(GpuError::Validation(e.to_string()));
-        }
-        Ok(GpuContext {
-            device,
-            queue,
-            adapter: summary,
-            layout,
-            view_pipeline,
-            ortho_pipeline,
-            lost,
-            max_binding: limits.max_storage_buffer_binding_size.min(limits.max_buffer_size),
-        })
-    }
-
-    fn check_lost(&self) -> Result<(), GpuError> {
-        match self.lost.lock().expect("no poisoning").as_ref() {
-            Some(m) => Err(GpuError::Lost(m.clone())),
-            None => Ok(()),
-        }
-    }
-}
-
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct GpuTri {
-    v0: [f32; 4],
-    e1: [f32; 4],
-    e2: [f32; 4],
-}
-
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct GpuObject {
-    rows: [[f32; 4]; 3],
-    ids: [u32; 4],
-}
-
-/// Texture parameters (see `albedo` in trace.wgsl).
-#[repr(C)]
-#[derive(Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
-struct GpuMaterial {
-    a: [f32; 4],
-    b: [f32; 4],
-    c: [f32; 4],
-    d: [f32; 4],
-    kind: [u32; 4],
-}
-
-fn rgb4(c: [f32; 3], w: f32) -> [f32; 4] {
-    [c[0], c[1], c[2], w]
-}
-
-impl GpuMaterial {
-    fn new(t: &Texture) -> GpuMaterial {
-        let mut m = GpuMaterial::default();
-        match t {
-            Texture::Plain { color } => m.a = rgb4(*color, 0.0),
-            Texture::Noise {
-                color_a,
-                color_b,
-                scale_m,
-                octaves,
-            } => {
-                m.a = rgb4(*color_a, 0.0);
-                m.b = rgb4(*color_b, *scale_m);
-                m.kind = [1, *octaves, 0, 0];
-            }
-            Texture::Checker {
-                color_a,
-                color_b,
-                square_m,
-            } => {
-                m.a = rgb4(*color_a, 0.0);
-                m.b = rgb4(*color_b, *square_m);
-                m.kind = [2, 0, 0, 0];
-            }
-            Texture::Wood {
-                color_light,
-                color_dark,
-                ring_spacing_m,
-                distortion,
-                seed,
-            } => {
-                m.a = rgb4(*color_light, 0.0);
-                m.b = rgb4(*color_dark, *ring_spacing_m);
-                m.d = [*distortion, 0.0, 0.0, 0.0];
-                m.kind = [3, *seed, 0, 0];
-            }
-            Texture::Speckle {
-                base,
-                fleck,
-                cell_m,
-                density,
-            } => {
-                m.a = rgb4(*base, 0.0);
-                m.b = rgb4(*fleck, *cell_m);
-                m.d = [*density, 0.0, 0.0, 0.0];
-                m.kind = [4, 0, 0, 0];
-            }
-            Texture::Band {
-                color_a,
-                color_b,
-                axis,
-                offset_m,
-                half_width_m,
-            } => {
-                m.a = rgb4(*color_a, 0.0);
-                m.b = rgb4(*color_b, 0.0);
-                m.c = [axis[0], axis[1], axis[2], *offset_m];
-                m.d = [*half_width_m, 0.0, 0.0, 0.0];
-                m.kind = [5, 0, 0, 0];
-            }
-        }
-        m
-    }
-}
-
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct GpuSceneInfo {
-    table: [f32; 4],
-    ambient: [f32; 4],
-    background: [f32; 4],
-    counts: [u32; 4],
-    lights: [[f32; 8]; MAX_LIGHTS],
-}
-
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct GpuCamera {
-    origin: [f32; 4],
-    c0: [f32; 4],
-    c1: [f32; 4],
-    c2: [f32; 4],
-    k: [f32; 4],
-    dims: [u32; 4],
-}
-
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct GpuParams {
-    ortho: [f32; 4],
-    grid: [u32; 4],
-    misc: [u32; 4],
-}
 
 /// Output and readback buffers, reused while large enough.
 struct Scratch {
@@ -339,10 +40,6 @@ pub struct GpuScene {
     /// Height from which orthographic rays start.
     z_top: f32,
     scratch: Mutex<Option<Scratch>>,
-}
-
-fn vec4(v: glam::Vec3A, w: f32) -> [f32; 4] {
-    [v.x, v.y, v.z, w]
 }
 
 impl GpuScene {
@@ -401,24 +98,20 @@ impl GpuScene {
                 let m = o.world_to_local;
                 let (x, y, z, t) = (m.matrix3.x_axis, m.matrix3.y_axis, m.matrix3.z_axis, m.translation);
                 GpuObject {
-                    rows: [[x.x, y.x, z.x, t.x], [x.y, y.y, z.y, t.y], [x.z, y.z, z.z, t.z]],
+                    r0: [x.x, y.x, z.x, t.x],
+                    r1: [x.y, y.y, z.y, t.y],
+                    r2: [x.z, y.z, z.z, t.z],
                     ids: [u32::from(o.class_id), u32::from(o.instance_id), 0, 0],
                 }
             })
             .collect();
         let materials: Vec<GpuMaterial> = world.materials.iter().map(|m| GpuMaterial::new(&m.albedo)).collect();
-        let mut lights = [[0.0f32; 8]; MAX_LIGHTS];
+        let mut lights = [GpuLight::default(); MAX_LIGHTS];
         for (slot, l) in lights.iter_mut().zip(&world.lights) {
-            *slot = [
-                l.direction.x,
-                l.direction.y,
-                l.direction.z,
-                0.0,
-                l.irradiance.x,
-                l.irradiance.y,
-                l.irradiance.z,
-                0.0,
-            ];
+            *slot = GpuLight {
+                dir: [l.direction.x, l.direction.y, l.direction.z, 0.0],
+                irr: [l.irradiance.x, l.irradiance.y, l.irradiance.z, 0.0],
+            };
         }
         let info_uniform = GpuSceneInfo {
             table: [world.table_center.x, world.table_center.y, world.table_half_size, 0.0],
@@ -616,9 +309,9 @@ impl GpuScene {
                 })
                 .collect();
             let params = GpuParams {
-                ortho: [0.0; 4],
-                grid: [0; 4],
-                misc: [seed, cameras.len() as u32, 0, 0],
+                sample_seed: seed,
+                views: cameras.len() as u32,
+                ..GpuParams::default()
             };
             let groups = (k.width.div_ceil(8), k.height.div_ceil(8), cameras.len() as u32);
             let out = self.run(
@@ -667,9 +360,15 @@ impl GpuScene {
         seed: u32,
     ) -> Result<(HeightMapImage, Vec<u32>), GpuError> {
         let params = GpuParams {
-            ortho: [grid.x_min as f32, grid.y_max as f32, grid.cell as f32, self.z_top],
-            grid: [grid.rows, grid.cols, spp, seed],
-            misc: [seed, 0, 0, 0],
+            x_min: grid.x_min as f32,
+            y_max: grid.y_max as f32,
+            cell_m: grid.cell as f32,
+            z_top: self.z_top,
+            rows: grid.rows,
+            cols: grid.cols,
+            spp,
+            sample_seed: seed,
+            ..GpuParams::default()
         };
         let groups = (grid.cols.div_ceil(8), grid.rows.div_ceil(8), 1);
         let out = self.run(ctx, &ctx.ortho_pipeline, &[], params, groups, grid.len() as u64)?;
@@ -699,7 +398,8 @@ mod tests {
             if path.extension().and_then(|e| e.to_str()) != Some("wgsl") {
                 continue;
             }
-            let source = std::fs::read_to_string(&path).unwrap();
+            // Shaders are compiled behind the generated prelude.
+            let source = shader_prelude() + &std::fs::read_to_string(&path).unwrap();
             let module = naga::front::wgsl::parse_str(&source)
                 .unwrap_or_else(|e| panic!("{}: {}", path.display(), e.emit_to_string(&source)));
             naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::empty())
@@ -712,16 +412,5 @@ mod tests {
             checked += 1;
         }
         assert!(checked >= 1);
-    }
-
-    #[test]
-    fn layouts_match_the_shader() {
-        assert_eq!(std::mem::size_of::<GpuTri>(), 48);
-        assert_eq!(std::mem::size_of::<GpuObject>(), 64);
-        assert_eq!(std::mem::size_of::<GpuMaterial>(), 80);
-        assert_eq!(std::mem::size_of::<GpuCamera>(), 96);
-        assert_eq!(std::mem::size_of::<GpuParams>(), 48);
-        assert_eq!(std::mem::size_of::<GpuSceneInfo>(), 64 + 32 * MAX_LIGHTS);
-        assert_eq!(std::mem::size_of::<super::super::bvh::FlatNode>(), 32);
     }
 }
