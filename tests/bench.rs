@@ -4,7 +4,7 @@
 //! update, resume and shard merging, and bad input.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
 use serde_json::Value;
 use viewmap::assets::{AssetLibrary, Split};
@@ -14,6 +14,8 @@ use viewmap::dataset::fused::{FuseOptions, LabelSource, fuse_scene};
 use viewmap::dataset::sample_dataset_scene;
 use viewmap::fusion::noise::NoiseConfig;
 use viewmap::render::ResolvedBackend;
+
+mod common;
 
 const TINY: &str = r#"
 [render]
@@ -38,7 +40,7 @@ bootstrap_resamples = 200
 "#;
 
 fn viewmap(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_viewmap"))
+    common::bin()
         .args(args)
         .env("RAYON_NUM_THREADS", "2")
         .output()
@@ -262,7 +264,7 @@ fn resumed_and_sharded_runs_equal_one_run() {
     assert!(!resumed.join("results.json").exists(), "a shard does not report");
     let sharded = dir.path().join("sharded");
     copy_dir(&resumed, &sharded);
-    let o = Command::new(env!("CARGO_BIN_EXE_viewmap"))
+    let o = common::bin()
         .args(["bench", "--quiet", "--config", config.to_str().unwrap(), "--out"])
         .arg(&resumed)
         .env("RAYON_NUM_THREADS", "1")
@@ -344,7 +346,7 @@ fn bad_input_is_refused_naming_the_file() {
             out.display().to_string(),
         ];
         all.extend(args);
-        let o = Command::new(env!("CARGO_BIN_EXE_viewmap")).args(&all).output().unwrap();
+        let o = common::bin().args(&all).output().unwrap();
         assert_eq!(o.status.code(), Some(1), "{all:?}");
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(err.contains(needle), "{all:?}: {err}");

@@ -2,7 +2,7 @@
 //! and the Python reader.
 
 use std::collections::{BTreeMap, BTreeSet};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -10,12 +10,9 @@ use viewmap::dataset::manifest::Manifest;
 use viewmap::scene::Scene;
 
 mod common;
+use common::{bin, files_under};
 
 const QUICK: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/quick.toml");
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_viewmap"))
-}
 
 fn generate(config: &str, out: &Path, extra: &[&str]) -> std::process::Output {
     let out = bin()
@@ -29,23 +26,6 @@ fn generate(config: &str, out: &Path, extra: &[&str]) -> std::process::Output {
         "generate failed: {}",
         String::from_utf8_lossy(&out.stderr)
     );
-    out
-}
-
-fn files_under(dir: &Path) -> Vec<PathBuf> {
-    let mut out = Vec::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                out.push(p.strip_prefix(dir).unwrap().to_path_buf());
-            }
-        }
-    }
-    out.sort();
     out
 }
 

@@ -2,26 +2,25 @@
 //! and label map of the same scene, and analytic flat tables.
 
 use std::path::Path;
-use std::process::Command;
 
-use viewmap::assets::{AssetLibrary, SplitSelection};
-use viewmap::config::Config;
+use viewmap::assets::SplitSelection;
 use viewmap::dataset::fused::{FuseOptions, LabelSource, fuse_scene, one_hot, summarize};
 use viewmap::fusion::noise::NoiseConfig;
 use viewmap::fusion::{FrameInput, FusionConfig, FusionError, HeightMapFusion};
 use viewmap::geometry::{Grid, Intrinsics, Pose};
 use viewmap::metrics::height_errors;
 use viewmap::render::{CpuTracer, ResolvedBackend, World};
-use viewmap::scene::{Scene, sample_scene, view_poses};
+use viewmap::scene::{Scene, view_poses};
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_viewmap"))
-}
+mod common;
+use common::{assert_same_files, bin};
 
 fn scene(seed: u64) -> Scene {
-    let config = Config::default();
-    let library = AssetLibrary::from_config(&config.assets).unwrap();
-    sample_scene(&config.scene_settings(), &library, seed, SplitSelection::Test).unwrap()
+    common::sample_default_scene(seed, SplitSelection::Test)
+}
+
+fn assert_same_files_skip_timings(a: &Path, b: &Path) {
+    assert_same_files(a, b, &["timings.json"]);
 }
 
 fn options(frames: u32, labels: LabelSource) -> FuseOptions {
@@ -225,22 +224,6 @@ fn vertex_probabilities_are_a_bayesian_measurement() {
     assert!(fusion.integrate_vertex_probabilities(&probs[1..]).is_err());
 }
 
-fn same_files(a: &Path, b: &Path) {
-    for entry in std::fs::read_dir(a).unwrap() {
-        let p = entry.unwrap().path();
-        let rel = p.strip_prefix(a).unwrap();
-        if p.is_dir() {
-            same_files(&p, &b.join(rel));
-        } else if rel != Path::new("timings.json") {
-            assert!(
-                std::fs::read(&p).unwrap() == std::fs::read(b.join(rel)).unwrap(),
-                "{} differs",
-                p.display()
-            );
-        }
-    }
-}
-
 /// Fused maps are byte-identical with 1 and 2 threads; `fuse --input`
 /// fuses a render folder, with label PNGs or with probs.npy files alike.
 #[test]
@@ -281,7 +264,7 @@ fn fuse_command_is_deterministic_and_reads_folders() {
     let b_args = args(&b);
     run("1", &a_args.iter().map(String::as_str).collect::<Vec<_>>());
     run("2", &b_args.iter().map(String::as_str).collect::<Vec<_>>());
-    same_files(&a, &b);
+    assert_same_files_skip_timings(&a, &b);
     for f in [
         "heightmap/height.exr",
         "heightmap/probs.npy",
@@ -340,7 +323,7 @@ fn fuse_command_is_deterministic_and_reads_folders() {
             f2.to_str().unwrap(),
         ],
     );
-    same_files(&f1, &f2);
+    assert_same_files_skip_timings(&f1, &f2);
     // Without a height map in the folder, --map gives the grid.
     std::fs::remove_dir_all(render.join("heightmap")).unwrap();
     let f3 = t.join("f3");

@@ -8,13 +8,18 @@ use std::process::Command;
 use std::sync::Arc;
 
 use glam::dvec3;
-use viewmap::assets::{AssetLibrary, AssetSource, Category, Material, SplitSelection};
-use viewmap::config::Config;
+use viewmap::assets::SplitSelection;
 use viewmap::geometry::{Grid, Intrinsics};
 use viewmap::render::cpu::HIT_NONE;
 use viewmap::render::gpu::GpuContext;
 use viewmap::render::{CpuTracer, Renderer, ResolvedBackend, World, sample_seed};
-use viewmap::scene::{Scene, SceneObject, look_at_pose, sample_scene, view_poses};
+use viewmap::scene::{Scene, look_at_pose, view_poses};
+
+mod common;
+
+fn scene(seed: u64) -> Scene {
+    common::sample_default_scene(seed, SplitSelection::All)
+}
 
 fn gpu() -> Option<Arc<GpuContext>> {
     if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
@@ -35,12 +40,6 @@ fn gpu() -> Option<Arc<GpuContext>> {
             None
         }
     }
-}
-
-fn scene(seed: u64) -> Scene {
-    let config = Config::default();
-    let library = AssetLibrary::from_config(&config.assets).unwrap();
-    sample_scene(&config.scene_settings(), &library, seed, SplitSelection::All).unwrap()
 }
 
 /// Test 1: random scenes, views and height maps, GPU vs CPU.
@@ -137,19 +136,7 @@ fn analytic_box_on_the_gpu() {
     let mut s = scene(3);
     let (bx, by, bz) = (0.12f32, 0.08f32, 0.045f32);
     let centre = [0.0501, -0.0302, 0.0];
-    s.objects = vec![SceneObject {
-        category: Category::Keyboard,
-        class_id: 2,
-        instance: "test/box".into(),
-        instance_split: None,
-        asset: AssetSource::Box {
-            size_m: [bx, by, bz],
-            material: Material::plain("box", [0.6, 0.3, 0.2]),
-        },
-        position: centre,
-        yaw_rad: 0.0,
-        footprint_half_m: [f64::from(bx) / 2.0, f64::from(by) / 2.0],
-    }];
+    s.objects = vec![common::box_object([bx, by, bz], centre, 0.0)];
     let renderer = Renderer::new(CpuTracer::new(World::build(&s).unwrap()), &ResolvedBackend::Gpu(ctx)).unwrap();
     let k = Intrinsics::from_fov(320, 240, 60.0, 45.0);
     let pose = look_at_pose(dvec3(centre[0], centre[1], 0.0), 0.3, 0.0, 0.7);

@@ -2,44 +2,27 @@
 //! independent (analytic geometry, brute force, a second code path, the
 //! file formats read back).
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::path::Path;
 
 use glam::{DVec3, Vec3A, dvec3};
-use viewmap::assets::{AssetLibrary, AssetSource, Category, Material, SplitSelection};
-use viewmap::config::Config;
+use viewmap::assets::{AssetSource, Category, SplitSelection};
 use viewmap::dataset::scene_folder;
 use viewmap::geometry::{Grid, Intrinsics};
 use viewmap::io::{exr, png};
 use viewmap::render::bvh::TriangleEdges;
 use viewmap::render::cpu::HIT_TABLE;
 use viewmap::render::{CpuTracer, World};
-use viewmap::scene::{Scene, SceneObject, sample_scene};
+use viewmap::scene::Scene;
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_viewmap"))
-}
+mod common;
+use common::{bin, box_object, files_under};
 
 fn base_scene(seed: u64) -> Scene {
-    let config = Config::default();
-    let library = AssetLibrary::from_config(&config.assets).unwrap();
-    sample_scene(&config.scene_settings(), &library, seed, SplitSelection::All).unwrap()
+    common::sample_default_scene(seed, SplitSelection::All)
 }
 
-fn box_object(size: [f32; 3], position: [f64; 3], yaw_rad: f64) -> SceneObject {
-    SceneObject {
-        category: Category::Keyboard,
-        class_id: 2,
-        instance: "test/box".into(),
-        instance_split: None,
-        asset: AssetSource::Box {
-            size_m: size,
-            material: Material::plain("box", [0.6, 0.3, 0.2]),
-        },
-        position,
-        yaw_rad,
-        footprint_half_m: [f64::from(size[0]) / 2.0, f64::from(size[1]) / 2.0],
-    }
+fn assert_same_files_all(a: &Path, b: &Path) {
+    common::assert_same_files(a, b, &[]);
 }
 
 /// Test 1: one axis-aligned box of known size and pose.
@@ -268,35 +251,6 @@ fn bvh_matches_brute_force() {
     assert!(differ < n / 200, "{differ} different triangles");
 }
 
-fn files_under(dir: &Path) -> Vec<PathBuf> {
-    let mut out = Vec::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                out.push(p.strip_prefix(dir).unwrap().to_path_buf());
-            }
-        }
-    }
-    out.sort();
-    out
-}
-
-fn assert_same_folders(a: &Path, b: &Path) {
-    let (fa, fb) = (files_under(a), files_under(b));
-    assert_eq!(fa, fb, "file lists differ");
-    for f in &fa {
-        assert!(
-            std::fs::read(a.join(f)).unwrap() == std::fs::read(b.join(f)).unwrap(),
-            "{} differs",
-            f.display()
-        );
-    }
-}
-
 /// Test 4: same seed, byte-identical files, whatever the thread count;
 /// `render --scene scene.json` reproduces the folder bit for bit.
 #[test]
@@ -316,7 +270,7 @@ fn renders_are_byte_identical_across_threads_and_from_scene_json() {
     let (a, b, c) = (tmp.path().join("a"), tmp.path().join("b"), tmp.path().join("c"));
     run("1", &a, &["--seed", "42", "--split", "test"]);
     run("2", &b, &["--seed", "42", "--split", "test"]);
-    assert_same_folders(&a, &b);
+    assert_same_files_all(&a, &b);
     let kinds: Vec<String> = files_under(&a)
         .iter()
         .map(|p| {
@@ -331,7 +285,7 @@ fn renders_are_byte_identical_across_threads_and_from_scene_json() {
     }
     let scene_json = a.join("scene.json");
     run("2", &c, &["--scene", scene_json.to_str().unwrap()]);
-    assert_same_folders(&a, &c);
+    assert_same_files_all(&a, &c);
 }
 
 /// Test 5: formats round-trip (EXR channel, PNG scales, JSON schema).

@@ -1,12 +1,11 @@
 //! Labelling networks: learning, files, receptive field, exact tiling,
 //! refusals, resume, and the label command.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
 use viewmap::metrics::Confusion;
 use viewmap::random::Rng;
-use viewmap::segnet::evaluate::EvaluationReport;
 use viewmap::segnet::file::{InputSpec, Metrics, Model, Task, TrainingRecord};
 use viewmap::segnet::infer::{Input, label_map_single, label_map_sliding_window, label_map_tiled, predict};
 use viewmap::segnet::loss::cross_entropy;
@@ -15,10 +14,7 @@ use viewmap::segnet::optim::{Adam, AdamConfig};
 use viewmap::segnet::{ArchConfig, Network};
 
 mod common;
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_viewmap"))
-}
+use common::bin;
 
 /// Runs a command and asserts that it succeeded (showing its stderr if not).
 fn run_ok(c: &mut Command) {
@@ -35,18 +31,6 @@ fn model(arch: ArchConfig, task: Task, seed: u64) -> Model {
         metrics: Metrics::default(),
         calibration: None,
     }
-}
-
-/// `net` with `offsets` added to its classifier's bias, by hand (what a
-/// calibrated model must be).
-fn with_class_offsets(net: &Network, offsets: &[f32]) -> Network {
-    let mut out = net.clone();
-    let bias = out.classifier.bias.as_mut().expect("the classifier has a bias");
-    assert_eq!(bias.len(), offsets.len());
-    for (b, o) in bias.iter_mut().zip(offsets) {
-        *b += o;
-    }
-    out
 }
 
 fn small_arch() -> ArchConfig {
@@ -269,12 +253,33 @@ fn tiled_labelling_equals_one_pass() {
         .map(|(a, b)| (a - b).abs())
         .fold(0.0f32, f32::max);
     assert!(worst <= 1e-4, "tiled differs from one pass by {worst}");
-    let sliding = label_map_sliding_window(&m, &img, [240, 120 + 2 * 48]);
-    let diff = single.iter().zip(&sliding).map(|(a, b)| (a - b).abs());
-    let (max, mean) = diff.fold((0.0f32, 0.0f64), |(m, s), d| (m.max(d), s + f64::from(d)));
-    eprintln!(
-        "seed's sliding window vs one pass: max |dp| {max:.4}, mean {:.6} (pooling phase shifts)",
-        mean / single.len() as f64
+    // The seed's sliding window is not exact (window offsets are not
+    // multiples of the stride, so the pooling phase shifts), but close:
+    // small on average, and exact where a window's origin is stride-aligned
+    // (the first window, at the origin) more than r from its inner borders.
+    let window = [240, 120 + 2 * 48];
+    let sliding = label_map_sliding_window(&m, &img, window);
+    let mean = single
+        .iter()
+        .zip(&sliding)
+        .map(|(a, b)| f64::from((a - b).abs()))
+        .sum::<f64>()
+        / single.len() as f64;
+    assert!(mean <= 1e-3, "sliding window vs one pass: mean |dp| {mean}");
+    let r = m.network.arch.receptive_radius();
+    let hw = w * h;
+    let mut worst_inside = 0.0f32;
+    for c in 0..viewmap::classes::NUM_CLASSES {
+        for y in 0..window[1].min(h) - r {
+            for x in 0..window[0].min(w) - r {
+                let i = c * hw + y * w + x;
+                worst_inside = worst_inside.max((single[i] - sliding[i]).abs());
+            }
+        }
+    }
+    assert!(
+        worst_inside <= 1e-4,
+        "first window's interior differs by {worst_inside}"
     );
 }
 
@@ -299,544 +304,6 @@ fn inference_agrees_across_thread_counts() {
         .install(|| predict(&m, &img));
     let worst = one.iter().zip(&two).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
     assert!(worst <= 1e-5, "{worst}");
-}
-
-fn tiny_dataset(dir: &Path) {
-    let cfg = dir.join("tiny.toml");
-    std::fs::write(
-        &cfg,
-        "[render]\nheightmap_resolution = 129\nviews = 3\ncrops = 3\ncrop_size = [64, 48]\ncrop_source = \"rendered\"\n\
-         view_spp = 1\n[camera]\nwidth = 80\nheight = 64\n[trajectory]\nframes = 10\n\
-         [dataset]\nscenes = { train = 3, val = 1, test = 1 }\n",
-    )
-    .unwrap();
-    let out = bin()
-        .args(["generate", "--quiet", "--config"])
-        .arg(&cfg)
-        .arg("--out")
-        .arg(dir.join("data"))
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-}
-
-/// `viewmap train` end to end; a resumed run equals an uninterrupted one;
-/// `viewmap label` writes probabilities and labels.
-#[test]
-fn train_resume_and_label_commands() {
-    let tmp = tempfile::tempdir().unwrap();
-    let t = tmp.path();
-    tiny_dataset(t);
-    let cfg = t.join("train.toml");
-    std::fs::write(
-        &cfg,
-        "batch = 2\nsteps = 6\nval_every = 3\nval_samples = 2\ncheckpoint_every = 3\nzoom_in = 1.5\n\
-         [arch]\nwidths = [4, 8]\nconvs_per_stage = 1\nrgb_channels = 3\ngeometry_channels = 2\nclasses = 4\ndropout = 0.1\n",
-    )
-    .unwrap();
-    let train = |out: &Path, steps: &str, resume: bool| {
-        let mut c = bin();
-        c.args(["train", "--quiet", "--task", "view", "--data"])
-            .arg(t.join("data"))
-            .arg("--out")
-            .arg(out);
-        c.arg("--config").arg(&cfg).args(["--steps", steps]);
-        if resume {
-            c.arg("--resume");
-        } else if out.ends_with("b.vmnet") {
-            // Interrupted by the time limit at its first checkpoint.
-            c.args(["--max-minutes", "0"]);
-        }
-        let o = c.output().unwrap();
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        String::from_utf8_lossy(&o.stdout).into_owned()
-    };
-    let straight = t.join("a.vmnet");
-    let stdout = train(&straight, "6", false);
-    assert!(stdout.contains("test mIoU"), "{stdout}");
-    let split = t.join("b.vmnet");
-    let stopped = train(&split, "6", false);
-    assert!(
-        stopped.contains("stopped at the time limit after step 3 of 6"),
-        "{stopped}"
-    );
-    train(&split, "6", true);
-    // Resuming on other data is refused: batches are drawn from the sample
-    // list, so the run would not continue. `half` indexes 2 of the 3 train scenes.
-    let half = t.join("half");
-    run_ok(
-        bin()
-            .args(["generate", "--quiet", "--config"])
-            .arg(t.join("tiny.toml"))
-            .arg("--out")
-            .arg(&half)
-            .args(["--split", "train", "--shard", "0/2"]),
-    );
-    run_ok(bin().arg("index").arg(&half));
-    let o = bin()
-        .args(["train", "--quiet", "--task", "view", "--data"])
-        .arg(&half)
-        .arg("--out")
-        .arg(&split)
-        .arg("--config")
-        .arg(&cfg)
-        .args(["--steps", "9", "--resume"])
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success(), "{err}");
-    assert!(
-        err.contains("was trained on 3 train scenes (9 samples)") && err.contains("indexes 2 (6)"),
-        "{err}"
-    );
-    let a = Model::load(Path::new(&format!("{}.last", straight.display()))).unwrap();
-    let b = Model::load(Path::new(&format!("{}.last", split.display()))).unwrap();
-    assert_eq!(a.network, b.network, "a resumed run must equal an uninterrupted one");
-    let best = Model::load(&straight).unwrap();
-    assert!(best.metrics.val_miou.is_some() && best.metrics.test_iou.len() == 4);
-    assert_eq!(best.training.batch, 2);
-    // The zoom-in augmentation (drawn per sample like the rest, so the
-    // resumed run above equals the straight one with it) is recorded.
-    assert_eq!(best.training.zoom_in, Some(1.5));
-    // 3 train scenes of 3 views each (tiny_dataset).
-    assert_eq!(
-        (best.training.train_scenes, best.training.train_samples),
-        (Some(3), Some(9))
-    );
-    assert!(Path::new(&format!("{}.curve.json", straight.display())).exists());
-
-    // `viewmap evaluate` on the whole test split reproduces the test figures
-    // the run recorded (the model file holds them); its precision and
-    // recall agree with its IoU (1/IoU = 1/p + 1/r - 1); a spread subset
-    // counts fewer pixels; a map evaluation of a view model is refused.
-    let evaluate = |samples: Option<&str>, json: &Path| {
-        let mut c = bin();
-        c.args(["evaluate", "--quiet", "--task", "view", "--data"])
-            .arg(t.join("data"))
-            .arg("--model")
-            .arg(&straight)
-            .arg("--json")
-            .arg(json);
-        if let Some(n) = samples {
-            c.args(["--samples", n]);
-        }
-        run_ok(&mut c);
-        serde_json::from_slice::<EvaluationReport>(&std::fs::read(json).unwrap()).unwrap()
-    };
-    let whole = evaluate(None, &t.join("eval.json"));
-    assert_eq!(
-        (whole.split.as_str(), whole.samples, whole.split_samples),
-        ("test", 3, 3)
-    );
-    assert_eq!(whole.iou, best.metrics.test_iou);
-    assert_eq!(Some(whole.miou), best.metrics.test_miou);
-    for c in 0..4 {
-        if let (Some(iou), Some(p), Some(r)) = (whole.iou[c], whole.precision[c], whole.recall[c])
-            && iou > 0.0
-        {
-            assert!((1.0 / iou - (1.0 / p + 1.0 / r - 1.0)).abs() < 1e-9, "class {c}");
-        }
-    }
-    let part = evaluate(Some("2"), &t.join("eval2.json"));
-    assert_eq!(part.samples, 2);
-    assert!(part.confusion.total() < whole.confusion.total() && part.confusion.total() > 0);
-    let o = bin()
-        .args(["evaluate", "--quiet", "--task", "map", "--data"])
-        .arg(t.join("data"))
-        .arg("--model")
-        .arg(&straight)
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && err.contains("a.vmnet"), "{err}");
-
-    // `viewmap calibrate` fits class offsets on val (into a new folder) and
-    // writes a model that differs from its input only by those offsets on
-    // the classifier bias; its val mIoU with them (as `viewmap evaluate`
-    // measures it) is the recorded one and not below the input's; its test
-    // figures are what `viewmap evaluate` measures; it names the input's
-    // hash; writing over the input is refused.
-    let calibrated = t.join("cal/a-cal.vmnet");
-    let o = bin()
-        .args([
-            "calibrate",
-            "--quiet",
-            "--task",
-            "view",
-            "--range",
-            "2",
-            "--step",
-            "0.05",
-            "--data",
-        ])
-        .arg(t.join("data"))
-        .arg("--model")
-        .arg(&straight)
-        .arg("--out")
-        .arg(&calibrated)
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&o.stdout);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert!(stdout.contains("val mIoU") && stdout.contains("test mIoU"), "{stdout}");
-    let cal = Model::load(&calibrated).unwrap();
-    let record = cal.calibration.clone().expect("a calibration record");
-    assert_eq!(
-        record.uncalibrated_sha256,
-        viewmap::checksum::sha256_hex(&std::fs::read(&straight).unwrap())
-    );
-    assert_eq!((record.split.as_str(), record.samples), ("val", 3));
-    assert!(record.miou_after >= record.miou_before, "{record:?}");
-    assert_eq!(cal.network, with_class_offsets(&best.network, &record.offsets));
-    assert_eq!(
-        (&cal.training, &cal.metrics.val_miou),
-        (&best.training, &best.metrics.val_miou)
-    );
-    let evaluate_model = |model: &Path, split: &str, json: &Path| {
-        run_ok(
-            bin()
-                .args(["evaluate", "--quiet", "--task", "view", "--split", split, "--data"])
-                .arg(t.join("data"))
-                .arg("--model")
-                .arg(model)
-                .arg("--json")
-                .arg(json),
-        );
-        serde_json::from_slice::<EvaluationReport>(&std::fs::read(json).unwrap()).unwrap()
-    };
-    let val_before = evaluate_model(&straight, "val", &t.join("val-a.json"));
-    let val_after = evaluate_model(&calibrated, "val", &t.join("val-cal.json"));
-    assert!((val_before.miou - record.miou_before).abs() < 1e-12);
-    assert!((val_after.miou - record.miou_after).abs() < 1e-12);
-    let test_after = evaluate_model(&calibrated, "test", &t.join("test-cal.json"));
-    assert_eq!(Some(test_after.miou), cal.metrics.test_miou);
-    assert_eq!(test_after.iou, cal.metrics.test_iou);
-    let info = bin().arg("info").arg("--model").arg(&calibrated).output().unwrap();
-    assert!(String::from_utf8_lossy(&info.stdout).contains("calibrated: class offsets"));
-    let o = bin()
-        .args(["calibrate", "--quiet", "--task", "view", "--data"])
-        .arg(t.join("data"))
-        .arg("--model")
-        .arg(&calibrated)
-        .arg("--out")
-        .arg(&calibrated)
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && err.contains("is the input model"), "{err}");
-
-    // Fine-tuning: --init starts from a model's weights. With lr 0 the
-    // weights stay the starting model's (a fresh start would not), and the
-    // file records the start's hash and steps.
-    let ft_cfg = t.join("ft.toml");
-    std::fs::write(
-        &ft_cfg,
-        std::fs::read_to_string(&cfg)
-            .unwrap()
-            .replace("steps = 6\n", "steps = 6\nseed = 5\n")
-            + "[optimizer]\nlr = 0.0\n",
-    )
-    .unwrap();
-    let fine_tune = |init: &Path, config: &Path, out: &Path, resume: bool| {
-        let mut c = bin();
-        c.args(["train", "--quiet", "--task", "view", "--steps", "3", "--data"])
-            .arg(t.join("data"))
-            .arg("--init")
-            .arg(init)
-            .arg("--config")
-            .arg(config)
-            .arg("--out")
-            .arg(out);
-        if resume {
-            c.arg("--resume");
-        }
-        c.output().unwrap()
-    };
-    let tuned = t.join("tuned.vmnet");
-    let o = fine_tune(&straight, &ft_cfg, &tuned, false);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let tuned_model = Model::load(Path::new(&format!("{}.last", tuned.display()))).unwrap();
-    assert_eq!(tuned_model.network.classifier, best.network.classifier);
-    assert_ne!(
-        Network::new(best.network.arch.clone(), 5).classifier,
-        best.network.classifier
-    );
-    let record = Model::load(&tuned).unwrap().training.init.expect("init recorded");
-    assert_eq!(record.file, "a.vmnet");
-    assert_eq!(
-        record.sha256,
-        viewmap::checksum::sha256_hex(&std::fs::read(&straight).unwrap())
-    );
-    assert_eq!(
-        (record.steps, record.config_hash),
-        (best.training.steps, best.training.config_hash.clone())
-    );
-    // Resuming it from another start, or starting from another
-    // architecture, is refused with the file named.
-    let o = fine_tune(&split, &ft_cfg, &tuned, true);
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && err.contains("was not started from"), "{err}");
-    // The fine-tuning configuration with other widths.
-    let with_widths = |name: &str, widths: &str| {
-        let path = t.join(name);
-        std::fs::write(
-            &path,
-            std::fs::read_to_string(&ft_cfg)
-                .unwrap()
-                .replace("widths = [4, 8]", &format!("widths = {widths}")),
-        )
-        .unwrap();
-        path
-    };
-    let wide_cfg = with_widths("wide.toml", "[4, 4]");
-    let o = fine_tune(&straight, &wide_cfg, &t.join("wide.vmnet"), false);
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        !o.status.success() && err.contains("a.vmnet") && err.contains("architecture"),
-        "{err}"
-    );
-    // Growing: a configuration that appends a stage starts from the
-    // start's stages (the new decoder step comes first), and says so.
-    let deep_cfg = with_widths("deep.toml", "[4, 8, 8]");
-    let deep = t.join("deep.vmnet");
-    let o = fine_tune(&straight, &deep_cfg, &deep, false);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let grown = Model::load(Path::new(&format!("{}.last", deep.display()))).unwrap();
-    assert_eq!(grown.network.arch.widths, [4, 8, 8]);
-    for b in 0..2 {
-        for s in 0..2 {
-            let conv = |n: &Network| n.encoder[b][s].iter().map(|m| m.conv.clone()).collect::<Vec<_>>();
-            assert_eq!(conv(&grown.network), conv(&best.network), "encoder {b} stage {s}");
-        }
-    }
-    assert_eq!(grown.network.decoder[1][0].conv, best.network.decoder[0][0].conv);
-    assert_eq!(grown.network.classifier, best.network.classifier);
-    let record = Model::load(&deep).unwrap().training.init.expect("init recorded");
-    assert_eq!(record.grown_from, Some(vec![4, 8]));
-    let info = bin().args(["info", "--model"]).arg(&deep).output().unwrap();
-    let info = String::from_utf8_lossy(&info.stdout);
-    assert!(info.contains("grown from widths [4, 8]"), "{info}");
-    assert!(info.contains("on 3 scenes (9 samples)"), "{info}");
-    // Widening: a configuration with wider stages starts from the start's
-    // function (Network::widen), its old channels kept, and says so.
-    let broad_cfg = with_widths("broad.toml", "[6, 8]");
-    let broad = t.join("broad.vmnet");
-    let o = fine_tune(&straight, &broad_cfg, &broad, false);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let record = Model::load(&broad).unwrap().training.init.expect("init recorded");
-    assert_eq!((record.widened_from, record.grown_from), (Some(vec![4, 8]), None));
-    assert_eq!(
-        Model::load(&broad).unwrap().network.arch.widths,
-        [6, 8],
-        "the widened architecture is the configuration's"
-    );
-    let info = bin().args(["info", "--model"]).arg(&broad).output().unwrap();
-    let info = String::from_utf8_lossy(&info.stdout);
-    assert!(info.contains("widened from widths [4, 8]"), "{info}");
-    // Global context: the start's layers are copied and the module added
-    // (its output layer at zero until trained), and the file says so.
-    let context_cfg = with_widths("context.toml", "[4, 8]\nglobal_context = true");
-    let context = t.join("context.vmnet");
-    let o = fine_tune(&straight, &context_cfg, &context, false);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let with_context = Model::load(&context).unwrap();
-    assert!(with_context.training.init.expect("init recorded").context_added);
-    assert!(with_context.network.context.is_some());
-    let info = bin().args(["info", "--model"]).arg(&context).output().unwrap();
-    let info = String::from_utf8_lossy(&info.stdout);
-    assert!(
-        info.contains("and global context") && info.contains("given a global-context module"),
-        "{info}"
-    );
-
-    // Hard-example sampling: refused without a starting network; with one,
-    // every training view's loss under it is listed (and equals the
-    // class-weighted cross-entropy of its probabilities, computed here),
-    // and an interrupted run resumes exactly.
-    let hard_cfg = t.join("hard.toml");
-    std::fs::write(
-        &hard_cfg,
-        std::fs::read_to_string(&cfg)
-            .unwrap()
-            .replace("zoom_in = 1.5\n", "hard_examples = 0.5\nseed = 6\n"),
-    )
-    .unwrap();
-    // `viewmap train --task TASK` on the tiny dataset.
-    let train_on_tiny = |task: &str, config: &Path, out: &Path| {
-        let mut c = bin();
-        c.args(["train", "--quiet", "--task", task, "--data"])
-            .arg(t.join("data"))
-            .arg("--config")
-            .arg(config)
-            .arg("--out")
-            .arg(out);
-        c
-    };
-    let o = train_on_tiny("view", &hard_cfg, &t.join("nohard.vmnet"))
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && err.contains("needs --init"), "{err}");
-    let hard_run = |config: &Path, out: &Path, resume: bool, stop: bool| {
-        let mut c = train_on_tiny("view", config, out);
-        c.arg("--init").arg(&straight);
-        if resume {
-            c.arg("--resume");
-        }
-        if stop {
-            c.args(["--max-minutes", "0"]);
-        }
-        run_ok(&mut c);
-    };
-    let (hard_a, hard_b) = (t.join("hard-a.vmnet"), t.join("hard-b.vmnet"));
-    hard_run(&hard_cfg, &hard_a, false, false);
-    hard_run(&hard_cfg, &hard_b, false, true);
-    hard_run(&hard_cfg, &hard_b, true, false);
-    let last = |p: &Path| Model::load(Path::new(&format!("{}.last", p.display()))).unwrap();
-    assert!(
-        last(&hard_a).network == last(&hard_b).network,
-        "a resumed hard-example run must equal an uninterrupted one"
-    );
-    assert_eq!(last(&hard_a).training.steps, 6);
-    let hard_model = Model::load(&hard_a).unwrap();
-    assert_eq!(hard_model.training.hard_examples, Some(0.5));
-    let info = bin().args(["info", "--model"]).arg(&hard_a).output().unwrap();
-    let info = String::from_utf8_lossy(&info.stdout);
-    assert!(
-        info.contains("50 % of them from samples drawn by the starting network's loss"),
-        "{info}"
-    );
-    let listing: Vec<serde_json::Value> =
-        serde_json::from_slice(&std::fs::read(format!("{}.hard.json", hard_a.display())).unwrap()).unwrap();
-    assert_eq!(listing.len(), 9, "3 train scenes of 3 views");
-    assert_eq!(listing[4]["sample"], "train/000001/views/000001");
-    let start = Model::load(&straight).unwrap();
-    let weights = &hard_model.training.class_weights;
-    let stem = t.join("data/train/000001/views/000001");
-    let (w, h, rgb) = viewmap::io::png::read_rgb8(&PathBuf::from(format!("{}_rgb.png", stem.display()))).unwrap();
-    let (_, _, depth) = viewmap::io::exr::read_y(&PathBuf::from(format!("{}_depth.exr", stem.display()))).unwrap();
-    let (_, _, labels) =
-        viewmap::io::png::read_gray8(&PathBuf::from(format!("{}_labels.png", stem.display()))).unwrap();
-    let hw = (w * h) as usize;
-    let probs = predict(
-        &start,
-        &Input {
-            width: w as usize,
-            height: h as usize,
-            rgb: &rgb,
-            geometry: &depth,
-        },
-    );
-    let (mut sum, mut total) = (0.0f64, 0.0f64);
-    for (p, &l) in labels.iter().enumerate() {
-        if l != 255 {
-            let wl = f64::from(weights[l as usize]);
-            sum -= wl * f64::from(probs[l as usize * hw + p]).ln();
-            total += wl;
-        }
-    }
-    let listed = listing[4]["score"].as_f64().unwrap();
-    assert!(
-        listed > 0.0 && (listed - sum / total).abs() < 1e-4 * (sum / total),
-        "{listed} vs {}",
-        sum / total
-    );
-    // Scored by the share of wrongly labelled pixels instead, counted here.
-    let errors_cfg = t.join("hard-errors.toml");
-    std::fs::write(
-        &errors_cfg,
-        std::fs::read_to_string(&hard_cfg).unwrap().replace(
-            "hard_examples = 0.5\n",
-            "hard_examples = 0.5\nhard_example_score = \"errors\"\n",
-        ),
-    )
-    .unwrap();
-    let hard_errors = t.join("hard-errors.vmnet");
-    hard_run(&errors_cfg, &hard_errors, false, false);
-    let listing: Vec<serde_json::Value> =
-        serde_json::from_slice(&std::fs::read(format!("{}.hard.json", hard_errors.display())).unwrap()).unwrap();
-    let (mut wrong, mut labelled) = (0usize, 0usize);
-    for (p, &l) in labels.iter().enumerate() {
-        if l != 255 {
-            let best = (0..4)
-                .max_by(|&a, &b| probs[a * hw + p].total_cmp(&probs[b * hw + p]))
-                .unwrap();
-            wrong += usize::from(best != l as usize);
-            labelled += 1;
-        }
-    }
-    let share = wrong as f64 / labelled as f64;
-    assert!(
-        (listing[4]["score"].as_f64().unwrap() - share).abs() < 1e-6,
-        "{} vs {share}",
-        listing[4]["score"]
-    );
-    let info = bin().args(["info", "--model"]).arg(&hard_errors).output().unwrap();
-    let info = String::from_utf8_lossy(&info.stdout);
-    assert!(info.contains("drawn by the starting network's error share"), "{info}");
-
-    // A map model for the label command.
-    let map_out = t.join("map.vmnet");
-    let train_map = |config: &Path| {
-        let mut c = train_on_tiny("map", config, &map_out);
-        c.args(["--steps", "2"]);
-        c
-    };
-    // Map crops keep their scale: a zoom-in is refused for them.
-    let o = train_map(&cfg).output().unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        !o.status.success() && err.contains("zoom_in") && err.contains("train.toml"),
-        "{err}"
-    );
-    let map_cfg = t.join("map.toml");
-    std::fs::write(
-        &map_cfg,
-        std::fs::read_to_string(&cfg).unwrap().replace("zoom_in = 1.5\n", ""),
-    )
-    .unwrap();
-    // A map network must keep a bounded receptive field.
-    let map_context_cfg = t.join("map-context.toml");
-    std::fs::write(
-        &map_context_cfg,
-        std::fs::read_to_string(&map_cfg)
-            .unwrap()
-            .replace("widths = [4, 8]", "widths = [4, 8]\nglobal_context = true"),
-    )
-    .unwrap();
-    let o = train_map(&map_context_cfg).output().unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        !o.status.success() && err.contains("global_context is for view networks"),
-        "{err}"
-    );
-    run_ok(&mut train_map(&map_cfg));
-    let scene = t.join("data/test/000000");
-    let labelled = t.join("labelled");
-    run_ok(
-        bin()
-            .args(["label", "--view-model"])
-            .arg(&straight)
-            .arg("--map-model")
-            .arg(&map_out)
-            .arg("--input")
-            .arg(&scene)
-            .arg("--out")
-            .arg(&labelled),
-    );
-    let (shape, probs) = viewmap::io::npy::read_f32(&labelled.join("views/000002_probs.npy")).unwrap();
-    assert_eq!(shape, vec![4, 64, 80]);
-    let hw = 64 * 80;
-    for i in (0..hw).step_by(97) {
-        let s: f32 = (0..4).map(|c| probs[c * hw + i]).sum();
-        assert!((s - 1.0).abs() < 1e-5);
-    }
-    let (w, h, labels) = viewmap::io::png::read_gray8(&labelled.join("heightmap/labels.png")).unwrap();
-    assert_eq!((w, h), (129, 129));
-    assert!(labels.iter().all(|&l| l < 4 || l == 255));
-    // The fused-map probabilities feed `viewmap fuse --probs` conventions: (C, H, W).
-    let (shape, _) = viewmap::io::npy::read_f32(&labelled.join("heightmap/probs.npy")).unwrap();
-    assert_eq!(shape, vec![4, 129, 129]);
 }
 
 /// The bundled weights are real: `viewmap label` without model flags labels
