@@ -22,7 +22,9 @@ pub const CLASS_COLORS: [[u8; 3]; NUM_CLASSES] = [[90, 90, 90], [230, 60, 40], [
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ClassEntry {
+    /// The class id.
     pub id: u8,
+    /// The class name.
     pub name: String,
 }
 

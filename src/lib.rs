@@ -24,12 +24,14 @@
 //! | [`error`] | the library's top-level error |
 //! | [`dataset`] | scene folders and their layout, fused maps, whole datasets, shards, manifests |
 //! | [`segnet`] | the FuseNet-style labelling networks: layers, training, inference |
-//! | [`bench`] | the comparison: view-based vs map-based vs hybrid, statistics, report, plots |
+//! | [`bench`](mod@bench) | the comparison: view-based vs map-based vs hybrid, statistics, report, plots |
 //!
 //! The fusion sits above the synthetic side on purpose: it knows frames,
 //! poses and grids and nothing of how they were made, so a real sensor's
 //! frames go through it unchanged. Conventions (frames, units, class ids,
 //! file formats) are the data contract in `docs/conventions.md`.
+
+#![warn(missing_docs)]
 
 pub mod assets;
 pub mod bench;

@@ -12,10 +12,12 @@ use crate::classes::{NO_LABEL, NUM_CLASSES};
 /// predicted 255 / unobserved).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Confusion {
+    /// `counts[truth][prediction]`, the last column for prediction 255.
     pub counts: [[u64; NUM_CLASSES + 1]; NUM_CLASSES],
 }
 
 impl Confusion {
+    /// Counts one pixel (truth 255 is ignored).
     pub fn add(&mut self, truth: u8, prediction: u8) {
         if (truth as usize) >= NUM_CLASSES {
             return; // unlabelled ground truth is ignored
@@ -28,6 +30,7 @@ impl Confusion {
         self.counts[truth as usize][p] += 1;
     }
 
+    /// Counts every pixel of two label images.
     pub fn add_all(&mut self, truth: &[u8], prediction: &[u8]) {
         for (&t, &p) in truth.iter().zip(prediction) {
             self.add(t, p);
@@ -43,6 +46,7 @@ impl Confusion {
         }
     }
 
+    /// Adds another matrix's counts.
     pub fn merge(&mut self, other: &Confusion) {
         for (a, b) in self.counts.iter_mut().zip(&other.counts) {
             for (x, y) in a.iter_mut().zip(b) {
@@ -51,6 +55,7 @@ impl Confusion {
         }
     }
 
+    /// Pixels counted.
     pub fn total(&self) -> u64 {
         self.counts.iter().flatten().sum()
     }
@@ -123,10 +128,15 @@ impl Confusion {
 /// Height error statistics over the vertices compared.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct HeightErrors {
+    /// Vertices compared.
     pub count: usize,
+    /// Root-mean-square error (metres).
     pub rmse_m: f64,
+    /// Median absolute error (metres).
     pub median_abs_m: f64,
+    /// Mean absolute error (metres).
     pub mean_abs_m: f64,
+    /// Largest absolute error (metres).
     pub max_abs_m: f64,
 }
 

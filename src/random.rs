@@ -43,6 +43,7 @@ pub fn derive_seed(parent: u64, tag: &str, index: u64) -> u64 {
 pub struct Rng(ChaCha8Rng);
 
 impl Rng {
+    /// A stream seeded by `seed`.
     pub fn new(seed: u64) -> Self {
         Rng(ChaCha8Rng::seed_from_u64(seed))
     }
@@ -52,6 +53,7 @@ impl Rng {
         Rng::new(derive_seed(seed, tag, index))
     }
 
+    /// The next 64 random bits.
     pub fn next_u64(&mut self) -> u64 {
         self.0.next_u64()
     }

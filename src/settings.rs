@@ -9,13 +9,30 @@
 pub enum ConfigError {
     /// The file could not be read.
     #[error("{file}: cannot read: {reason}")]
-    Read { file: String, reason: String },
+    Read {
+        /// The file.
+        file: String,
+        /// Why.
+        reason: String,
+    },
     /// The file is not valid TOML or does not match the schema.
     #[error("{file}: {message}")]
-    Parse { file: String, message: String },
+    Parse {
+        /// The file.
+        file: String,
+        /// The parser's message.
+        message: String,
+    },
     /// A value is out of range; `key` is its dotted path.
     #[error("{file}: {key}: {message}")]
-    Invalid { file: String, key: String, message: String },
+    Invalid {
+        /// The file.
+        file: String,
+        /// The dotted key, e.g. `camera.tilt_deg`.
+        key: String,
+        /// What is wrong.
+        message: String,
+    },
 }
 
 /// A validation helper that knows the file being checked.

@@ -16,10 +16,15 @@ pub enum CategorySource {
     #[default]
     Procedural,
     /// A ShapeNetCore folder: `root/<synset>/<model_id>/models/model_normalized.obj`.
-    Shapenet { root: PathBuf },
+    Shapenet {
+        /// The ShapeNetCore.v2 folder (holding the synset folders).
+        root: PathBuf,
+    },
     /// A folder of .obj / .gltf / .glb files.
     Folder {
+        /// The folder of mesh files.
         path: PathBuf,
+        /// Which axis of the files points up (ShapeNet and glTF: y).
         #[serde(default = "default_up")]
         up: UpAxis,
     },
@@ -39,8 +44,11 @@ pub struct AssetsConfig {
     pub instances_per_category: u32,
     /// Train / val / test fractions of each category's instances.
     pub split_fractions: [f64; 3],
+    /// Where remote controls come from.
     pub remote_control: CategorySource,
+    /// Where keyboards come from.
     pub keyboard: CategorySource,
+    /// Where model planes come from.
     pub model_plane: CategorySource,
 }
 

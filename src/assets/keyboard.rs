@@ -10,19 +10,27 @@ use super::material::{Material, Palette, sample_plastic};
 use crate::geometry::{Mesh, shapes};
 use crate::random::Rng;
 
+/// A keyboard layout (ANSI), from the full 104 keys down to 60 %.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum KeyboardLayout {
+    /// Full size with number pad.
     Full,
+    /// Without the number pad.
     Tenkeyless,
+    /// 75 %: function row, no navigation cluster or number pad.
     Compact75,
+    /// 60 %: no function row either.
     Compact60,
 }
 
+/// The shape of the key caps.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum KeyStyle {
+    /// Tapered, sculpted caps.
     Sculpted,
+    /// Flat, low chiclet caps.
     Chiclet,
 }
 
@@ -30,7 +38,9 @@ pub enum KeyStyle {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct KeyboardParams {
+    /// The key layout.
     pub layout: KeyboardLayout,
+    /// The key-cap style.
     pub key_style: KeyStyle,
     /// Distance between key centres (one "unit").
     pub key_pitch_m: f32,
@@ -42,10 +52,13 @@ pub struct KeyboardParams {
     pub body_height_m: f32,
     /// Extra height at the back as a fraction of the front height.
     pub wedge: f32,
+    /// Corner radius of the body (metres).
     pub body_corner_m: f32,
+    /// Bevel of the body's top edge (metres).
     pub body_bevel_m: f32,
     /// Height of a rim around the key field (0: floating keys).
     pub rim_height_m: f32,
+    /// Height of a key cap above the deck (metres).
     pub key_height_m: f32,
     /// Fraction by which a cap's top is smaller than its base.
     pub key_taper: f32,

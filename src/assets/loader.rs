@@ -16,10 +16,13 @@ use super::{AssetError, AssetSource, Category, UpAxis, sampled_size, sorted_entr
 use crate::geometry::Mesh;
 use crate::random::Rng;
 
+/// The mesh file formats the loader reads.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum MeshFormat {
+    /// Wavefront OBJ (with MTL diffuse colours).
     Obj,
+    /// glTF 2.0 (`.gltf` or binary `.glb`, base colours).
     Gltf,
 }
 

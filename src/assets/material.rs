@@ -19,38 +19,66 @@ pub type Rgb = [f32; 3];
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Texture {
     /// One colour.
-    Plain { color: Rgb },
+    Plain {
+        /// Linear RGB.
+        color: Rgb,
+    },
     /// Fractal value noise blending two colours (plastics, stone, fabric).
     Noise {
+        /// The first colour (linear RGB).
         color_a: Rgb,
+        /// The second colour.
         color_b: Rgb,
+        /// Feature size of the noise (metres).
         scale_m: f32,
+        /// Octaves of fractal noise (1–8).
         octaves: u32,
     },
     /// A checkerboard in the x-y plane.
-    Checker { color_a: Rgb, color_b: Rgb, square_m: f32 },
+    Checker {
+        /// The colour of even squares (linear RGB).
+        color_a: Rgb,
+        /// The colour of odd squares.
+        color_b: Rgb,
+        /// Side of a square (metres).
+        square_m: f32,
+    },
     /// Wood grain: noisy rings around an axis parallel to y, seen from above.
     Wood {
+        /// The light wood colour (linear RGB).
         color_light: Rgb,
+        /// The dark ring colour.
         color_dark: Rgb,
+        /// Distance between rings (metres).
         ring_spacing_m: f32,
+        /// How strongly noise warps the rings.
         distortion: f32,
+        /// Seed of the warp noise.
         seed: u32,
     },
     /// Small flecks of a second colour on a base colour (speckled plastic).
     Speckle {
+        /// The base colour (linear RGB).
         base: Rgb,
+        /// The fleck colour.
         fleck: Rgb,
+        /// Side of a fleck cell (metres).
         cell_m: f32,
+        /// Share of cells that hold a fleck (0–1).
         density: f32,
     },
     /// Stripes along an axis (aircraft liveries): `color_b` where
     /// |p . axis - offset_m| < half_width_m, else `color_a`.
     Band {
+        /// The colour off the band (linear RGB).
         color_a: Rgb,
+        /// The colour of the band.
         color_b: Rgb,
+        /// The axis along which the band is measured (object frame, unit).
         axis: [f32; 3],
+        /// Where the band's centre lies along the axis (metres).
         offset_m: f32,
+        /// Half the band's width (metres).
         half_width_m: f32,
     },
 }
@@ -59,11 +87,14 @@ pub enum Texture {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Material {
+    /// A name for listings and OBJ materials.
     pub name: String,
+    /// The albedo texture.
     pub albedo: Texture,
 }
 
 impl Material {
+    /// A one-colour material.
     pub fn plain(name: &str, color: Rgb) -> Material {
         Material {
             name: name.to_string(),
@@ -145,6 +176,7 @@ fn positive(v: f32, name: &str) -> Result<(), String> {
     }
 }
 
+/// Linear interpolation between two colours (`t` = 0 gives `a`).
 pub fn mix(a: Rgb, b: Rgb, t: f32) -> Rgb {
     [
         a[0] + (b[0] - a[0]) * t,
@@ -162,13 +194,21 @@ pub fn rgb8(r: u8, g: u8, b: u8) -> Rgb {
 /// that colour alone never identifies a class.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Palette {
+    /// Near black.
     Black,
+    /// Dark grey.
     DarkGrey,
+    /// Mid grey.
     Grey,
+    /// Silver and light grey.
     Silver,
+    /// White and off-white.
     White,
+    /// Beige and cream.
     Beige,
+    /// Saturated accent colours.
     Accent,
+    /// Wood browns.
     Wood,
 }
 

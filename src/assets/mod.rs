@@ -39,14 +39,19 @@ pub use material::{Material, Rgb, Texture};
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum Split {
+    /// The training split.
     Train,
+    /// The validation split.
     Val,
+    /// The test split.
     Test,
 }
 
 impl Split {
+    /// Every split, in order.
     pub const ALL: [Split; 3] = [Split::Train, Split::Val, Split::Test];
 
+    /// The split's name in folders and files (`train`, `val`, `test`).
     pub fn name(self) -> &'static str {
         match self {
             Split::Train => "train",
@@ -60,13 +65,18 @@ impl Split {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum SplitSelection {
+    /// Training instances only.
     Train,
+    /// Validation instances only.
     Val,
+    /// Test instances only.
     Test,
+    /// Every instance.
     All,
 }
 
 impl SplitSelection {
+    /// Whether instances of `split` may be drawn.
     pub fn includes(self, split: Split) -> bool {
         matches!(
             (self, split),
@@ -77,6 +87,7 @@ impl SplitSelection {
         )
     }
 
+    /// The selection's name (`train`, `val`, `test`, `all`).
     pub fn name(self) -> &'static str {
         match self {
             SplitSelection::Train => "train",
@@ -101,8 +112,11 @@ impl From<Split> for SplitSelection {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "category", rename_all = "snake_case")]
 pub enum ProceduralParams {
+    /// A procedural remote control.
     RemoteControl(remote::RemoteParams),
+    /// A procedural keyboard.
     Keyboard(keyboard::KeyboardParams),
+    /// A procedural model plane.
     ModelPlane(plane::PlaneParams),
 }
 
@@ -117,6 +131,7 @@ impl ProceduralParams {
         }
     }
 
+    /// The category the parameters build.
     pub fn category(&self) -> Category {
         match self {
             ProceduralParams::RemoteControl(_) => Category::RemoteControl,
@@ -146,7 +161,9 @@ impl ProceduralParams {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum UpAxis {
+    /// y is up (ShapeNet, glTF).
     Y,
+    /// z is up (our frame).
     Z,
 }
 
@@ -155,46 +172,83 @@ pub enum UpAxis {
 #[serde(tag = "source", rename_all = "snake_case", deny_unknown_fields)]
 pub enum AssetSource {
     /// A procedural instance, fully described by its parameters.
-    Procedural { index: u32, params: ProceduralParams },
+    Procedural {
+        /// Index of the instance within its category.
+        index: u32,
+        /// The generator's parameters.
+        params: ProceduralParams,
+    },
     /// A mesh file, normalised so its longest horizontal side is `size_m`.
     Mesh {
+        /// The mesh file.
         path: PathBuf,
+        /// Its format.
         format: MeshFormat,
+        /// Its up axis.
         up: UpAxis,
+        /// The size its longest horizontal side is scaled to (metres).
         size_m: f32,
         /// SHA-256 of the file when the scene was made (checked on load).
         sha256: String,
     },
     /// An axis-aligned box of the given size (analytic tests).
-    Box { size_m: [f32; 3], material: Material },
+    Box {
+        /// Extent along x, y, z (metres).
+        size_m: [f32; 3],
+        /// Its material.
+        material: Material,
+    },
 }
 
 /// A built instance in its object frame: centred in x-y, bottom at z = 0.
 #[derive(Clone, Debug)]
 pub struct AssetMesh {
+    /// The mesh in the object frame.
     pub mesh: Mesh,
+    /// Its materials, indexed by the triangles' slots.
     pub materials: Vec<Material>,
 }
 
 /// Errors while building or loading assets.
 #[derive(Debug, thiserror::Error)]
 pub enum AssetError {
+    /// A file could not be read.
     #[error("{path}: cannot read mesh: {reason}")]
-    Read { path: PathBuf, reason: String },
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        reason: String,
+    },
+    /// A file is not a valid mesh.
     #[error("{path}: invalid mesh: {reason}")]
-    Invalid { path: PathBuf, reason: String },
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A mesh file changed since scene.json recorded it.
     #[error("{path}: file changed since the scene was made (sha256 {found}, scene.json expects {expected})")]
     Changed {
+        /// The file.
         path: PathBuf,
+        /// The SHA-256 scene.json records.
         expected: String,
+        /// The file's SHA-256 now.
         found: String,
     },
+    /// A mesh folder holds no usable file for a category.
     #[error("{root}: no {category} models found (looked for {pattern})")]
     EmptyFolder {
+        /// The folder.
         root: PathBuf,
+        /// The category.
         category: &'static str,
+        /// The files looked for.
         pattern: String,
     },
+    /// Procedural parameters out of range.
     #[error("invalid asset: {0}")]
     Params(String),
 }
@@ -291,14 +345,18 @@ fn rest_on_table(mesh: &mut Mesh, size_m: Option<f32>) {
 pub struct Instance {
     /// Stable id, e.g. `keyboard/017` or `keyboard/shapenet/<model_id>`.
     pub id: String,
+    /// The instance's category.
     pub category: Category,
+    /// The split it belongs to.
     pub split: Split,
+    /// How it is built.
     pub source: AssetSource,
 }
 
 /// The instances of every category and their split.
 #[derive(Clone, Debug)]
 pub struct AssetLibrary {
+    /// Every instance, category by category.
     pub instances: Vec<Instance>,
 }
 

@@ -13,30 +13,45 @@ use crate::random::Rng;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PlaneParams {
+    /// Wing span (metres).
     pub span_m: f32,
+    /// Fuselage length (metres).
     pub length_m: f32,
+    /// Fuselage radius (metres).
     pub fuselage_radius_m: f32,
+    /// Share of the length that is nose taper.
     pub nose_frac: f32,
+    /// Share of the length that is tail taper.
     pub tail_frac: f32,
     /// Height of the tail end above the fuselage axis, in fuselage radii.
     pub tail_upsweep: f32,
+    /// Wing chord at the root (metres).
     pub wing_root_chord_m: f32,
     /// Tip chord / root chord.
     pub wing_taper: f32,
+    /// Wing sweep back (degrees).
     pub wing_sweep_deg: f32,
+    /// Wing dihedral (degrees).
     pub wing_dihedral_deg: f32,
     /// Leading edge of the wing root, as a fraction of the length from the nose.
     pub wing_x_frac: f32,
     /// Wing height on the fuselage in radii (-0.7 low wing .. 0.7 high wing).
     pub wing_z: f32,
+    /// Wing thickness as a share of the chord.
     pub wing_thickness: f32,
+    /// Tailplane span as a share of the wing span.
     pub tail_span_frac: f32,
+    /// Tailplane sweep (degrees).
     pub tail_sweep_deg: f32,
+    /// Fin height (metres).
     pub fin_height_m: f32,
+    /// Fin sweep (degrees).
     pub fin_sweep_deg: f32,
     /// 0, 2 or 4 engine nacelles under the wings.
     pub engines: u32,
+    /// Engine nacelle radius (metres).
     pub engine_radius_m: f32,
+    /// Engine nacelle length (metres).
     pub engine_length_m: f32,
     /// Slots: 0 fuselage, 1 wings, 2 tail / accent, 3 engines.
     pub materials: Vec<Material>,
@@ -47,6 +62,7 @@ const SLOT_WING: u16 = 1;
 const SLOT_TAIL: u16 = 2;
 const SLOT_ENGINE: u16 = 3;
 
+/// Draws parameters from the category's ranges.
 pub fn sample(rng: &mut Rng) -> PlaneParams {
     let span_m = rng.uniform_f32(0.15, 0.40);
     // Longest side (length or span) within the category's 0.15-0.40 m.

@@ -14,19 +14,27 @@ use crate::random::Rng;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RemoteParams {
+    /// Body length (metres).
     pub length_m: f32,
+    /// Body width (metres).
     pub width_m: f32,
+    /// Body thickness (metres).
     pub thickness_m: f32,
     /// Width at the bottom end relative to the top end.
     pub taper: f32,
     /// Corner radius as a fraction of the width.
     pub corner_frac: f32,
+    /// Bevel of the body's edge (metres).
     pub bevel_m: f32,
+    /// Radius (or half side) of a button (metres).
     pub button_radius_m: f32,
+    /// Height of a button above the face (metres).
     pub button_height_m: f32,
+    /// Round buttons, or square ones.
     pub round_buttons: bool,
     /// Buttons in the row under the power button (0 = none).
     pub function_buttons: u32,
+    /// Whether it has a d-pad.
     pub dpad: bool,
     /// Pairs of rocker buttons beside / under the d-pad (0..=2).
     pub rockers: u32,
@@ -41,6 +49,7 @@ const SLOT_BUTTON: u16 = 1;
 const SLOT_ACCENT: u16 = 2;
 const SLOT_DPAD: u16 = 3;
 
+/// Draws parameters from the category's ranges.
 pub fn sample(rng: &mut Rng) -> RemoteParams {
     let length_m = rng.uniform_f32(0.15, 0.25);
     let width_m = rng.uniform_f32(0.038, 0.060) * (length_m / 0.2).powf(0.3);

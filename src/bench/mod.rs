@@ -50,26 +50,38 @@ use crate::segnet::label::{bundled_model_path, load_model};
 /// How to run the benchmark.
 #[derive(Clone, Debug)]
 pub struct BenchOptions {
+    /// The protocol preset the config file's `[bench]` keys go over.
     pub preset: Preset,
+    /// A TOML file: `[bench]` over the preset, other sections over scenes/dataset.toml.
     pub config: Option<PathBuf>,
     /// A dataset folder whose test split Table I is measured on.
     pub data: Option<PathBuf>,
+    /// The view network (None: the bundled one).
     pub view_model: Option<PathBuf>,
+    /// The map network (None: the bundled one).
     pub map_model: Option<PathBuf>,
+    /// This process's shard of the scene list (None: the whole list).
     pub shard: Option<Shard>,
+    /// Start over when the folder holds results of another run.
     pub force: bool,
+    /// The output folder.
     pub out: PathBuf,
+    /// No progress bar.
     pub quiet: bool,
 }
 
 /// What a run did.
 #[derive(Debug)]
 pub struct BenchOutcome {
+    /// Scenes this call ran.
     pub scenes_run: usize,
+    /// Scenes already complete in the folder.
     pub scenes_skipped: usize,
     /// Scenes of the list not yet complete (other shards).
     pub scenes_pending: usize,
+    /// The merged results, once every scene of the list is complete.
     pub results: Option<Results>,
+    /// The output folder.
     pub out: PathBuf,
 }
 
@@ -77,11 +89,17 @@ pub struct BenchOutcome {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BenchInfo {
+    /// Version of bench.json.
     pub format_version: u32,
+    /// The viewmap version that wrote it.
     pub tool_version: String,
+    /// SHA-256 of the configuration, protocol and models: what a resume must match.
     pub hash: String,
+    /// The scene and rendering configuration.
     pub config: Config,
+    /// The protocol.
     pub bench: BenchConfig,
+    /// The networks, by path and SHA-256.
     pub models: results::ModelInfo,
 }
 

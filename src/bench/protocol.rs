@@ -45,6 +45,7 @@ pub struct BenchConfig {
     pub view_spp: u32,
     /// A view-network pass (and label fusion) on every k-th frame.
     pub keyframe_every: u32,
+    /// Where the view-based method's labels come from (the network, or ground truth as an upper bound).
     pub view_labels: ViewLabels,
     /// View-based (and hybrid) map mIoU every this many frames (and at the last).
     pub view_eval_every: u32,
@@ -86,6 +87,7 @@ pub struct BenchConfig {
 }
 
 impl BenchConfig {
+    /// The protocol of a preset.
     pub fn preset(preset: Preset) -> BenchConfig {
         match preset {
             Preset::Quick => BenchConfig {
@@ -222,10 +224,12 @@ impl BenchConfig {
         n % self.view_eval_every == 0 || n == self.frames
     }
 
+    /// Whether the view network runs on frame `frame` (1-based).
     pub fn is_keyframe(&self, frame: u32) -> bool {
         frame % self.keyframe_every == 0
     }
 
+    /// Whether the hybrid makes a map pass after `n` frames.
     pub fn is_hybrid_pass(&self, n: u32) -> bool {
         n % self.hybrid_every == 0 || n == self.frames
     }
@@ -242,7 +246,9 @@ impl BenchConfig {
 /// A bench config: the scene sections and `[bench]`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct BenchSetup {
+    /// The scenes, rendering and fusion configuration.
     pub config: Config,
+    /// The protocol.
     pub bench: BenchConfig,
 }
 

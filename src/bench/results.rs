@@ -18,6 +18,7 @@ use crate::metrics::Confusion;
 
 /// The seed's Table I (test IoU: mean, surface, remote, keyboard, plane).
 pub const SEED_TABLE_I_VIEW: [f64; 5] = [0.95, 0.99, 0.89, 0.74, 0.51];
+/// The seed's Table I for the map network (as [`SEED_TABLE_I_VIEW`]).
 pub const SEED_TABLE_I_MAP: [f64; 5] = [0.93, 0.99, 0.68, 0.91, 0.78];
 /// The seed's Table II (GPU, ms per frame) and map labelling time (s).
 pub const SEED_TABLE_II_MS: [(&str, f64); 4] = [
@@ -26,6 +27,7 @@ pub const SEED_TABLE_II_MS: [(&str, f64); 4] = [
     ("semantic segmentation (1 forward pass)", 77.0),
     ("semantic fusion", 31.05),
 ];
+/// The seed's time to label one map (seconds, GPU).
 pub const SEED_MAP_LABEL_S: f64 = 8.3;
 /// The seed's final mIoU at 1000 frames (view-based, map-based).
 pub const SEED_FINAL: [f64; 2] = [0.889, 0.922];
@@ -33,12 +35,16 @@ pub const SEED_FINAL: [f64; 2] = [0.889, 0.922];
 /// Where the run happened (timings depend on it).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Machine {
+    /// The CPU model (from /proc/cpuinfo).
     pub cpu_model: String,
+    /// Worker threads.
     pub threads: usize,
+    /// The renderer (`cpu` or `gpu`).
     pub backend: String,
 }
 
 impl Machine {
+    /// This machine, with `backend` rendering.
     pub fn here(backend: &str) -> Machine {
         let cpu_model = std::fs::read_to_string("/proc/cpuinfo")
             .ok()
@@ -60,18 +66,26 @@ impl Machine {
 /// The networks used.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ModelInfo {
+    /// The view network's path.
     pub view: String,
+    /// Its SHA-256.
     pub view_sha256: String,
+    /// The map network's path.
     pub map: String,
+    /// Its SHA-256.
     pub map_sha256: String,
 }
 
 /// A method's mean curve point over the scenes scored at `frames`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CurveMean {
+    /// Frames fused.
     pub frames: u32,
+    /// Mean mIoU over the scenes.
     pub mean: f64,
+    /// Its 95 % bootstrap interval.
     pub ci: [f64; 2],
+    /// Scenes in the mean.
     pub n: usize,
     /// Mean compute time so far over the same scenes (seconds; varies by run).
     pub compute_s: f64,
@@ -82,38 +96,53 @@ pub struct CurveMean {
 pub struct MethodResult {
     /// Mean over scenes of the final per-scene mIoU (all vertices).
     pub final_miou: f64,
+    /// Its 95 % bootstrap interval over scenes.
     pub final_miou_ci: [f64; 2],
     /// mIoU of the confusion pooled over scenes (docs/conventions.md's figure).
     pub final_miou_pooled: f64,
+    /// Final mIoU over observed vertices only.
     pub final_miou_observed: Estimate,
+    /// Final mIoU over observed vertices more than 2 cells from a label boundary.
     pub final_miou_interior: Estimate,
     /// Mean of the final per-class IoU over the scenes whose ground truth has the class.
     pub final_iou: [Option<f64>; NUM_CLASSES],
+    /// Mean mIoU over frames.
     pub curve: Vec<CurveMean>,
 }
 
 /// A paired difference of final mIoU over scenes.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Difference {
+    /// What is compared ("map − view", ...).
     pub name: String,
+    /// The paired difference over scenes.
     #[serde(flatten)]
     pub estimate: Estimate,
 }
 
+/// The methods' results.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Methods {
+    /// View-based labelling.
     pub view: MethodResult,
+    /// Map-based labelling, the seed's sliding window.
     pub map_window: MethodResult,
+    /// Map-based labelling, exact tiles (when the protocol runs it).
     pub map_tiled: Option<MethodResult>,
+    /// The hybrid.
     pub hybrid: MethodResult,
 }
 
 /// One network's row of Table I.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TableIRow {
+    /// Which network.
     pub network: String,
+    /// Its mIoU.
     pub miou: f64,
+    /// Per-class IoU.
     pub iou: [Option<f64>; NUM_CLASSES],
+    /// The seed's figures: mean, surface, remote, keyboard, plane.
     pub seed: [f64; 5],
     /// What was counted.
     pub source: String,
@@ -122,39 +151,58 @@ pub struct TableIRow {
 /// One row of Table II.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TimingRow {
+    /// The step timed.
     pub name: String,
+    /// Median time (ms).
     pub median_ms: Option<f64>,
+    /// 90th percentile (ms).
     pub p90_ms: Option<f64>,
+    /// Timed samples.
     pub samples: usize,
+    /// The seed's figure (ms, GPU), where it gives one.
     pub seed_ms: Option<f64>,
 }
 
+/// The seed's Table II: computation per frame and per map labelling.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TableII {
+    /// Per-frame steps.
     pub per_frame: Vec<TimingRow>,
     /// One map labelling (sliding window / tiled / hybrid pass), ms.
     pub map_labelling: Vec<TimingRow>,
     /// Median over scenes of the time spent labelling the map during a run (s).
     pub map_labelling_per_run_s: Option<f64>,
+    /// The seed's map labelling time (s).
     pub seed_map_label_s: f64,
+    /// Where it was measured.
     pub machine: Machine,
 }
 
+/// Final scores at one label decay rate.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct AlphaRow {
+    /// The decay rate (1/m).
     pub alpha: f64,
+    /// Final mIoU over all vertices.
     pub miou_all: Estimate,
+    /// Final mIoU over observed vertices.
     pub miou_observed: Estimate,
 }
 
 /// A noise cell: per method the mean over (scene, seed).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct NoiseCell {
+    /// Pose noise: translation standard deviation per axis (metres).
     pub pose_t_m: f64,
+    /// Pose noise: rotation standard deviation per axis (degrees).
     pub pose_r_deg: f64,
+    /// Depth noise standard deviation (metres).
     pub depth_m: f64,
+    /// View-based final mIoU.
     pub view: Estimate,
+    /// Map-based (sliding window) final mIoU.
     pub map_window: Estimate,
+    /// Hybrid final mIoU.
     pub hybrid: Estimate,
 }
 
@@ -163,58 +211,92 @@ pub struct NoiseCell {
 pub struct Robustness {
     /// The largest level (metres).
     pub level_m: f64,
+    /// View-based drop (paired over scenes and seeds).
     pub view_drop: Estimate,
+    /// Map-based drop.
     pub map_drop: Estimate,
+    /// Hybrid drop.
     pub hybrid_drop: Estimate,
     /// Map drop minus view drop: > 0 means view-based is more robust.
     pub map_minus_view_drop: Estimate,
 }
 
+/// The pose and depth noise study.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct NoiseStudy {
+    /// The scenes it ran on.
     pub scenes: Vec<u32>,
+    /// Noise seeds per scene.
     pub seeds: u32,
+    /// Pose translation noise levels (metres).
     pub pose_noise_t_m: Vec<f64>,
+    /// Rotation noise per metre of translation noise (degrees per metre).
     pub pose_rotation_deg_per_m: f64,
+    /// Depth noise levels (metres).
     pub depth_noise_m: Vec<f64>,
+    /// Every cell of the grid.
     pub cells: Vec<NoiseCell>,
+    /// From no noise to the largest pose noise.
     pub pose: Option<Robustness>,
+    /// From no noise to the largest depth noise.
     pub depth: Option<Robustness>,
 }
 
 /// Per-scene final figures.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SceneSummary {
+    /// Index in the test split.
     pub index: u32,
+    /// The scene's seed.
     pub seed: u64,
+    /// Frame at which map-based labelling started (None: never reached; labelled at the end).
     pub start_frame: Option<u32>,
+    /// Observed fraction after the last frame.
     pub final_coverage: f64,
+    /// View-based final mIoU.
     pub view: f64,
+    /// Map-based (sliding window) final mIoU.
     pub map_window: f64,
+    /// Map-based (tiled) final mIoU.
     pub map_tiled: Option<f64>,
+    /// Hybrid final mIoU.
     pub hybrid: f64,
 }
 
 /// results.json.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Results {
+    /// Version of results.json.
     pub format_version: u32,
+    /// The viewmap version that wrote it.
     pub tool_version: String,
+    /// The scene and rendering configuration.
     pub config: Config,
+    /// The protocol.
     pub bench: BenchConfig,
+    /// The networks.
     pub models: ModelInfo,
+    /// Where it ran.
     pub machine: Machine,
+    /// Per scene.
     pub scenes: Vec<SceneSummary>,
     /// Scenes whose map never reached the start coverage (labelled once at the last frame).
     pub scenes_not_started: Vec<u32>,
+    /// Per method.
     pub methods: Methods,
+    /// Paired differences between methods.
     pub differences: Vec<Difference>,
     /// Mean over scenes of the hybrid passes' admitted fraction (of all vertices).
     pub hybrid_admitted: Vec<CurveMean>,
+    /// The seed's Table I, measured.
     pub table_i: Vec<TableIRow>,
+    /// The seed's Table II, measured.
     pub table_ii: TableII,
+    /// The alpha study.
     pub alpha: Vec<AlphaRow>,
+    /// The noise study (None: the protocol has none).
     pub noise: Option<NoiseStudy>,
+    /// The findings, written from the numbers.
     pub findings: Vec<String>,
     /// Wall time of the scenes (sum, seconds; varies by run).
     pub wall_s: f64,

@@ -91,6 +91,7 @@ pub fn score(truth: &[u8], pred: &[u8], observed: &[bool], away: &[bool]) -> Sco
 pub struct CurvePoint {
     /// Frames fused so far.
     pub frames: u32,
+    /// The scores at that frame.
     #[serde(flatten)]
     pub score: Score,
     /// Compute time so far as the seed counts it (seconds; varies by run).
@@ -100,6 +101,7 @@ pub struct CurvePoint {
 /// A hybrid map pass: how much of the map it was admitted to.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct HybridPass {
+    /// Frames fused before the pass.
     pub frames: u32,
     /// Admitted vertices over all vertices.
     pub admitted_fraction: f64,
@@ -110,33 +112,47 @@ pub struct HybridPass {
 /// Final scores of one decay rate.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct AlphaResult {
+    /// The decay rate (1/m).
     pub alpha: f64,
+    /// Final scores.
     pub score: Score,
 }
 
 /// Final scores of one noise cell.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct NoiseResult {
+    /// Pose noise: translation standard deviation per axis (metres).
     pub pose_t_m: f64,
+    /// Pose noise: rotation standard deviation per axis (degrees).
     pub pose_r_deg: f64,
+    /// Depth noise standard deviation (metres).
     pub depth_m: f64,
     /// Index of the noise seed (0 for the noise-free cell).
     pub seed_index: u32,
+    /// View-based final scores.
     pub view: Score,
+    /// Map-based (sliding window) final scores.
     pub map_window: Score,
+    /// Hybrid final scores.
     pub hybrid: Score,
 }
 
 /// Per-frame and per-labelling timings (milliseconds; vary by run).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct SceneTimings {
+    /// Rendering, per frame (ms).
     pub render_ms: Vec<f64>,
+    /// Depth fusion, per frame (ms).
     pub reconstruction_ms: Vec<f64>,
     /// One view-network forward pass per keyframe.
     pub segmentation_ms: Vec<f64>,
+    /// Label fusion, per keyframe (ms).
     pub semantic_fusion_ms: Vec<f64>,
+    /// Sliding-window map labelling, per labelling (ms).
     pub map_window_ms: Vec<f64>,
+    /// Tiled map labelling, per labelling (ms).
     pub map_tiled_ms: Vec<f64>,
+    /// Hybrid pass (labelling and admission), per pass (ms).
     pub hybrid_pass_ms: Vec<f64>,
     /// Wall time of the whole scene, noise and alpha lanes included.
     pub wall_s: f64,
@@ -145,36 +161,53 @@ pub struct SceneTimings {
 /// Everything measured on one scene.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SceneResult {
+    /// Version of result.json.
     pub format_version: u32,
     /// Test-split index and position in the bench's scene list.
     pub index: u32,
+    /// Position in the bench's scene list.
     pub position: u32,
+    /// The scene's seed.
     pub seed: u64,
+    /// Frames run.
     pub frames: u32,
     /// Frames after which fusion's observed fraction first reached the start coverage.
     pub start_frame: Option<u32>,
     /// Observed fraction at every view evaluation.
     pub coverage: Vec<(u32, f64)>,
+    /// View-based scores over frames.
     pub view: Vec<CurvePoint>,
+    /// Map-based (sliding window) scores over frames.
     pub map_window: Vec<CurvePoint>,
+    /// Map-based (tiled) scores over frames.
     pub map_tiled: Vec<CurvePoint>,
+    /// Hybrid scores over frames.
     pub hybrid: Vec<CurvePoint>,
+    /// The hybrid's map passes.
     pub hybrid_passes: Vec<HybridPass>,
     /// Table I: view network on the keyframes vs their rendered labels.
     pub table_i_view: Confusion,
     /// Table I: map network's final window labelling vs truth, observed vertices.
     pub table_i_map: Confusion,
+    /// The alpha lanes' final scores.
     pub alpha: Vec<AlphaResult>,
+    /// The noise lanes' final scores.
     pub noise: Vec<NoiseResult>,
+    /// Timings (vary by run).
     pub timings: SceneTimings,
 }
 
 /// What every scene of a run shares.
 pub struct RunContext<'a> {
+    /// The configuration the scene is sampled and rendered with.
     pub config: &'a Config,
+    /// The protocol.
     pub bench: &'a BenchConfig,
+    /// The view network.
     pub view_model: &'a Model,
+    /// The map network.
     pub map_model: &'a Model,
+    /// The renderer.
     pub backend: &'a ResolvedBackend,
 }
 

@@ -10,8 +10,11 @@ use crate::random::Rng;
 /// A mean with its 95 % bootstrap interval over `n` samples.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Estimate {
+    /// The mean.
     pub mean: f64,
+    /// Its 95 % interval.
     pub ci: [f64; 2],
+    /// Values in the mean.
     pub n: usize,
 }
 
@@ -65,12 +68,16 @@ pub fn paired_difference(a: &[f64], b: &[f64], resamples: u32, seed: u64) -> Opt
 /// How an interval of a difference reads: above zero, below, or across.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Sign {
+    /// The interval lies above zero.
     Positive,
+    /// The interval lies below zero.
     Negative,
+    /// The interval contains zero.
     Unclear,
 }
 
 impl Estimate {
+    /// Whether the interval excludes zero, and on which side.
     pub fn sign(&self) -> Sign {
         if self.ci[0] > 0.0 {
             Sign::Positive

@@ -15,13 +15,17 @@ use crate::render::HeightMapImage;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CropEntry {
+    /// The crop's index in the scene.
     pub index: u32,
+    /// File-name stem of the crop's images (zero-padded index).
     pub name: String,
     /// Top-left vertex of the window in the height map.
     pub row: u32,
+    /// Left column of the window.
     pub col: u32,
     /// World coordinates of the top-left vertex.
     pub x_min: f64,
+    /// World y of the top-left vertex (metres).
     pub y_max: f64,
     /// Fraction of the crop's vertices observed (1 for rendered crops).
     pub observed: f64,
@@ -31,29 +35,40 @@ pub struct CropEntry {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CropsFile {
+    /// Version of crops.json.
     pub format_version: u32,
+    /// Crop width (vertices).
     pub width: u32,
+    /// Crop height (vertices).
     pub height: u32,
     /// Vertex spacing of the crops (that of the height map).
     pub cell: f64,
+    /// Cut from the rendered or a fused height map.
     pub source: CropSource,
     /// Fused crops: trajectory frames fused and the observed fraction of the map.
     pub fused_frames: Option<u32>,
+    /// Observed fraction of the whole map (1 for rendered crops).
     pub map_observed: f64,
     /// Crops need at least this observed fraction (fused crops).
     pub min_observed: f64,
     /// Crops asked for; fewer are written when too little of the map is observed.
     pub requested: u32,
+    /// The crops written.
     pub crops: Vec<CropEntry>,
 }
 
 /// A cut-out window.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Crop {
+    /// Width (vertices).
     pub width: u32,
+    /// Height (vertices).
     pub height: u32,
+    /// sRGB colour per vertex.
     pub rgb: Vec<[u8; 3]>,
+    /// Height above the table per vertex (metres; NaN unobserved).
     pub heights: Vec<f32>,
+    /// Class id per vertex (255 unobserved).
     pub labels: Vec<u8>,
 }
 
@@ -141,10 +156,15 @@ pub fn cut(map: &HeightMapImage, row: u32, col: u32, size: [u32; 2]) -> Crop {
 /// How crops are cut.
 #[derive(Clone, Copy, Debug)]
 pub struct CropSpec {
+    /// Crops asked for.
     pub count: u32,
+    /// [width, height] of a crop (vertices).
     pub size: [u32; 2],
+    /// Cut from the rendered or a fused height map.
     pub source: CropSource,
+    /// Least observed fraction of a fused crop's vertices.
     pub min_observed: f64,
+    /// Fused crops: trajectory frames the map was fused from.
     pub fused_frames: Option<u32>,
 }
 

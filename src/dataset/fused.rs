@@ -34,9 +34,13 @@ pub enum LabelSource {
 /// How to fuse a scene's trajectory.
 #[derive(Clone, Debug)]
 pub struct FuseOptions {
+    /// Frames of the trajectory to fuse.
     pub frames: u32,
+    /// The per-pixel labels fused with the geometry.
     pub labels: LabelSource,
+    /// Depth and pose noise of the frames the system sees.
     pub noise: NoiseConfig,
+    /// Fusion parameters.
     pub fusion: FusionConfig,
     /// RGB samples per pixel of the rendered frames.
     pub spp: u32,
@@ -47,16 +51,23 @@ pub struct FuseOptions {
 /// Per-frame timings of the fusion engine (milliseconds).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct FusionTimings {
+    /// Rendering, per frame.
     pub render_ms: Vec<f64>,
+    /// Depth fusion, per frame.
     pub reconstruction_ms: Vec<f64>,
+    /// Label fusion, per frame.
     pub semantic_ms: Vec<f64>,
 }
 
 /// A fused scene with its ground truth.
 pub struct FusedScene {
+    /// The fused map.
     pub fusion: HeightMapFusion,
+    /// The rendered height map of the same grid (ground truth).
     pub ground_truth: HeightMapImage,
+    /// Frames fused.
     pub frames_used: u32,
+    /// Per-frame timings.
     pub timings: FusionTimings,
 }
 
@@ -178,8 +189,11 @@ pub fn integrate_timed(
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FusionSummary {
+    /// Version of summary.json.
     pub format_version: u32,
+    /// Frames fused.
     pub frames: u32,
+    /// Observed fraction of the vertices.
     pub observed_fraction: f64,
     /// Height errors against the rendered height map on observed vertices.
     pub height: HeightErrors,
@@ -189,7 +203,9 @@ pub struct FusionSummary {
     pub miou_all: f64,
     /// Label mIoU on observed vertices more than 2 cells from a label boundary.
     pub miou_interior: f64,
+    /// Per-class IoU on observed vertices.
     pub iou_observed: [Option<f64>; NUM_CLASSES],
+    /// Per-class IoU on observed vertices away from label boundaries.
     pub iou_interior: [Option<f64>; NUM_CLASSES],
 }
 
@@ -199,11 +215,14 @@ pub struct FusionSummary {
 pub struct TimingSummary {
     /// Medians over frames (milliseconds); absent when not measured.
     pub reconstruction_ms_median: Option<f64>,
+    /// Label fusion's median (ms).
     pub semantic_ms_median: Option<f64>,
+    /// Rendering's median (ms).
     pub render_ms_median: Option<f64>,
 }
 
 impl TimingSummary {
+    /// Medians of the per-frame timings.
     pub fn of(t: &FusionTimings) -> TimingSummary {
         TimingSummary {
             reconstruction_ms_median: median(&t.reconstruction_ms),

@@ -30,11 +30,15 @@ use crate::scene::{Scene, sample_scene};
 /// Options of a `generate` run.
 #[derive(Clone, Debug)]
 pub struct GenerateOptions {
+    /// The splits to generate.
     pub splits: Vec<Split>,
+    /// This process's shard of each split's scenes.
     pub shard: Shard,
+    /// The renderer.
     pub backend: Backend,
     /// Accept a changed config or a different backend under an existing dataset.
     pub force: bool,
+    /// No progress bar.
     pub quiet: bool,
     /// Also write each test scene's trajectory as a TUM RGB-D sequence.
     pub export_tum: bool,
@@ -45,16 +49,27 @@ pub struct GenerateOptions {
 /// What a run did.
 #[derive(Clone, Debug, Default)]
 pub struct GenerateSummary {
+    /// Scenes of this shard.
     pub scenes: usize,
+    /// Scenes rendered by this run.
     pub rendered: usize,
+    /// Scenes already complete and verified.
     pub skipped: usize,
+    /// Views per scene, summed over the shard's scenes.
     pub views: u64,
+    /// Crops, summed.
     pub crops: u64,
+    /// Height maps (one per scene).
     pub heightmaps: u64,
+    /// Bytes written and present.
     pub bytes: u64,
+    /// Wall time (s).
     pub seconds: f64,
+    /// TUM sequences exported.
     pub sequences: usize,
+    /// The shard's manifest, when the run is one shard of several.
     pub shard_manifest: Option<PathBuf>,
+    /// The dataset manifest, once every split and shard is complete.
     pub manifest: Option<PathBuf>,
 }
 
@@ -62,14 +77,19 @@ pub struct GenerateSummary {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DatasetInfo {
+    /// Version of dataset.json.
     pub format_version: u32,
+    /// The viewmap version that wrote it.
     pub tool_version: String,
+    /// SHA-256 of the configuration (JSON).
     pub config_hash: String,
     /// "cpu", "gpu" or "mixed".
     pub backend: String,
 }
 
+/// The file at a dataset's root that records its config and backend.
 pub const DATASET_FILE: &str = "dataset.json";
+/// The config as written at a dataset's root.
 pub const CONFIG_FILE: &str = "config.toml";
 
 /// SHA-256 of the canonical JSON form of a config (comments and key order
@@ -363,9 +383,13 @@ fn parse_checksums(dir: &Path, text: &str) -> Result<Vec<FileEntry>> {
 /// Result of `viewmap index`.
 #[derive(Clone, Debug, Default)]
 pub struct IndexReport {
+    /// Scenes indexed.
     pub scenes: usize,
+    /// Scene folders the config calls for that are missing.
     pub missing: Vec<String>,
+    /// Scene folders that are incomplete or fail their checksums, and why.
     pub corrupt: Vec<(String, String)>,
+    /// The manifest written.
     pub manifest: PathBuf,
 }
 

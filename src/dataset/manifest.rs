@@ -16,8 +16,11 @@ use crate::checksum::sha256_file;
 use crate::config::Config;
 use crate::io::{IoError, json, write_atomic};
 
+/// Version of the manifests.
 pub const MANIFEST_VERSION: u32 = 1;
+/// Each scene folder's checksum file (`sha256sum -c` format).
 pub const CHECKSUMS_FILE: &str = "SHA256SUMS";
+/// Each scene folder's label histograms.
 pub const STATS_FILE: &str = "stats.json";
 
 /// One file of a scene folder.
@@ -26,7 +29,9 @@ pub const STATS_FILE: &str = "stats.json";
 pub struct FileEntry {
     /// Path relative to the scene folder, `/`-separated.
     pub path: String,
+    /// Size in bytes.
     pub bytes: u64,
+    /// SHA-256 (hex).
     pub sha256: String,
 }
 
@@ -34,8 +39,11 @@ pub struct FileEntry {
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ClassPixels {
+    /// Pixels of the views per class.
     pub views: [u64; 5],
+    /// Vertices of the height map per class.
     pub heightmap: [u64; 5],
+    /// Vertices of the crops per class.
     pub crops: [u64; 5],
 }
 
@@ -53,10 +61,15 @@ impl ClassPixels {
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SceneStats {
+    /// Version of stats.json.
     pub format_version: u32,
+    /// Objects in the scene.
     pub objects: u32,
+    /// Views written.
     pub views: u32,
+    /// Crops written.
     pub crops: u32,
+    /// Label histograms.
     pub class_pixels: ClassPixels,
 }
 
@@ -66,13 +79,21 @@ pub struct SceneStats {
 pub struct SceneEntry {
     /// `split/NNNNNN`, the folder relative to the dataset root.
     pub name: String,
+    /// Index in its split.
     pub index: u32,
+    /// The scene's seed.
     pub seed: u64,
+    /// Objects in the scene.
     pub objects: u32,
+    /// Views.
     pub views: u32,
+    /// Crops.
     pub crops: u32,
+    /// Bytes of its files.
     pub bytes: u64,
+    /// Label histograms.
     pub class_pixels: ClassPixels,
+    /// Every file with its size and SHA-256.
     pub files: Vec<FileEntry>,
 }
 
@@ -80,10 +101,15 @@ pub struct SceneEntry {
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SplitCounts {
+    /// Scenes.
     pub scenes: u32,
+    /// Views.
     pub views: u64,
+    /// Crops.
     pub crops: u64,
+    /// Height maps.
     pub heightmaps: u64,
+    /// Bytes.
     pub bytes: u64,
 }
 
@@ -91,17 +117,25 @@ pub struct SplitCounts {
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ClassFrequencies {
+    /// Of the views' labelled pixels.
     pub views: [f64; 4],
+    /// Of the height maps' vertices.
     pub heightmap: [f64; 4],
+    /// Of the crops' labelled vertices.
     pub crops: [f64; 4],
 }
 
+/// One split of a manifest.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SplitManifest {
+    /// Totals.
     pub counts: SplitCounts,
+    /// Label histograms, summed.
     pub class_pixels: ClassPixels,
+    /// Class frequencies (what training weights classes by).
     pub class_frequencies: ClassFrequencies,
+    /// Every scene, by index.
     pub scenes: Vec<SceneEntry>,
 }
 
@@ -109,7 +143,9 @@ pub struct SplitManifest {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ShardInfo {
+    /// This shard, K of N.
     pub index: u32,
+    /// Shards, N.
     pub count: u32,
 }
 
@@ -117,14 +153,21 @@ pub struct ShardInfo {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Manifest {
+    /// Version of the manifest.
     pub format_version: u32,
+    /// The viewmap version that wrote it.
     pub tool_version: String,
+    /// SHA-256 of the configuration.
     pub config_hash: String,
+    /// The configuration.
     pub config: Config,
     /// "cpu", "gpu" or "mixed".
     pub backend: String,
+    /// The shard covered (None: the whole dataset).
     pub shard: Option<ShardInfo>,
+    /// Whether every scene of every split is present.
     pub complete: bool,
+    /// Per split.
     pub splits: BTreeMap<String, SplitManifest>,
 }
 
@@ -137,6 +180,7 @@ fn frequencies(h: &[u64; 5]) -> [f64; 4] {
 }
 
 impl SplitManifest {
+    /// Totals, histograms and frequencies of `scenes` (sorted by index).
     pub fn from_scenes(mut scenes: Vec<SceneEntry>) -> SplitManifest {
         scenes.sort_by_key(|s| s.index);
         let mut m = SplitManifest::default();
@@ -208,8 +252,11 @@ pub fn write_checksums(dir: &Path) -> Result<Vec<FileEntry>, IoError> {
 /// Why a scene folder is not complete.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Incomplete {
+    /// The folder or its stats.json is missing.
     Missing,
+    /// SHA256SUMS is missing.
     NoChecksums,
+    /// A file is missing or fails its checksum (named).
     Mismatch(String),
 }
 

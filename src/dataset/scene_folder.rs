@@ -26,9 +26,11 @@ pub const FORMAT_VERSION: u32 = 1;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CameraEntry {
+    /// The view's index.
     pub index: u32,
     /// File-name stem of the view's images (zero-padded index).
     pub name: String,
+    /// Seconds: index / fps.
     pub timestamp: f64,
     /// Camera-to-world, 4x4 row-major.
     #[serde(rename = "T_world_camera")]
@@ -39,15 +41,20 @@ pub struct CameraEntry {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CamerasFile {
+    /// Version of cameras.json.
     pub format_version: u32,
     /// Always "z": depth images hold z-depth along the optical axis (metres).
     pub depth: String,
+    /// Frame rate of the timestamps.
     pub fps: f64,
+    /// The pinhole camera.
     pub intrinsics: Intrinsics,
+    /// One entry per view.
     pub frames: Vec<CameraEntry>,
 }
 
 impl CamerasFile {
+    /// The file for `poses` seen through `intrinsics`.
     pub fn new(intrinsics: Intrinsics, poses: &[Pose], fps: f64) -> CamerasFile {
         CamerasFile {
             format_version: FORMAT_VERSION,
@@ -82,6 +89,7 @@ impl CamerasFile {
         Ok(file)
     }
 
+    /// The views' poses, in order.
     pub fn poses(&self) -> Vec<Pose> {
         self.frames
             .iter()
@@ -94,24 +102,34 @@ impl CamerasFile {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct HeightMapMeta {
+    /// Version of meta.json.
     pub format_version: u32,
+    /// Vertex rows.
     pub rows: u32,
+    /// Vertex columns.
     pub cols: u32,
     /// Vertex spacing (metres).
     pub cell: f64,
+    /// World x of column 0 (metres).
     pub x_min: f64,
+    /// World y of row 0 (metres).
     pub y_max: f64,
+    /// World x of the last column.
     pub x_max: f64,
+    /// World y of the last row.
     pub y_min: f64,
     /// "rendered" (ground truth) or "fused".
     pub source: String,
     /// height.png value = round(height_m * height_png_per_m).
     pub height_png_per_m: f64,
+    /// height.png value of invalid / unobserved vertices.
     pub height_png_invalid: u16,
+    /// The class table.
     pub classes: Vec<ClassEntry>,
 }
 
 impl HeightMapMeta {
+    /// The meta.json of a height map on `grid`.
     pub fn new(grid: &Grid, source: &str) -> HeightMapMeta {
         HeightMapMeta {
             format_version: FORMAT_VERSION,
@@ -129,6 +147,7 @@ impl HeightMapMeta {
         }
     }
 
+    /// The grid the file describes.
     pub fn grid(&self) -> Grid {
         Grid {
             rows: self.rows,

@@ -44,23 +44,36 @@ impl Default for RenderOptions {
 /// What a render did and how long it took.
 #[derive(Clone, Debug)]
 pub struct RenderReport {
+    /// The folder written.
     pub out: PathBuf,
+    /// Triangles of the scene.
     pub triangles: usize,
+    /// Views rendered.
     pub views: usize,
+    /// Crops written.
     pub crops: usize,
+    /// BVH build (ms).
     pub bvh_build_ms: f64,
+    /// Height-map render (ms).
     pub heightmap_ms: f64,
+    /// View renders (ms).
     pub views_ms: f64,
+    /// Coverage along the evaluation trajectory (ms).
     pub coverage_ms: f64,
     /// Fused crops: frames fused and the time it took.
     pub fused_frames: Option<u32>,
+    /// Fusion for fused crops (ms).
     pub fuse_ms: f64,
+    /// Encoding and writing the files (ms).
     pub write_ms: f64,
+    /// Every file written.
     pub files: Vec<FileEntry>,
+    /// The coverage curve (with `eval`).
     pub coverage: Option<CoverageFile>,
 }
 
 impl RenderReport {
+    /// Bytes written.
     pub fn bytes(&self) -> u64 {
         self.files.iter().map(|f| f.bytes).sum()
     }
@@ -70,12 +83,16 @@ impl RenderReport {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CoverageFile {
+    /// Version of coverage.json.
     pub format_version: u32,
+    /// Trajectory frames followed.
     pub frames: u32,
     /// Frames needed to see 95% / 99% / 100% of the vertices (None: not
     /// reached within `frames`).
     pub frames_95: Option<u32>,
+    /// Frames to 99 %.
     pub frames_99: Option<u32>,
+    /// Frames to 100 %.
     pub frames_100: Option<u32>,
     /// Fraction of height-map vertices seen after each frame.
     pub coverage: Vec<f64>,

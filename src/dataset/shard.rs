@@ -10,13 +10,17 @@ use crate::error::Error;
 /// One shard of a run.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Shard {
+    /// This shard, K (0-based).
     pub index: u32,
+    /// Shards, N.
     pub count: u32,
 }
 
 impl Shard {
+    /// One shard holding everything.
     pub const WHOLE: Shard = Shard { index: 0, count: 1 };
 
+    /// Whether scene `scene_index` belongs to this shard (index mod N == K).
     pub fn owns(&self, scene_index: u32) -> bool {
         scene_index % self.count == self.index
     }

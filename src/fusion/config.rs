@@ -11,10 +11,12 @@ use crate::settings::{Checker, ConfigError};
 pub struct FusionConfig {
     /// Depth measurement standard deviation sigma(z) = base + per_m2 * z^2 (metres).
     pub sigma_base_m: f64,
+    /// The depth-squared term of sigma(z) (metres per metre squared).
     pub sigma_per_m2: f64,
     /// A measurement within max(gate_min_m, gate_sigmas * sigma) of a
     /// vertex's estimate refines it; others are an alternative hypothesis.
     pub gate_sigmas: f64,
+    /// The gate's smallest half width (metres).
     pub gate_min_m: f64,
     /// The higher of two hypotheses wins with this share of the other's support.
     pub higher_share: f64,
@@ -26,6 +28,7 @@ pub struct FusionConfig {
     pub depth_noise_m: f64,
     /// Valid depth range (metres).
     pub min_depth_m: f64,
+    /// Farthest valid depth (metres); the line above gives the nearest.
     pub max_depth_m: f64,
     /// Distance decay of the label likelihood (1/metres); the seed uses 1.0.
     pub alpha: f64,

@@ -16,23 +16,29 @@
 /// Geometry and colour state of one vertex.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct VertexState {
+    /// The height estimate (world z, metres).
     pub height: f32,
     /// Information (sum of inverse variances) of `height`; 0 = unobserved.
     pub weight: f32,
+    /// The alternative hypothesis: a height measured outside the gate ...
     pub alt_height: f32,
+    /// ... and its information.
     pub alt_weight: f32,
     /// Running mean of linear RGB over the measurements fused into `height`.
     pub color: [f32; 3],
+    /// The weight behind `color`.
     pub color_weight: f32,
 }
 
 /// Parameters of the robust update.
 #[derive(Clone, Copy, Debug)]
 pub struct UpdateRule {
+    /// The higher of two hypotheses wins with this share of the other's support.
     pub higher_share: f32,
 }
 
 impl VertexState {
+    /// Whether any measurement reached the vertex.
     pub fn observed(&self) -> bool {
         self.weight > 0.0
     }

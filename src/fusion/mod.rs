@@ -56,14 +56,20 @@ const STRIPE_ROWS: usize = 16;
 /// Errors of frame integration.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum FusionError {
+    /// The camera pose is not a rigid transform.
     #[error("invalid camera pose: {0}")]
     Pose(#[from] PoseError),
+    /// An image or array has the wrong number of values.
     #[error("{what} has {found} values, expected {expected}")]
     Size {
+        /// Which input.
         what: &'static str,
+        /// Values it should have.
         expected: usize,
+        /// Values it has.
         found: usize,
     },
+    /// Vertex probabilities of the wrong shape.
     #[error("vertex probabilities must have shape ({NUM_CLASSES}, rows, cols)")]
     VertexProbabilities,
 }
@@ -71,6 +77,7 @@ pub enum FusionError {
 /// One frame for fusion.
 #[derive(Clone, Copy, Debug)]
 pub struct FrameInput<'a> {
+    /// The pinhole camera of the depth image.
     pub intrinsics: &'a Intrinsics,
     /// T_world_camera used for reconstruction (true or perturbed).
     pub pose: &'a Pose,
@@ -101,7 +108,9 @@ enum Pass {
 
 /// The fused height map.
 pub struct HeightMapFusion {
+    /// The vertex grid.
     pub grid: Grid,
+    /// The fusion parameters.
     pub config: FusionConfig,
     states: Vec<VertexState>,
     /// Number of observed vertices (kept up to date by the geometry pass,
@@ -117,6 +126,7 @@ pub struct HeightMapFusion {
 }
 
 impl HeightMapFusion {
+    /// An empty map on `grid`.
     pub fn new(grid: Grid, config: FusionConfig) -> HeightMapFusion {
         let n = grid.len();
         let stripes = (grid.rows as usize).div_ceil(STRIPE_ROWS);
@@ -296,15 +306,18 @@ impl HeightMapFusion {
             .collect())
     }
 
+    /// Geometry and colour of every vertex, row-major.
     pub fn states(&self) -> &[VertexState] {
         &self.states
     }
 
+    /// Vertices that any measurement reached.
     pub fn observed_count(&self) -> usize {
         debug_assert_eq!(self.observed, self.states.iter().filter(|s| s.observed()).count());
         self.observed
     }
 
+    /// The observed share of the vertices.
     pub fn observed_fraction(&self) -> f64 {
         self.observed_count() as f64 / self.states.len() as f64
     }

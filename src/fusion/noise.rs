@@ -23,6 +23,7 @@ pub struct NoiseConfig {
 }
 
 impl NoiseConfig {
+    /// Whether the configuration adds no noise at all.
     pub fn is_zero(&self) -> bool {
         self.depth_sigma_m == 0.0 && self.pose_sigma_t_m == 0.0 && self.pose_sigma_r_deg == 0.0
     }

@@ -4,9 +4,11 @@ use glam::{DVec2, dvec2};
 /// placements inside the map and apart from each other.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Footprint {
+    /// Centre of the rectangle (metres).
     pub center: DVec2,
     /// Half extents along the rectangle's own axes (metres).
     pub half: DVec2,
+    /// Rotation about z of the rectangle's first axis from world x (radians).
     pub yaw_rad: f64,
 }
 
@@ -17,6 +19,7 @@ impl Footprint {
         [dvec2(c, s), dvec2(-s, c)]
     }
 
+    /// The four corners, counter-clockwise.
     pub fn corners(&self) -> [DVec2; 4] {
         let [u, v] = self.axes();
         let (a, b) = (u * self.half.x, v * self.half.y);

@@ -6,10 +6,15 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Grid {
+    /// Vertex rows.
     pub rows: u32,
+    /// Vertex columns.
     pub cols: u32,
+    /// Spacing between neighbouring vertices (metres).
     pub cell: f64,
+    /// World x of column 0 (metres).
     pub x_min: f64,
+    /// World y of row 0 (metres).
     pub y_max: f64,
 }
 
@@ -26,26 +31,32 @@ impl Grid {
         }
     }
 
+    /// Vertices.
     pub fn len(&self) -> usize {
         self.rows as usize * self.cols as usize
     }
 
+    /// Whether the grid has no vertices.
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
 
+    /// World x of column `col`.
     pub fn x(&self, col: u32) -> f64 {
         self.x_min + f64::from(col) * self.cell
     }
 
+    /// World y of row `row`.
     pub fn y(&self, row: u32) -> f64 {
         self.y_max - f64::from(row) * self.cell
     }
 
+    /// World x of the last column.
     pub fn x_max(&self) -> f64 {
         self.x(self.cols - 1)
     }
 
+    /// World y of the last row.
     pub fn y_min(&self) -> f64 {
         self.y(self.rows - 1)
     }

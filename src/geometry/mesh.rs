@@ -3,21 +3,26 @@ use glam::{Affine3A, Vec3};
 /// Axis-aligned bounding box in 3-D (metres).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Aabb3 {
+    /// Smallest corner.
     pub min: Vec3,
+    /// Largest corner.
     pub max: Vec3,
 }
 
 impl Aabb3 {
+    /// The empty box (grows to the first point).
     pub const EMPTY: Aabb3 = Aabb3 {
         min: Vec3::splat(f32::INFINITY),
         max: Vec3::splat(f32::NEG_INFINITY),
     };
 
+    /// Extends the box to contain `p`.
     pub fn grow(&mut self, p: Vec3) {
         self.min = self.min.min(p);
         self.max = self.max.max(p);
     }
 
+    /// The smallest box containing both.
     pub fn union(&self, other: &Aabb3) -> Aabb3 {
         Aabb3 {
             min: self.min.min(other.min),
@@ -25,14 +30,17 @@ impl Aabb3 {
         }
     }
 
+    /// Whether the box contains nothing.
     pub fn is_empty(&self) -> bool {
         self.min.x > self.max.x
     }
 
+    /// Extent along each axis.
     pub fn size(&self) -> Vec3 {
         self.max - self.min
     }
 
+    /// The centre.
     pub fn center(&self) -> Vec3 {
         0.5 * (self.min + self.max)
     }
@@ -42,17 +50,23 @@ impl Aabb3 {
 /// smooth shading), and a material slot per triangle.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Mesh {
+    /// Vertex positions (metres).
     pub positions: Vec<Vec3>,
+    /// Unit vertex normals.
     pub normals: Vec<Vec3>,
+    /// Triangles as vertex indices, counter-clockwise seen from outside.
     pub triangles: Vec<[u32; 3]>,
+    /// Material slot per triangle.
     pub slots: Vec<u16>,
 }
 
 impl Mesh {
+    /// Triangles.
     pub fn triangle_count(&self) -> usize {
         self.triangles.len()
     }
 
+    /// Vertices.
     pub fn vertex_count(&self) -> usize {
         self.positions.len()
     }
@@ -85,6 +99,7 @@ impl Mesh {
         }
     }
 
+    /// The box around every vertex.
     pub fn bounds(&self) -> Aabb3 {
         let mut b = Aabb3::EMPTY;
         for &p in &self.positions {

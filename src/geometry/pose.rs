@@ -6,11 +6,17 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Intrinsics {
+    /// Image width (pixels).
     pub width: u32,
+    /// Image height (pixels).
     pub height: u32,
+    /// Focal length along x (pixels).
     pub fx: f64,
+    /// Focal length along y (pixels).
     pub fy: f64,
+    /// Principal point x (pixels; integer coordinates at pixel centres).
     pub cx: f64,
+    /// Principal point y (pixels).
     pub cy: f64,
 }
 
@@ -43,6 +49,7 @@ impl Intrinsics {
         })
     }
 
+    /// Pixels in the image.
     pub fn pixel_count(&self) -> usize {
         self.width as usize * self.height as usize
     }
@@ -51,12 +58,16 @@ impl Intrinsics {
 /// A problem with a pose read from a file.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum PoseError {
+    /// A value is NaN or infinite.
     #[error("pose has non-finite entries")]
     NotFinite,
+    /// The last row of the 4x4 matrix is not (0, 0, 0, 1).
     #[error("pose's last row is {0:?}, expected [0, 0, 0, 1]")]
     BadLastRow([f64; 4]),
+    /// The rotation is not orthonormal (its largest deviation).
     #[error("pose rotation is not orthonormal (max |R^T R - I| = {0:.2e})")]
     NotOrthonormal(f64),
+    /// The rotation is a reflection (its determinant).
     #[error("pose rotation is a reflection (det = {0:.3})")]
     Reflection(f64),
 }
@@ -65,7 +76,9 @@ pub enum PoseError {
 /// camera frame is at `rotation * p_c + translation` in the world.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Pose {
+    /// Rotation, camera to world.
     pub rotation: DMat3,
+    /// Camera centre in the world (metres).
     pub translation: DVec3,
 }
 
@@ -85,6 +98,7 @@ impl Pose {
         }
     }
 
+    /// The 4x4 matrix T_world_camera.
     pub fn matrix(&self) -> DMat4 {
         DMat4::from_cols(
             self.rotation.x_axis.extend(0.0),
@@ -138,10 +152,12 @@ impl Pose {
         Ok(())
     }
 
+    /// The rotation as a unit quaternion.
     pub fn quaternion(&self) -> DQuat {
         DQuat::from_mat3(&self.rotation).normalize()
     }
 
+    /// A pose from a rotation quaternion and a translation.
     pub fn from_quaternion(q: DQuat, translation: DVec3) -> Pose {
         Pose {
             rotation: DMat3::from_quat(q.normalize()),
@@ -149,10 +165,12 @@ impl Pose {
         }
     }
 
+    /// A camera-frame point in the world.
     pub fn camera_to_world(&self, p_camera: DVec3) -> DVec3 {
         self.rotation * p_camera + self.translation
     }
 
+    /// A world point in the camera frame.
     pub fn world_to_camera(&self, p_world: DVec3) -> DVec3 {
         self.rotation.transpose() * (p_world - self.translation)
     }

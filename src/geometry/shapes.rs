@@ -14,19 +14,24 @@ use super::Mesh;
 /// Which ends of a loft get a cap.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Caps {
+    /// Cap the first ring.
     pub start: bool,
+    /// Cap the last ring.
     pub end: bool,
 }
 
 impl Caps {
+    /// Open at both ends.
     pub const NONE: Caps = Caps {
         start: false,
         end: false,
     };
+    /// Capped at the end only.
     pub const END: Caps = Caps {
         start: false,
         end: true,
     };
+    /// Capped at both ends.
     pub const BOTH: Caps = Caps { start: true, end: true };
 }
 

@@ -8,6 +8,7 @@ use serde::{Serialize, de::DeserializeOwned};
 
 use super::{IoError, read_file, write_atomic};
 
+/// Pretty JSON of `value`, as the writers write it (serialisation of our types cannot fail).
 pub fn to_string<T: Serialize>(value: &T) -> String {
     let mut s = serde_json::to_string_pretty(value).expect("JSON serialisation of viewmap types cannot fail");
     s.push('\n');

@@ -22,11 +22,18 @@ use std::sync::atomic::{AtomicU64, Ordering};
 /// An I/O or format error, naming the file.
 #[derive(Debug, thiserror::Error)]
 pub enum IoError {
+    /// A file could not be read or written, or is malformed.
     #[error("{path}: {reason}")]
-    File { path: PathBuf, reason: String },
+    File {
+        /// The file.
+        path: PathBuf,
+        /// What went wrong.
+        reason: String,
+    },
 }
 
 impl IoError {
+    /// An error about the file at `path`.
     pub fn new(path: &Path, reason: impl std::fmt::Display) -> IoError {
         IoError::File {
             path: path.to_path_buf(),

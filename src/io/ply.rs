@@ -14,9 +14,13 @@ use super::{IoError, read_file, write_atomic};
 /// One exported vertex.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PlyVertex {
+    /// Position (metres).
     pub position: [f32; 3],
+    /// sRGB colour.
     pub rgb: [u8; 3],
+    /// Class id.
     pub class_id: u8,
+    /// Instance id (0 = none).
     pub instance_id: u16,
 }
 
@@ -81,6 +85,7 @@ pub fn encode(vertices: &[PlyVertex], faces: &[[u32; 3]], comment: &str) -> Resu
     Ok(out)
 }
 
+/// Writes a binary PLY atomically.
 pub fn write(path: &Path, vertices: &[PlyVertex], faces: &[[u32; 3]], comment: &str) -> Result<(), IoError> {
     write_atomic(
         path,
@@ -88,7 +93,7 @@ pub fn write(path: &Path, vertices: &[PlyVertex], faces: &[[u32; 3]], comment: &
     )
 }
 
-/// Reads a PLY written by [`write`]: vertices and triangles.
+/// Reads a PLY written by [`write()`]: vertices and triangles.
 pub fn read(path: &Path) -> Result<(Vec<PlyVertex>, Vec<[u32; 3]>), IoError> {
     let bytes = read_file(path)?;
     let mut cursor = std::io::Cursor::new(bytes);

@@ -31,16 +31,19 @@ fn check_len(len: usize, width: u32, height: u32) -> Result<(), String> {
     }
 }
 
+/// An 8-bit RGB PNG in memory.
 pub fn encode_rgb8(width: u32, height: u32, rgb: &[[u8; 3]]) -> Result<Vec<u8>, String> {
     check_len(rgb.len(), width, height)?;
     encode(width, height, rgb.as_flattened(), image::ExtendedColorType::Rgb8)
 }
 
+/// An 8-bit grey PNG in memory.
 pub fn encode_gray8(width: u32, height: u32, v: &[u8]) -> Result<Vec<u8>, String> {
     check_len(v.len(), width, height)?;
     encode(width, height, v, image::ExtendedColorType::L8)
 }
 
+/// A 16-bit grey PNG in memory.
 pub fn encode_gray16(width: u32, height: u32, v: &[u16]) -> Result<Vec<u8>, String> {
     check_len(v.len(), width, height)?;
     // PNG stores 16-bit samples big-endian; the encoder takes native order.
@@ -48,6 +51,7 @@ pub fn encode_gray16(width: u32, height: u32, v: &[u16]) -> Result<Vec<u8>, Stri
     encode(width, height, &bytes, image::ExtendedColorType::L16)
 }
 
+/// Writes an 8-bit RGB PNG atomically.
 pub fn write_rgb8(path: &Path, width: u32, height: u32, rgb: &[[u8; 3]]) -> Result<(), IoError> {
     write_atomic(
         path,
@@ -55,6 +59,7 @@ pub fn write_rgb8(path: &Path, width: u32, height: u32, rgb: &[[u8; 3]]) -> Resu
     )
 }
 
+/// Writes an 8-bit grey PNG atomically.
 pub fn write_gray8(path: &Path, width: u32, height: u32, v: &[u8]) -> Result<(), IoError> {
     write_atomic(
         path,
@@ -62,6 +67,7 @@ pub fn write_gray8(path: &Path, width: u32, height: u32, v: &[u8]) -> Result<(),
     )
 }
 
+/// Writes a 16-bit grey PNG atomically.
 pub fn write_gray16(path: &Path, width: u32, height: u32, v: &[u16]) -> Result<(), IoError> {
     write_atomic(
         path,

@@ -54,6 +54,7 @@ pub fn label_overlay(rgb: &[[u8; 3]], labels: &[u8]) -> Vec<[u8; 3]> {
         .collect()
 }
 
+/// sRGB pixels as an image (for previews and overview sheets).
 pub fn to_image(width: u32, height: u32, rgb: &[[u8; 3]]) -> RgbImage {
     RgbImage::from_raw(width, height, rgb.as_flattened().to_vec()).expect("pixel count matches size")
 }

@@ -33,6 +33,7 @@ pub fn format(poses: &[Pose], fps: f64) -> String {
     out
 }
 
+/// Writes `poses` as a TUM trajectory (timestamps index / fps), atomically.
 pub fn write(path: &Path, poses: &[Pose], fps: f64) -> Result<(), IoError> {
     write_atomic(path, format(poses, fps).as_bytes())
 }

@@ -24,11 +24,14 @@ pub enum Backend {
 /// A backend once chosen: the CPU, or an open GPU device.
 #[derive(Clone)]
 pub enum ResolvedBackend {
+    /// The CPU tracer.
     Cpu,
+    /// The GPU tracer on this device.
     Gpu(Arc<GpuContext>),
 }
 
 impl ResolvedBackend {
+    /// `cpu` or `gpu`, as datasets record it.
     pub fn name(&self) -> &'static str {
         match self {
             ResolvedBackend::Cpu => "cpu",
@@ -58,11 +61,13 @@ impl Backend {
 /// A scene ready to render on the chosen backend. The CPU tracer is always
 /// there: visibility queries and the GPU's scene buffers come from it.
 pub struct Renderer {
+    /// The CPU tracer (it holds the world and BVH the GPU path uploads).
     pub tracer: CpuTracer,
     gpu: Option<(Arc<GpuContext>, GpuScene)>,
 }
 
 impl Renderer {
+    /// A renderer of `tracer`'s world on `backend`.
     pub fn new(tracer: CpuTracer, backend: &ResolvedBackend) -> Result<Renderer, GpuError> {
         let gpu = match backend {
             ResolvedBackend::Cpu => None,
@@ -79,6 +84,7 @@ impl Renderer {
         self.gpu.as_ref().map(|(c, s)| (c.as_ref(), s))
     }
 
+    /// `cpu` or `gpu`.
     pub fn backend_name(&self) -> &'static str {
         if self.gpu.is_some() { "gpu" } else { "cpu" }
     }
@@ -102,6 +108,7 @@ impl Renderer {
         }
     }
 
+    /// Renders the height map on `grid` with `spp` RGB samples per vertex.
     pub fn render_heightmap(&self, grid: &Grid, spp: u32, seed: u32) -> Result<HeightMapImage, GpuError> {
         match &self.gpu {
             Some((ctx, scene)) => scene.render_heightmap(ctx, grid, spp, seed),

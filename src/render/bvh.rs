@@ -28,21 +28,29 @@ const STACK_SIZE: usize = 64;
 #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
 pub struct FlatNode {
+    /// Box minimum.
     pub min: [f32; 3],
+    /// Leaf: triangle count; inner node: 0.
     pub count: u32,
+    /// Box maximum.
     pub max: [f32; 3],
+    /// Leaf: first triangle (leaf order); inner node: index of the second child (the first follows).
     pub index: u32,
 }
 
 /// A triangle prepared for Möller–Trumbore: v0, e1 = v1 - v0, e2 = v2 - v0.
 #[derive(Clone, Copy, Debug)]
 pub struct TriangleEdges {
+    /// The first vertex.
     pub v0: Vec3A,
+    /// v1 − v0.
     pub e1: Vec3A,
+    /// v2 − v0.
     pub e2: Vec3A,
 }
 
 impl TriangleEdges {
+    /// The edges of triangle `p`.
     pub fn new(p: &[Vec3A; 3]) -> TriangleEdges {
         TriangleEdges {
             v0: p[0],
@@ -87,9 +95,11 @@ impl Boundable for Padded<'_> {
 /// A flattened BVH over a triangle list.
 #[derive(Clone, Debug, Default)]
 pub struct FlatBvh {
+    /// The nodes, depth first (the root first).
     pub nodes: Vec<FlatNode>,
     /// `order[i]`: index in the input list of the i-th triangle in leaf order.
     pub order: Vec<u32>,
+    /// Depth of the deepest leaf.
     pub depth: usize,
 }
 

@@ -9,17 +9,26 @@ use crate::geometry::{Grid, Intrinsics, Pose};
 /// parameter of a hit is its z-depth.
 #[derive(Clone, Copy, Debug)]
 pub struct PerspectiveCamera {
+    /// Camera centre (world).
     pub origin: Vec3A,
+    /// Camera-to-world rotation.
     pub rotation: Mat3A,
+    /// Focal length x (pixels).
     pub fx: f32,
+    /// Focal length y (pixels).
     pub fy: f32,
+    /// Principal point x (pixels).
     pub cx: f32,
+    /// Principal point y (pixels).
     pub cy: f32,
+    /// Image width (pixels).
     pub width: u32,
+    /// Image height (pixels).
     pub height: u32,
 }
 
 impl PerspectiveCamera {
+    /// The camera of intrinsics `k` at `pose`.
     pub fn new(k: &Intrinsics, pose: &Pose) -> PerspectiveCamera {
         PerspectiveCamera {
             origin: pose.translation.as_vec3a(),
@@ -45,11 +54,14 @@ impl PerspectiveCamera {
 /// `z_top` above each vertex and travel straight down.
 #[derive(Clone, Copy, Debug)]
 pub struct OrthoCamera {
+    /// The vertex grid rays start from.
     pub grid: Grid,
+    /// Height rays start from (above every object).
     pub z_top: f32,
 }
 
 impl OrthoCamera {
+    /// Every ray points straight down.
     pub const DIRECTION: Vec3A = Vec3A::new(0.0, 0.0, -1.0);
 
     /// Origin of the ray at fractional grid coordinates (row, col).

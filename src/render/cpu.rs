@@ -32,17 +32,20 @@ pub const HIT_NONE: u32 = u32::MAX;
 /// A ray hit: distance (in units of the ray direction) and what was hit.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Hit {
+    /// Distance along the ray (in units of its direction).
     pub t: f32,
     /// Triangle index into the tracer's world, or `HIT_TABLE` / `HIT_NONE`.
     pub triangle: u32,
 }
 
 impl Hit {
+    /// No hit.
     pub const NONE: Hit = Hit {
         t: f32::INFINITY,
         triangle: HIT_NONE,
     };
 
+    /// Whether something was hit.
     pub fn is_hit(&self) -> bool {
         self.triangle != HIT_NONE
     }
@@ -51,8 +54,11 @@ impl Hit {
 /// Label, instance id and shading data of a hit.
 #[derive(Clone, Copy, Debug)]
 pub struct SurfaceHit {
+    /// What shading needs.
     pub surface: Surface,
+    /// The class id at the hit (table: surface).
     pub class_id: u8,
+    /// The instance id (0 = none).
     pub instance_id: u16,
 }
 

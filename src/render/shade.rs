@@ -13,11 +13,13 @@ pub const SHADOW_EPSILON_M: f32 = 1e-4;
 /// What shading needs to know about a hit.
 #[derive(Clone, Copy, Debug)]
 pub struct Surface {
+    /// Hit point (world).
     pub position: Vec3A,
     /// Geometric normal, facing the incoming ray.
     pub geometric_normal: Vec3A,
     /// Interpolated normal, on the same side as the geometric normal.
     pub shading_normal: Vec3A,
+    /// Material index.
     pub material: u16,
     /// Object index, or `None` for the table.
     pub object: Option<u16>,

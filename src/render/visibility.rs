@@ -46,10 +46,12 @@ impl Coverage {
         }
     }
 
+    /// Share of the vertices seen.
     pub fn fraction(&self) -> f64 {
         self.seen_count as f64 / self.seen.len() as f64
     }
 
+    /// Whether each vertex was seen, row-major.
     pub fn seen(&self) -> &[bool] {
         &self.seen
     }

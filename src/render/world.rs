@@ -21,6 +21,7 @@ pub struct TriangleInfo {
 /// Per-object data needed at a hit.
 #[derive(Clone, Debug)]
 pub struct WorldObject {
+    /// Class id of the object.
     pub class_id: u8,
     /// Instance id written to instance images (object index + 1).
     pub instance_id: u16,
@@ -33,6 +34,7 @@ pub struct WorldObject {
 pub struct DirectionalLight {
     /// Unit vector towards the light.
     pub direction: Vec3,
+    /// Irradiance (linear RGB; 1 = a white surface facing it is white).
     pub irradiance: Vec3,
 }
 
@@ -43,14 +45,21 @@ pub struct World {
     pub positions: Vec<[Vec3A; 3]>,
     /// Unit vertex normals per triangle, world coordinates.
     pub normals: Vec<[Vec3A; 3]>,
+    /// Object and material of each triangle.
     pub info: Vec<TriangleInfo>,
+    /// Per object.
     pub objects: Vec<WorldObject>,
     /// Material 0 is the table.
     pub materials: Vec<Material>,
+    /// Centre of the square table top (world x, y).
     pub table_center: Vec2,
+    /// Half its side (metres).
     pub table_half_size: f32,
+    /// Directional lights.
     pub lights: Vec<DirectionalLight>,
+    /// Ambient light (linear RGB).
     pub ambient: Vec3,
+    /// Colour of rays that leave the table.
     pub background: Vec3,
     /// Bounds of the object triangles (empty if there are none).
     pub bounds: Aabb3,
@@ -124,11 +133,12 @@ impl World {
         world
     }
 
+    /// Triangles of the objects.
     pub fn triangle_count(&self) -> usize {
         self.positions.len()
     }
 
-    /// Reorders triangles (e.g. into BVH leaf order): new[i] = old[order[i]].
+    /// Reorders triangles (e.g. into BVH leaf order): `new[i] = old[order[i]]`.
     pub fn permute(&mut self, order: &[u32]) {
         let pick = |v: &Vec<[Vec3A; 3]>| order.iter().map(|&i| v[i as usize]).collect::<Vec<_>>();
         self.positions = pick(&self.positions);

@@ -14,9 +14,13 @@ use crate::settings::{Checker, ConfigError};
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Background {
+    /// Wood grain.
     Wood,
+    /// Fractal noise between two colours.
     Noise,
+    /// A checkerboard.
     Checker,
+    /// One colour.
     Plain,
 }
 
@@ -85,9 +89,13 @@ impl Default for LightsConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CameraConfig {
+    /// Image width (pixels).
     pub width: u32,
+    /// Image height (pixels).
     pub height: u32,
+    /// Horizontal field of view (degrees).
     pub hfov_deg: f64,
+    /// Vertical field of view (degrees).
     pub vfov_deg: f64,
     /// Camera height above the table, [min, max] (metres).
     pub height_m: [f64; 2],

@@ -44,21 +44,28 @@ pub const SCENE_FORMAT_VERSION: u32 = 1;
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MapArea {
+    /// World x of the area's left edge (metres).
     pub x_min: f64,
+    /// World y of its bottom edge (metres).
     pub y_min: f64,
+    /// Side of the square (metres).
     pub size: f64,
 }
 
 impl MapArea {
+    /// The corner with the smallest x and y.
     pub fn min(&self) -> DVec2 {
         DVec2::new(self.x_min, self.y_min)
     }
+    /// The corner with the largest x and y.
     pub fn max(&self) -> DVec2 {
         DVec2::new(self.x_min + self.size, self.y_min + self.size)
     }
+    /// World y of the top edge.
     pub fn y_max(&self) -> f64 {
         self.y_min + self.size
     }
+    /// The centre.
     pub fn center(&self) -> DVec2 {
         DVec2::new(self.x_min + 0.5 * self.size, self.y_min + 0.5 * self.size)
     }
@@ -68,7 +75,9 @@ impl MapArea {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Table {
+    /// Side of the square table top (metres).
     pub size_m: f64,
+    /// Its material.
     pub material: Material,
 }
 
@@ -86,12 +95,15 @@ pub struct Light {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SceneObject {
+    /// The object's category.
     pub category: Category,
+    /// Its class id (the category's).
     pub class_id: u8,
     /// Library id of the instance, e.g. `keyboard/017`.
     pub instance: String,
     /// The split the instance belongs to (None for hand-made objects).
     pub instance_split: Option<Split>,
+    /// How to build the instance (stored so the scene rebuilds without the library).
     pub asset: AssetSource,
     /// Position of the object's frame origin (footprint centre, on the table).
     pub position: [f64; 3],
@@ -102,6 +114,7 @@ pub struct SceneObject {
 }
 
 impl SceneObject {
+    /// The object's footprint on the table.
     pub fn footprint(&self) -> Footprint {
         Footprint {
             center: DVec2::new(self.position[0], self.position[1]),
@@ -115,18 +128,23 @@ impl SceneObject {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Scene {
+    /// Version of scene.json.
     pub format_version: u32,
     /// The seed the scene was sampled from; view poses derive from it too.
     pub seed: u64,
     /// The instance pool the objects were drawn from.
     pub split: SplitSelection,
+    /// The mapped area.
     pub map: MapArea,
+    /// The table top.
     pub table: Table,
     /// Colour of rays that leave the table (linear RGB).
     pub background_color: Rgb,
     /// Ambient light (linear RGB).
     pub ambient: Rgb,
+    /// Directional lights.
     pub lights: Vec<Light>,
+    /// The objects on the table.
     pub objects: Vec<SceneObject>,
     /// Camera model and view-pose sampling ranges.
     pub camera: CameraConfig,
@@ -141,14 +159,23 @@ pub struct Scene {
 /// Errors while sampling or checking a scene.
 #[derive(Debug, thiserror::Error)]
 pub enum SceneError {
+    /// An asset could not be built.
     #[error(transparent)]
     Asset(#[from] AssetError),
+    /// A configuration value is out of range.
     #[error(transparent)]
     Config(#[from] ConfigError),
+    /// The objects could not be placed without overlap.
     #[error("{0}")]
     Placement(String),
+    /// A scene file is malformed.
     #[error("{file}: {message}")]
-    Invalid { file: String, message: String },
+    Invalid {
+        /// The file.
+        file: String,
+        /// What is wrong.
+        message: String,
+    },
 }
 
 impl Scene {

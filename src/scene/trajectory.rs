@@ -37,6 +37,7 @@ pub struct Trajectory {
 }
 
 impl Trajectory {
+    /// The trajectory of the scene seeded `seed` over `map`.
     pub fn new(seed: u64, map: MapArea, config: TrajectoryConfig) -> Trajectory {
         Trajectory {
             config,

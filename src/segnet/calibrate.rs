@@ -42,7 +42,9 @@ use crate::metrics::Confusion;
 /// the labelled pixels of some samples; pixels labelled 255 are left out.
 #[derive(Clone, Debug, Default)]
 pub struct PixelScores {
+    /// Log-probabilities, `NUM_CLASSES` per labelled pixel.
     pub log_probs: Vec<f32>,
+    /// The labels of those pixels.
     pub labels: Vec<u8>,
 }
 
@@ -72,10 +74,12 @@ impl PixelScores {
         }
     }
 
+    /// Labelled pixels.
     pub fn len(&self) -> usize {
         self.labels.len()
     }
 
+    /// Whether there are none.
     pub fn is_empty(&self) -> bool {
         self.labels.is_empty()
     }
@@ -111,7 +115,9 @@ impl PixelScores {
 /// an exact 0 (no offset is always a candidate).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct OffsetGrid {
+    /// Spacing of the candidates.
     pub step: f32,
+    /// Candidates either side of 0.
     pub half: usize,
 }
 
@@ -133,10 +139,12 @@ impl OffsetGrid {
         Ok(OffsetGrid { step, half })
     }
 
+    /// Candidates.
     pub fn len(&self) -> usize {
         2 * self.half + 1
     }
 
+    /// Whether there are none (never, for a valid grid).
     pub fn is_empty(&self) -> bool {
         false
     }
@@ -227,10 +235,13 @@ pub fn offset_sweep(
 /// What [`fit_offsets`] found.
 #[derive(Clone, Debug, PartialEq)]
 pub struct OffsetFit {
+    /// The offset per class.
     pub offsets: [f32; NUM_CLASSES],
     /// Rounds over the classes until none moved (at most the limit).
     pub rounds: usize,
+    /// The confusion without the offsets.
     pub before: Confusion,
+    /// The confusion with them.
     pub after: Confusion,
 }
 
@@ -283,11 +294,14 @@ pub fn fit_offsets(scores: &PixelScores, grid: OffsetGrid, max_rounds: usize) ->
 /// What [`calibrate_model`] did.
 #[derive(Clone, Debug)]
 pub struct CalibrationReport {
+    /// The record the calibrated model carries.
     pub record: CalibrationRecord,
     /// The test split without and with the offsets (None: the dataset has
     /// no test samples; the model's test figures are then cleared).
     pub test_before: Option<Confusion>,
+    /// The test split with the offsets.
     pub test_after: Option<Confusion>,
+    /// The calibrated model.
     pub model: Model,
 }
 

@@ -21,17 +21,22 @@ use crate::random::Rng;
 /// One labelled sample, decoded.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Sample {
+    /// Width (pixels).
     pub width: usize,
+    /// Height (pixels).
     pub height: usize,
+    /// sRGB colour per pixel.
     pub rgb: Vec<[u8; 3]>,
     /// Depth (views) or height (crops) in metres, NaN invalid.
     pub geometry: Vec<f32>,
+    /// Class id per pixel (255 unlabelled).
     pub labels: Vec<u8>,
 }
 
 /// Where a split's samples are.
 #[derive(Clone, Debug)]
 pub struct SampleIndex {
+    /// Views or crops.
     pub task: Task,
     /// The dataset folder.
     pub root: PathBuf,
@@ -39,6 +44,7 @@ pub struct SampleIndex {
     pub items: Vec<PathBuf>,
     /// How many scenes the items come from.
     pub scenes: usize,
+    /// The dataset's configuration hash (from its manifest).
     pub dataset_config_hash: String,
     /// Labelled-pixel class frequencies of the split (from the manifest).
     pub class_frequencies: [f64; 4],
@@ -116,8 +122,11 @@ impl SampleIndex {
 
 /// Network inputs of a batch: RGB (N, 3, H, W), geometry + mask (N, 2, H, W).
 pub struct Batch {
+    /// RGB, normalised (N, 3, H, W).
     pub rgb: Tensor,
+    /// Geometry and validity mask (N, 2, H, W).
     pub geometry: Tensor,
+    /// Class ids (N, H, W).
     pub labels: Vec<u8>,
 }
 
@@ -144,6 +153,7 @@ pub fn encode_into(sample: &Sample, spec: &InputSpec, batch: &mut Batch, b: usiz
 }
 
 impl Batch {
+    /// A batch of `n` samples of `h` x `w`, zeroed.
     pub fn new(n: usize, h: usize, w: usize) -> Batch {
         Batch {
             rgb: Tensor::zeros(n, 3, h, w),
@@ -351,9 +361,13 @@ pub struct Loader {
 /// What the loader needs.
 #[derive(Clone)]
 pub struct LoaderSpec {
+    /// The samples.
     pub index: SampleIndex,
+    /// How they are normalised.
     pub input: InputSpec,
+    /// Samples per batch.
     pub batch: usize,
+    /// Random [width, height] windows of the samples (None: whole samples).
     pub crop: Option<[usize; 2]>,
     /// Views: zoom in (see [`zoom_in`]) half the time, by a factor drawn
     /// uniformly from [1, this].
@@ -361,12 +375,16 @@ pub struct LoaderSpec {
     /// Hard-example sampling: the share of batch slots drawn in proportion
     /// to these per-sample weights (see [`SampleOrder`]).
     pub hard_examples: Option<(f64, std::sync::Arc<Vec<f32>>)>,
+    /// The run's seed (batches, augmentation).
     pub seed: u64,
+    /// The step the loader starts at (a resumed run's).
     pub first_step: u64,
+    /// The step it stops before.
     pub steps: u64,
 }
 
 impl Loader {
+    /// Starts the background loader thread.
     pub fn start(spec: LoaderSpec) -> Loader {
         let (tx, rx): (SyncSender<_>, _) = sync_channel(3);
         std::thread::spawn(move || {

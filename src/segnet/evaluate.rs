@@ -125,21 +125,35 @@ pub fn sample_progress(len: usize, quiet: bool, message: String) -> ProgressBar 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EvaluationReport {
+    /// The model file, as given.
     pub model: String,
+    /// Its SHA-256.
     pub model_sha256: String,
+    /// Views or map crops.
     pub task: Task,
+    /// The dataset folder, as given.
     pub data: String,
+    /// The dataset's configuration hash.
     pub dataset_config_hash: String,
+    /// The split evaluated.
     pub split: String,
     /// Samples evaluated, of `split_samples` in the split (`scenes` scenes).
     pub samples: usize,
+    /// Samples in the split.
     pub split_samples: usize,
+    /// Scenes the samples come from.
     pub scenes: usize,
+    /// Class names, in id order.
     pub classes: Vec<String>,
+    /// Per-class IoU (None: the class is absent from truth and prediction).
     pub iou: Vec<Option<f64>>,
+    /// Per-class precision.
     pub precision: Vec<Option<f64>>,
+    /// Per-class recall.
     pub recall: Vec<Option<f64>>,
+    /// Mean IoU over the classes present.
     pub miou: f64,
+    /// Share of labelled pixels labelled right.
     pub pixel_accuracy: f64,
     /// Rows ground truth, columns prediction (the last column is unused
     /// here: a network always predicts a class).

@@ -47,16 +47,22 @@ struct Header {
 /// A network with everything needed to use it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Model {
+    /// What the network labels.
     pub task: Task,
+    /// The weights.
     pub network: Network,
+    /// How inputs are normalised.
     pub input: InputSpec,
+    /// How it was trained.
     pub training: TrainingRecord,
+    /// Its accuracy.
     pub metrics: Metrics,
     /// Class offsets folded into the classifier bias, if calibrated.
     pub calibration: Option<CalibrationRecord>,
 }
 
 impl Model {
+    /// The file's bytes.
     pub fn to_bytes(&self) -> Vec<u8> {
         let tensors = self.network.named_tensors();
         let header = Header {
@@ -92,6 +98,7 @@ impl Model {
         out
     }
 
+    /// Writes the file atomically.
     pub fn save(&self, path: &Path) -> Result<(), IoError> {
         write_atomic(path, &self.to_bytes())
     }
@@ -172,6 +179,7 @@ impl Model {
         })
     }
 
+    /// Reads and checks a model file (any task).
     pub fn load(path: &Path) -> Result<Model, IoError> {
         Model::from_bytes(&read_file(path)?).map_err(|e| IoError::new(path, e))
     }

@@ -23,9 +23,13 @@ use crate::classes::{NO_LABEL, NUM_CLASSES};
 /// An image to label: sRGB pixels and geometry (metres, NaN invalid).
 #[derive(Clone, Copy, Debug)]
 pub struct Input<'a> {
+    /// Width (pixels).
     pub width: usize,
+    /// Height (pixels).
     pub height: usize,
+    /// sRGB colour per pixel.
     pub rgb: &'a [[u8; 3]],
+    /// Depth (views) or height (maps) per pixel, metres, NaN invalid.
     pub geometry: &'a [f32],
 }
 

@@ -55,10 +55,15 @@ pub fn load_model(path: Option<&Path>, task: Task) -> Result<Model> {
 /// What `label_folder` did.
 #[derive(Clone, Debug, Default)]
 pub struct LabelReport {
+    /// Views labelled.
     pub views: usize,
+    /// Time per view (ms).
     pub view_ms_per_frame: f64,
+    /// The height map's size (rows, cols), when it was labelled.
     pub map: Option<(u32, u32)>,
+    /// Time for the map (s).
     pub map_s: f64,
+    /// The output folder.
     pub out: PathBuf,
 }
 

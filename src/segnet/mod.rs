@@ -20,7 +20,7 @@
 //! - [`infer`]: probabilities of views (batched) and maps (one pass, the
 //!   exact tiled method, the seed's sliding window).
 //! - [`label`]: `viewmap label` of a folder's views and height map.
-//! - [`file`]: the model file ([`Model`]: network, task, input
+//! - [`file`](mod@file): the model file ([`Model`]: network, task, input
 //!   normalisation, training record, metrics); [`record`]: the records it
 //!   carries (its schema), which train / calibrate / evaluate fill in.
 //!

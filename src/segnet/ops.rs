@@ -14,14 +14,20 @@ use crate::random::{sample_hash, unit_f32};
 /// A dense NCHW tensor.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Tensor {
+    /// Batch size.
     pub n: usize,
+    /// Channels.
     pub c: usize,
+    /// Height.
     pub h: usize,
+    /// Width.
     pub w: usize,
+    /// Values, NCHW.
     pub data: Vec<f32>,
 }
 
 impl Tensor {
+    /// A tensor of zeros.
     pub fn zeros(n: usize, c: usize, h: usize, w: usize) -> Tensor {
         Tensor {
             n,
@@ -32,19 +38,23 @@ impl Tensor {
         }
     }
 
+    /// A tensor holding `data` (NCHW; its length must match).
     pub fn from_vec(n: usize, c: usize, h: usize, w: usize, data: Vec<f32>) -> Tensor {
         assert_eq!(data.len(), n * c * h * w, "tensor size");
         Tensor { n, c, h, w, data }
     }
 
+    /// [n, c, h, w].
     pub fn shape(&self) -> [usize; 4] {
         [self.n, self.c, self.h, self.w]
     }
 
+    /// Values per channel plane (h x w).
     pub fn plane(&self) -> usize {
         self.h * self.w
     }
 
+    /// The value at (batch, channel, row, column).
     #[inline(always)]
     pub fn at(&self, b: usize, c: usize, y: usize, x: usize) -> f32 {
         self.data[((b * self.c + c) * self.h + y) * self.w + x]
@@ -58,6 +68,7 @@ impl Tensor {
         out
     }
 
+    /// Adds `other` element-wise (same shape).
     pub fn add_assign(&mut self, other: &Tensor) {
         assert_eq!(self.shape(), other.shape(), "add: shapes differ");
         self.data.par_iter_mut().zip(&other.data).for_each(|(a, b)| *a += b);
@@ -167,10 +178,15 @@ fn im2col(x: &Tensor, b: usize, y0: usize, y1: usize, k: usize, col: &mut Vec<f3
 /// A convolution's weights: `weight[co][ci * k*k + ky*k + kx]`, bias per output.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ConvWeights {
+    /// Input channels.
     pub cin: usize,
+    /// Output channels.
     pub cout: usize,
+    /// Kernel size (k x k).
     pub k: usize,
+    /// The weights.
     pub weight: Vec<f32>,
+    /// Bias per output channel (None: none).
     pub bias: Option<Vec<f32>>,
 }
 
@@ -349,19 +365,27 @@ pub fn conv_backward(
 /// Batch-normalisation state and parameters of one layer.
 #[derive(Clone, Debug, PartialEq)]
 pub struct BatchNorm {
+    /// Scale per channel.
     pub gamma: Vec<f32>,
+    /// Shift per channel.
     pub beta: Vec<f32>,
+    /// Running mean (inference).
     pub running_mean: Vec<f32>,
+    /// Running variance (inference).
     pub running_var: Vec<f32>,
 }
 
+/// Added to the variance before the square root.
 pub const BN_EPS: f32 = 1e-5;
+/// Weight of a batch's statistics in the running ones.
 pub const BN_MOMENTUM: f32 = 0.1;
 
 /// What batch-norm backward needs.
 #[derive(Clone, Debug)]
 pub struct BnCache {
+    /// The normalised input.
     pub x_hat: Tensor,
+    /// 1 / sqrt(var + eps) per channel.
     pub inv_std: Vec<f32>,
 }
 
@@ -466,6 +490,7 @@ pub fn bn_backward(dy: &Tensor, cache: &BnCache, gamma: &[f32], dgamma: &mut [f3
     dx
 }
 
+/// ReLU in place.
 pub fn relu_inplace(x: &mut Tensor) {
     x.data.par_iter_mut().for_each(|v| *v = v.max(0.0));
 }
@@ -510,6 +535,7 @@ pub fn maxpool_forward(x: &Tensor) -> (Tensor, Vec<u8>) {
     (out, idx)
 }
 
+/// The gradient through 2x2 max pooling (`idx`: each window's arg-max).
 pub fn maxpool_backward(dy: &Tensor, idx: &[u8]) -> Tensor {
     let (n, c, oh, ow) = (dy.n, dy.c, dy.h, dy.w);
     let (h, w) = (oh * 2, ow * 2);
@@ -542,6 +568,7 @@ pub fn upsample_forward(x: &Tensor) -> Tensor {
     out
 }
 
+/// The gradient through nearest 2x upsampling.
 pub fn upsample_backward(dy: &Tensor) -> Tensor {
     let (n, c, h, w) = (dy.n, dy.c, dy.h / 2, dy.w / 2);
     let mut dx = Tensor::zeros(n, c, h, w);

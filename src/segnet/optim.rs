@@ -5,7 +5,9 @@ use serde::{Deserialize, Serialize};
 /// Adam's moment estimates for every parameter vector.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Adam {
+    /// First moments, per parameter vector.
     pub m: Vec<Vec<f32>>,
+    /// Second moments.
     pub v: Vec<Vec<f32>>,
     /// Steps taken.
     pub t: u64,
@@ -16,11 +18,17 @@ pub struct Adam {
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct AdamConfig {
+    /// Learning rate at step 0.
     pub lr: f64,
+    /// Factor the rate decays by every `decay_steps` steps.
     pub decay_rate: f64,
+    /// Steps per decay (continuous: lr * rate^(step / decay_steps)).
     pub decay_steps: f64,
+    /// Adam's first-moment decay.
     pub beta1: f64,
+    /// Adam's second-moment decay.
     pub beta2: f64,
+    /// Adam's epsilon.
     pub eps: f64,
 }
 

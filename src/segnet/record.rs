@@ -26,9 +26,13 @@ pub enum Task {
 pub struct InputSpec {
     /// "z_depth_m" (views) or "height_m" (maps).
     pub geometry: String,
+    /// Subtracted from the geometry input (metres).
     pub geometry_offset_m: f32,
+    /// The geometry input is divided by this (metres).
     pub geometry_scale_m: f32,
+    /// Subtracted from RGB in [0, 1].
     pub rgb_mean: f32,
+    /// RGB is divided by this.
     pub rgb_std: f32,
 }
 
@@ -59,10 +63,15 @@ impl InputSpec {
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainingRecord {
+    /// SHA-256 of the training configuration (steps left out).
     pub config_hash: String,
+    /// The dataset's configuration hash.
     pub dataset_config_hash: String,
+    /// Steps trained.
     pub steps: u64,
+    /// Samples per batch.
     pub batch: usize,
+    /// The training windows [width, height] (None: whole samples).
     pub crop: Option<[usize; 2]>,
     /// Views: the largest zoom-in factor of the augmentation (absent: none,
     /// and in files written before it was recorded).
@@ -75,18 +84,26 @@ pub struct TrainingRecord {
     /// What made a sample hard (with `hard_examples`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub hard_example_score: Option<HardExampleScore>,
+    /// Learning rate at step 0.
     pub lr: f64,
+    /// Its decay factor ...
     pub decay_rate: f64,
+    /// ... every this many steps.
     pub decay_steps: f64,
+    /// The loss's class weights.
     pub class_weights: Vec<f32>,
+    /// The run's seed.
     pub seed: u64,
+    /// Wall time of the run (s).
     pub wall_s: f64,
+    /// The machine it ran on.
     pub hardware: String,
     /// How many training scenes and samples the run drew from (a dataset
     /// config hash names the whole dataset; a run may see a subset of its
     /// shards). Absent in files written before it was recorded.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub train_scenes: Option<usize>,
+    /// Training samples the run drew from.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub train_samples: Option<usize>,
     /// The model this one was fine-tuned from (`viewmap train --init`).
@@ -104,7 +121,9 @@ pub struct InitRecord {
     pub sha256: String,
     /// Its training configuration hash, steps and test mIoU.
     pub config_hash: String,
+    /// Its steps.
     pub steps: u64,
+    /// Its test mIoU.
     pub test_miou: Option<f64>,
     /// Widths of the starting model when the run grew it by appending
     /// stages (`Network::grow`); absent when the architectures are equal.
@@ -132,10 +151,15 @@ pub const GLOBAL_CONTEXT_ON_MAPS: &str = "global_context is for view networks: a
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Metrics {
+    /// Best validation mIoU.
     pub val_miou: Option<f64>,
+    /// Per-class validation IoU of that model.
     pub val_iou: Vec<Option<f64>>,
+    /// The step it was reached at.
     pub val_step: Option<u64>,
+    /// Test mIoU of the best model.
     pub test_miou: Option<f64>,
+    /// Its per-class test IoU.
     pub test_iou: Vec<Option<f64>>,
 }
 
@@ -149,8 +173,11 @@ pub struct CalibrationRecord {
     pub offsets: Vec<f32>,
     /// The split fitted on, its samples and pixels, and its dataset.
     pub split: String,
+    /// Samples fitted on.
     pub samples: usize,
+    /// Labelled pixels fitted on.
     pub pixels: usize,
+    /// The dataset's configuration hash.
     pub dataset_config_hash: String,
     /// SHA-256 of the uncalibrated model file.
     pub uncalibrated_sha256: String,
@@ -158,11 +185,17 @@ pub struct CalibrationRecord {
     /// as `viewmap evaluate` measures them (with them it is an in-sample
     /// figure: the offsets were chosen on it).
     pub miou_before: f64,
+    /// mIoU with the offsets (in-sample).
     pub miou_after: f64,
+    /// Per-class IoU without the offsets.
     pub iou_before: Vec<Option<f64>>,
+    /// Per-class IoU with them.
     pub iou_after: Vec<Option<f64>>,
+    /// Spacing of the candidate offsets.
     pub grid_step: f32,
+    /// Candidates spanned ± this.
     pub grid_range: f32,
+    /// Rounds of coordinate ascent.
     pub rounds: usize,
 }
 

@@ -47,6 +47,7 @@ pub struct Measurement {
     pub v0: u32,
     /// Fractional position in the cell: a along rows, b along columns.
     pub a: f32,
+    /// Fractional position along columns (with `a` along rows).
     pub b: f32,
     /// Measured height (world z).
     pub z: f32,

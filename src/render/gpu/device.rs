@@ -11,19 +11,27 @@ pub enum GpuError {
     #[error(
         "no GPU adapter found (install a Vulkan driver, e.g. Debian's mesa-vulkan-drivers for the software llvmpipe)"
     )]
+    /// No adapter was found.
     NoAdapter,
+    /// Only a software adapter was found (and software was not allowed).
     #[error("the GPU adapter {0} is a software renderer; --backend auto uses the CPU tracer instead")]
     SoftwareOnly(String),
+    /// The device could not be created.
     #[error("could not open the GPU device: {0}")]
     Device(String),
+    /// The GPU ran out of memory.
     #[error("GPU out of memory: {0}")]
     OutOfMemory(String),
+    /// The shader or a pipeline failed validation.
     #[error("GPU error: {0}")]
     Validation(String),
+    /// The device was lost.
     #[error("the GPU device was lost: {0}")]
     Lost(String),
+    /// Reading results back failed.
     #[error("reading results back from the GPU failed: {0}")]
     Readback(String),
+    /// The scene has more lights than the shader holds.
     #[error("the scene has {0} lights; the GPU path supports at most {MAX_LIGHTS}")]
     TooManyLights(usize),
 }
@@ -31,9 +39,13 @@ pub enum GpuError {
 /// A description of one adapter.
 #[derive(Clone, Debug)]
 pub struct AdapterSummary {
+    /// The adapter's name.
     pub name: String,
+    /// Its API (Vulkan, Metal, DX12).
     pub backend: String,
+    /// Discrete, integrated, CPU, ...
     pub device_type: String,
+    /// The driver and its version.
     pub driver: String,
     /// True for software rasterisers such as llvmpipe.
     pub software: bool,
@@ -69,6 +81,7 @@ pub fn list_adapters() -> Vec<AdapterSummary> {
 pub struct GpuContext {
     pub(super) device: wgpu::Device,
     pub(super) queue: wgpu::Queue,
+    /// The adapter in use.
     pub adapter: AdapterSummary,
     pub(super) layout: wgpu::BindGroupLayout,
     pub(super) view_pipeline: wgpu::ComputePipeline,

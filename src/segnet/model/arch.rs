@@ -14,10 +14,13 @@ pub struct ArchConfig {
     /// Input channels of the RGB branch (3) and of the depth/height branch
     /// (value and validity mask: 2).
     pub rgb_channels: usize,
+    /// Input channels of the depth/height branch.
     pub geometry_channels: usize,
+    /// Output classes.
     pub classes: usize,
+    /// Dropout before the classifier (training only).
     pub dropout: f32,
-    /// A global-context module at the bottleneck ([`GlobalContext`]): the
+    /// A global-context module at the bottleneck ([`GlobalContext`](super::GlobalContext)): the
     /// mean of the deepest features over the whole input, through a small
     /// MLP, added back at every position, so every output sees the whole
     /// input. Views only: map labelling tiles a map and needs a bounded
@@ -42,6 +45,7 @@ impl Default for ArchConfig {
 }
 
 impl ArchConfig {
+    /// Encoder stages.
     pub fn stages(&self) -> usize {
         self.widths.len()
     }
@@ -182,6 +186,7 @@ impl ArchConfig {
             } == *start
     }
 
+    /// Checks that the architecture can be built; says why not.
     pub fn validate(&self) -> Result<(), String> {
         if self.widths.is_empty() || self.widths.len() > 6 || self.widths.contains(&0) {
             return Err(format!(

@@ -11,7 +11,9 @@ pub const PASS_THROUGH_SHIFT: f32 = 1e-3;
 /// A conv module: conv3x3 (no bias: batch norm follows) + batch norm + ReLU.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ConvModule {
+    /// The 3x3 convolution (no bias).
     pub conv: ConvWeights,
+    /// Its batch norm.
     pub bn: BatchNorm,
 }
 
@@ -52,9 +54,11 @@ pub struct GlobalContext {
     pub channels: usize,
     /// W1 (C x C, row per hidden unit) and b1.
     pub hidden_weight: Vec<f32>,
+    /// b1.
     pub hidden_bias: Vec<f32>,
     /// W2 (C x C, row per output channel) and b2.
     pub out_weight: Vec<f32>,
+    /// b2.
     pub out_bias: Vec<f32>,
 }
 

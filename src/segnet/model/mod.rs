@@ -6,10 +6,10 @@
 //! (nearest 2x upsampling, two conv modules) per step with the skip added
 //! after the first, dropout, and a 1x1 classifier to C classes.
 //!
-//! One concern per file: [`arch`] (the architecture, its receptive field
-//! and cost), [`layers`] (conv modules and the global-context module),
-//! this file (the parameters and inference), [`training`] (the training
-//! forward and backward passes), [`surgery`] (grow, widen, revive, add
+//! One concern per file: `arch` (the architecture, its receptive field
+//! and cost), `layers` (conv modules and the global-context module),
+//! this file (the parameters and inference), `training` (the training
+//! forward and backward passes), `surgery` (grow, widen, revive, add
 //! global context: new networks that start computing what an old one did).
 
 use super::ops::{
@@ -32,13 +32,15 @@ pub use layers::{ConvModule, GlobalContext, PASS_THROUGH_SHIFT};
 /// All parameters of the network.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Network {
+    /// The architecture.
     pub arch: ArchConfig,
-    /// encoder[branch][stage][module]; branch 0 RGB, 1 geometry.
+    /// `encoder[branch][stage][module]`; branch 0 RGB, 1 geometry.
     pub encoder: [Vec<Vec<ConvModule>>; 2],
     /// The global-context module at the bottleneck (`arch.global_context`).
     pub context: Option<GlobalContext>,
-    /// decoder[step] = [reduce, refine], step 0 the deepest.
+    /// `decoder[step] = [reduce, refine]`, step 0 the deepest.
     pub decoder: Vec<[ConvModule; 2]>,
+    /// The 1x1 classifier (with bias: calibration offsets live there).
     pub classifier: ConvWeights,
 }
 
@@ -46,6 +48,7 @@ pub struct Network {
 pub type Gradients = Vec<Vec<f32>>;
 
 impl Network {
+    /// A network of `arch`, He-initialised from `seed`.
     pub fn new(arch: ArchConfig, seed: u64) -> Network {
         let mut rng = Rng::derived(seed, "segnet-init", 0);
         let branch = |cin0: usize, rng: &mut Rng| {
@@ -201,6 +204,7 @@ impl Network {
         Ok(())
     }
 
+    /// Trainable parameters.
     pub fn parameter_count(&self) -> usize {
         self.named_tensors()
             .iter()

@@ -14,10 +14,15 @@ use crate::segnet::record::InitRecord;
 /// One point of the training curve.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CurvePoint {
+    /// Steps done.
     pub step: u64,
+    /// Mean loss since the last point.
     pub loss: f64,
+    /// Learning rate.
     pub lr: f64,
+    /// Wall time so far (s).
     pub wall_s: f64,
+    /// Validation mIoU, at validation steps.
     pub val_miou: Option<f64>,
 }
 

@@ -29,9 +29,13 @@ pub enum ClassWeighting {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainConfig {
+    /// The architecture.
     pub arch: ArchConfig,
+    /// The optimiser and its schedule.
     pub optimizer: AdamConfig,
+    /// Samples per batch.
     pub batch: usize,
+    /// Steps to train.
     pub steps: u64,
     /// Train on random windows of this [width, height] of the samples
     /// (cheaper steps, same scale); absent: whole samples.
@@ -52,11 +56,15 @@ pub struct TrainConfig {
     /// What makes a sample hard (with `hard_examples`; absent: the loss).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub hard_example_score: Option<HardExampleScore>,
+    /// Seed of initialisation, batches, augmentation and dropout.
     pub seed: u64,
+    /// How classes are weighted in the loss.
     pub class_weighting: ClassWeighting,
     /// Validate every this many steps, on this many validation samples.
     pub val_every: u64,
+    /// Validation samples (spread evenly over the split).
     pub val_samples: usize,
+    /// Write FILE.last and FILE.state every this many steps.
     pub checkpoint_every: u64,
 }
 
