@@ -60,41 +60,65 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     };
     let t0 = std::time::Instant::now();
     let outcome = viewmap::bench::run(&options, &args.renderer.backend.resolve()?)?;
-    println!(
-        "bench: {} scenes run, {} already complete, in {:.1} s -> {}",
-        outcome.scenes_run,
-        outcome.scenes_skipped,
-        t0.elapsed().as_secs_f64(),
-        outcome.out.display()
+    print!(
+        "{}",
+        Summary {
+            outcome: &outcome,
+            seconds: t0.elapsed().as_secs_f64()
+        }
     );
-    let Some(r) = &outcome.results else {
-        println!(
-            "  {} scenes of the list still pending (other shards); run without --shard once they are done to merge and report",
-            outcome.scenes_pending
-        );
-        return Ok(());
-    };
-    let m = &r.methods;
-    println!(
-        "  final mIoU after {} frames, mean over {} scenes [95 % CI]:",
-        r.bench.frames,
-        r.scenes.len()
-    );
-    let mut rows = vec![("view-based", &m.view), ("map-based (sliding window)", &m.map_window)];
-    if let Some(t) = &m.map_tiled {
-        rows.push(("map-based (tiled)", t));
-    }
-    rows.push(("hybrid", &m.hybrid));
-    for (name, x) in rows {
-        println!(
-            "    {name:<28} {:.3} [{:.3}, {:.3}]",
-            x.final_miou, x.final_miou_ci[0], x.final_miou_ci[1]
-        );
-    }
-    println!("  findings:");
-    for f in &r.findings {
-        println!("    - {f}");
-    }
-    println!("  report: {}", outcome.out.join("report.md").display());
     Ok(())
+}
+
+/// What `bench` prints: scenes run, then (once complete) the final mIoU per method and the findings.
+struct Summary<'a> {
+    outcome: &'a viewmap::bench::BenchOutcome,
+    seconds: f64,
+}
+
+impl std::fmt::Display for Summary<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let Summary { outcome, seconds } = *self;
+        writeln!(
+            f,
+            "bench: {} scenes run, {} already complete, in {:.1} s -> {}",
+            outcome.scenes_run,
+            outcome.scenes_skipped,
+            seconds,
+            outcome.out.display()
+        )?;
+        let Some(r) = &outcome.results else {
+            writeln!(
+                f,
+                "  {} scenes of the list still pending (other shards); run without --shard once they are done to merge and report",
+                outcome.scenes_pending
+            )?;
+            return Ok(());
+        };
+        let m = &r.methods;
+        writeln!(
+            f,
+            "  final mIoU after {} frames, mean over {} scenes [95 % CI]:",
+            r.bench.frames,
+            r.scenes.len()
+        )?;
+        let mut rows = vec![("view-based", &m.view), ("map-based (sliding window)", &m.map_window)];
+        if let Some(t) = &m.map_tiled {
+            rows.push(("map-based (tiled)", t));
+        }
+        rows.push(("hybrid", &m.hybrid));
+        for (name, x) in rows {
+            writeln!(
+                f,
+                "    {name:<28} {:.3} [{:.3}, {:.3}]",
+                x.final_miou, x.final_miou_ci[0], x.final_miou_ci[1]
+            )?;
+        }
+        writeln!(f, "  findings:")?;
+        for finding in &r.findings {
+            writeln!(f, "    - {finding}")?;
+        }
+        writeln!(f, "  report: {}", outcome.out.join("report.md").display())?;
+        Ok(())
+    }
 }

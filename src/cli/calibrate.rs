@@ -66,62 +66,95 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
         grid,
         args.quiet,
     )?;
-    let r = &report.record;
-    let cell = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.4}"));
-    println!(
-        "{}: offsets fitted on {} {} samples ({} pixels) in {} rounds",
-        model.display(),
-        r.samples,
-        r.split,
-        r.pixels,
-        r.rounds
-    );
-    println!("  {:<16} {:>8} {:>10} {:>10}", "class", "offset", "val IoU", "with it");
-    for (c, name) in viewmap::classes::CLASS_NAMES.iter().enumerate() {
-        println!(
-            "  {:<16} {:>8.2} {:>10} {:>10}",
-            name,
-            r.offsets[c],
-            cell(r.iou_before[c]),
-            cell(r.iou_after[c])
-        );
-    }
-    println!(
-        "  val mIoU {:.4} -> {:.4} (in-sample: the offsets were chosen on it)",
-        r.miou_before, r.miou_after
-    );
-    if r.offsets.iter().any(|o| o.abs() >= r.grid_range) {
-        println!(
-            "  note: an offset reached the edge of the candidates (+-{}); a larger --range may fit better",
-            r.grid_range
-        );
-    }
-    match (&report.test_before, &report.test_after) {
-        (Some(before), Some(after)) => {
-            println!("  test mIoU {:.4} -> {:.4}", before.miou(), after.miou());
-            println!(
-                "  {:<16} {:>8} {:>9} {:>8}",
-                "test, with it", "IoU", "precision", "recall"
-            );
-            for (c, name) in viewmap::classes::CLASS_NAMES.iter().enumerate() {
-                println!(
-                    "  {:<16} {:>8} {:>9} {:>8}   (without: {} / {} / {})",
-                    name,
-                    cell(after.iou()[c]),
-                    cell(after.precision()[c]),
-                    cell(after.recall()[c]),
-                    cell(before.iou()[c]),
-                    cell(before.precision()[c]),
-                    cell(before.recall()[c])
-                );
-            }
+    print!(
+        "{}",
+        Summary {
+            model: &model,
+            report: &report,
+            data: &args.data
         }
-        _ => println!(
-            "  no test split in {}: the model's test figures are cleared",
-            args.data.display()
-        ),
-    }
+    );
     report.model.save(&args.out)?;
     println!("  -> {}", args.out.display());
     Ok(())
+}
+
+/// What `calibrate` prints: the fitted offsets, validation and test before and after.
+struct Summary<'a> {
+    model: &'a std::path::Path,
+    report: &'a viewmap::segnet::calibrate::CalibrationReport,
+    data: &'a std::path::Path,
+}
+
+impl std::fmt::Display for Summary<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let Summary { model, report, data } = *self;
+        let r = &report.record;
+        let cell = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.4}"));
+        writeln!(
+            f,
+            "{}: offsets fitted on {} {} samples ({} pixels) in {} rounds",
+            model.display(),
+            r.samples,
+            r.split,
+            r.pixels,
+            r.rounds
+        )?;
+        writeln!(
+            f,
+            "  {:<16} {:>8} {:>10} {:>10}",
+            "class", "offset", "val IoU", "with it"
+        )?;
+        for (c, name) in viewmap::classes::CLASS_NAMES.iter().enumerate() {
+            writeln!(
+                f,
+                "  {:<16} {:>8.2} {:>10} {:>10}",
+                name,
+                r.offsets[c],
+                cell(r.iou_before[c]),
+                cell(r.iou_after[c])
+            )?;
+        }
+        writeln!(
+            f,
+            "  val mIoU {:.4} -> {:.4} (in-sample: the offsets were chosen on it)",
+            r.miou_before, r.miou_after
+        )?;
+        if r.offsets.iter().any(|o| o.abs() >= r.grid_range) {
+            writeln!(
+                f,
+                "  note: an offset reached the edge of the candidates (+-{}); a larger --range may fit better",
+                r.grid_range
+            )?;
+        }
+        match (&report.test_before, &report.test_after) {
+            (Some(before), Some(after)) => {
+                writeln!(f, "  test mIoU {:.4} -> {:.4}", before.miou(), after.miou())?;
+                writeln!(
+                    f,
+                    "  {:<16} {:>8} {:>9} {:>8}",
+                    "test, with it", "IoU", "precision", "recall"
+                )?;
+                for (c, name) in viewmap::classes::CLASS_NAMES.iter().enumerate() {
+                    writeln!(
+                        f,
+                        "  {:<16} {:>8} {:>9} {:>8}   (without: {} / {} / {})",
+                        name,
+                        cell(after.iou()[c]),
+                        cell(after.precision()[c]),
+                        cell(after.recall()[c]),
+                        cell(before.iou()[c]),
+                        cell(before.precision()[c]),
+                        cell(before.recall()[c])
+                    )?;
+                }
+            }
+            _ => writeln!(
+                f,
+                "  no test split in {}: the model's test figures are cleared",
+                data.display()
+            )?,
+        }
+        Ok(())
+    }
 }

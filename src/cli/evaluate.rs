@@ -48,31 +48,46 @@ pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
         args.samples,
         args.quiet,
     )?;
-    println!(
-        "{} on {} {} ({} of {} samples, {} scenes): mIoU {:.4}, pixel accuracy {:.4}",
-        report.model,
-        report.data,
-        report.split,
-        report.samples,
-        report.split_samples,
-        report.scenes,
-        report.miou,
-        report.pixel_accuracy
-    );
-    let cell = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.4}"));
-    println!("  {:<16} {:>8} {:>9} {:>8}", "class", "IoU", "precision", "recall");
-    for (c, name) in report.classes.iter().enumerate() {
-        println!(
-            "  {:<16} {:>8} {:>9} {:>8}",
-            name,
-            cell(report.iou[c]),
-            cell(report.precision[c]),
-            cell(report.recall[c])
-        );
-    }
+    print!("{}", Summary { report: &report });
     if let Some(path) = &args.json {
         viewmap::io::json::write(path, &report)?;
         println!("  -> {}", path.display());
     }
     Ok(())
+}
+
+/// What `evaluate` prints: the model on the split, per class.
+struct Summary<'a> {
+    report: &'a viewmap::segnet::evaluate::EvaluationReport,
+}
+
+impl std::fmt::Display for Summary<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let Summary { report } = *self;
+        writeln!(
+            f,
+            "{} on {} {} ({} of {} samples, {} scenes): mIoU {:.4}, pixel accuracy {:.4}",
+            report.model,
+            report.data,
+            report.split,
+            report.samples,
+            report.split_samples,
+            report.scenes,
+            report.miou,
+            report.pixel_accuracy
+        )?;
+        let cell = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.4}"));
+        writeln!(f, "  {:<16} {:>8} {:>9} {:>8}", "class", "IoU", "precision", "recall")?;
+        for (c, name) in report.classes.iter().enumerate() {
+            writeln!(
+                f,
+                "  {:<16} {:>8} {:>9} {:>8}",
+                name,
+                cell(report.iou[c]),
+                cell(report.precision[c]),
+                cell(report.recall[c])
+            )?;
+        }
+        Ok(())
+    }
 }

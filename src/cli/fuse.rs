@@ -122,28 +122,57 @@ pub fn run(args: FuseArgs) -> anyhow::Result<()> {
         Some(&timings),
     )
     .with_context(|| format!("writing {}", args.out.display()))?;
-    println!(
-        "fused {} frames in {:.1} s -> {}",
-        fused.frames_used,
-        t0.elapsed().as_secs_f64(),
-        out.display()
+    print!(
+        "{}",
+        Summary {
+            frames: fused.frames_used,
+            seconds: t0.elapsed().as_secs_f64(),
+            out: &out,
+            truth: summary.as_ref(),
+            timings: &timings,
+        }
     );
-    if let Some(s) = &summary {
-        let ms = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.2} ms"));
-        println!(
-            "  observed {:.2}% | height error median {:.2} mm, RMSE {:.2} mm | label mIoU {:.4} observed, {:.4} interior, {:.4} all",
-            100.0 * s.observed_fraction,
-            1e3 * s.height.median_abs_m,
-            1e3 * s.height.rmse_m,
-            s.miou_observed,
-            s.miou_interior,
-            s.miou_all
-        );
-        println!(
-            "  per frame (median): reconstruction {}, semantic fusion {}",
-            ms(timings.reconstruction_ms_median),
-            ms(timings.semantic_ms_median)
-        );
-    }
     Ok(())
+}
+
+/// What `fuse` prints: frames fused, and against the ground truth, how well.
+struct Summary<'a> {
+    frames: u32,
+    seconds: f64,
+    out: &'a std::path::Path,
+    truth: Option<&'a viewmap::dataset::fused::FusionSummary>,
+    timings: &'a TimingSummary,
+}
+
+impl std::fmt::Display for Summary<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let Summary {
+            frames,
+            seconds,
+            out,
+            truth,
+            timings,
+        } = *self;
+        writeln!(f, "fused {} frames in {:.1} s -> {}", frames, seconds, out.display())?;
+        if let Some(s) = truth {
+            let ms = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.2} ms"));
+            writeln!(
+                f,
+                "  observed {:.2}% | height error median {:.2} mm, RMSE {:.2} mm | label mIoU {:.4} observed, {:.4} interior, {:.4} all",
+                100.0 * s.observed_fraction,
+                1e3 * s.height.median_abs_m,
+                1e3 * s.height.rmse_m,
+                s.miou_observed,
+                s.miou_interior,
+                s.miou_all
+            )?;
+            writeln!(
+                f,
+                "  per frame (median): reconstruction {}, semantic fusion {}",
+                ms(timings.reconstruction_ms_median),
+                ms(timings.semantic_ms_median)
+            )?;
+        }
+        Ok(())
+    }
 }

@@ -88,47 +88,74 @@ pub fn run(args: GenerateArgs) -> anyhow::Result<()> {
         None => run(),
     }
     .with_context(|| format!("generating into {} from {}", args.out.display(), args.config.display()))?;
-    let per_scene = summary.bytes as f64 / summary.scenes.max(1) as f64 / 1e6;
-    println!(
-        "shard {}/{}: {} scenes ({} rendered, {} already complete) in {:.1} s -> {}",
-        shard.index,
-        shard.count,
-        summary.scenes,
-        summary.rendered,
-        summary.skipped,
-        summary.seconds,
-        args.out.display()
+    print!(
+        "{}",
+        Summary {
+            shard,
+            summary: &summary,
+            out: &args.out
+        }
     );
-    println!(
-        "  {} views, {} crops, {} height maps, {:.1} MB ({per_scene:.2} MB/scene); peak memory {:.0} MB",
-        summary.views,
-        summary.crops,
-        summary.heightmaps,
-        summary.bytes as f64 / 1e6,
-        peak_memory_mb().unwrap_or(f64::NAN)
-    );
-    if summary.rendered > 0 {
-        println!(
-            "  {:.2} scenes/min, {:.1} views/s rendered",
-            summary.rendered as f64 / summary.seconds * 60.0,
-            summary.views as f64 * summary.rendered as f64 / summary.scenes.max(1) as f64 / summary.seconds
-        );
-    }
-    if summary.sequences > 0 {
-        println!(
-            "  {} TUM sequences in {}",
-            summary.sequences,
-            args.out.join("sequences").display()
-        );
-    }
-    if let Some(p) = &summary.shard_manifest {
-        println!("  shard manifest {}", p.display());
-    }
-    match &summary.manifest {
-        Some(p) => println!("  dataset complete: {}", p.display()),
-        None => println!(
-            "  dataset not complete yet (other shards or splits pending); `viewmap index` rebuilds the manifest"
-        ),
-    }
     Ok(())
+}
+
+/// What `generate` prints: the shard's scenes, output and speed, and where the manifests are.
+struct Summary<'a> {
+    shard: Shard,
+    summary: &'a viewmap::dataset::GenerateSummary,
+    out: &'a std::path::Path,
+}
+
+impl std::fmt::Display for Summary<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let Summary { shard, summary, out } = *self;
+        let per_scene = summary.bytes as f64 / summary.scenes.max(1) as f64 / 1e6;
+        writeln!(
+            f,
+            "shard {}/{}: {} scenes ({} rendered, {} already complete) in {:.1} s -> {}",
+            shard.index,
+            shard.count,
+            summary.scenes,
+            summary.rendered,
+            summary.skipped,
+            summary.seconds,
+            out.display()
+        )?;
+        writeln!(
+            f,
+            "  {} views, {} crops, {} height maps, {:.1} MB ({per_scene:.2} MB/scene); peak memory {:.0} MB",
+            summary.views,
+            summary.crops,
+            summary.heightmaps,
+            summary.bytes as f64 / 1e6,
+            peak_memory_mb().unwrap_or(f64::NAN)
+        )?;
+        if summary.rendered > 0 {
+            writeln!(
+                f,
+                "  {:.2} scenes/min, {:.1} views/s rendered",
+                summary.rendered as f64 / summary.seconds * 60.0,
+                summary.views as f64 * summary.rendered as f64 / summary.scenes.max(1) as f64 / summary.seconds
+            )?;
+        }
+        if summary.sequences > 0 {
+            writeln!(
+                f,
+                "  {} TUM sequences in {}",
+                summary.sequences,
+                out.join("sequences").display()
+            )?;
+        }
+        if let Some(p) = &summary.shard_manifest {
+            writeln!(f, "  shard manifest {}", p.display())?;
+        }
+        match &summary.manifest {
+            Some(p) => writeln!(f, "  dataset complete: {}", p.display())?,
+            None => writeln!(
+                f,
+                "  dataset not complete yet (other shards or splits pending); `viewmap index` rebuilds the manifest"
+            )?,
+        }
+        Ok(())
+    }
 }

@@ -49,14 +49,35 @@ pub fn run(args: LabelArgs) -> anyhow::Result<()> {
         args.map_method,
         args.batch,
     )?;
-    println!(
-        "labelled {} views ({:.1} ms each) -> {}",
-        report.views,
-        report.view_ms_per_frame,
-        report.out.display()
+    print!(
+        "{}",
+        Summary {
+            report: &report,
+            method: args.map_method
+        }
     );
-    if let Some((r, c)) = report.map {
-        println!("  height map {r}x{c} ({:?}) in {:.2} s", args.map_method, report.map_s);
-    }
     Ok(())
+}
+
+/// What `label` prints: views and map labelled, and how fast.
+struct Summary<'a> {
+    report: &'a viewmap::segnet::label::LabelReport,
+    method: MapMethod,
+}
+
+impl std::fmt::Display for Summary<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let Summary { report, method } = *self;
+        writeln!(
+            f,
+            "labelled {} views ({:.1} ms each) -> {}",
+            report.views,
+            report.view_ms_per_frame,
+            report.out.display()
+        )?;
+        if let Some((r, c)) = report.map {
+            writeln!(f, "  height map {r}x{c} ({:?}) in {:.2} s", method, report.map_s)?;
+        }
+        Ok(())
+    }
 }

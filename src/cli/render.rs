@@ -90,49 +90,73 @@ pub fn run(args: RenderArgs) -> anyhow::Result<()> {
     let backend = args.renderer.backend.resolve()?;
     let report = render_scene_folder(&scene, &args.out, &options, &backend)
         .with_context(|| format!("rendering into {}", args.out.display()))?;
-    println!(
-        "scene seed {} ({} objects, {} triangles): wrote {} files, {:.1} MB to {}",
-        scene.seed,
-        scene.objects.len(),
-        report.triangles,
-        report.files.len() + 1,
-        report.bytes() as f64 / 1e6,
-        report.out.display()
+    print!(
+        "{}",
+        Summary {
+            scene: &scene,
+            report: &report
+        }
     );
-    println!(
-        "  BVH build {:.1} ms | height map {}x{} {:.1} ms | {} views {}x{} @ {} spp {:.1} ms | encode+write {:.1} ms",
-        report.bvh_build_ms,
-        scene.render.heightmap_resolution,
-        scene.render.heightmap_resolution,
-        report.heightmap_ms,
-        report.views,
-        scene.camera.width,
-        scene.camera.height,
-        scene.render.view_spp,
-        report.views_ms,
-        report.write_ms
-    );
-    if let Some(frames) = report.fused_frames {
-        println!(
-            "  fused {frames} trajectory frames for the map crops ({:.0} ms)",
-            report.fuse_ms
-        );
-    }
-    if let Some(c) = &report.coverage {
-        let fmt = |f: Option<u32>| f.map_or("not reached".to_string(), |f| format!("{f} frames"));
-        println!(
-            "  evaluation trajectory: {} frames, coverage {:.4}; 95% at {}, 99% at {}, 100% at {} ({:.0} ms)",
-            c.frames,
-            c.coverage.last().copied().unwrap_or(0.0),
-            fmt(c.frames_95),
-            fmt(c.frames_99),
-            fmt(c.frames_100),
-            report.coverage_ms
-        );
-    }
-    let overview = report.out.join("overview.png");
-    if overview.exists() {
-        println!("  look at {}", overview.display());
-    }
     Ok(())
+}
+
+/// What `render` prints: the scene, what was written, and how long each step took.
+struct Summary<'a> {
+    scene: &'a viewmap::scene::Scene,
+    report: &'a viewmap::dataset::RenderReport,
+}
+
+impl std::fmt::Display for Summary<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let Summary { scene, report } = *self;
+        writeln!(
+            f,
+            "scene seed {} ({} objects, {} triangles): wrote {} files, {:.1} MB to {}",
+            scene.seed,
+            scene.objects.len(),
+            report.triangles,
+            report.files.len() + 1,
+            report.bytes() as f64 / 1e6,
+            report.out.display()
+        )?;
+        writeln!(
+            f,
+            "  BVH build {:.1} ms | height map {}x{} {:.1} ms | {} views {}x{} @ {} spp {:.1} ms | encode+write {:.1} ms",
+            report.bvh_build_ms,
+            scene.render.heightmap_resolution,
+            scene.render.heightmap_resolution,
+            report.heightmap_ms,
+            report.views,
+            scene.camera.width,
+            scene.camera.height,
+            scene.render.view_spp,
+            report.views_ms,
+            report.write_ms
+        )?;
+        if let Some(frames) = report.fused_frames {
+            writeln!(
+                f,
+                "  fused {frames} trajectory frames for the map crops ({:.0} ms)",
+                report.fuse_ms
+            )?;
+        }
+        if let Some(c) = &report.coverage {
+            let fmt = |f: Option<u32>| f.map_or("not reached".to_string(), |f| format!("{f} frames"));
+            writeln!(
+                f,
+                "  evaluation trajectory: {} frames, coverage {:.4}; 95% at {}, 99% at {}, 100% at {} ({:.0} ms)",
+                c.frames,
+                c.coverage.last().copied().unwrap_or(0.0),
+                fmt(c.frames_95),
+                fmt(c.frames_99),
+                fmt(c.frames_100),
+                report.coverage_ms
+            )?;
+        }
+        let overview = report.out.join("overview.png");
+        if overview.exists() {
+            writeln!(f, "  look at {}", overview.display())?;
+        }
+        Ok(())
+    }
 }

@@ -83,32 +83,55 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         time_limit,
     };
     let report = train(args.task, &args.data, &args.out, &config, &options)?;
-    if report.steps < config.steps {
-        println!(
-            "stopped at the time limit after step {} of {}; continue with --resume",
-            report.steps, config.steps
-        );
-    }
-    println!(
-        "{} steps in {:.0} s -> {}",
-        report.steps,
-        report.wall_s,
-        report.best.display()
+    print!(
+        "{}",
+        Summary {
+            report: &report,
+            steps: config.steps
+        }
     );
-    if let Some(v) = report.best_val_miou {
-        println!("  best validation mIoU {v:.4}");
-    }
-    if let Some(c) = &report.test {
-        let iou: Vec<String> = c
-            .iou()
-            .iter()
-            .map(|v| v.map_or("-".into(), |x| format!("{x:.3}")))
-            .collect();
-        println!(
-            "  test mIoU {:.4}, per class (surface, remote, keyboard, plane) {}",
-            c.miou(),
-            iou.join(" ")
-        );
-    }
     Ok(())
+}
+
+/// What `train` prints at the end: steps, the best model and its accuracy.
+struct Summary<'a> {
+    report: &'a viewmap::segnet::train::TrainReport,
+    steps: u64,
+}
+
+impl std::fmt::Display for Summary<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let Summary { report, steps } = *self;
+        if report.steps < steps {
+            writeln!(
+                f,
+                "stopped at the time limit after step {} of {}; continue with --resume",
+                report.steps, steps
+            )?;
+        }
+        writeln!(
+            f,
+            "{} steps in {:.0} s -> {}",
+            report.steps,
+            report.wall_s,
+            report.best.display()
+        )?;
+        if let Some(v) = report.best_val_miou {
+            writeln!(f, "  best validation mIoU {v:.4}")?;
+        }
+        if let Some(c) = &report.test {
+            let iou: Vec<String> = c
+                .iou()
+                .iter()
+                .map(|v| v.map_or("-".into(), |x| format!("{x:.3}")))
+                .collect();
+            writeln!(
+                f,
+                "  test mIoU {:.4}, per class (surface, remote, keyboard, plane) {}",
+                c.miou(),
+                iou.join(" ")
+            )?;
+        }
+        Ok(())
+    }
 }
