@@ -143,6 +143,74 @@ fn every_module_imports_only_modules_above_it_in_lib_rs() {
     assert!(bad.is_empty(), "layering broken:\n{}", bad.join("\n"));
 }
 
+/// The submodule order that `src/segnet/mod.rs` states ("ops -> loss /
+/// optim -> model -> ..."), as ranks.
+fn segnet_order(mod_rs: &str) -> BTreeMap<String, usize> {
+    let text: String = mod_rs
+        .lines()
+        .filter_map(|l| l.strip_prefix("//!"))
+        .collect::<Vec<_>>()
+        .join(" ");
+    let start = text
+        .find("the stack is one way")
+        .expect("segnet/mod.rs states its stack");
+    let stack = &text[start..];
+    let stack = &stack[stack.find(':').unwrap() + 1..];
+    let stack = &stack[..stack.find('.').unwrap()];
+    let mut rank = BTreeMap::new();
+    for (i, group) in stack.split("->").enumerate() {
+        for name in group.split('/') {
+            rank.insert(name.trim().to_string(), i);
+        }
+    }
+    rank
+}
+
+/// Inside `segnet` the same rule holds for its submodules.
+#[test]
+fn segnet_submodules_import_only_those_before_them() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("src/segnet");
+    let rank = segnet_order(&std::fs::read_to_string(root.join("mod.rs")).unwrap());
+    assert!(rank.len() >= 12, "{rank:?}");
+    let mut files = Vec::new();
+    rust_files(&root, &mut files);
+    let mut bad = Vec::new();
+    for file in files {
+        let rel = file.strip_prefix(&root).unwrap();
+        let own = rel.components().next().unwrap().as_os_str().to_string_lossy();
+        let own = own.trim_end_matches(".rs").to_string();
+        if own == "mod" {
+            continue;
+        }
+        let Some(&own_rank) = rank.get(&own) else {
+            bad.push(format!(
+                "segnet/{}: `{own}` is not in segnet/mod.rs's stack",
+                rel.display()
+            ));
+            continue;
+        };
+        let text = std::fs::read_to_string(&file).unwrap();
+        // `super::` names a sibling only in segnet's own files, not in
+        // those of a folder module (model/, train/).
+        let top_level = rel.components().count() == 1;
+        let mut used: BTreeSet<String> = crate_paths(&text.replace("crate::segnet::", "crate::"));
+        if top_level {
+            used.extend(crate_paths(&text.replace("super::", "crate::")));
+        }
+        for name in used {
+            if let Some(&theirs) = rank.get(&name)
+                && theirs > own_rank
+            {
+                bad.push(format!(
+                    "segnet/{}: `{own}` imports `{name}`, which comes after it",
+                    rel.display()
+                ));
+            }
+        }
+    }
+    assert!(bad.is_empty(), "segnet layering broken:\n{}", bad.join("\n"));
+}
+
 #[test]
 fn the_checker_sees_single_grouped_and_nested_imports_and_skips_comments() {
     let text = "use crate::alpha::X;\nuse crate::{beta, gamma::{A, B}, delta::C};\nlet y = crate::epsilon::f();\n// crate::zeta in a comment\nfn g() {} // crate::eta\n";
@@ -157,4 +225,12 @@ fn the_checker_sees_single_grouped_and_nested_imports_and_skips_comments() {
     let bad = violations(dir.path(), &rank);
     assert_eq!(bad.len(), 1, "{bad:?}");
     assert!(bad[0].contains("`low` imports `high`"), "{bad:?}");
+
+    // The segnet stack is read from its prose, groups split by `/`.
+    let order = segnet_order("//! Inside (see x.rs), the stack is one way: a -> b /\n//! c -> d. More.\n");
+    let expected: BTreeMap<String, usize> = [("a", 0), ("b", 1), ("c", 1), ("d", 2)]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect();
+    assert_eq!(order, expected);
 }

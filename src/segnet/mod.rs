@@ -24,8 +24,9 @@
 //!   normalisation, training record, metrics); [`record`]: the records it
 //!   carries (its schema), which train / calibrate / evaluate fill in.
 //!
-//! Inside, the stack is one way: ops -> model -> record -> file -> infer ->
-//! data -> evaluate -> label / calibrate -> train.
+//! Inside, the stack is one way (tests/layering.rs checks it): ops -> loss /
+//! optim -> model -> record -> file -> infer -> data -> evaluate -> label /
+//! calibrate -> train.
 //!
 //! Why not burn: the design proposed burn 0.22 with its `flex` CPU backend,
 //! measured here at ~20 GFLOP/s (12 s per training step of the reference
