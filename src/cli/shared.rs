@@ -12,14 +12,6 @@ pub struct BackendFlag {
     pub backend: Backend,
 }
 
-/// `--quiet`: no progress bar.
-#[derive(Args, Clone, Copy, Debug)]
-pub struct QuietFlag {
-    /// No progress bar.
-    #[arg(long)]
-    pub quiet: bool,
-}
-
 /// The shard from the environment of an array job (SLURM, Kubernetes
 /// indexed jobs), when no `--shard` was given.
 pub fn shard_or_env(shard: Option<Shard>) -> anyhow::Result<Option<Shard>> {
