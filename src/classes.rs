@@ -40,6 +40,20 @@ pub fn class_table() -> Vec<ClassEntry> {
         .collect()
 }
 
+/// Name of [`NO_LABEL`] in class tables that list it.
+pub const NO_LABEL_NAME: &str = "no_label";
+
+/// The class table with [`NO_LABEL`] as its last row, for files whose
+/// values can be 255 (height maps).
+pub fn class_table_with_no_label() -> Vec<ClassEntry> {
+    let mut t = class_table();
+    t.push(ClassEntry {
+        id: NO_LABEL,
+        name: NO_LABEL_NAME.to_string(),
+    });
+    t
+}
+
 /// Preview colour of a label (black for `NO_LABEL` or unknown ids).
 pub fn class_color(label: u8) -> [u8; 3] {
     CLASS_COLORS.get(label as usize).copied().unwrap_or([0, 0, 0])

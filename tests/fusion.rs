@@ -435,3 +435,111 @@ fn separate_calls_equal_one_call_and_reuse_is_exact() {
     assert_eq!(moved, count(&poses[1], &frames[0].depth));
     assert_ne!(moved, first);
 }
+
+/// A TUM file read as plain text: (timestamp, translation) per line.
+fn tum_translations(path: &Path) -> Vec<(f64, [f64; 3])> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
+        .map(|l| {
+            let v: Vec<f64> = l.split_whitespace().map(|x| x.parse().unwrap()).collect();
+            assert_eq!(v.len(), 8, "{l}");
+            (v[0], [v[1], v[2], v[3]])
+        })
+        .collect()
+}
+
+/// `fuse` says what it fused: fuse.json holds the frame range, the noise
+/// levels and seed, and the TUM files hold the true trajectory poses and
+/// the perturbed ones the system used, one per fused frame.
+#[test]
+fn fuse_records_its_frames_noise_and_poses() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("fused");
+    let o = bin()
+        .args([
+            "fuse",
+            "--seed",
+            "4",
+            "--split",
+            "test",
+            "--frames",
+            "12",
+            "--pose-noise-t",
+            "0.003",
+            "--pose-noise-r-deg",
+            "0.2",
+            "--noise-seed",
+            "9",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let record: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("fuse.json")).unwrap()).unwrap();
+    assert_eq!(record["source"], "trajectory");
+    assert_eq!(record["scene_seed"], 4);
+    assert_eq!(record["frames"], serde_json::json!([0, 12]));
+    assert_eq!(record["noise"]["pose_sigma_t_m"], 0.003);
+    assert_eq!(record["noise"]["seed"], 9);
+    let scene = scene(4);
+    let mut trajectory = viewmap::scene::Trajectory::of_scene(&scene);
+    let noise = NoiseConfig {
+        depth_sigma_m: 0.0,
+        pose_sigma_t_m: 0.003,
+        pose_sigma_r_deg: 0.2,
+        seed: 9,
+    };
+    let truth = tum_translations(&out.join("poses_true.tum"));
+    let used = tum_translations(&out.join("poses_used.tum"));
+    assert_eq!((truth.len(), used.len()), (12, 12));
+    for (f, ((t_true, p_true), (t_used, p_used))) in truth.iter().zip(&used).enumerate() {
+        let expect = trajectory.pose(f as u32);
+        let perturbed = noise.perturb_pose(f as u32, &expect);
+        assert!((t_true - f as f64 / scene.camera.fps).abs() < 1e-6 && (t_used - t_true).abs() < 1e-9);
+        for k in 0..3 {
+            assert!((p_true[k] - expect.translation[k]).abs() < 1e-8, "frame {f}");
+            assert!((p_used[k] - perturbed.translation[k]).abs() < 1e-8, "frame {f}");
+        }
+        assert!(
+            glam::DVec3::from(*p_used).distance(glam::DVec3::from(*p_true)) > 0.0,
+            "pose noise reached frame {f}"
+        );
+    }
+}
+
+/// Numbers that make no sense are refused before anything runs, naming the
+/// flag: NaN or negative noise, zero frames or samples per pixel.
+#[test]
+fn nonsense_numeric_flags_are_refused_naming_the_flag() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (flag, value) in [
+        ("--pose-noise-t", "nan"),
+        ("--depth-noise", "-0.01"),
+        ("--pose-noise-r-deg", "inf"),
+        ("--alpha", "NaN"),
+        ("--frames", "0"),
+        ("--spp", "0"),
+    ] {
+        let out = tmp.path().join("never");
+        let o = bin()
+            .args(["fuse", "--seed", "1", flag, value, "--out"])
+            .arg(&out)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{flag} {value} was accepted");
+        assert!(err.contains(flag), "{flag} {value}: {err}");
+        assert!(!out.exists(), "{flag} {value} wrote output");
+    }
+    for args in [
+        &["render", "--spp", "0", "--out"][..],
+        &["label", "--batch", "0", "--input", "x", "--out"][..],
+    ] {
+        let o = bin().args(args).arg(tmp.path().join("never")).output().unwrap();
+        assert!(!o.status.success(), "{args:?} was accepted");
+        assert!(String::from_utf8_lossy(&o.stderr).contains("at least 1"), "{args:?}");
+    }
+}

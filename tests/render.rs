@@ -598,3 +598,67 @@ fn base64_encode(bytes: &[u8]) -> String {
     }
     out
 }
+
+/// heightmap/meta.json describes its own mapping: read as plain JSON (no
+/// viewmap types), its `xy_from_row_col` affine puts every vertex of the
+/// rendered height.exr where the renderer saw it — the box's top inside
+/// the box's footprint, the table outside — and it says "vertex" and lists
+/// class 255.
+#[test]
+fn heightmap_meta_maps_row_col_to_world_as_rendered() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut scene = base_scene(5);
+    let (bx, by, bz) = (0.16f32, 0.06f32, 0.03f32);
+    let centre = [0.21, -0.17, 0.0];
+    scene.objects = vec![box_object([bx, by, bz], centre, 0.0)];
+    scene.render.heightmap_resolution = 257;
+    scene.render.crop_size = [64, 48];
+    let scene_json = tmp.path().join("scene.json");
+    viewmap::io::json::write(&scene_json, &scene).unwrap();
+    let out = tmp.path().join("out");
+    let o = bin()
+        .args(["render", "--views", "1", "--crops", "1", "--no-previews", "--scene"])
+        .arg(&scene_json)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let meta: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("heightmap/meta.json")).unwrap()).unwrap();
+    assert_eq!(meta["registration"], "vertex");
+    assert_eq!(meta["units"], "metre");
+    let classes = meta["classes"].as_array().unwrap();
+    assert!(
+        classes.iter().any(|c| c["id"] == 255 && c["name"] == "no_label"),
+        "{classes:?}"
+    );
+    let a: Vec<Vec<f64>> = serde_json::from_value(meta["xy_from_row_col"].clone()).unwrap();
+    let (w, h, height) = exr::read_y(&out.join("heightmap/height.exr")).unwrap();
+    let cell = meta["cell"].as_f64().unwrap();
+    let (hx, hy) = (f64::from(bx) / 2.0, f64::from(by) / 2.0);
+    let (mut inside, mut outside) = (0, 0);
+    for r in 0..h as usize {
+        for c in 0..w as usize {
+            let (rf, cf) = (r as f64, c as f64);
+            let x = a[0][0] * rf + a[0][1] * cf + a[0][2];
+            let y = a[1][0] * rf + a[1][1] * cf + a[1][2];
+            let dist_out = ((x - centre[0]).abs() - hx).max((y - centre[1]).abs() - hy);
+            if dist_out.abs() <= cell {
+                continue;
+            }
+            let z = height[r * w as usize + c];
+            if dist_out < 0.0 {
+                assert!(
+                    (z - bz).abs() < 1e-5,
+                    "({r}, {c}) -> ({x:.4}, {y:.4}) is on the box but has height {z}"
+                );
+                inside += 1;
+            } else {
+                assert_eq!(z, 0.0, "({r}, {c}) -> ({x:.4}, {y:.4}) is off the box");
+                outside += 1;
+            }
+        }
+    }
+    assert!(inside > 400 && outside > 50_000, "{inside} {outside}");
+}

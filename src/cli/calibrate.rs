@@ -2,6 +2,7 @@
 
 use std::path::PathBuf;
 
+use super::shared::{at_least_one_usize, positive_f32};
 use anyhow::Context;
 use clap::Args;
 
@@ -26,14 +27,14 @@ pub struct CalibrateArgs {
     #[arg(long)]
     out: PathBuf,
     /// Fit on only this many validation samples, spread evenly.
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = at_least_one_usize)]
     samples: Option<usize>,
     /// Candidate offsets span +-RANGE (natural-log units: an offset of -ln 2
     /// halves a class's odds)...
-    #[arg(long, default_value_t = 5.0, value_name = "RANGE")]
+    #[arg(long, default_value_t = 5.0, value_name = "RANGE", value_parser = positive_f32)]
     range: f32,
     /// ...in steps of STEP.
-    #[arg(long, default_value_t = 0.01, value_name = "STEP")]
+    #[arg(long, default_value_t = 0.01, value_name = "STEP", value_parser = positive_f32)]
     step: f32,
     /// No progress bar.
     #[arg(long)]
@@ -43,9 +44,6 @@ pub struct CalibrateArgs {
 pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
     use viewmap::segnet::calibrate::{OffsetGrid, calibrate_model};
     let model = args.model.clone().unwrap_or_else(|| bundled_model_path(args.task));
-    if args.samples == Some(0) {
-        anyhow::bail!("--samples must be at least 1");
-    }
     if std::path::absolute(&model)? == std::path::absolute(&args.out)? {
         anyhow::bail!(
             "--out {} is the input model: write the calibrated model to a new file",

@@ -2,6 +2,7 @@
 
 use std::path::PathBuf;
 
+use super::shared::at_least_one_usize;
 use clap::Args;
 
 use viewmap::assets::Split;
@@ -25,7 +26,7 @@ pub struct EvaluateArgs {
     split: Split,
     /// Only this many samples, spread evenly over the split (training's
     /// validation uses the same subset for its `val_samples`).
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = at_least_one_usize)]
     samples: Option<usize>,
     /// Also write the figures and the confusion matrix to this JSON file.
     #[arg(long, value_name = "FILE")]
@@ -37,9 +38,6 @@ pub struct EvaluateArgs {
 
 pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
     let model = args.model.clone().unwrap_or_else(|| bundled_model_path(args.task));
-    if args.samples == Some(0) {
-        anyhow::bail!("--samples must be at least 1");
-    }
     let report = evaluate_split(
         &model,
         args.task,

@@ -2,6 +2,7 @@
 
 use std::path::PathBuf;
 
+use super::shared::{at_least_one_u32, non_negative_f64};
 use anyhow::Context;
 use clap::Args;
 
@@ -40,28 +41,28 @@ pub struct FuseArgs {
     #[arg(long, requires = "input")]
     map: Option<String>,
     /// Frames of the trajectory to fuse (default: the scene's trajectory.frames).
-    #[arg(long)]
+    #[arg(long, value_parser = at_least_one_u32)]
     frames: Option<u32>,
     /// Per-pixel labels fused with the geometry.
     #[arg(long, value_enum, default_value_t = LabelSource::Gt)]
     labels: LabelSource,
     /// Gaussian depth noise (metres) added to the depth the system sees.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, value_parser = non_negative_f64, allow_negative_numbers = true)]
     depth_noise: f64,
     /// Pose noise: translation standard deviation per axis (metres).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, value_parser = non_negative_f64, allow_negative_numbers = true)]
     pose_noise_t: f64,
     /// Pose noise: rotation standard deviation per axis (degrees).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, value_parser = non_negative_f64, allow_negative_numbers = true)]
     pose_noise_r_deg: f64,
     /// Seed of the noise.
     #[arg(long, default_value_t = 0)]
     noise_seed: u64,
     /// Distance decay of the label likelihood (1/m).
-    #[arg(long)]
+    #[arg(long, value_parser = non_negative_f64, allow_negative_numbers = true)]
     alpha: Option<f64>,
     /// RGB samples per pixel of the rendered frames.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = at_least_one_u32)]
     spp: u32,
     #[command(flatten)]
     renderer: BackendFlag,
@@ -120,6 +121,7 @@ pub fn run(args: FuseArgs) -> anyhow::Result<()> {
         has_truth.then_some(&fused.ground_truth),
         summary.as_ref(),
         Some(&timings),
+        Some((&fused.record, &fused.poses)),
     )
     .with_context(|| format!("writing {}", args.out.display()))?;
     print!(

@@ -2,6 +2,7 @@
 
 use std::path::PathBuf;
 
+use super::shared::{at_least_one_u32, at_least_one_usize};
 use anyhow::Context;
 use clap::{Args, ValueEnum};
 
@@ -29,7 +30,7 @@ pub struct GenerateArgs {
     #[arg(long)]
     shard: Option<Shard>,
     /// Worker threads (default: all cores).
-    #[arg(long)]
+    #[arg(long, value_parser = at_least_one_usize)]
     jobs: Option<usize>,
     #[command(flatten)]
     renderer: BackendFlag,
@@ -43,7 +44,7 @@ pub struct GenerateArgs {
     #[arg(long, value_enum)]
     export_sequence: Option<SequenceFormat>,
     /// Frames per exported sequence (default: trajectory.frames).
-    #[arg(long)]
+    #[arg(long, value_parser = at_least_one_u32)]
     sequence_frames: Option<u32>,
 }
 

@@ -2,6 +2,7 @@
 
 use std::path::PathBuf;
 
+use super::shared::at_least_one_u32;
 use anyhow::Context;
 use clap::Args;
 
@@ -36,13 +37,13 @@ pub struct RenderArgs {
     #[arg(long)]
     crops: Option<u32>,
     /// View width in pixels (the field of view stays as configured).
-    #[arg(long, requires = "height")]
+    #[arg(long, requires = "height", value_parser = at_least_one_u32)]
     width: Option<u32>,
     /// View height in pixels.
-    #[arg(long, requires = "width")]
+    #[arg(long, requires = "width", value_parser = at_least_one_u32)]
     height: Option<u32>,
     /// RGB samples per pixel of the views.
-    #[arg(long)]
+    #[arg(long, value_parser = at_least_one_u32)]
     spp: Option<u32>,
     /// Also follow the evaluation trajectory and write eval/ (trajectory.tum, coverage.json).
     #[arg(long)]

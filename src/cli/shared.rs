@@ -20,3 +20,66 @@ pub fn shard_or_env(shard: Option<Shard>) -> anyhow::Result<Option<Shard>> {
         None => Shard::from_env(|k| std::env::var(k).ok())?,
     })
 }
+
+/// A flag value that must be a finite number >= 0 (noise levels, decay
+/// rates): NaN, infinities and negatives are refused, naming the flag.
+pub fn non_negative_f64(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
+        Ok(v) => Err(format!("must be a finite number >= 0, got {v}")),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
+/// A flag value that must be a finite number > 0.
+pub fn positive_f32(s: &str) -> Result<f32, String> {
+    match s.parse::<f32>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        Ok(v) => Err(format!("must be a finite number > 0, got {v}")),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
+/// A count that must be at least 1 (frames, samples per pixel, threads).
+pub fn at_least_one_u32(s: &str) -> Result<u32, String> {
+    match s.parse::<u32>() {
+        Ok(0) => Err("must be at least 1".into()),
+        Ok(v) => Ok(v),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
+/// As [`at_least_one_u32`], for `usize` counts.
+pub fn at_least_one_usize(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(0) => Err("must be at least 1".into()),
+        Ok(v) => Ok(v),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
+/// As [`at_least_one_u32`], for `u64` counts.
+pub fn at_least_one_u64(s: &str) -> Result<u64, String> {
+    match s.parse::<u64>() {
+        Ok(0) => Err("must be at least 1".into()),
+        Ok(v) => Ok(v),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn numeric_flags_refuse_nan_negatives_and_zero_counts() {
+        for bad in ["nan", "NaN", "inf", "-0.1", "x"] {
+            assert!(non_negative_f64(bad).is_err(), "{bad}");
+        }
+        assert_eq!(non_negative_f64("0.003"), Ok(0.003));
+        assert!(positive_f32("0").is_err() && positive_f32("nan").is_err());
+        assert!(at_least_one_u32("0").is_err() && at_least_one_u32("-1").is_err());
+        assert_eq!(at_least_one_u32("12"), Ok(12));
+        assert!(at_least_one_usize("0").is_err() && at_least_one_u64("0").is_err());
+    }
+}

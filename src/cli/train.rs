@@ -2,6 +2,7 @@
 
 use std::path::PathBuf;
 
+use super::shared::{at_least_one_u64, non_negative_f64};
 use clap::Args;
 
 use viewmap::segnet::Task;
@@ -38,11 +39,11 @@ pub struct TrainArgs {
     #[arg(long, value_name = "MODEL")]
     init: Option<PathBuf>,
     /// Override the number of steps.
-    #[arg(long)]
+    #[arg(long, value_parser = at_least_one_u64)]
     steps: Option<u64>,
     /// Stop at the first checkpoint after this many minutes (the best model
     /// is then tested as at the end); continue later with --resume.
-    #[arg(long, value_name = "MINUTES")]
+    #[arg(long, value_name = "MINUTES", value_parser = non_negative_f64, allow_negative_numbers = true)]
     max_minutes: Option<f64>,
     /// No progress bar.
     #[arg(long)]
@@ -71,11 +72,8 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         config.arch.receptive_field(),
         config.arch.flops(240, 320) / 1e9
     );
-    let time_limit = match args.max_minutes {
-        Some(m) if m.is_finite() && m >= 0.0 => Some(std::time::Duration::from_secs_f64(m * 60.0)),
-        Some(m) => anyhow::bail!("--max-minutes must be a non-negative number of minutes, not {m}"),
-        None => None,
-    };
+    // --max-minutes is finite and >= 0 (its parser refuses the rest).
+    let time_limit = args.max_minutes.map(|m| std::time::Duration::from_secs_f64(m * 60.0));
     let options = TrainOptions {
         resume: args.resume,
         init: args.init.clone(),

@@ -16,7 +16,7 @@ use crate::fusion::noise::NoiseConfig;
 use crate::fusion::{FrameInput, FusionConfig, HeightMapFusion};
 use crate::geometry::{Grid, Intrinsics, Pose};
 use crate::io::ply::PlyVertex;
-use crate::io::{IoError, StagedDir, json, npy, ply, png, preview, write_atomic};
+use crate::io::{IoError, StagedDir, json, npy, ply, png, preview, tum, write_atomic};
 use crate::metrics::{Confusion, HeightErrors, away_from_label_boundaries, height_errors};
 use crate::render::{CpuTracer, Frame, HeightMapImage, Renderer, ResolvedBackend, World, sample_seed};
 use crate::scene::{Scene, Trajectory};
@@ -59,6 +59,49 @@ pub struct FusionTimings {
     pub semantic_ms: Vec<f64>,
 }
 
+/// What a fused map was built from, written beside it (fuse.json and the
+/// poses as TUM trajectories) so that a run can be audited and repeated.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FuseRecord {
+    /// Version of fuse.json.
+    pub format_version: u32,
+    /// "trajectory" (a scene's evaluation trajectory, rendered) or
+    /// "folder" (the views of a folder, with their poses).
+    pub source: String,
+    /// The scene's seed (trajectory source).
+    pub scene_seed: Option<u64>,
+    /// Frames fused: indices `frames[0]..frames[1]` (end exclusive).
+    pub frames: [u32; 2],
+    /// Frame rate of the TUM timestamps (index / fps).
+    pub fps: f64,
+    /// Labels fused (trajectory source): "gt" or "none".
+    pub labels: Option<LabelSource>,
+    /// RGB samples per pixel of the rendered frames (trajectory source).
+    pub spp: Option<u32>,
+    /// Depth and pose noise of the frames the system saw, with its seed.
+    pub noise: NoiseConfig,
+    /// The fusion parameters.
+    pub fusion: FusionConfig,
+    /// The poses the system fused with, as a TUM file beside this one.
+    pub poses_used: String,
+    /// The true poses (trajectory source; the same as `poses_used` without
+    /// pose noise), as a TUM file.
+    pub poses_true: Option<String>,
+}
+
+/// Version of fuse.json.
+pub const FUSE_RECORD_VERSION: u32 = 1;
+
+/// The poses a fusion used (and, for a rendered trajectory, the true ones).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct FusedPoses {
+    /// What the system fused with (perturbed where there is pose noise).
+    pub used: Vec<Pose>,
+    /// The trajectory's true poses (None for a folder: its poses are given).
+    pub truth: Option<Vec<Pose>>,
+}
+
 /// A fused scene with its ground truth.
 pub struct FusedScene {
     /// The fused map.
@@ -69,6 +112,10 @@ pub struct FusedScene {
     pub frames_used: u32,
     /// Per-frame timings.
     pub timings: FusionTimings,
+    /// The poses fused.
+    pub poses: FusedPoses,
+    /// What it was built from.
+    pub record: FuseRecord,
 }
 
 /// Sample-hash view index of trajectory frame 0 (after the random views').
@@ -101,25 +148,57 @@ pub fn fuse_scene(scene: &Scene, options: &FuseOptions, backend: &ResolvedBacken
         scene.render.heightmap_resolution,
     );
     let ground_truth = renderer.render_heightmap(&grid, scene.render.heightmap_spp, sample_seed(scene.seed))?;
-    let (fusion, frames_used, timings) = fuse_trajectory(&renderer, scene, grid, options)?;
+    let run = fuse_trajectory(&renderer, scene, grid, options)?;
+    let record = FuseRecord {
+        format_version: FUSE_RECORD_VERSION,
+        source: "trajectory".into(),
+        scene_seed: Some(scene.seed),
+        frames: [0, run.frames_used],
+        fps: scene.camera.fps,
+        labels: Some(options.labels),
+        spp: Some(options.spp),
+        noise: options.noise,
+        fusion: options.fusion.clone(),
+        poses_used: POSES_USED_FILE.into(),
+        poses_true: Some(POSES_TRUE_FILE.into()),
+    };
     Ok(FusedScene {
-        fusion,
+        fusion: run.fusion,
         ground_truth,
-        frames_used,
-        timings,
+        frames_used: run.frames_used,
+        timings: run.timings,
+        poses: run.poses,
+        record,
     })
 }
 
+/// The poses' TUM files beside a fused map.
+pub const POSES_USED_FILE: &str = "poses_used.tum";
+/// The true poses' TUM file.
+pub const POSES_TRUE_FILE: &str = "poses_true.tum";
+
+/// What [`fuse_trajectory`] made.
+pub struct TrajectoryFusion {
+    /// The fused map.
+    pub fusion: HeightMapFusion,
+    /// Frames fused.
+    pub frames_used: u32,
+    /// Per-frame timings.
+    pub timings: FusionTimings,
+    /// The poses fused with, and the true ones.
+    pub poses: FusedPoses,
+}
+
 /// Follows the scene's evaluation trajectory, rendering frames (in batches
-/// on the GPU) and fusing them one by one; returns the fusion and the
-/// frames used (the stop criterion is checked after every frame, so the
+/// on the GPU) and fusing them one by one; returns the fusion, the frames
+/// and poses used (the stop criterion is checked after every frame, so the
 /// result does not depend on the batch size).
 pub fn fuse_trajectory(
     renderer: &Renderer,
     scene: &Scene,
     grid: Grid,
     options: &FuseOptions,
-) -> Result<(HeightMapFusion, u32, FusionTimings)> {
+) -> Result<TrajectoryFusion> {
     let seed = sample_seed(scene.seed);
     let k = Intrinsics::from_fov(
         scene.camera.width,
@@ -131,6 +210,10 @@ pub fn fuse_trajectory(
     let mut trajectory = Trajectory::of_scene(scene);
     let mut timings = FusionTimings::default();
     let mut frames_used = 0;
+    let mut poses_fused = FusedPoses {
+        used: Vec::new(),
+        truth: Some(Vec::new()),
+    };
     let batch = renderer.batch_size() as u32;
     'frames: for start in (0..options.frames).step_by(batch as usize) {
         let end = (start + batch).min(options.frames);
@@ -142,6 +225,10 @@ pub fn fuse_trajectory(
             timings.render_ms.push(per_frame);
             options.noise.perturb_depth(f, &mut frame.depth);
             let pose = options.noise.perturb_pose(f, truth_pose);
+            poses_fused.used.push(pose);
+            if let Some(t) = &mut poses_fused.truth {
+                t.push(*truth_pose);
+            }
             let probs = (options.labels == LabelSource::Gt).then(|| one_hot(&frame.labels));
             integrate_timed(&mut fusion, &k, &pose, &frame, probs.as_deref(), &mut timings)?;
             frames_used = f + 1;
@@ -152,7 +239,12 @@ pub fn fuse_trajectory(
             }
         }
     }
-    Ok((fusion, frames_used, timings))
+    Ok(TrajectoryFusion {
+        fusion,
+        frames_used,
+        timings,
+        poses: poses_fused,
+    })
 }
 
 /// Integrates one frame, timing reconstruction and semantic fusion apart.
@@ -279,8 +371,16 @@ pub fn write_fused(
     truth: Option<&HeightMapImage>,
     summary: Option<&FusionSummary>,
     timings: Option<&TimingSummary>,
+    provenance: Option<(&FuseRecord, &FusedPoses)>,
 ) -> Result<PathBuf> {
     let staged = StagedDir::new(out)?;
+    if let Some((record, poses)) = provenance {
+        json::write(&staged.path().join("fuse.json"), record)?;
+        tum::write(&staged.path().join(&record.poses_used), &poses.used, record.fps)?;
+        if let (Some(name), Some(truth)) = (&record.poses_true, &poses.truth) {
+            tum::write(&staged.path().join(name), truth, record.fps)?;
+        }
+    }
     let hm = staged.subdir("heightmap")?;
     let img = fusion.to_image();
     let grid = fusion.grid;
@@ -381,7 +481,8 @@ fn write_mesh(path: &Path, img: &HeightMapImage) -> std::result::Result<(), IoEr
         path,
         &vertices,
         &faces,
-        "viewmap fused height map: z-up metres; class id per vertex",
+        "viewmap fused height map: a vertex per observed grid vertex, fused colour and class",
+        ply::Instances::Omitted,
     )
 }
 
@@ -457,12 +558,30 @@ pub fn fuse_folder(
     let has_truth = truth.is_some();
     let ground_truth = truth.unwrap_or_else(|| HeightMapImage::empty(grid));
     let frames_used = cameras.frames.len() as u32;
+    let record = FuseRecord {
+        format_version: FUSE_RECORD_VERSION,
+        source: "folder".into(),
+        scene_seed: None,
+        frames: [0, frames_used],
+        fps: cameras.fps,
+        labels: None,
+        spp: None,
+        noise: NoiseConfig::default(),
+        fusion: fusion.config.clone(),
+        poses_used: POSES_USED_FILE.into(),
+        poses_true: None,
+    };
     Ok((
         FusedScene {
             fusion,
             ground_truth,
             frames_used,
             timings,
+            poses: FusedPoses {
+                used: cameras.poses(),
+                truth: None,
+            },
+            record,
         },
         has_truth,
     ))

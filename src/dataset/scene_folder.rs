@@ -12,7 +12,7 @@ use std::path::Path;
 use glam::Vec3;
 use serde::{Deserialize, Serialize};
 
-use crate::classes::{ClassEntry, class_table};
+use crate::classes::{ClassEntry, class_table_with_no_label};
 use crate::colour::encode_rgb;
 use crate::geometry::{Grid, Intrinsics, Pose};
 use crate::io::ply::PlyVertex;
@@ -124,8 +124,21 @@ pub struct HeightMapMeta {
     pub height_png_per_m: f64,
     /// height.png value of invalid / unobserved vertices.
     pub height_png_invalid: u16,
-    /// The class table.
+    /// The class table, with 255 (no label: unobserved or outside the map).
     pub classes: Vec<ClassEntry>,
+    /// "vertex": each value sits at a grid point (vertex-registered), not
+    /// at the centre of a cell; absent in files from before it was written.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub registration: Option<String>,
+    /// Unit of x, y, cell and heights ("metre").
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub units: Option<String>,
+    /// The mapping in words: "x = x_min + col * cell, y = y_max - row * cell".
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mapping: Option<String>,
+    /// The same as an affine: world (x, y, 1) = `xy_from_row_col` · (row, col, 1).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub xy_from_row_col: Option<[[f64; 3]; 3]>,
 }
 
 impl HeightMapMeta {
@@ -143,7 +156,15 @@ impl HeightMapMeta {
             source: source.to_string(),
             height_png_per_m: f64::from(png::HEIGHT_PNG_PER_M),
             height_png_invalid: png::HEIGHT_PNG_INVALID,
-            classes: class_table(),
+            classes: class_table_with_no_label(),
+            registration: Some("vertex".to_string()),
+            units: Some("metre".to_string()),
+            mapping: Some("x = x_min + col * cell, y = y_max - row * cell".to_string()),
+            xy_from_row_col: Some([
+                [0.0, grid.cell, grid.x_min],
+                [-grid.cell, 0.0, grid.y_max],
+                [0.0, 0.0, 1.0],
+            ]),
         }
     }
 
@@ -358,7 +379,8 @@ pub fn write_scene_ply(path: &Path, world: &World) -> Result<(), IoError> {
         path,
         &vertices,
         &faces,
-        "viewmap scene: z-up metres; class and instance ids per vertex",
+        "viewmap scene: every triangle the tracer sees, three vertices each, albedo colour",
+        ply::Instances::Written,
     )
 }
 

@@ -201,7 +201,8 @@ pub fn render_scene_folder(
                 spp: 1,
                 stop_at_observed: Some(r.crop_fuse_coverage),
             };
-            let (fusion, frames, _) = fuse_trajectory(&renderer, scene, grid, &fuse)?;
+            let run = fuse_trajectory(&renderer, scene, grid, &fuse)?;
+            let (fusion, frames) = (run.fusion, run.frames_used);
             let mut map = fusion.to_image();
             for ((label, truth), h) in map.labels.iter_mut().zip(&heightmap.labels).zip(&map.height) {
                 *label = if h.is_finite() {

@@ -105,6 +105,26 @@ impl TrainConfig {
                 "{file}: batch, steps, val_every and checkpoint_every must be positive"
             )));
         }
+        let o = &c.optimizer;
+        for (key, v, ok) in [
+            ("optimizer.lr", o.lr, o.lr >= 0.0),
+            (
+                "optimizer.decay_rate",
+                o.decay_rate,
+                o.decay_rate > 0.0 && o.decay_rate <= 1.0,
+            ),
+            ("optimizer.decay_steps", o.decay_steps, o.decay_steps > 0.0),
+            ("optimizer.beta1", o.beta1, (0.0..1.0).contains(&o.beta1)),
+            ("optimizer.beta2", o.beta2, (0.0..1.0).contains(&o.beta2)),
+            ("optimizer.eps", o.eps, o.eps > 0.0),
+        ] {
+            if !(v.is_finite() && ok) {
+                return Err(Error::Usage(format!(
+                    "{file}: {key} = {v} is out of range (lr >= 0, 0 < decay_rate <= 1, decay_steps > 0, \
+                     0 <= beta < 1, eps > 0)"
+                )));
+            }
+        }
         if let Some([w, h]) = c.crop {
             let s = c.arch.stride();
             if w == 0 || h == 0 || w % s != 0 || h % s != 0 {
@@ -209,6 +229,9 @@ mod tests {
                 "hard_example_score",
             ),
             ("hard_example = 0.5\n", "unknown field"),
+            ("[optimizer]\nlr = nan\n", "optimizer.lr"),
+            ("[optimizer]\ndecay_rate = 0.0\n", "optimizer.decay_rate"),
+            ("[optimizer]\nbeta2 = 1.0\n", "optimizer.beta2"),
         ] {
             let err = load(text).unwrap_err();
             assert!(err.contains("train.toml") && err.contains(what), "{text}: {err}");
