@@ -428,3 +428,69 @@ fn closed_stdout_ends_quietly() {
         out.status
     );
 }
+
+/// `generate --export coco` writes a views and a crops annotations file per
+/// split, and `render --export coco` a pair in the scene folder (listed in
+/// its SHA256SUMS); pycocotools decodes every mask back to exactly the
+/// pixels of its instance in instances.png (tools/check_coco.py).
+#[test]
+fn coco_annotations_decode_to_the_instance_images() {
+    if !common::python_with(&["numpy", "PIL", "pycocotools"]) {
+        return;
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = tmp.path().join("tiny.toml");
+    std::fs::write(
+        &cfg,
+        "[render]\nheightmap_resolution = 257\nviews = 3\ncrops = 2\ncrop_size = [96, 64]\nview_spp = 1\n\
+         crop_source = \"fused\"\ncrop_fuse_frames = 40\ncrop_min_observed = 0.5\n\
+         [trajectory]\nframes = 40\n[dataset]\nscenes = { train = 2, val = 1, test = 1 }\n",
+    )
+    .unwrap();
+    let out = tmp.path().join("ds");
+    generate(cfg.to_str().unwrap(), &out, &["--export", "coco"]);
+    let mut files = Vec::new();
+    for split in ["train", "val", "test"] {
+        for kind in ["views", "crops"] {
+            let p = out.join(format!("coco_{split}_{kind}.json"));
+            assert!(p.exists(), "{} missing", p.display());
+            files.push(p);
+        }
+    }
+    let scene = tmp.path().join("scene");
+    let o = bin()
+        .args([
+            "render",
+            "--seed",
+            "2",
+            "--views",
+            "2",
+            "--crops",
+            "2",
+            "--no-previews",
+            "--export",
+            "coco",
+            "--out",
+        ])
+        .arg(&scene)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let sums = std::fs::read_to_string(scene.join("SHA256SUMS")).unwrap();
+    assert!(
+        sums.contains("coco_views.json") && sums.contains("coco_crops.json"),
+        "{sums}"
+    );
+    files.push(scene.join("coco_views.json"));
+    files.push(scene.join("coco_crops.json"));
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tools/check_coco.py");
+    let r = Command::new("python3").arg(script).args(&files).output().unwrap();
+    let report = format!(
+        "{}{}",
+        String::from_utf8_lossy(&r.stdout),
+        String::from_utf8_lossy(&r.stderr)
+    );
+    assert!(r.status.success(), "{report}");
+    // Something was checked: the views hold objects.
+    assert!(!report.contains(" 0 masks"), "{report}");
+}

@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use super::shared::{at_least_one_u32, at_least_one_usize};
+use super::shared::{ExportFormat, at_least_one_u32, at_least_one_usize};
 use anyhow::Context;
 use clap::{Args, ValueEnum};
 
@@ -43,6 +43,9 @@ pub struct GenerateArgs {
     /// Also write each test scene's evaluation trajectory as a sequence (DIR/sequences/test_NNNNNN).
     #[arg(long, value_enum)]
     export_sequence: Option<SequenceFormat>,
+    /// Also write annotations per split once the dataset is complete (coco: DIR/coco_SPLIT_views.json and _crops.json).
+    #[arg(long, value_enum)]
+    export: Option<ExportFormat>,
     /// Frames per exported sequence (default: trajectory.frames).
     #[arg(long, value_parser = at_least_one_u32)]
     sequence_frames: Option<u32>,
@@ -77,6 +80,7 @@ pub fn run(args: GenerateArgs) -> anyhow::Result<()> {
         force: args.force,
         quiet: args.quiet,
         export_tum: args.export_sequence.is_some(),
+        export_coco: args.export == Some(ExportFormat::Coco),
         sequence_frames: args.sequence_frames,
     };
     let run = || generate(&config, &args.out, &options);
@@ -146,6 +150,9 @@ impl std::fmt::Display for Summary<'_> {
                 summary.sequences,
                 out.join("sequences").display()
             )?;
+        }
+        for p in &summary.coco {
+            writeln!(f, "  COCO annotations {}", p.display())?;
         }
         if let Some(p) = &summary.shard_manifest {
             writeln!(f, "  shard manifest {}", p.display())?;

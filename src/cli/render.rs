@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use super::shared::at_least_one_u32;
+use super::shared::{ExportFormat, at_least_one_u32};
 use anyhow::Context;
 use clap::Args;
 
@@ -50,6 +50,9 @@ pub struct RenderArgs {
     eval: bool,
     #[command(flatten)]
     renderer: BackendFlag,
+    /// Also write annotations of the views and crops (coco: OUT/coco_views.json and coco_crops.json).
+    #[arg(long, value_enum)]
+    export: Option<ExportFormat>,
     /// Skip the colourised previews and overview.png.
     #[arg(long)]
     no_previews: bool,
@@ -87,6 +90,7 @@ pub fn run(args: RenderArgs) -> anyhow::Result<()> {
         mesh: true,
         eval: args.eval,
         force: args.force,
+        coco: args.export == Some(ExportFormat::Coco),
     };
     let backend = args.renderer.backend.resolve()?;
     let report = render_scene_folder(&scene, &args.out, &options, &backend)

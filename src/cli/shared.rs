@@ -12,6 +12,14 @@ pub struct BackendFlag {
     pub backend: Backend,
 }
 
+/// `--export`: annotation formats written beside the images.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ExportFormat {
+    /// COCO instance annotations (RLE masks, boxes, areas) of the views and
+    /// the crops.
+    Coco,
+}
+
 /// The shard from the environment of an array job (SLURM, Kubernetes
 /// indexed jobs), when no `--shard` was given.
 pub fn shard_or_env(shard: Option<Shard>) -> anyhow::Result<Option<Shard>> {

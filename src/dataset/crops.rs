@@ -70,6 +70,8 @@ pub struct Crop {
     pub heights: Vec<f32>,
     /// Class id per vertex (255 unobserved).
     pub labels: Vec<u8>,
+    /// Instance id per vertex (0: none or unobserved).
+    pub instances: Vec<u16>,
 }
 
 /// Window placement attempts per crop before it is given up.
@@ -138,6 +140,7 @@ pub fn cut(map: &HeightMapImage, row: u32, col: u32, size: [u32; 2]) -> Crop {
         rgb: Vec::with_capacity((w * h) as usize),
         heights: Vec::with_capacity((w * h) as usize),
         labels: Vec::with_capacity((w * h) as usize),
+        instances: Vec::with_capacity((w * h) as usize),
     };
     for r in row as usize..(row + h) as usize {
         let span = r * cols + col as usize..r * cols + (col + w) as usize;
@@ -146,8 +149,14 @@ pub fn cut(map: &HeightMapImage, row: u32, col: u32, size: [u32; 2]) -> Crop {
         crop.labels.extend(
             map.labels[span.clone()]
                 .iter()
-                .zip(&map.height[span])
+                .zip(&map.height[span.clone()])
                 .map(|(&l, h)| if h.is_finite() { l } else { NO_LABEL }),
+        );
+        crop.instances.extend(
+            map.instances[span.clone()]
+                .iter()
+                .zip(&map.height[span])
+                .map(|(&k, h)| if h.is_finite() { k } else { 0 }),
         );
     }
     crop
@@ -190,6 +199,7 @@ pub fn write_crops(
         let hp: Vec<u16> = crop.heights.iter().map(|&v| png::height_to_png(v)).collect();
         png::write_gray16(&p("height.png"), crop.width, crop.height, &hp)?;
         png::write_gray8(&p("labels.png"), crop.width, crop.height, &crop.labels)?;
+        png::write_gray16(&p("instances.png"), crop.width, crop.height, &crop.instances)?;
         accumulate(&mut histogram, &crop.labels);
         entries.push(CropEntry {
             index: i as u32,

@@ -42,6 +42,9 @@ pub struct GenerateOptions {
     pub quiet: bool,
     /// Also write each test scene's trajectory as a TUM RGB-D sequence.
     pub export_tum: bool,
+    /// Also write COCO instance annotations per split (once the dataset is
+    /// complete): `coco_{split}_views.json`, `coco_{split}_crops.json`.
+    pub export_coco: bool,
     /// Frames per exported sequence (default: the trajectory's frames).
     pub sequence_frames: Option<u32>,
 }
@@ -67,6 +70,9 @@ pub struct GenerateSummary {
     pub seconds: f64,
     /// TUM sequences exported.
     pub sequences: usize,
+    /// COCO annotation files written (empty: not asked for, or the dataset
+    /// is not complete yet).
+    pub coco: Vec<PathBuf>,
     /// The shard's manifest, when the run is one shard of several.
     pub shard_manifest: Option<PathBuf>,
     /// The dataset manifest, once every split and shard is complete.
@@ -260,6 +266,8 @@ pub fn generate(config: &Config, out: &Path, options: &GenerateOptions) -> Resul
                         mesh: config.dataset.mesh,
                         eval: split == Split::Test,
                         force: true,
+                        // The split's annotation files are written at the root.
+                        coco: false,
                     };
                     let report = render_scene_folder(scene, &dir, &render_options, &backend)?;
                     rendered.fetch_add(1, Ordering::Relaxed);
@@ -335,6 +343,18 @@ pub fn generate(config: &Config, out: &Path, options: &GenerateOptions) -> Resul
             let frames = options.sequence_frames.unwrap_or(scene.trajectory.frames);
             export_tum_sequence(scene, frames, &dir, &backend)?;
             summary.sequences += 1;
+        }
+    }
+    if options.export_coco {
+        let manifest_path = out.join("manifest.json");
+        if manifest_path.exists() {
+            let manifest: Manifest = json::read(&manifest_path)?;
+            if manifest.complete {
+                for (split, entries) in &manifest.splits {
+                    let names: Vec<String> = entries.scenes.iter().map(|s| s.name.clone()).collect();
+                    summary.coco.extend(super::coco::export_split(out, split, &names)?);
+                }
+            }
         }
     }
     summary.seconds = start.elapsed().as_secs_f64();

@@ -15,6 +15,7 @@
 //!   heightmap/, views/, scene.ply, overview.png) and their readers.
 //! - [`crops`]: map crops; [`tum_export`]: TUM RGB-D sequences.
 
+pub mod coco;
 pub mod crops;
 pub mod fused;
 mod generate;

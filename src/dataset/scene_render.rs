@@ -28,6 +28,9 @@ pub struct RenderOptions {
     pub eval: bool,
     /// Replace an existing output folder that is not a viewmap scene folder.
     pub force: bool,
+    /// COCO instance annotations of the views and crops (coco_views.json,
+    /// coco_crops.json).
+    pub coco: bool,
 }
 
 impl Default for RenderOptions {
@@ -37,6 +40,7 @@ impl Default for RenderOptions {
             mesh: true,
             eval: false,
             force: false,
+            coco: false,
         }
     }
 }
@@ -283,6 +287,9 @@ pub fn render_scene_folder(
             class_pixels,
         },
     )?;
+    if options.coco {
+        super::coco::export_scene_folder(&dir)?;
+    }
     let files = write_checksums(&dir)?;
     let out = staged.commit()?;
     let write_ms = t0.elapsed().as_secs_f64() * 1e3;

@@ -4,23 +4,28 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-/// Whether python3 with numpy and Pillow can run the tools' scripts. CI
-/// installs them and sets VIEWMAP_REQUIRE_PYTHON=1, so there a missing
-/// one fails the test; elsewhere the caller skips (this says so).
-pub fn python_with_numpy_and_pillow() -> bool {
+/// Whether python3 imports `modules`. CI installs what the tools'
+/// scripts need and sets VIEWMAP_REQUIRE_PYTHON=1, so there a missing one
+/// fails the test; elsewhere the caller skips (this says so).
+pub fn python_with(modules: &[&str]) -> bool {
     let ok = Command::new("python3")
-        .args(["-c", "import numpy, PIL"])
+        .args(["-c", &format!("import {}", modules.join(", "))])
         .output()
         .map(|o| o.status.success())
         .unwrap_or(false);
     if !ok {
         assert!(
             std::env::var("VIEWMAP_REQUIRE_PYTHON").is_err(),
-            "python3 with numpy and Pillow is required but missing"
+            "python3 with {modules:?} is required but missing"
         );
-        eprintln!("skipping: python3 with numpy and Pillow not available");
+        eprintln!("skipping: python3 with {modules:?} not available");
     }
     ok
+}
+
+/// Whether python3 with numpy and Pillow can run the tools' scripts.
+pub fn python_with_numpy_and_pillow() -> bool {
+    python_with(&["numpy", "PIL"])
 }
 
 /// The `viewmap` binary of this build.
