@@ -205,7 +205,8 @@ fn splits_are_disjoint_and_counted() {
             let scene: Scene =
                 serde_json::from_slice(&std::fs::read(out.join(&s.name).join("scene.json")).unwrap()).unwrap();
             assert_eq!(files_under(&out.join(&s.name).join("views")).len(), 6 * 5);
-            assert_eq!(files_under(&out.join(&s.name).join("crops")).len(), 6 * 4 + 1);
+            // rgb, height.exr, height.png, labels, instances per crop, and crops.json.
+            assert_eq!(files_under(&out.join(&s.name).join("crops")).len(), 6 * 5 + 1);
             assert_eq!(out.join(&s.name).join("eval/coverage.json").exists(), split == "test");
             for o in &scene.objects {
                 assert_eq!(o.instance_split.map(|x| x.name()), Some(split));

@@ -600,17 +600,40 @@ fn label_writes_probabilities_and_labels_of_views_and_map() {
     let map_out = dir.join("map.vmnet");
     run_ok(train(&t.data, &map_cfg, &map_out, "map").args(["--steps", "2"]));
     let labelled = dir.join("labelled");
-    run_ok(
+    let input = t.data.join("test/000000");
+    let o = run_ok(
         bin()
             .args(["label", "--view-model"])
             .arg(&t.straight)
             .arg("--map-model")
             .arg(&map_out)
             .arg("--input")
-            .arg(t.data.join("test/000000"))
+            .arg(&input)
             .arg("--out")
             .arg(&labelled),
     );
+    // The folder has ground truth: label prints the views' mIoU (equal to
+    // the confusion of the written labels against the folder's) and writes
+    // an overview per view and for the map.
+    let printed = stdout(&o);
+    let mut c = viewmap::metrics::Confusion::default();
+    for i in 0..3 {
+        let read = |p: PathBuf| viewmap::io::png::read_gray8(&p).unwrap().2;
+        let truth = read(input.join(format!("views/{i:06}_labels.png")));
+        let predicted = read(labelled.join(format!("views/{i:06}_labels.png")));
+        c.add_all(&truth, &predicted);
+        let (ow, oh, _) = viewmap::io::png::read_rgb8(&labelled.join(format!("views/{i:06}_overview.png"))).unwrap();
+        assert_eq!((ow, oh), (4 * 80, 64), "RGB | prediction | truth | errors");
+    }
+    assert!(
+        printed.contains(&format!("views against the folder's labels: mIoU {:.4}", c.miou())),
+        "{printed}"
+    );
+    assert!(
+        printed.contains("map (observed vertices) against the folder's labels: mIoU"),
+        "{printed}"
+    );
+    assert!(labelled.join("heightmap/overview.png").exists());
     let (shape, probs) = viewmap::io::npy::read_f32(&labelled.join("views/000002_probs.npy")).unwrap();
     assert_eq!(shape, vec![4, 64, 80]);
     let hw = 64 * 80;

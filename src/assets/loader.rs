@@ -145,7 +145,14 @@ fn load_gltf(path: &Path) -> Result<Loaded, AssetError> {
         path: path.to_path_buf(),
         reason,
     };
-    let (document, buffers, _images) = gltf::import(path).map_err(|e| read_err(format!("glTF: {e}")))?;
+    // gltf-json 1.4's validation indexes out of bounds on some malformed
+    // files (an accessor a primitive names that does not exist); turn that
+    // panic into an error naming the file.
+    let imported = std::panic::catch_unwind(|| gltf::import(path)).map_err(|_| AssetError::Invalid {
+        path: path.to_path_buf(),
+        reason: "malformed glTF (its validation failed: a reference points at nothing)".into(),
+    })?;
+    let (document, buffers, _images) = imported.map_err(|e| read_err(format!("glTF: {e}")))?;
     let mut materials: Vec<Material> = document
         .materials()
         .map(|m| {

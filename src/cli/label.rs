@@ -79,6 +79,26 @@ impl std::fmt::Display for Summary<'_> {
         if let Some((r, c)) = report.map {
             writeln!(f, "  height map {r}x{c} ({:?}) in {:.2} s", method, report.map_s)?;
         }
+        let scored = [
+            ("views", &report.view_truth, "views/NNNNNN_overview.png"),
+            ("map (observed vertices)", &report.map_truth, "heightmap/overview.png"),
+        ];
+        for (what, truth, overview) in scored {
+            let Some(c) = truth else { continue };
+            let cell = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.3}"));
+            let per_class: Vec<String> = viewmap::classes::CLASS_NAMES
+                .iter()
+                .zip(c.iou())
+                .map(|(name, v)| format!("{name} {}", cell(v)))
+                .collect();
+            writeln!(
+                f,
+                "  {what} against the folder's labels: mIoU {:.4}; IoU {}; see {}",
+                c.miou(),
+                per_class.join(", "),
+                report.out.join(overview).display()
+            )?;
+        }
         Ok(())
     }
 }

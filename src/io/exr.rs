@@ -44,8 +44,25 @@ pub fn write_y(path: &Path, width: u32, height: u32, values: &[f32]) -> Result<(
     write_atomic(path, &bytes)
 }
 
+/// Most pixels an EXR may claim (a 16385² height map is 268 M).
+const MAX_PIXELS: u64 = 16385 * 16385;
+
 /// Decodes EXR bytes: (width, height, values of channel `Y`).
 pub fn decode_y(bytes: &[u8]) -> Result<(u32, u32, Vec<f32>), String> {
+    // Refuse a header that claims an image larger than any viewmap writes
+    // (a 16385² height map) before the decoder allocates for it.
+    let meta = exr::meta::MetaData::read_from_buffered(Cursor::new(bytes), false)
+        .map_err(|e| format!("not a readable OpenEXR file: {e}"))?;
+    for header in &meta.headers {
+        let size = header.layer_size;
+        let pixels = size.0 as u64 * size.1 as u64;
+        if pixels > MAX_PIXELS {
+            return Err(format!(
+                "the file claims a {}x{} image, larger than {MAX_PIXELS} pixels",
+                size.0, size.1
+            ));
+        }
+    }
     let image = read()
         .no_deep_data()
         .largest_resolution_level()

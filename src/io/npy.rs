@@ -35,6 +35,21 @@ pub fn read_f32(path: &Path) -> Result<(Vec<u64>, Vec<f32>), IoError> {
     let npy =
         npyz::NpyFile::new(&bytes[..]).map_err(|e| IoError::new(path, format!("not a readable .npy file: {e}")))?;
     let shape = npy.shape().to_vec();
+    // A header may claim more values than the file holds: refuse it before
+    // anything is allocated for them.
+    let claimed = shape.iter().try_fold(1u64, |n, &d| n.checked_mul(d));
+    if claimed
+        .and_then(|n| n.checked_mul(4))
+        .is_none_or(|b| b > bytes.len() as u64)
+    {
+        return Err(IoError::new(
+            path,
+            format!(
+                "shape {shape:?} claims more float32 values than the file's {} bytes hold",
+                bytes.len()
+            ),
+        ));
+    }
     if npy.order() != npyz::Order::C {
         return Err(IoError::new(path, "Fortran-ordered arrays are not supported"));
     }

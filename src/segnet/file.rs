@@ -118,8 +118,12 @@ impl Model {
                 "model format version {version} is not supported (this viewmap reads {VERSION})"
             ));
         }
-        let len = u64::from_le_bytes(body[16..24].try_into().expect("8 bytes")) as usize;
-        let json = body.get(24..24 + len).ok_or("model header is truncated")?;
+        let len = u64::from_le_bytes(body[16..24].try_into().expect("8 bytes"));
+        let len = usize::try_from(len)
+            .ok()
+            .filter(|&l| l <= body.len() - 24)
+            .ok_or("model header is truncated")?;
+        let json = &body[24..24 + len];
         let header: Header = serde_json::from_slice(json).map_err(|e| format!("model header: {e}"))?;
         if header.classes != class_table() {
             return Err(format!(
@@ -143,7 +147,7 @@ impl Model {
         let mut data = &body[24 + len..];
         let mut tensors = BTreeMap::new();
         for t in &header.tensors {
-            let n = t.len * 4;
+            let n = t.len.checked_mul(4).unwrap_or(usize::MAX);
             if data.len() < n {
                 return Err(format!("model tensor {} is truncated", t.name));
             }

@@ -11,10 +11,11 @@ use std::time::Instant;
 use super::file::{Model, Task};
 pub use super::infer::labels_of;
 use super::infer::{Input, label_map_single, label_map_sliding_window, label_map_tiled, predict_batch};
-use crate::classes::NUM_CLASSES;
+use crate::classes::{NO_LABEL, NUM_CLASSES};
 use crate::dataset::scene_folder::{CamerasFile, HeightMapMeta, view_stem};
 use crate::error::{Error, Result};
-use crate::io::{StagedDir, exr, json, npy, png};
+use crate::io::{StagedDir, exr, json, npy, png, preview, write_atomic};
+use crate::metrics::Confusion;
 
 /// How to label a height map.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -65,6 +66,49 @@ pub struct LabelReport {
     pub map_s: f64,
     /// The output folder.
     pub out: PathBuf,
+    /// The views' predictions against the folder's ground-truth labels
+    /// (None: no views labelled, or no labels in the folder).
+    pub view_truth: Option<Confusion>,
+    /// The map's prediction against its ground truth (observed vertices).
+    pub map_truth: Option<Confusion>,
+}
+
+/// RGB | prediction | ground truth | errors (green right, red wrong, black
+/// unlabelled), as one PNG.
+fn write_overview(path: &Path, w: u32, h: u32, rgb: &[[u8; 3]], predicted: &[u8], truth: &[u8]) -> Result<()> {
+    let errors: Vec<[u8; 3]> = predicted
+        .iter()
+        .zip(truth)
+        .map(|(&p, &t)| match (p, t) {
+            (_, NO_LABEL) | (NO_LABEL, _) => [0, 0, 0],
+            (p, t) if p == t => [40, 160, 60],
+            _ => [220, 40, 40],
+        })
+        .collect();
+    let tiles = [
+        preview::to_image(w, h, rgb),
+        preview::to_image(w, h, &preview::label_overlay(rgb, predicted)),
+        preview::to_image(w, h, &preview::label_overlay(rgb, truth)),
+        preview::to_image(w, h, &errors),
+    ];
+    write_atomic(
+        path,
+        &preview::encode(&preview::sheet(&tiles, 4, w.min(512), h.min(512))),
+    )?;
+    Ok(())
+}
+
+/// The ground-truth labels beside an image, if the folder has them (and
+/// they are the image's size).
+fn truth_labels(path: &Path, w: usize, h: usize) -> Result<Option<Vec<u8>>> {
+    if !path.exists() {
+        return Ok(None);
+    }
+    let (lw, lh, labels) = png::read_gray8(path)?;
+    if (lw as usize, lh as usize) != (w, h) {
+        return Err(crate::io::IoError::new(path, format!("labels are {lw}x{lh}, the image {w}x{h}")).into());
+    }
+    Ok(Some(labels))
 }
 
 /// Labels a folder's views (with `view_model`) and height map (with `map_model`).
@@ -112,6 +156,12 @@ pub fn label_folder(
                 }
                 data.push((rgb, depth));
             }
+            let truths: Vec<Option<Vec<u8>>> = (start..end)
+                .map(|i| {
+                    let stem = input.join("views").join(view_stem(i));
+                    truth_labels(&PathBuf::from(format!("{}_labels.png", stem.display())), w, h)
+                })
+                .collect::<Result<_>>()?;
             let inputs: Vec<Input> = data
                 .iter()
                 .map(|(rgb, depth)| Input {
@@ -128,12 +178,27 @@ pub fn label_folder(
                     &[NUM_CLASSES as u64, h as u64, w as u64],
                     probs,
                 )?;
+                let predicted = labels_of(probs, w * h);
                 png::write_gray8(
                     &views_out.join(format!("{stem}_labels.png")),
                     w as u32,
                     h as u32,
-                    &labels_of(probs, w * h),
+                    &predicted,
                 )?;
+                if let Some(truth) = &truths[j] {
+                    report
+                        .view_truth
+                        .get_or_insert_with(Confusion::default)
+                        .add_all(truth, &predicted);
+                    write_overview(
+                        &views_out.join(format!("{stem}_overview.png")),
+                        w as u32,
+                        h as u32,
+                        &data[j].0,
+                        &predicted,
+                        truth,
+                    )?;
+                }
             }
         }
         report.views = n;
@@ -178,12 +243,27 @@ pub fn label_folder(
             &[NUM_CLASSES as u64, h as u64, w as u64],
             &probs,
         )?;
-        png::write_gray8(
-            &hm_out.join("labels.png"),
-            w as u32,
-            h as u32,
-            &labels_of(&probs, w * h),
-        )?;
+        let predicted = labels_of(&probs, w * h);
+        png::write_gray8(&hm_out.join("labels.png"), w as u32, h as u32, &predicted)?;
+        if let Some(truth) = truth_labels(&dir.join("labels.png"), w, h)? {
+            // Scored where the map is observed (unobserved vertices carry no prediction).
+            let observed_truth: Vec<u8> = truth
+                .iter()
+                .zip(&height)
+                .map(|(&t, hgt)| if hgt.is_finite() { t } else { NO_LABEL })
+                .collect();
+            let mut c = Confusion::default();
+            c.add_all(&observed_truth, &predicted);
+            report.map_truth = Some(c);
+            write_overview(
+                &hm_out.join("overview.png"),
+                w as u32,
+                h as u32,
+                &rgb,
+                &predicted,
+                &observed_truth,
+            )?;
+        }
         json::write(&hm_out.join("meta.json"), &meta)?;
         report.map = Some((meta.rows, meta.cols));
     }

@@ -188,9 +188,9 @@ impl ArchConfig {
 
     /// Checks that the architecture can be built; says why not.
     pub fn validate(&self) -> Result<(), String> {
-        if self.widths.is_empty() || self.widths.len() > 6 || self.widths.contains(&0) {
+        if self.widths.is_empty() || self.widths.len() > 6 || self.widths.iter().any(|&w| w == 0 || w > 4096) {
             return Err(format!(
-                "widths must be 1 to 6 positive channel counts, got {:?}",
+                "widths must be 1 to 6 channel counts of 1 to 4096, got {:?}",
                 self.widths
             ));
         }
