@@ -147,7 +147,7 @@ impl Model {
         let mut data = &body[24 + len..];
         let mut tensors = BTreeMap::new();
         for t in &header.tensors {
-            let n = t.len.checked_mul(4).unwrap_or(usize::MAX);
+            let n = t.len.saturating_mul(4);
             if data.len() < n {
                 return Err(format!("model tensor {} is truncated", t.name));
             }
