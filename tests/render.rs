@@ -327,7 +327,9 @@ fn files_follow_the_data_contract() {
     // Height map: EXR metres, PNG tenths of a millimetre, meta.json grid.
     let (meta, map) = scene_folder::read_heightmap(&out.join("heightmap")).unwrap();
     assert_eq!((meta.rows, meta.cols, meta.format_version), (1025, 1025, 1));
-    assert!((meta.cell - 0.001).abs() < 1e-12 && meta.classes.len() == 4);
+    // The class table lists the four classes and 255 (no label).
+    assert!((meta.cell - 0.001).abs() < 1e-12 && meta.classes.len() == 5);
+    assert_eq!(meta.classes[4].id, 255);
     let (_, _, hp) = png::read_gray16(&out.join("heightmap/height.png")).unwrap();
     for (h, p) in map.height.iter().zip(&hp) {
         assert!((f32::from(*p) / 10_000.0 - h).abs() <= 0.00005 + 1e-7);
