@@ -178,7 +178,8 @@ fn intersect_tri(i: u32, o: vec3<f32>, d: vec3<f32>, t_max: f32) -> f32 {
         return INF;
     }
     let t = dot(e2, q) * inv_det;
-    if t > 0.0 && t < t_max {
+    // t_max inclusive: ties reach the closest-hit rule below.
+    if t > 0.0 && t <= t_max {
         return t;
     }
     return INF;
@@ -206,7 +207,9 @@ fn bvh_closest(o: vec3<f32>, d: vec3<f32>, t_max_in: f32) -> Hit {
         if node.count > 0u {
             for (var i = node.index; i < node.index + node.count; i++) {
                 let t = intersect_tri(i, o, d, best.t);
-                if t < best.t {
+                // The canonical rule: smallest t, then smallest triangle index.
+                // A miss is INF, which must not tie with an unbounded limit.
+                if t < best.t || (t == best.t && i < best.tri && t < INF) {
                     best = Hit(t, i);
                 }
             }

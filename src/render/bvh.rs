@@ -59,7 +59,10 @@ impl TriangleEdges {
         }
     }
 
-    /// Hit distance in (t_min, t_max), edges inclusive, either side; or INFINITY.
+    /// Hit distance in (0, t_max], edges inclusive, either side; or INFINITY.
+    /// `t_max` is inclusive so that a hit at the same distance as the best
+    /// so far reaches the closest-hit rule (smallest t, then smallest
+    /// triangle index), which makes the result independent of traversal order.
     #[inline(always)]
     pub fn intersect(&self, o: Vec3A, d: Vec3A, t_max: f32) -> f32 {
         let p = d.cross(self.e2);
@@ -79,7 +82,7 @@ impl TriangleEdges {
             return f32::INFINITY;
         }
         let t = self.e2.dot(q) * inv_det;
-        if t > 0.0 && t < t_max { t } else { f32::INFINITY }
+        if t > 0.0 && t <= t_max { t } else { f32::INFINITY }
     }
 }
 
@@ -181,7 +184,9 @@ impl FlatBvh {
         max
     }
 
-    /// Closest triangle hit in (0, t_max): (t, triangle index in leaf order).
+    /// Closest triangle hit in (0, t_max]: (t, triangle index in leaf order).
+    /// Ties in t go to the smallest index, whatever order the nodes are
+    /// visited in (the canonical rule every traversal must follow).
     #[inline]
     pub fn closest(&self, tris: &[TriangleEdges], o: Vec3A, d: Vec3A, t_max: f32) -> Option<(f32, u32)> {
         if self.nodes.is_empty() {
@@ -201,7 +206,8 @@ impl FlatBvh {
             if node.count > 0 {
                 for i in node.index..node.index + node.count {
                     let t = tris[i as usize].intersect(o, d, best_t);
-                    if t < best_t {
+                    // A miss is INFINITY, which must not tie with an unbounded t_max.
+                    if t < best_t || (t == best_t && i < best && t != f32::INFINITY) {
                         best_t = t;
                         best = i;
                     }
@@ -287,5 +293,67 @@ impl FlatBvh {
             sp -= 1;
             node = &self.nodes[stack[sp] as usize];
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::random::Rng;
+
+    /// Coincident triangles (one square copied many times, among other
+    /// geometry at random heights) hit at the same t: the closest hit is the
+    /// smallest index, whatever order the traversal meets them in, exactly
+    /// as brute force with the same rule finds.
+    #[test]
+    fn ties_in_t_go_to_the_smallest_triangle_index() {
+        let mut rng = Rng::new(5);
+        let mut input = Vec::new();
+        for k in 0..120 {
+            let (x, y) = (rng.uniform_f32(0.0, 4.0), rng.uniform_f32(0.0, 4.0));
+            let z = if k % 12 == 0 { 0.5 } else { rng.uniform_f32(0.0, 0.45) };
+            let (x, y) = if k % 12 == 0 { (1.0, 1.0) } else { (x, y) };
+            let tall = rng.uniform_f32(0.0, 1.0);
+            input.push([
+                Vec3A::new(x, y, z),
+                Vec3A::new(x + 1.0, y, z),
+                Vec3A::new(x + 1.0, y + 1.0, z + tall * (k % 12 != 0) as u8 as f32),
+            ]);
+            input.push([
+                Vec3A::new(x, y, z),
+                Vec3A::new(x + 1.0, y + 1.0, z),
+                Vec3A::new(x, y + 1.0, z),
+            ]);
+        }
+        let bvh = FlatBvh::build(&input);
+        let tris: Vec<TriangleEdges> = bvh
+            .order
+            .iter()
+            .map(|&i| TriangleEdges::new(&input[i as usize]))
+            .collect();
+        let mut tied_rays = 0;
+        for _ in 0..2000 {
+            let (px, py) = (rng.uniform_f32(1.0, 2.0), rng.uniform_f32(1.0, 2.0));
+            let o = Vec3A::new(px, py, 2.0);
+            let d = Vec3A::new(rng.uniform_f32(-0.01, 0.01), rng.uniform_f32(-0.01, 0.01), -1.0);
+            let Some((t, i)) = bvh.closest(&tris, o, d, f32::INFINITY) else {
+                continue;
+            };
+            let brute = tris
+                .iter()
+                .enumerate()
+                .map(|(j, tri)| (tri.intersect(o, d, f32::INFINITY), j as u32))
+                .filter(|(t, _)| t.is_finite())
+                .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)))
+                .unwrap();
+            assert_eq!((t, i), brute, "ray from ({px}, {py})");
+            tied_rays += usize::from(
+                tris.iter()
+                    .filter(|tri| tri.intersect(o, d, f32::INFINITY) == t)
+                    .count()
+                    > 1,
+            );
+        }
+        assert!(tied_rays > 100, "{tied_rays} rays met a tie");
     }
 }

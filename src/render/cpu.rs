@@ -122,7 +122,9 @@ impl CpuTracer {
         Hit::NONE
     }
 
-    /// Closest hit of the ray `o + t d`, 0 < t < t_max.
+    /// Closest hit of the ray `o + t d`, 0 < t < t_max: the smallest t, ties
+    /// to the smallest triangle index (a triangle at the table's distance
+    /// wins over the table, whose id `HIT_TABLE` is larger than any).
     #[inline]
     pub fn closest(&self, origin: Vec3A, dir: Vec3A, t_max: f32) -> Hit {
         let mut best = self.table_hit(origin, dir, t_max);
@@ -146,7 +148,7 @@ impl CpuTracer {
         let mut t_limit = best.t.min(t_max);
         for (i, tri) in self.triangles.iter().enumerate() {
             let t = tri.intersect(origin, dir, t_limit);
-            if t < t_limit {
+            if t < t_limit || (t == t_limit && (i as u32) < best.triangle && t != f32::INFINITY) {
                 t_limit = t;
                 best = Hit { t, triangle: i as u32 };
             }
