@@ -7,9 +7,7 @@ use clap::Args;
 use viewmap::bench::{BenchOptions, Preset};
 use viewmap::dataset::Shard;
 
-use super::shared::shard_or_env;
-
-use super::shared::BackendFlag;
+use super::shared::{BackendFlag, shard_or_env};
 
 #[derive(Args)]
 pub struct BenchArgs {

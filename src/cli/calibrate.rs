@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use super::shared::{at_least_one_usize, positive_f32};
+use super::shared::{at_least_one, positive_f32};
 use anyhow::Context;
 use clap::Args;
 
@@ -27,7 +27,7 @@ pub struct CalibrateArgs {
     #[arg(long)]
     out: PathBuf,
     /// Fit on only this many validation samples, spread evenly.
-    #[arg(long, value_name = "N", value_parser = at_least_one_usize)]
+    #[arg(long, value_name = "N", value_parser = at_least_one::<usize>)]
     samples: Option<usize>,
     /// Candidate offsets span +-RANGE (natural-log units: an offset of -ln 2
     /// halves a class's odds)...

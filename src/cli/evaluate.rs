@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use super::shared::at_least_one_usize;
+use super::shared::at_least_one;
 use clap::Args;
 
 use viewmap::assets::Split;
@@ -26,7 +26,7 @@ pub struct EvaluateArgs {
     split: Split,
     /// Only this many samples, spread evenly over the split (training's
     /// validation uses the same subset for its `val_samples`).
-    #[arg(long, value_name = "N", value_parser = at_least_one_usize)]
+    #[arg(long, value_name = "N", value_parser = at_least_one::<usize>)]
     samples: Option<usize>,
     /// Also write the figures and the confusion matrix to this JSON file.
     #[arg(long, value_name = "FILE")]

@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use super::shared::{at_least_one_u32, non_negative_f64};
+use super::shared::{BackendFlag, at_least_one, non_negative_f64};
 use anyhow::Context;
 use clap::Args;
 
@@ -14,7 +14,6 @@ use viewmap::dataset::fused::{
 use viewmap::dataset::load_scene;
 use viewmap::fusion::noise::NoiseConfig;
 
-use super::shared::BackendFlag;
 use viewmap::scene::sample_scene;
 
 #[derive(Args)]
@@ -41,7 +40,7 @@ pub struct FuseArgs {
     #[arg(long, requires = "input")]
     map: Option<String>,
     /// Frames of the trajectory to fuse (default: the scene's trajectory.frames).
-    #[arg(long, value_parser = at_least_one_u32)]
+    #[arg(long, value_parser = at_least_one::<u32>)]
     frames: Option<u32>,
     /// Per-pixel labels fused with the geometry.
     #[arg(long, value_enum, default_value_t = LabelSource::Gt)]
@@ -62,7 +61,7 @@ pub struct FuseArgs {
     #[arg(long, value_parser = non_negative_f64, allow_negative_numbers = true)]
     alpha: Option<f64>,
     /// RGB samples per pixel of the rendered frames.
-    #[arg(long, default_value_t = 1, value_parser = at_least_one_u32)]
+    #[arg(long, default_value_t = 1, value_parser = at_least_one::<u32>)]
     spp: u32,
     #[command(flatten)]
     renderer: BackendFlag,

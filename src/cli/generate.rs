@@ -2,17 +2,13 @@
 
 use std::path::PathBuf;
 
-use super::shared::{ExportFormat, at_least_one_u32, at_least_one_usize};
+use super::shared::{BackendFlag, ExportFormat, at_least_one, shard_or_env};
 use anyhow::Context;
 use clap::{Args, ValueEnum};
 
 use viewmap::assets::Split;
 use viewmap::config::Config;
 use viewmap::dataset::{GenerateOptions, Shard, generate, peak_memory_mb};
-
-use super::shared::shard_or_env;
-
-use super::shared::BackendFlag;
 
 #[derive(Args)]
 pub struct GenerateArgs {
@@ -30,7 +26,7 @@ pub struct GenerateArgs {
     #[arg(long)]
     shard: Option<Shard>,
     /// Worker threads (default: all cores).
-    #[arg(long, value_parser = at_least_one_usize)]
+    #[arg(long, value_parser = at_least_one::<usize>)]
     jobs: Option<usize>,
     #[command(flatten)]
     renderer: BackendFlag,
@@ -47,7 +43,7 @@ pub struct GenerateArgs {
     #[arg(long, value_enum)]
     export: Option<ExportFormat>,
     /// Frames per exported sequence (default: trajectory.frames).
-    #[arg(long, value_parser = at_least_one_u32)]
+    #[arg(long, value_parser = at_least_one::<u32>)]
     sequence_frames: Option<u32>,
 }
 

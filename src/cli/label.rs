@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use super::shared::at_least_one_usize;
+use super::shared::at_least_one;
 use clap::Args;
 
 use viewmap::segnet::Task;
@@ -26,7 +26,7 @@ pub struct LabelArgs {
     #[arg(long, value_enum, default_value_t = MapMethod::Single)]
     map_method: MapMethod,
     /// Views per forward pass.
-    #[arg(long, default_value_t = 4, value_parser = at_least_one_usize)]
+    #[arg(long, default_value_t = 4, value_parser = at_least_one::<usize>)]
     batch: usize,
     /// Only the views / only the height map.
     #[arg(long, conflicts_with = "map_only")]

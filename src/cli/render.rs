@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use super::shared::{ExportFormat, at_least_one_u32};
+use super::shared::{BackendFlag, ExportFormat, at_least_one};
 use anyhow::Context;
 use clap::Args;
 
@@ -10,7 +10,6 @@ use viewmap::assets::{AssetLibrary, SplitSelection};
 use viewmap::config::{Config, EXAMPLE_TOML};
 use viewmap::dataset::{RenderOptions, load_scene, render_scene_folder};
 
-use super::shared::BackendFlag;
 use viewmap::scene::sample_scene;
 
 #[derive(Args)]
@@ -37,13 +36,13 @@ pub struct RenderArgs {
     #[arg(long)]
     crops: Option<u32>,
     /// View width in pixels (the field of view stays as configured).
-    #[arg(long, requires = "height", value_parser = at_least_one_u32)]
+    #[arg(long, requires = "height", value_parser = at_least_one::<u32>)]
     width: Option<u32>,
     /// View height in pixels.
-    #[arg(long, requires = "width", value_parser = at_least_one_u32)]
+    #[arg(long, requires = "width", value_parser = at_least_one::<u32>)]
     height: Option<u32>,
     /// RGB samples per pixel of the views.
-    #[arg(long, value_parser = at_least_one_u32)]
+    #[arg(long, value_parser = at_least_one::<u32>)]
     spp: Option<u32>,
     /// Also follow the evaluation trajectory and write eval/ (trajectory.tum, coverage.json).
     #[arg(long)]

@@ -48,28 +48,13 @@ pub fn positive_f32(s: &str) -> Result<f32, String> {
     }
 }
 
-/// A count that must be at least 1 (frames, samples per pixel, threads).
-pub fn at_least_one_u32(s: &str) -> Result<u32, String> {
-    match s.parse::<u32>() {
-        Ok(0) => Err("must be at least 1".into()),
-        Ok(v) => Ok(v),
-        Err(e) => Err(e.to_string()),
-    }
-}
-
-/// As [`at_least_one_u32`], for `usize` counts.
-pub fn at_least_one_usize(s: &str) -> Result<usize, String> {
-    match s.parse::<usize>() {
-        Ok(0) => Err("must be at least 1".into()),
-        Ok(v) => Ok(v),
-        Err(e) => Err(e.to_string()),
-    }
-}
-
-/// As [`at_least_one_u32`], for `u64` counts.
-pub fn at_least_one_u64(s: &str) -> Result<u64, String> {
-    match s.parse::<u64>() {
-        Ok(0) => Err("must be at least 1".into()),
+/// A count that must be at least 1 (frames, samples per pixel, threads,
+/// batch sizes): `value_parser = at_least_one::<u32>`.
+pub fn at_least_one<T: std::str::FromStr<Err = std::num::ParseIntError> + PartialEq + From<u8>>(
+    s: &str,
+) -> Result<T, String> {
+    match s.parse::<T>() {
+        Ok(v) if v == T::from(0) => Err("must be at least 1".into()),
         Ok(v) => Ok(v),
         Err(e) => Err(e.to_string()),
     }
@@ -86,8 +71,8 @@ mod tests {
         }
         assert_eq!(non_negative_f64("0.003"), Ok(0.003));
         assert!(positive_f32("0").is_err() && positive_f32("nan").is_err());
-        assert!(at_least_one_u32("0").is_err() && at_least_one_u32("-1").is_err());
-        assert_eq!(at_least_one_u32("12"), Ok(12));
-        assert!(at_least_one_usize("0").is_err() && at_least_one_u64("0").is_err());
+        assert!(at_least_one::<u32>("0").is_err() && at_least_one::<u32>("-1").is_err());
+        assert_eq!(at_least_one::<u32>("12"), Ok(12));
+        assert!(at_least_one::<usize>("0").is_err() && at_least_one::<u64>("0").is_err());
     }
 }

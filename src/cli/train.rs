@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use super::shared::{at_least_one_u64, non_negative_f64};
+use super::shared::{at_least_one, non_negative_f64};
 use clap::Args;
 
 use viewmap::segnet::Task;
@@ -39,7 +39,7 @@ pub struct TrainArgs {
     #[arg(long, value_name = "MODEL")]
     init: Option<PathBuf>,
     /// Override the number of steps.
-    #[arg(long, value_parser = at_least_one_u64)]
+    #[arg(long, value_parser = at_least_one::<u64>)]
     steps: Option<u64>,
     /// Stop at the first checkpoint after this many minutes (the best model
     /// is then tested as at the end); continue later with --resume.

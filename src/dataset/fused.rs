@@ -10,7 +10,7 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 
 use super::scene_folder::{self, CamerasFile, HeightMapMeta};
-use crate::classes::{NO_LABEL, NUM_CLASSES};
+use crate::classes::NUM_CLASSES;
 use crate::error::{Error, Result};
 use crate::fusion::noise::NoiseConfig;
 use crate::fusion::{FrameInput, FusionConfig, HeightMapFusion};
@@ -210,10 +210,7 @@ pub fn fuse_trajectory(
     let mut trajectory = Trajectory::of_scene(scene);
     let mut timings = FusionTimings::default();
     let mut frames_used = 0;
-    let mut poses_fused = FusedPoses {
-        used: Vec::new(),
-        truth: Some(Vec::new()),
-    };
+    let (mut poses_used, mut poses_true) = (Vec::new(), Vec::new());
     let batch = renderer.batch_size() as u32;
     'frames: for start in (0..options.frames).step_by(batch as usize) {
         let end = (start + batch).min(options.frames);
@@ -225,10 +222,8 @@ pub fn fuse_trajectory(
             timings.render_ms.push(per_frame);
             options.noise.perturb_depth(f, &mut frame.depth);
             let pose = options.noise.perturb_pose(f, truth_pose);
-            poses_fused.used.push(pose);
-            if let Some(t) = &mut poses_fused.truth {
-                t.push(*truth_pose);
-            }
+            poses_used.push(pose);
+            poses_true.push(*truth_pose);
             let probs = (options.labels == LabelSource::Gt).then(|| one_hot(&frame.labels));
             integrate_timed(&mut fusion, &k, &pose, &frame, probs.as_deref(), &mut timings)?;
             frames_used = f + 1;
@@ -243,7 +238,10 @@ pub fn fuse_trajectory(
         fusion,
         frames_used,
         timings,
-        poses: poses_fused,
+        poses: FusedPoses {
+            used: poses_used,
+            truth: Some(poses_true),
+        },
     })
 }
 
@@ -420,16 +418,7 @@ pub fn write_fused(
             h,
             &preview::colorize(&err, 0.0, 0.01),
         )?;
-        let label_err: Vec<[u8; 3]> = img
-            .labels
-            .iter()
-            .zip(&truth.labels)
-            .map(|(&p, &t)| match (p, t) {
-                (NO_LABEL, _) => [0, 0, 0],
-                (p, t) if p == t => [40, 160, 60],
-                _ => [220, 40, 40],
-            })
-            .collect();
+        let label_err = preview::label_errors(&img.labels, &truth.labels);
         png::write_rgb8(&staged.path().join("label_error.png"), w, h, &label_err)?;
     }
     if let Some(s) = summary {

@@ -54,6 +54,20 @@ pub fn label_overlay(rgb: &[[u8; 3]], labels: &[u8]) -> Vec<[u8; 3]> {
         .collect()
 }
 
+/// A label error map: green where `predicted` equals `truth`, red where it
+/// does not, black where either is unlabelled (255).
+pub fn label_errors(predicted: &[u8], truth: &[u8]) -> Vec<[u8; 3]> {
+    predicted
+        .iter()
+        .zip(truth)
+        .map(|(&p, &t)| match (p, t) {
+            (_, NO_LABEL) | (NO_LABEL, _) => [0, 0, 0],
+            (p, t) if p == t => [40, 160, 60],
+            _ => [220, 40, 40],
+        })
+        .collect()
+}
+
 /// sRGB pixels as an image (for previews and overview sheets).
 pub fn to_image(width: u32, height: u32, rgb: &[[u8; 3]]) -> RgbImage {
     RgbImage::from_raw(width, height, rgb.as_flattened().to_vec()).expect("pixel count matches size")

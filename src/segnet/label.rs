@@ -76,15 +76,7 @@ pub struct LabelReport {
 /// RGB | prediction | ground truth | errors (green right, red wrong, black
 /// unlabelled), as one PNG.
 fn write_overview(path: &Path, w: u32, h: u32, rgb: &[[u8; 3]], predicted: &[u8], truth: &[u8]) -> Result<()> {
-    let errors: Vec<[u8; 3]> = predicted
-        .iter()
-        .zip(truth)
-        .map(|(&p, &t)| match (p, t) {
-            (_, NO_LABEL) | (NO_LABEL, _) => [0, 0, 0],
-            (p, t) if p == t => [40, 160, 60],
-            _ => [220, 40, 40],
-        })
-        .collect();
+    let errors = preview::label_errors(predicted, truth);
     let tiles = [
         preview::to_image(w, h, rgb),
         preview::to_image(w, h, &preview::label_overlay(rgb, predicted)),
