@@ -144,6 +144,15 @@ fn inverse_dir(d: vec3<f32>) -> vec3<f32> {
     return select(1.0 / d, s / F32_EPS, abs(d) <= vec3<f32>(F32_EPS));
 }
 
+// The ray's interval [near, far] in a box (src/render/bvh.rs box_interval).
+fn box_interval(n: Node, o: vec3<f32>, inv: vec3<f32>) -> vec2<f32> {
+    let t1 = (n.min - o) * inv;
+    let t2 = (n.max - o) * inv;
+    let lo = min(t1, t2);
+    let hi = max(t1, t2);
+    return vec2<f32>(max(max(max(lo.x, lo.y), lo.z), 0.0), min(min(hi.x, hi.y), hi.z));
+}
+
 fn slab(n: Node, o: vec3<f32>, inv: vec3<f32>, t_max: f32) -> f32 {
     let t1 = (n.min - o) * inv;
     let t2 = (n.max - o) * inv;
@@ -205,11 +214,14 @@ fn bvh_closest(o: vec3<f32>, d: vec3<f32>, t_max_in: f32) -> Hit {
     loop {
         var descend = false;
         if node.count > 0u {
+            let interval = box_interval(node, o, inv);
             for (var i = node.index; i < node.index + node.count; i++) {
                 let t = intersect_tri(i, o, d, best.t);
-                // The canonical rule: smallest t, then smallest triangle index.
+                // The canonical rule: a hit counts only inside its leaf's
+                // box interval; smallest t, then smallest triangle index.
                 // A miss is INF, which must not tie with an unbounded limit.
-                if t < best.t || (t == best.t && i < best.tri && t < INF) {
+                let inside = interval.x <= t && t <= interval.y;
+                if inside && (t < best.t || (t == best.t && i < best.tri && t < INF)) {
                     best = Hit(t, i);
                 }
             }

@@ -20,6 +20,15 @@ use obvhs::{Boundable, BvhBuildParams};
 /// geometry, so rays through geometry edges are never on a box face.
 pub const BOX_PADDING_M: f32 = 1e-6;
 
+/// Further padding of every node box after the build (metres; the tree and
+/// its leaf order are those of the build over `BOX_PADDING_M` boxes).
+/// Möller–Trumbore's t carries a rounding error, and on flat triangles the
+/// computed hit point can lie a few micrometres outside the triangle's
+/// padded box; the closest-hit rule counts a hit only inside its leaf's
+/// box, so boxes get this margin, above that error (12 µm on a 0.2 m sliver of a keyboard, measured) and far below the
+/// assets' millimetre features.
+pub const TRAVERSAL_PADDING_M: f32 = 1e-4;
+
 /// Traversal stack depth; the builder's trees for our scenes are far shallower.
 const STACK_SIZE: usize = 64;
 
@@ -109,7 +118,7 @@ pub struct FlatBvh {
 /// Precomputed reciprocal direction of a ray (1/eps for zero components, as
 /// obvhs, so slab products stay finite).
 #[inline(always)]
-fn inverse(d: Vec3A) -> Vec3A {
+pub fn inverse(d: Vec3A) -> Vec3A {
     let f = |x: f32| {
         if x.abs() <= f32::EPSILON {
             x.signum() / f32::EPSILON
@@ -118,6 +127,15 @@ fn inverse(d: Vec3A) -> Vec3A {
         }
     };
     Vec3A::new(f(d.x), f(d.y), f(d.z))
+}
+
+/// The ray's parameter interval [near, far] inside a box (near clamped to
+/// 0; empty when near > far): the same arithmetic as [`slab`].
+#[inline(always)]
+pub fn box_interval(node: &FlatNode, o: Vec3A, inv: Vec3A) -> (f32, f32) {
+    let t1 = (Vec3A::from(node.min) - o) * inv;
+    let t2 = (Vec3A::from(node.max) - o) * inv;
+    (t1.min(t2).max_element().max(0.0), t1.max(t2).min_element())
 }
 
 /// Slab test: entry distance if the ray meets the box before `t_max`.
@@ -150,9 +168,9 @@ impl FlatBvh {
             .nodes
             .iter()
             .map(|n| FlatNode {
-                min: n.aabb.min.into(),
+                min: (n.aabb.min - Vec3A::splat(TRAVERSAL_PADDING_M)).into(),
                 count: n.prim_count,
-                max: n.aabb.max.into(),
+                max: (n.aabb.max + Vec3A::splat(TRAVERSAL_PADDING_M)).into(),
                 index: n.first_index,
             })
             .collect();
@@ -170,6 +188,40 @@ impl FlatBvh {
         flat
     }
 
+    /// For each triangle (leaf order), the index of its leaf node.
+    pub fn leaf_of_triangles(&self) -> Vec<u32> {
+        let mut leaf = vec![0; self.order.len()];
+        for (i, n) in self.nodes.iter().enumerate() {
+            if n.count > 0 {
+                leaf[n.index as usize..(n.index + n.count) as usize].fill(i as u32);
+            }
+        }
+        leaf
+    }
+
+    /// The closest hit by testing every triangle, with the rule of
+    /// [`FlatBvh::closest`] (`leaf_of` from [`FlatBvh::leaf_of_triangles`]).
+    pub fn closest_brute_force(
+        &self,
+        tris: &[TriangleEdges],
+        leaf_of: &[u32],
+        o: Vec3A,
+        d: Vec3A,
+        t_max: f32,
+    ) -> Option<(f32, u32)> {
+        let inv = inverse(d);
+        let (mut best_t, mut best) = (t_max, u32::MAX);
+        for (i, tri) in tris.iter().enumerate() {
+            let t = tri.intersect(o, d, best_t);
+            let (near, far) = box_interval(&self.nodes[leaf_of[i] as usize], o, inv);
+            if t != f32::INFINITY && near <= t && t <= far && (t < best_t || (t == best_t && (i as u32) < best)) {
+                best_t = t;
+                best = i as u32;
+            }
+        }
+        (best != u32::MAX).then_some((best_t, best))
+    }
+
     fn measure_depth(&self) -> usize {
         let mut max = 0;
         let mut stack = vec![(0usize, 1usize)];
@@ -185,8 +237,16 @@ impl FlatBvh {
     }
 
     /// Closest triangle hit in (0, t_max]: (t, triangle index in leaf order).
-    /// Ties in t go to the smallest index, whatever order the nodes are
-    /// visited in (the canonical rule every traversal must follow).
+    ///
+    /// The canonical rule every traversal follows, which makes the answer
+    /// independent of the order nodes are visited and boxes culled in: a
+    /// triangle's hit counts only if its t lies in its leaf box's interval
+    /// ([`box_interval`]; Möller–Trumbore's t can fall just outside a flat
+    /// triangle's padded box, and whether such a hit was found used to
+    /// depend on the culling), and among the hits that count the smallest
+    /// t wins, ties to the smallest index. A box holding a counted hit is
+    /// never culled: an ancestor's interval contains its leaf's, because
+    /// rounding is monotone.
     #[inline]
     pub fn closest(&self, tris: &[TriangleEdges], o: Vec3A, d: Vec3A, t_max: f32) -> Option<(f32, u32)> {
         if self.nodes.is_empty() {
@@ -204,12 +264,16 @@ impl FlatBvh {
         let mut node = root;
         loop {
             if node.count > 0 {
+                let mut interval = None;
                 for i in node.index..node.index + node.count {
                     let t = tris[i as usize].intersect(o, d, best_t);
                     // A miss is INFINITY, which must not tie with an unbounded t_max.
                     if t < best_t || (t == best_t && i < best && t != f32::INFINITY) {
-                        best_t = t;
-                        best = i;
+                        let (near, far) = *interval.get_or_insert_with(|| box_interval(node, o, inv));
+                        if near <= t && t <= far {
+                            best_t = t;
+                            best = i;
+                        }
                     }
                 }
             } else {
@@ -301,6 +365,30 @@ mod tests {
     use super::*;
     use crate::random::Rng;
 
+    /// A 0.2 m sliver of a keyboard (from a dataset scene) and a camera ray
+    /// whose Möller–Trumbore hit point lies 12 µm above the triangle's
+    /// plane: outside the build's padded box, so without the traversal
+    /// padding the closest-hit rule would reject it (a hole in the object)
+    /// or, without the rule, the traversal order would decide whether it
+    /// was found.
+    #[test]
+    fn traversal_padding_covers_the_rounding_of_sliver_hits() {
+        let tri = [
+            Vec3A::new(0.186_202_45, -0.144_271_8, 0.011_417_720_5),
+            Vec3A::new(0.322_854_04, -0.321_003_02, 0.011_417_723),
+            Vec3A::new(0.323_077_92, -0.320_046_9, 0.011_417_723),
+        ];
+        let o = Vec3A::new(0.632_569_85, -0.465_820_64, 0.391_577_06);
+        let d = Vec3A::new(-0.682_578_8, 0.337_163_27, -0.812_830_45);
+        let t = TriangleEdges::new(&tri).intersect(o, d, f32::INFINITY);
+        assert!(t.is_finite());
+        let above = (o + d * t).z - 0.011_417_723;
+        assert!(above > BOX_PADDING_M && above < TRAVERSAL_PADDING_M / 4.0, "{above}");
+        let bvh = FlatBvh::build(&[tri]);
+        let tris = [TriangleEdges::new(&tri)];
+        assert_eq!(bvh.closest(&tris, o, d, f32::INFINITY), Some((t, 0)));
+    }
+
     /// Coincident triangles (one square copied many times, among other
     /// geometry at random heights) hit at the same t: the closest hit is the
     /// smallest index, whatever order the traversal meets them in, exactly
@@ -339,14 +427,8 @@ mod tests {
             let Some((t, i)) = bvh.closest(&tris, o, d, f32::INFINITY) else {
                 continue;
             };
-            let brute = tris
-                .iter()
-                .enumerate()
-                .map(|(j, tri)| (tri.intersect(o, d, f32::INFINITY), j as u32))
-                .filter(|(t, _)| t.is_finite())
-                .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)))
-                .unwrap();
-            assert_eq!((t, i), brute, "ray from ({px}, {py})");
+            let brute = bvh.closest_brute_force(&tris, &bvh.leaf_of_triangles(), o, d, f32::INFINITY);
+            assert_eq!(Some((t, i)), brute, "ray from ({px}, {py})");
             tied_rays += usize::from(
                 tris.iter()
                     .filter(|tri| tri.intersect(o, d, f32::INFINITY) == t)

@@ -142,16 +142,17 @@ impl CpuTracer {
         self.bvh.any_hit(&self.triangles, origin, dir, f32::INFINITY)
     }
 
-    /// Reference closest hit by testing every triangle (for tests).
+    /// Reference closest hit by testing every triangle, with the canonical
+    /// rule of [`FlatBvh::closest`] (for tests).
     pub fn closest_brute_force(&self, origin: Vec3A, dir: Vec3A, t_max: f32) -> Hit {
         let mut best = self.table_hit(origin, dir, t_max);
-        let mut t_limit = best.t.min(t_max);
-        for (i, tri) in self.triangles.iter().enumerate() {
-            let t = tri.intersect(origin, dir, t_limit);
-            if t < t_limit || (t == t_limit && (i as u32) < best.triangle && t != f32::INFINITY) {
-                t_limit = t;
-                best = Hit { t, triangle: i as u32 };
-            }
+        let t_limit = best.t.min(t_max);
+        let leaf_of = self.bvh.leaf_of_triangles();
+        if let Some((t, i)) = self
+            .bvh
+            .closest_brute_force(&self.triangles, &leaf_of, origin, dir, t_limit)
+        {
+            best = Hit { t, triangle: i };
         }
         best
     }
