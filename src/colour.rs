@@ -25,10 +25,79 @@ pub fn linear_to_srgb8(v: f32) -> u8 {
     (s * 255.0 + 0.5) as u8
 }
 
-/// Encodes a linear colour as 8-bit sRGB.
+/// Encodes a linear colour as 8-bit sRGB: [`linear_to_srgb8`] per channel,
+/// through [`Srgb8Table`] (the same bytes for every input, without a `powf`
+/// per channel).
 #[inline(always)]
 pub fn encode_rgb(c: Vec3) -> [u8; 3] {
-    [linear_to_srgb8(c.x), linear_to_srgb8(c.y), linear_to_srgb8(c.z)]
+    let t = Srgb8Table::get();
+    [t.encode(c.x), t.encode(c.y), t.encode(c.z)]
+}
+
+/// [`linear_to_srgb8`] as tables, exact for every f32: the smallest input
+/// of each output byte (found by bisection over the floats' bit patterns,
+/// which are ordered like the positive floats) and, per block of 2^16
+/// consecutive bit patterns, the byte at the block's start. An input is
+/// encoded as its block's byte, stepped up past the thresholds it reaches
+/// (at most a few per block). Exact because `linear_to_srgb8` is
+/// non-decreasing over the floats, which a test checks on every float in
+/// [0, 1] (`cargo test --release colour -- --ignored`).
+pub struct Srgb8Table {
+    /// `threshold[k]`: smallest input encoded as k or more (k in 1..=255);
+    /// `threshold[256]` is infinite.
+    threshold: [f32; 257],
+    /// The byte at the first float of each block of 2^16 bit patterns in [0, 1).
+    block_start: Vec<u8>,
+}
+
+/// Bit pattern of 1.0.
+const ONE_BITS: u32 = 0x3f80_0000;
+
+impl Srgb8Table {
+    /// The table (built once per process, in well under a millisecond).
+    pub fn get() -> &'static Srgb8Table {
+        static TABLE: std::sync::OnceLock<Srgb8Table> = std::sync::OnceLock::new();
+        TABLE.get_or_init(Srgb8Table::build)
+    }
+
+    fn build() -> Srgb8Table {
+        let mut threshold = [f32::INFINITY; 257];
+        threshold[0] = 0.0;
+        for (k, t) in threshold.iter_mut().enumerate().take(256).skip(1) {
+            // Smallest bit pattern in [0, 1.0] whose encoding is >= k.
+            let (mut lo, mut hi) = (0u32, ONE_BITS);
+            while lo < hi {
+                let mid = lo + (hi - lo) / 2;
+                if linear_to_srgb8(f32::from_bits(mid)) as usize >= k {
+                    hi = mid;
+                } else {
+                    lo = mid + 1;
+                }
+            }
+            *t = f32::from_bits(lo);
+        }
+        let block_start = (0..=(ONE_BITS >> 16))
+            .map(|b| linear_to_srgb8(f32::from_bits(b << 16)))
+            .collect();
+        Srgb8Table { threshold, block_start }
+    }
+
+    /// `linear_to_srgb8(v)`, bit for bit.
+    #[inline(always)]
+    pub fn encode(&self, v: f32) -> u8 {
+        // NaN, zero and negatives encode as 0 (as the clamp does).
+        if v.is_nan() || v <= 0.0 {
+            return 0;
+        }
+        if v >= 1.0 {
+            return 255;
+        }
+        let mut k = self.block_start[(v.to_bits() >> 16) as usize] as usize;
+        while v >= self.threshold[k + 1] {
+            k += 1;
+        }
+        k as u8
+    }
 }
 
 /// sRGB byte to linear, as a table.
@@ -54,5 +123,57 @@ mod tests {
             assert!(v >= last);
             last = v;
         }
+    }
+
+    /// The table agrees with the formula on a sample of the floats: every
+    /// 61st bit pattern in [0, 1], 256 patterns either side of every
+    /// threshold, and the special values.
+    #[test]
+    fn srgb_table_matches_the_formula() {
+        let table = Srgb8Table::get();
+        let check = |v: f32| assert_eq!(table.encode(v), linear_to_srgb8(v), "{v:e} ({:#x})", v.to_bits());
+        for bits in (0..=ONE_BITS).step_by(61) {
+            check(f32::from_bits(bits));
+        }
+        for t in &table.threshold[1..256] {
+            for d in 0..256 {
+                check(f32::from_bits(t.to_bits() + d));
+                check(f32::from_bits(t.to_bits().saturating_sub(d)));
+            }
+        }
+        for v in [
+            f32::NAN,
+            -0.0,
+            f32::NEG_INFINITY,
+            f32::INFINITY,
+            1.0,
+            1.5,
+            -1e-30,
+            f32::MIN_POSITIVE,
+        ] {
+            check(v);
+        }
+        // Every byte is reached.
+        assert!(table.threshold.windows(2).all(|w| w[0] < w[1]));
+    }
+
+    /// Every float in [0, 1]: the formula is non-decreasing and the table
+    /// equals it (about 10 s in release on two cores).
+    #[test]
+    #[ignore]
+    fn srgb_table_matches_the_formula_on_every_float() {
+        use rayon::prelude::*;
+        let table = Srgb8Table::get();
+        let blocks = ONE_BITS >> 16;
+        (0..=blocks).into_par_iter().for_each(|b| {
+            let mut last = linear_to_srgb8(f32::from_bits((b << 16).saturating_sub(1)));
+            for bits in (b << 16)..=((b << 16) | 0xffff).min(ONE_BITS) {
+                let v = f32::from_bits(bits);
+                let direct = linear_to_srgb8(v);
+                assert!(direct >= last, "not monotone at {bits:#x}");
+                assert_eq!(table.encode(v), direct, "{bits:#x}");
+                last = direct;
+            }
+        });
     }
 }

@@ -11,7 +11,7 @@ use viewmap::geometry::{Grid, Intrinsics};
 use viewmap::io::{exr, png};
 use viewmap::render::bvh::TriangleEdges;
 use viewmap::render::cpu::HIT_TABLE;
-use viewmap::render::{CpuTracer, World};
+use viewmap::render::{CpuTracer, Traversal, World};
 use viewmap::scene::Scene;
 
 mod common;
@@ -197,17 +197,20 @@ fn views_back_project_onto_the_height_map() {
     assert!(rate >= 0.99, "label agreement {rate:.4}");
 }
 
-/// Test 3: BVH traversal equals brute force.
+/// Test 3: BVH traversal equals brute force, bit for bit (the canonical
+/// closest-hit rule), for the binary and the 4-wide traversal.
 #[test]
 fn bvh_matches_brute_force() {
     let mut scene = base_scene(21);
     scene.objects.truncate(3);
     let tracer = CpuTracer::new(World::build(&scene).unwrap());
+    let mut binary = CpuTracer::new(World::build(&scene).unwrap());
+    binary.set_traversal(Traversal::Binary);
     assert!(tracer.world.triangle_count() > 500);
     let mut rng = viewmap::random::Rng::new(99);
     let b = tracer.world.bounds;
     let edges: Vec<TriangleEdges> = tracer.world.positions.iter().map(TriangleEdges::new).collect();
-    let (mut hits, mut differ) = (0, 0);
+    let mut hits = 0;
     let n = 20_000;
     for i in 0..n {
         // Rays from above and from the side towards random points near the objects.
@@ -234,21 +237,59 @@ fn bvh_matches_brute_force() {
         let dir = (target - origin).normalize();
         let fast = tracer.closest(origin, dir, f32::INFINITY);
         let slow = tracer.closest_brute_force(origin, dir, f32::INFINITY);
-        assert_eq!(fast.is_hit(), slow.is_hit(), "ray {i}");
-        if fast.is_hit() {
-            hits += 1;
-            assert!((fast.t - slow.t).abs() <= 1e-5, "ray {i}: t {} vs {}", fast.t, slow.t);
-            if fast.triangle != slow.triangle {
-                differ += 1; // a shared edge: equal distance, neighbouring triangle
-            }
-        }
+        assert_eq!(fast, slow, "ray {i}");
+        assert_eq!(binary.closest(origin, dir, f32::INFINITY), slow, "ray {i}, binary");
+        hits += usize::from(fast.is_hit());
         let any = edges
             .iter()
             .any(|e| e.intersect(origin, dir, f32::INFINITY).is_finite());
         assert_eq!(tracer.occluded(origin, dir), any, "ray {i}: any-hit");
+        assert_eq!(binary.occluded(origin, dir), any, "ray {i}: any-hit, binary");
     }
     assert!(hits > n / 2);
-    assert!(differ < n / 200, "{differ} different triangles");
+}
+
+/// Whole renders (a view at 2 spp and a height map) are the same bytes
+/// whichever traversal traces them: binary single rays (the reference),
+/// 4-wide single rays, 8-ray packets (the default).
+#[test]
+fn traversals_render_the_same_bytes() {
+    let scene = base_scene(23);
+    let k = Intrinsics::from_fov(160, 120, 60.0, 45.0);
+    let pose = viewmap::scene::view_poses(&scene, 1)[0];
+    let grid = Grid::square(scene.map.x_min, scene.map.y_min, scene.map.size, 257);
+    let render = |t: Traversal| {
+        let mut tracer = CpuTracer::new(World::build(&scene).unwrap());
+        tracer.set_traversal(t);
+        (
+            tracer.render_view(&k, &pose, 2, 7, 0),
+            tracer.render_heightmap(&grid, 2, 7),
+        )
+    };
+    let (view, map) = render(Traversal::Binary);
+    assert!(
+        view.labels.iter().filter(|&&l| l > 1 && l != 255).count() > 100,
+        "objects in view"
+    );
+    for t in [Traversal::Wide4, Traversal::Packet8] {
+        let (v, m) = render(t);
+        assert_eq!(v.rgb, view.rgb, "{t:?}");
+        assert_eq!(v.labels, view.labels, "{t:?}");
+        assert_eq!(v.instances, view.instances, "{t:?}");
+        assert!(
+            v.depth.iter().zip(&view.depth).all(|(a, b)| a.to_bits() == b.to_bits()),
+            "{t:?}"
+        );
+        assert_eq!(m.rgb, map.rgb, "{t:?}");
+        assert_eq!(m.labels, map.labels, "{t:?}");
+        assert!(
+            m.height
+                .iter()
+                .zip(&map.height)
+                .all(|(a, b)| a.to_bits() == b.to_bits()),
+            "{t:?}"
+        );
+    }
 }
 
 /// Test 4: same seed, byte-identical files, whatever the thread count;

@@ -71,9 +71,10 @@ impl std::fmt::Display for Summary<'_> {
         let Summary { report, method } = *self;
         writeln!(
             f,
-            "labelled {} views ({:.1} ms each) -> {}",
+            "labelled {} views ({:.1} ms each; forward {:.1} ms per view) -> {}",
             report.views,
             report.view_ms_per_frame,
+            report.view_forward_ms,
             report.out.display()
         )?;
         if let Some((r, c)) = report.map {

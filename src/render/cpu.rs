@@ -12,7 +12,9 @@ use glam::{Vec3, Vec3A};
 use rayon::prelude::*;
 
 use super::bvh::{FlatBvh, TriangleEdges};
+use super::bvh4::Bvh4;
 use super::camera::{OrthoCamera, PerspectiveCamera};
+use super::packet::{self, LANES, Packet};
 use super::shade::{self, Surface};
 use super::world::{TABLE_MATERIAL, World};
 use super::{Frame, HeightMapImage};
@@ -77,13 +79,28 @@ pub fn barycentric(a: Vec3A, b: Vec3A, c: Vec3A, o: Vec3A, d: Vec3A) -> Vec3A {
     Vec3A::new(1.0 - u - v, u, v)
 }
 
+/// Which BVH the CPU tracer traverses, and how. All give the same bits
+/// (the canonical closest-hit rule); the binary one is the reference.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Traversal {
+    /// The binary BVH, one ray and one box per step (the GPU shader's layout).
+    Binary,
+    /// The 4-wide BVH, one ray and four boxes per step.
+    Wide4,
+    /// The 4-wide BVH, with images traced eight neighbouring pixels at a
+    /// time (primary and shadow rays; single rays as `Wide4`). The default.
+    Packet8,
+}
+
 /// The BVH ray tracer over a [`World`].
 pub struct CpuTracer {
     /// The world, its triangles in BVH leaf order.
     pub world: World,
     bvh: FlatBvh,
+    wide: Bvh4,
+    traversal: Traversal,
     triangles: Vec<TriangleEdges>,
-    /// Time taken to build the BVH.
+    /// Time taken to build the BVH (binary build and collapse).
     pub build_time: Duration,
 }
 
@@ -96,9 +113,12 @@ impl CpuTracer {
             world.permute(&bvh.order);
         }
         let triangles = world.positions.iter().map(TriangleEdges::new).collect();
+        let wide = Bvh4::from_binary(&bvh);
         CpuTracer {
             world,
             bvh,
+            wide,
+            traversal: Traversal::Packet8,
             triangles,
             build_time: start.elapsed(),
         }
@@ -107,6 +127,11 @@ impl CpuTracer {
     /// The flattened BVH (leaf triangle indices refer to `world` directly).
     pub fn bvh(&self) -> &FlatBvh {
         &self.bvh
+    }
+
+    /// Chooses the traversal (the outputs are the same; for tests and benchmarks).
+    pub fn set_traversal(&mut self, traversal: Traversal) {
+        self.traversal = traversal;
     }
 
     /// The analytic table: a hit before t_max on the table top, if any.
@@ -122,14 +147,23 @@ impl CpuTracer {
         Hit::NONE
     }
 
+    /// The table's hit alone (the first step of [`CpuTracer::closest`]).
+    pub fn closest_table(&self, origin: Vec3A, dir: Vec3A) -> Hit {
+        self.table_hit(origin, dir, f32::INFINITY)
+    }
+
     /// Closest hit of the ray `o + t d`, 0 < t < t_max: the smallest t, ties
     /// to the smallest triangle index (a triangle at the table's distance
     /// wins over the table, whose id `HIT_TABLE` is larger than any).
-    #[inline]
+    #[inline(always)]
     pub fn closest(&self, origin: Vec3A, dir: Vec3A, t_max: f32) -> Hit {
         let mut best = self.table_hit(origin, dir, t_max);
         let t_limit = best.t.min(t_max);
-        if let Some((t, i)) = self.bvh.closest(&self.triangles, origin, dir, t_limit) {
+        let hit = match self.traversal {
+            Traversal::Wide4 | Traversal::Packet8 => self.wide.closest(&self.triangles, origin, dir, t_limit),
+            Traversal::Binary => self.bvh.closest(&self.triangles, origin, dir, t_limit),
+        };
+        if let Some((t, i)) = hit {
             best = Hit { t, triangle: i };
         }
         best
@@ -137,9 +171,12 @@ impl CpuTracer {
 
     /// True if any object triangle blocks the ray (the table cannot: shadow
     /// rays go up).
-    #[inline]
+    #[inline(always)]
     pub fn occluded(&self, origin: Vec3A, dir: Vec3A) -> bool {
-        self.bvh.any_hit(&self.triangles, origin, dir, f32::INFINITY)
+        match self.traversal {
+            Traversal::Wide4 | Traversal::Packet8 => self.wide.any_hit(&self.triangles, origin, dir, f32::INFINITY),
+            Traversal::Binary => self.bvh.any_hit(&self.triangles, origin, dir, f32::INFINITY),
+        }
     }
 
     /// Reference closest hit by testing every triangle, with the canonical
@@ -158,7 +195,7 @@ impl CpuTracer {
     }
 
     /// Shading data, class and instance of a hit (None for a miss).
-    #[inline]
+    #[inline(always)]
     pub fn surface(&self, origin: Vec3A, dir: Vec3A, hit: Hit) -> Option<SurfaceHit> {
         let position = origin + dir * hit.t;
         match hit.triangle {
@@ -200,15 +237,77 @@ impl CpuTracer {
     }
 
     /// Linear radiance along a ray (background colour for a miss).
-    #[inline]
+    #[inline(always)]
     fn radiance(&self, origin: Vec3A, dir: Vec3A) -> (Hit, Option<SurfaceHit>, Vec3) {
         let hit = self.closest(origin, dir, f32::INFINITY);
         let surface = self.surface(origin, dir, hit);
         let color = match &surface {
-            Some(s) => shade::shade(&self.world, &s.surface, |o, d| self.occluded(o, d)),
+            Some(s) => shade::shade(&self.world, &s.surface, |_, o, d| self.occluded(o, d)),
             None => self.world.background,
         };
         (hit, surface, color)
+    }
+
+    /// `radiance` for a packet of rays: hit, surface and colour per lane
+    /// (lanes outside `p.active` are left as misses).
+    #[inline(always)]
+    fn radiance_packet(&self, p: &Packet, rays: &[(Vec3A, Vec3A); LANES]) -> PacketRadiance {
+        let mut out = PacketRadiance {
+            hit: [Hit::NONE; LANES],
+            surface: [None; LANES],
+            color: [self.world.background; LANES],
+        };
+        let mut t_limit = [f32::INFINITY; LANES];
+        for i in 0..LANES {
+            if p.active & (1 << i) != 0 {
+                out.hit[i] = self.table_hit(rays[i].0, rays[i].1, f32::INFINITY);
+                t_limit[i] = out.hit[i].t.min(f32::INFINITY);
+            }
+        }
+        let (t, tri) = packet::closest(&self.wide, &self.triangles, p, t_limit);
+        for i in 0..LANES {
+            if p.active & (1 << i) == 0 {
+                continue;
+            }
+            if tri[i] != u32::MAX {
+                out.hit[i] = Hit {
+                    t: t[i],
+                    triangle: tri[i],
+                };
+            }
+            out.surface[i] = self.surface(rays[i].0, rays[i].1, out.hit[i]);
+        }
+        // One packet of shadow rays per light (parallel rays), for the
+        // lanes whose surface faces it, as `shade` casts them.
+        let mut occluded = [0u32; MAX_PACKET_LIGHTS];
+        for (l, light) in self.world.lights.iter().enumerate() {
+            let dir = Vec3A::from(light.direction);
+            let mut cast = 0u32;
+            for i in 0..LANES {
+                if let Some(s) = &out.surface[i]
+                    && shade::light_cosine(&s.surface, dir).is_some()
+                {
+                    cast |= 1 << i;
+                }
+            }
+            let shadow = Packet::new(cast, |i| {
+                let s = out.surface[i].as_ref().expect("cast lanes have a surface");
+                (shade::shadow_origin(&s.surface), dir)
+            });
+            occluded[l] = packet::any_hit(&self.wide, &self.triangles, &shadow, f32::INFINITY);
+        }
+        for i in 0..LANES {
+            if let Some(s) = &out.surface[i] {
+                out.color[i] = shade::shade(&self.world, &s.surface, |l, _, _| occluded[l] & (1 << i) != 0);
+            }
+        }
+        out
+    }
+
+    /// Whether image loops trace packets (the default traversal, and few
+    /// enough lights for the per-packet shadow masks).
+    fn packets(&self) -> bool {
+        self.traversal == Traversal::Packet8 && self.world.lights.len() <= MAX_PACKET_LIGHTS
     }
 
     /// Renders a perspective view: RGB from `spp` samples (sample 0 at the
@@ -218,6 +317,7 @@ impl CpuTracer {
         let cam = PerspectiveCamera::new(k, pose);
         let (w, h) = (k.width as usize, k.height as usize);
         let mut frame = Frame::empty(*k, *pose);
+        let avx2 = has_avx2();
         frame
             .rgb
             .par_chunks_mut(w)
@@ -226,25 +326,103 @@ impl CpuTracer {
             .zip(frame.instances.par_chunks_mut(w))
             .enumerate()
             .for_each(|(row, (((rgb, depth), labels), instances))| {
-                for col in 0..w {
-                    let dir = cam.direction(col as f32, row as f32);
-                    let (hit, surface, mut color) = self.radiance(cam.origin, dir);
-                    if let Some(s) = surface {
-                        depth[col] = hit.t;
-                        labels[col] = s.class_id;
-                        instances[col] = s.instance_id;
-                    }
-                    let pixel = (row * w + col) as u32;
-                    for s in 1..spp {
-                        let (du, dv) = jitter(seed, view_index, pixel, s);
-                        let dir = cam.direction(col as f32 + du, row as f32 + dv);
-                        color += self.radiance(cam.origin, dir).2;
-                    }
-                    rgb[col] = encode_rgb(color / spp as f32);
+                let out = RowOut {
+                    rgb,
+                    depth,
+                    labels,
+                    instances,
+                };
+                let ray = ViewRays {
+                    cam: &cam,
+                    spp,
+                    seed,
+                    view_index,
+                };
+                #[cfg(target_arch = "x86_64")]
+                if avx2 {
+                    // SAFETY: the CPU has AVX2 and SSE4.1 (checked above).
+                    unsafe { self.view_row_avx2(&ray, row, out) };
+                    return;
                 }
+                let _ = avx2;
+                self.view_row(&ray, row, out);
             });
         debug_assert_eq!(frame.rgb.len(), w * h);
         frame
+    }
+
+    /// One row of a view (see `render_view`).
+    #[inline(always)]
+    #[allow(clippy::needless_range_loop)] // lanes index several arrays
+    fn view_row(&self, ray: &ViewRays, row: usize, out: RowOut) {
+        let RowOut {
+            rgb,
+            depth,
+            labels,
+            instances,
+        } = out;
+        let (cam, spp) = (ray.cam, ray.spp);
+        let w = rgb.len();
+        if self.packets() {
+            for start in (0..w).step_by(LANES) {
+                let n = (w - start).min(LANES);
+                let active = (1u32 << n) - 1;
+                let mut rays = [(cam.origin, Vec3A::ZERO); LANES];
+                for (i, r) in rays.iter_mut().enumerate().take(n) {
+                    r.1 = cam.direction((start + i) as f32, row as f32);
+                }
+                let centre = self.radiance_packet(&Packet::new(active, |i| rays[i]), &rays);
+                let mut color = centre.color;
+                for i in 0..n {
+                    if let Some(s) = centre.surface[i] {
+                        depth[start + i] = centre.hit[i].t;
+                        labels[start + i] = s.class_id;
+                        instances[start + i] = s.instance_id;
+                    }
+                }
+                for s in 1..spp {
+                    for (i, r) in rays.iter_mut().enumerate().take(n) {
+                        let pixel = (row * w + start + i) as u32;
+                        let (du, dv) = jitter(ray.seed, ray.view_index, pixel, s);
+                        r.1 = cam.direction((start + i) as f32 + du, row as f32 + dv);
+                    }
+                    let sample = self.radiance_packet(&Packet::new(active, |i| rays[i]), &rays);
+                    for i in 0..n {
+                        color[i] += sample.color[i];
+                    }
+                }
+                for i in 0..n {
+                    rgb[start + i] = encode_rgb(color[i] / spp as f32);
+                }
+            }
+            return;
+        }
+        for col in 0..w {
+            let dir = cam.direction(col as f32, row as f32);
+            let (hit, surface, mut color) = self.radiance(cam.origin, dir);
+            if let Some(s) = surface {
+                depth[col] = hit.t;
+                labels[col] = s.class_id;
+                instances[col] = s.instance_id;
+            }
+            let pixel = (row * w + col) as u32;
+            for s in 1..spp {
+                let (du, dv) = jitter(ray.seed, ray.view_index, pixel, s);
+                let dir = cam.direction(col as f32 + du, row as f32 + dv);
+                color += self.radiance(cam.origin, dir).2;
+            }
+            rgb[col] = encode_rgb(color / spp as f32);
+        }
+    }
+
+    /// `view_row` compiled with AVX2 and SSE4.1 (the texture hashes in
+    /// 256-bit integer lanes, `floor` as one instruction). The same bytes:
+    /// Rust never contracts a multiply and an add into an FMA, and FMA is
+    /// not enabled here.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,sse4.1")]
+    unsafe fn view_row_avx2(&self, ray: &ViewRays, row: usize, out: RowOut) {
+        self.view_row(ray, row, out)
     }
 
     /// Renders a top-down orthographic height map sampled at the grid's
@@ -262,7 +440,7 @@ impl CpuTracer {
         };
         let cols = grid.cols as usize;
         let mut map = HeightMapImage::empty(*grid);
-        let dir = OrthoCamera::DIRECTION;
+        let avx2 = has_avx2();
         map.rgb
             .par_chunks_mut(cols)
             .zip(map.height.par_chunks_mut(cols))
@@ -270,28 +448,142 @@ impl CpuTracer {
             .zip(map.instances.par_chunks_mut(cols))
             .enumerate()
             .for_each(|(row, (((rgb, height), labels), instances))| {
-                for col in 0..cols {
-                    let origin = cam.origin(row as f64, col as f64);
-                    let (hit, surface, mut color) = self.radiance(origin, dir);
-                    if let Some(s) = surface {
-                        height[col] = if hit.triangle == HIT_TABLE {
+                let out = RowOut {
+                    rgb,
+                    depth: height,
+                    labels,
+                    instances,
+                };
+                #[cfg(target_arch = "x86_64")]
+                if avx2 {
+                    // SAFETY: the CPU has AVX2 and SSE4.1 (checked above).
+                    unsafe { self.heightmap_row_avx2(&cam, spp, seed, row, out) };
+                    return;
+                }
+                let _ = avx2;
+                self.heightmap_row(&cam, spp, seed, row, out);
+            });
+        map
+    }
+
+    /// One row of a height map (see `render_heightmap`).
+    #[inline(always)]
+    #[allow(clippy::needless_range_loop)] // lanes index several arrays
+    fn heightmap_row(&self, cam: &OrthoCamera, spp: u32, seed: u32, row: usize, out: RowOut) {
+        let RowOut {
+            rgb,
+            depth: height,
+            labels,
+            instances,
+        } = out;
+        let cols = rgb.len();
+        let dir = OrthoCamera::DIRECTION;
+        if self.packets() {
+            for start in (0..cols).step_by(LANES) {
+                let n = (cols - start).min(LANES);
+                let active = (1u32 << n) - 1;
+                let mut rays = [(Vec3A::ZERO, dir); LANES];
+                for (i, r) in rays.iter_mut().enumerate().take(n) {
+                    r.0 = cam.origin(row as f64, (start + i) as f64);
+                }
+                let centre = self.radiance_packet(&Packet::new(active, |i| rays[i]), &rays);
+                let mut color = centre.color;
+                for i in 0..n {
+                    if let Some(s) = centre.surface[i] {
+                        height[start + i] = if centre.hit[i].triangle == HIT_TABLE {
                             0.0
                         } else {
                             s.surface.position.z.max(0.0)
                         };
-                        labels[col] = s.class_id;
-                        instances[col] = s.instance_id;
+                        labels[start + i] = s.class_id;
+                        instances[start + i] = s.instance_id;
                     }
-                    let pixel = (row * cols + col) as u32;
-                    for s in 1..spp {
-                        let (dr, dc) = jitter(seed, u32::MAX, pixel, s);
-                        let o = cam.origin(row as f64 + f64::from(dr), col as f64 + f64::from(dc));
-                        color += self.radiance(o, dir).2;
-                    }
-                    rgb[col] = encode_rgb(color / spp as f32);
                 }
-            });
-        map
+                for s in 1..spp {
+                    for (i, r) in rays.iter_mut().enumerate().take(n) {
+                        let pixel = (row * cols + start + i) as u32;
+                        let (dr, dc) = jitter(seed, u32::MAX, pixel, s);
+                        r.0 = cam.origin(row as f64 + f64::from(dr), (start + i) as f64 + f64::from(dc));
+                    }
+                    let sample = self.radiance_packet(&Packet::new(active, |i| rays[i]), &rays);
+                    for i in 0..n {
+                        color[i] += sample.color[i];
+                    }
+                }
+                for i in 0..n {
+                    rgb[start + i] = encode_rgb(color[i] / spp as f32);
+                }
+            }
+            return;
+        }
+        for col in 0..cols {
+            let origin = cam.origin(row as f64, col as f64);
+            let (hit, surface, mut color) = self.radiance(origin, dir);
+            if let Some(s) = surface {
+                height[col] = if hit.triangle == HIT_TABLE {
+                    0.0
+                } else {
+                    s.surface.position.z.max(0.0)
+                };
+                labels[col] = s.class_id;
+                instances[col] = s.instance_id;
+            }
+            let pixel = (row * cols + col) as u32;
+            for s in 1..spp {
+                let (dr, dc) = jitter(seed, u32::MAX, pixel, s);
+                let o = cam.origin(row as f64 + f64::from(dr), col as f64 + f64::from(dc));
+                color += self.radiance(o, dir).2;
+            }
+            rgb[col] = encode_rgb(color / spp as f32);
+        }
+    }
+
+    /// `heightmap_row` compiled with AVX2 and SSE4.1 (see `view_row_avx2`).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,sse4.1")]
+    unsafe fn heightmap_row_avx2(&self, cam: &OrthoCamera, spp: u32, seed: u32, row: usize, out: RowOut) {
+        self.heightmap_row(cam, spp, seed, row, out)
+    }
+}
+
+/// Lights whose shadow rays a packet traces (more fall back to single rays).
+const MAX_PACKET_LIGHTS: usize = 8;
+
+/// What `radiance_packet` finds per lane.
+struct PacketRadiance {
+    hit: [Hit; LANES],
+    surface: [Option<SurfaceHit>; LANES],
+    color: [Vec3; LANES],
+}
+
+/// One image row's outputs (depth for views, height for height maps).
+struct RowOut<'a> {
+    rgb: &'a mut [[u8; 3]],
+    depth: &'a mut [f32],
+    labels: &'a mut [u8],
+    instances: &'a mut [u16],
+}
+
+/// What generates a view's rays.
+struct ViewRays<'a> {
+    cam: &'a PerspectiveCamera,
+    spp: u32,
+    seed: u32,
+    view_index: u32,
+}
+
+/// Whether the row loops can run their AVX2 + SSE4.1 build (the same
+/// arithmetic; the portable build is the reference and runs elsewhere).
+fn has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::env::var_os("VIEWMAP_PORTABLE").is_none()
+            && is_x86_feature_detected!("avx2")
+            && is_x86_feature_detected!("sse4.1")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
     }
 }
 

@@ -3,6 +3,8 @@
 //!
 //! - [`World`]: the render-ready scene (triangles, materials, lights).
 //! - [`bvh`]: the flattened obvhs BVH and our traversal (CPU and GPU layout).
+//! - [`bvh4`]: the same tree collapsed 4-wide, the CPU tracer's default.
+//! - [`packet`]: eight rays at a time through the wide tree (views, maps, shadows).
 //! - [`CpuTracer`]: the reference tracer (BVH + analytic table + rayon).
 //! - [`gpu`]: the wgpu compute tracer (`shaders/trace.wgsl`), same outputs.
 //! - [`Backend`] / [`Renderer`]: choosing CPU or GPU, one interface for both.
@@ -17,16 +19,18 @@
 
 pub mod backend;
 pub mod bvh;
+pub mod bvh4;
 pub mod camera;
 pub mod cpu;
 pub mod gpu;
+pub mod packet;
 pub mod shade;
 pub mod texture;
 pub mod visibility;
 pub mod world;
 
 pub use backend::{Backend, Renderer, ResolvedBackend};
-pub use cpu::CpuTracer;
+pub use cpu::{CpuTracer, Traversal};
 pub use world::World;
 
 pub use crate::frame::{Frame, HeightMapImage};

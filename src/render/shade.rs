@@ -49,22 +49,40 @@ pub fn texture_point(world: &World, s: &Surface) -> Vec3 {
     }
 }
 
-/// Outgoing linear radiance of a Lambertian surface; `occluded(origin, dir)`
-/// answers shadow rays.
+/// Origin of a surface's shadow rays: off the surface along its normal.
 #[inline(always)]
-pub fn shade(world: &World, s: &Surface, mut occluded: impl FnMut(Vec3A, Vec3A) -> bool) -> Vec3 {
+pub fn shadow_origin(s: &Surface) -> Vec3A {
+    s.position + s.geometric_normal * SHADOW_EPSILON_M
+}
+
+/// Whether a light can reach a surface at all (it faces both normals), and
+/// the cosine of the shading normal with it: only then is a shadow ray cast.
+#[inline(always)]
+pub fn light_cosine(s: &Surface, l: Vec3A) -> Option<f32> {
+    let cos_s = s.shading_normal.dot(l);
+    // Written as the skip test, so NaN would cast a ray as it always did.
+    if cos_s <= 0.0 || s.geometric_normal.dot(l) <= 0.0 {
+        None
+    } else {
+        Some(cos_s)
+    }
+}
+
+/// Outgoing linear radiance of a Lambertian surface; `occluded(light,
+/// origin, dir)` answers the shadow ray toward light number `light`.
+#[inline(always)]
+pub fn shade(world: &World, s: &Surface, mut occluded: impl FnMut(usize, Vec3A, Vec3A) -> bool) -> Vec3 {
     let material = &world.materials[s.material as usize];
     debug_assert!(s.object.is_some() || s.material == TABLE_MATERIAL);
     let albedo = texture::albedo(&material.albedo, texture_point(world, s));
     let mut irradiance = world.ambient;
-    let origin = s.position + s.geometric_normal * SHADOW_EPSILON_M;
-    for light in &world.lights {
+    let origin = shadow_origin(s);
+    for (i, light) in world.lights.iter().enumerate() {
         let l = Vec3A::from(light.direction);
-        let cos_s = s.shading_normal.dot(l);
-        if cos_s <= 0.0 || s.geometric_normal.dot(l) <= 0.0 {
+        let Some(cos_s) = light_cosine(s, l) else {
             continue;
-        }
-        if !occluded(origin, l) {
+        };
+        if !occluded(i, origin, l) {
             irradiance += light.irradiance * cos_s;
         }
     }

@@ -7,7 +7,7 @@ use glam::Vec3;
 use crate::assets::Texture;
 use crate::random::pcg_hash;
 
-#[inline]
+#[inline(always)]
 fn lattice(ix: i32, iy: i32, iz: i32, seed: u32) -> f32 {
     // One hash of the spatially mixed lattice coordinates.
     let key = (ix as u32).wrapping_mul(73_856_093)
@@ -17,12 +17,13 @@ fn lattice(ix: i32, iy: i32, iz: i32, seed: u32) -> f32 {
     (h >> 8) as f32 * (1.0 / 16_777_216.0)
 }
 
-#[inline]
+#[inline(always)]
 fn smooth(t: f32) -> f32 {
     t * t * (3.0 - 2.0 * t)
 }
 
 /// Trilinear value noise in [0, 1).
+#[inline(always)]
 pub fn value_noise(p: Vec3, seed: u32) -> f32 {
     let f = p.floor();
     let (ix, iy, iz) = (f.x as i32, f.y as i32, f.z as i32);
@@ -41,6 +42,7 @@ pub fn value_noise(p: Vec3, seed: u32) -> f32 {
 }
 
 /// Fractal sum of value noise, normalised to [0, 1).
+#[inline(always)]
 pub fn fbm(p: Vec3, octaves: u32, seed: u32) -> f32 {
     let mut sum = 0.0;
     let mut norm = 0.0;
@@ -61,6 +63,7 @@ fn mix(a: [f32; 3], b: [f32; 3], t: f32) -> Vec3 {
 }
 
 /// The albedo (linear RGB) of a texture at point `p`.
+#[inline(always)]
 pub fn albedo(texture: &Texture, p: Vec3) -> Vec3 {
     match texture {
         Texture::Plain { color } => Vec3::from(*color),

@@ -58,8 +58,10 @@ pub fn load_model(path: Option<&Path>, task: Task) -> Result<Model> {
 pub struct LabelReport {
     /// Views labelled.
     pub views: usize,
-    /// Time per view (ms).
+    /// Time per view (ms), reading and writing files included.
     pub view_ms_per_frame: f64,
+    /// The network's own time per view (ms): forward passes alone.
+    pub view_forward_ms: f64,
     /// The height map's size (rows, cols), when it was labelled.
     pub map: Option<(u32, u32)>,
     /// Time for the map (s).
@@ -128,6 +130,7 @@ pub fn label_folder(
         let views_out = staged.subdir("views")?;
         let t0 = Instant::now();
         let n = cameras.frames.len();
+        let mut forward_s = 0.0;
         for start in (0..n).step_by(batch.max(1)) {
             let end = (start + batch.max(1)).min(n);
             let mut data = Vec::new();
@@ -163,7 +166,10 @@ pub fn label_folder(
                     geometry: depth,
                 })
                 .collect();
-            for (j, probs) in predict_batch(model, &inputs).iter().enumerate() {
+            let t_forward = Instant::now();
+            let batch_probs = predict_batch(model, &inputs);
+            forward_s += t_forward.elapsed().as_secs_f64();
+            for (j, probs) in batch_probs.iter().enumerate() {
                 let stem = view_stem(start + j);
                 npy::write_f32(
                     &views_out.join(format!("{stem}_probs.npy")),
@@ -195,6 +201,7 @@ pub fn label_folder(
         }
         report.views = n;
         report.view_ms_per_frame = t0.elapsed().as_secs_f64() * 1e3 / n.max(1) as f64;
+        report.view_forward_ms = forward_s * 1e3 / n.max(1) as f64;
     }
     if let (Some(model), true) = (map_model, meta_path.exists()) {
         let meta: HeightMapMeta = json::read(&meta_path)?;

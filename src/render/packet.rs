@@ -1,0 +1,372 @@
+//! Packets of eight rays traced together through the 4-wide BVH: each
+//! node's four boxes are tested against all eight rays (eight lanes per
+//! box, which the compiler turns into 256-bit operations in the tracer's
+//! AVX2 build), so neighbouring pixels share node fetches and box tests.
+//!
+//! Every ray's answer is the one [`Bvh4::closest`] / [`Bvh4::any_hit`]
+//! gives it alone, bit for bit: per ray, the box tests are the same slab
+//! arithmetic, the triangle test is [`TriangleEdges::intersect`] and a hit
+//! counts by the same rule (inside its leaf box's interval, smallest t,
+//! then smallest index), which no culling order can change.
+
+use std::mem::MaybeUninit;
+
+use glam::Vec3A;
+
+use super::bvh::TriangleEdges;
+use super::bvh4::Bvh4;
+
+/// Rays per packet.
+pub const LANES: usize = 8;
+
+/// Stack entries: each node visited pushes at most four.
+const STACK_SIZE: usize = 256;
+
+/// Up to eight rays, structure of arrays; `active` marks the lanes in use.
+#[derive(Clone, Copy, Debug)]
+pub struct Packet {
+    /// Origins, per axis.
+    pub o: [[f32; LANES]; 3],
+    /// Directions, per axis.
+    pub d: [[f32; LANES]; 3],
+    /// Reciprocal directions (1/eps for tiny components, as the single-ray path).
+    inv: [[f32; LANES]; 3],
+    /// Lanes in use: bit i for ray i.
+    pub active: u32,
+}
+
+impl Packet {
+    /// A packet of the rays `(origin(i), dir(i))` for the lanes in `active`.
+    #[inline(always)]
+    pub fn new(active: u32, mut ray: impl FnMut(usize) -> (Vec3A, Vec3A)) -> Packet {
+        let mut p = Packet {
+            o: [[0.0; LANES]; 3],
+            d: [[0.0; LANES]; 3],
+            inv: [[1.0; LANES]; 3],
+            active,
+        };
+        for i in 0..LANES {
+            if active & (1 << i) == 0 {
+                continue;
+            }
+            let (o, d) = ray(i);
+            let inv = super::bvh::inverse(d);
+            for a in 0..3 {
+                p.o[a][i] = o[a];
+                p.d[a][i] = d[a];
+                p.inv[a][i] = inv[a];
+            }
+        }
+        p
+    }
+
+    #[inline(always)]
+    fn origin(&self, i: usize) -> Vec3A {
+        Vec3A::new(self.o[0][i], self.o[1][i], self.o[2][i])
+    }
+
+    #[inline(always)]
+    fn dir(&self, i: usize) -> Vec3A {
+        Vec3A::new(self.d[0][i], self.d[1][i], self.d[2][i])
+    }
+}
+
+/// A stack entry: child `lane` of wide node `node`, the rays that entered
+/// its box and where each entered.
+#[derive(Clone, Copy)]
+struct Entry {
+    node: u32,
+    lane: u32,
+    rays: u32,
+    near: [f32; LANES],
+}
+
+/// Slab test of one child box against every ray: the rays that meet it
+/// before their `t_max`, and their entry distances (the single-ray slab
+/// arithmetic lane by lane).
+#[inline(always)]
+fn slab8(bvh: &Bvh4, node: usize, child: usize, p: &Packet, t_max: &[f32; LANES]) -> (u32, [f32; LANES]) {
+    let (min, max) = bvh.child_box(node, child);
+    let mut near = [0.0f32; LANES];
+    let mut far = [0.0f32; LANES];
+    for i in 0..LANES {
+        let mut n = 0.0f32;
+        let mut f = t_max[i];
+        for a in 0..3 {
+            let t1 = (min[a] - p.o[a][i]) * p.inv[a][i];
+            let t2 = (max[a] - p.o[a][i]) * p.inv[a][i];
+            n = n.max(t1.min(t2));
+            f = f.min(t1.max(t2));
+        }
+        near[i] = n;
+        far[i] = f;
+    }
+    let mut mask = 0;
+    for i in 0..LANES {
+        mask |= u32::from(near[i] <= far[i]) << i;
+    }
+    (mask & p.active, near)
+}
+
+/// Closest hits of a packet: `(t, triangle)` per lane, `(t_max, u32::MAX)`
+/// where a ray hits nothing before its `t_max` — per ray the answer of
+/// [`Bvh4::closest`].
+#[inline(always)]
+#[allow(clippy::needless_range_loop)] // lanes index several arrays
+pub fn closest(bvh: &Bvh4, tris: &[TriangleEdges], p: &Packet, t_max: [f32; LANES]) -> ([f32; LANES], [u32; LANES]) {
+    let mut best_t = t_max;
+    let mut best = [u32::MAX; LANES];
+    if bvh.node_count() == 0 || p.active == 0 {
+        return (best_t, best);
+    }
+    let mut stack = [const { MaybeUninit::<Entry>::uninit() }; STACK_SIZE];
+    let mut sp = 0usize;
+    let mut node = 0usize;
+    let mut rays = p.active;
+    loop {
+        // Test the node's children; push those entered, farthest first (by
+        // the first ray's entry) so the nearest pops first.
+        let valid = bvh.valid_lanes(node);
+        let mut order = [(0u32, 0u32, 0f32); 4];
+        let mut hits = 0;
+        let first = rays.trailing_zeros() as usize;
+        let mut nears = [[0f32; LANES]; 4];
+        for child in 0..4 {
+            if valid & (1 << child) == 0 {
+                continue;
+            }
+            let (mask, near) = slab8(bvh, node, child, p, &best_t);
+            let mask = mask & rays;
+            if mask == 0 {
+                continue;
+            }
+            nears[child] = near;
+            let key = near[first];
+            let mut k = hits;
+            while k > 0 && order[k - 1].2 < key {
+                order[k] = order[k - 1];
+                k -= 1;
+            }
+            order[k] = (child as u32, mask, key);
+            hits += 1;
+        }
+        for &(child, mask, _) in &order[..hits] {
+            stack[sp].write(Entry {
+                node: node as u32,
+                lane: child,
+                rays: mask,
+                near: nears[child as usize],
+            });
+            sp += 1;
+        }
+        // Pop until an inner node; leaves are intersected on the way.
+        loop {
+            if sp == 0 {
+                return (best_t, best);
+            }
+            sp -= 1;
+            // SAFETY: entries below `sp` were written by the push above.
+            let e = unsafe { stack[sp].assume_init() };
+            let mut live = 0;
+            for i in 0..LANES {
+                live |= u32::from(e.near[i] <= best_t[i]) << i;
+            }
+            let live = live & e.rays;
+            if live == 0 {
+                continue;
+            }
+            let (child, count) = bvh.child(e.node as usize, e.lane as usize);
+            if count == 0 {
+                node = child as usize;
+                rays = live;
+                break;
+            }
+            let (min, max) = bvh.child_box(e.node as usize, e.lane as usize);
+            let mut lanes = live;
+            while lanes != 0 {
+                let r = lanes.trailing_zeros() as usize;
+                lanes &= lanes - 1;
+                let (o, d) = (p.origin(r), p.dir(r));
+                let mut interval = None;
+                for i in child..child + count {
+                    let t = tris[i as usize].intersect(o, d, best_t[r]);
+                    if t < best_t[r] || (t == best_t[r] && i < best[r] && t != f32::INFINITY) {
+                        let (near, far) = *interval.get_or_insert_with(|| leaf_interval(min, max, p, r));
+                        if near <= t && t <= far {
+                            best_t[r] = t;
+                            best[r] = i;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The interval of ray `r` in a box: the arithmetic of `bvh::box_interval`.
+#[inline(always)]
+fn leaf_interval(min: [f32; 3], max: [f32; 3], p: &Packet, r: usize) -> (f32, f32) {
+    let mut n = 0.0f32;
+    let mut f = f32::INFINITY;
+    for a in 0..3 {
+        let t1 = (min[a] - p.o[a][r]) * p.inv[a][r];
+        let t2 = (max[a] - p.o[a][r]) * p.inv[a][r];
+        n = n.max(t1.min(t2));
+        f = f.min(t1.max(t2));
+    }
+    (n, f)
+}
+
+/// Which rays of a packet hit any triangle in (0, t_max): a bit per lane —
+/// per ray the answer of [`Bvh4::any_hit`].
+#[inline(always)]
+pub fn any_hit(bvh: &Bvh4, tris: &[TriangleEdges], p: &Packet, t_max: f32) -> u32 {
+    let mut blocked = 0u32;
+    if bvh.node_count() == 0 || p.active == 0 {
+        return 0;
+    }
+    let limit = [t_max; LANES];
+    let mut stack = [const { MaybeUninit::<(u32, u32)>::uninit() }; STACK_SIZE];
+    let mut sp = 0usize;
+    stack[0].write((0, p.active));
+    sp += 1;
+    while sp > 0 {
+        sp -= 1;
+        // SAFETY: entries below `sp` were written before.
+        let (node, rays) = unsafe { stack[sp].assume_init() };
+        let rays = rays & !blocked;
+        if rays == 0 {
+            continue;
+        }
+        let node = node as usize;
+        let valid = bvh.valid_lanes(node);
+        for lane in 0..4 {
+            if valid & (1 << lane) == 0 {
+                continue;
+            }
+            let (mask, _) = slab8(bvh, node, lane, p, &limit);
+            let mask = mask & rays & !blocked;
+            if mask == 0 {
+                continue;
+            }
+            let (child, count) = bvh.child(node, lane);
+            if count == 0 {
+                stack[sp].write((child, mask));
+                sp += 1;
+                continue;
+            }
+            let mut lanes = mask;
+            while lanes != 0 {
+                let r = lanes.trailing_zeros() as usize;
+                lanes &= lanes - 1;
+                let (o, d) = (p.origin(r), p.dir(r));
+                for i in child..child + count {
+                    if tris[i as usize].intersect(o, d, t_max) < t_max {
+                        blocked |= 1 << r;
+                        break;
+                    }
+                }
+            }
+            if blocked & p.active == p.active {
+                return blocked;
+            }
+        }
+    }
+    blocked
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::random::Rng;
+    use crate::render::bvh::FlatBvh;
+
+    /// Every lane gets the single-ray answer, on soups with slivers and
+    /// coincident copies, for coherent packets (a camera's neighbouring
+    /// pixels, parallel shadow rays) and incoherent ones, full and partial.
+    #[test]
+    fn packets_match_single_rays() {
+        let mut rng = Rng::new(21);
+        let mut soup: Vec<[Vec3A; 3]> = (0..3000)
+            .map(|k| {
+                let c = Vec3A::new(
+                    rng.uniform_f32(0.0, 1.0),
+                    rng.uniform_f32(0.0, 1.0),
+                    rng.uniform_f32(0.0, 0.3),
+                );
+                let s = if k % 7 == 0 { 0.2 } else { 0.03 };
+                let mut v = || c + Vec3A::new(rng.uniform_f32(-s, s), rng.uniform_f32(-s, s), rng.uniform_f32(-s, s));
+                if k % 3 == 0 {
+                    let (a, b) = (v(), v());
+                    let b = Vec3A::new(b.x, b.y, a.z);
+                    [a, b, b + Vec3A::new(1e-3, 0.0, 0.0)]
+                } else {
+                    [v(), v(), v()]
+                }
+            })
+            .collect();
+        let copies: Vec<_> = soup.iter().step_by(5).copied().collect();
+        soup.extend(copies);
+        let bvh = FlatBvh::build(&soup);
+        let wide = Bvh4::from_binary(&bvh);
+        let tris: Vec<TriangleEdges> = bvh
+            .order
+            .iter()
+            .map(|&i| TriangleEdges::new(&soup[i as usize]))
+            .collect();
+        let (mut hits, mut blocked) = (0, 0);
+        for k in 0..3000 {
+            let active = if k % 5 == 0 {
+                (rng.next_u64() as u32) & 0xff
+            } else {
+                0xff
+            };
+            let eye = Vec3A::new(rng.uniform_f32(-0.2, 1.2), rng.uniform_f32(-0.2, 1.2), 0.6);
+            let base = Vec3A::new(rng.uniform_f32(-0.5, 0.5), rng.uniform_f32(-0.5, 0.5), -1.0);
+            let light = Vec3A::new(rng.uniform_f32(-0.5, 0.5), rng.uniform_f32(-0.5, 0.5), 1.0).normalize();
+            let ray = |i: usize| -> (Vec3A, Vec3A) {
+                match k % 3 {
+                    0 => (eye, base + Vec3A::new(i as f32 * 0.003, (i / 4) as f32 * 0.003, 0.0)),
+                    1 => (Vec3A::new(eye.x + i as f32 * 0.002, eye.y, rng_free(k, i) * 0.3), light),
+                    _ => (
+                        Vec3A::new(rng_free(k, i), rng_free(k + 1, i), 0.5),
+                        Vec3A::new(rng_free(k + 2, i) - 0.5, rng_free(k + 3, i) - 0.5, -1.0),
+                    ),
+                }
+            };
+            let p = Packet::new(active, ray);
+            let t_max = [
+                f32::INFINITY,
+                0.5,
+                f32::INFINITY,
+                0.4,
+                f32::INFINITY,
+                1.0,
+                0.3,
+                f32::INFINITY,
+            ];
+            let (t, tri) = closest(&wide, &tris, &p, t_max);
+            let occluded = any_hit(&wide, &tris, &p, f32::INFINITY);
+            for i in 0..LANES {
+                if active & (1 << i) == 0 {
+                    assert_eq!(occluded & (1 << i), 0);
+                    continue;
+                }
+                let (o, d) = ray(i);
+                let single = wide.closest(&tris, o, d, t_max[i]);
+                let packed = (tri[i] != u32::MAX).then_some((t[i], tri[i]));
+                assert_eq!(packed, single, "packet {k} lane {i}");
+                let b = wide.any_hit(&tris, o, d, f32::INFINITY);
+                assert_eq!(occluded & (1 << i) != 0, b, "packet {k} lane {i}");
+                hits += usize::from(single.is_some());
+                blocked += usize::from(b);
+            }
+        }
+        assert!(hits > 3000 && blocked > 3000, "{hits} hits, {blocked} blocked");
+    }
+
+    /// A fixed pseudo-random value in [0, 1) per (packet, lane).
+    fn rng_free(k: usize, i: usize) -> f32 {
+        crate::random::unit_f32(crate::random::sample_hash(k as u32, 7, i as u32, 0))
+    }
+}
