@@ -130,7 +130,7 @@ pub fn inverse(d: Vec3A) -> Vec3A {
 }
 
 /// The ray's parameter interval [near, far] inside a box (near clamped to
-/// 0; empty when near > far): the same arithmetic as [`slab`].
+/// 0; empty when near > far): the same arithmetic as the traversal's slab test.
 #[inline(always)]
 pub fn box_interval(node: &FlatNode, o: Vec3A, inv: Vec3A) -> (f32, f32) {
     let t1 = (Vec3A::from(node.min) - o) * inv;
