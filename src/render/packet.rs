@@ -87,8 +87,24 @@ struct Entry {
 #[inline(always)]
 fn slab8(bvh: &Bvh4, node: usize, child: usize, p: &Packet, t_max: &[f32; LANES]) -> (u32, [f32; LANES]) {
     let (min, max) = bvh.child_box(node, child);
+    #[cfg(target_arch = "x86_64")]
+    {
+        // SAFETY: SSE is part of the x86-64 baseline; unaligned loads of
+        // four floats from [f32; 8] arrays.
+        unsafe { slab8_sse(min, max, p, t_max) }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        slab8_lanes(min, max, p, t_max)
+    }
+}
+
+/// The lane-by-lane form of [`slab8`] (the reference for the SSE form).
+#[cfg_attr(target_arch = "x86_64", allow(dead_code))]
+#[inline(always)]
+fn slab8_lanes(min: [f32; 3], max: [f32; 3], p: &Packet, t_max: &[f32; LANES]) -> (u32, [f32; LANES]) {
     let mut near = [0.0f32; LANES];
-    let mut far = [0.0f32; LANES];
+    let mut mask = 0;
     for i in 0..LANES {
         let mut n = 0.0f32;
         let mut f = t_max[i];
@@ -99,13 +115,60 @@ fn slab8(bvh: &Bvh4, node: usize, child: usize, p: &Packet, t_max: &[f32; LANES]
             f = f.min(t1.max(t2));
         }
         near[i] = n;
-        far[i] = f;
-    }
-    let mut mask = 0;
-    for i in 0..LANES {
-        mask |= u32::from(near[i] <= far[i]) << i;
+        mask |= u32::from(n <= f) << i;
     }
     (mask & p.active, near)
+}
+
+/// [`slab8`] as two SSE halves of four rays. `minps`/`maxps` differ from
+/// `f32::min`/`max` only on NaN, which these products never are (finite
+/// boxes, origins and clamped reciprocals).
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn slab8_sse(min: [f32; 3], max: [f32; 3], p: &Packet, t_max: &[f32; LANES]) -> (u32, [f32; LANES]) {
+    use std::arch::x86_64::*;
+    let mut near = [0.0f32; LANES];
+    let mut mask = 0;
+    // SAFETY: see `slab8`; every pointer is to four floats inside an [f32; 8].
+    unsafe {
+        for half in 0..2 {
+            let at = 4 * half;
+            let mut n = _mm_setzero_ps();
+            let mut f = _mm_loadu_ps(t_max.as_ptr().add(at));
+            for a in 0..3 {
+                let o = _mm_loadu_ps(p.o[a].as_ptr().add(at));
+                let inv = _mm_loadu_ps(p.inv[a].as_ptr().add(at));
+                let t1 = _mm_mul_ps(_mm_sub_ps(_mm_set1_ps(min[a]), o), inv);
+                let t2 = _mm_mul_ps(_mm_sub_ps(_mm_set1_ps(max[a]), o), inv);
+                n = _mm_max_ps(n, _mm_min_ps(t1, t2));
+                f = _mm_min_ps(f, _mm_max_ps(t1, t2));
+            }
+            _mm_storeu_ps(near.as_mut_ptr().add(at), n);
+            mask |= (_mm_movemask_ps(_mm_cmple_ps(n, f)) as u32) << at;
+        }
+    }
+    (mask & p.active, near)
+}
+
+/// Lanes where `a[i] <= b[i]`.
+#[inline(always)]
+fn lanes_le(a: &[f32; LANES], b: &[f32; LANES]) -> u32 {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: SSE is part of the x86-64 baseline; loads of four floats.
+    unsafe {
+        use std::arch::x86_64::*;
+        let lo = _mm_movemask_ps(_mm_cmple_ps(_mm_loadu_ps(a.as_ptr()), _mm_loadu_ps(b.as_ptr())));
+        let hi = _mm_movemask_ps(_mm_cmple_ps(_mm_loadu_ps(a.as_ptr().add(4)), _mm_loadu_ps(b.as_ptr().add(4))));
+        (lo | (hi << 4)) as u32
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let mut m = 0;
+        for i in 0..LANES {
+            m |= u32::from(a[i] <= b[i]) << i;
+        }
+        m
+    }
 }
 
 /// Closest hits of a packet: `(t, triangle)` per lane, `(t_max, u32::MAX)`
@@ -167,11 +230,7 @@ pub fn closest(bvh: &Bvh4, tris: &[TriangleEdges], p: &Packet, t_max: [f32; LANE
             sp -= 1;
             // SAFETY: entries below `sp` were written by the push above.
             let e = unsafe { stack[sp].assume_init() };
-            let mut live = 0;
-            for i in 0..LANES {
-                live |= u32::from(e.near[i] <= best_t[i]) << i;
-            }
-            let live = live & e.rays;
+            let live = lanes_le(&e.near, &best_t) & e.rays;
             if live == 0 {
                 continue;
             }
@@ -363,6 +422,40 @@ mod tests {
             }
         }
         assert!(hits > 3000 && blocked > 3000, "{hits} hits, {blocked} blocked");
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn sse_slab_test_matches_the_lane_form() {
+        let mut rng = Rng::new(4);
+        let mut hits = 0;
+        for k in 0..20_000usize {
+            let mut v = || rng.uniform_f32(-1.0, 2.0);
+            let (a, b) = ([v(), v(), v()], [v(), v(), v()]);
+            let min = [a[0].min(b[0]), a[1].min(b[1]), a[2].min(b[2])];
+            let max = [a[0].max(b[0]), a[1].max(b[1]), a[2].max(b[2])];
+            let p = Packet::new(0xff, |i| {
+                let f = |j: usize| rng_free(8 * k + i, j);
+                let o = Vec3A::new(f(1) * 3.0 - 1.0, f(2) * 3.0 - 1.0, 1.5);
+                let d = Vec3A::new(f(3) - 0.5, if i % 3 == 0 { 0.0 } else { f(4) - 0.5 }, -1.0);
+                (o, d)
+            });
+            let t_max = std::array::from_fn(|i| if i % 2 == 0 { f32::INFINITY } else { rng_free(8 * k + i, 5) * 2.0 });
+            // SAFETY: SSE is part of the x86-64 baseline.
+            let (ma, na) = unsafe { slab8_sse(min, max, &p, &t_max) };
+            let (mb, nb) = slab8_lanes(min, max, &p, &t_max);
+            assert_eq!(ma, mb, "box {k}");
+            hits += ma.count_ones();
+            for i in 0..LANES {
+                if ma & (1 << i) != 0 {
+                    assert_eq!(na[i].to_bits(), nb[i].to_bits());
+                }
+            }
+            let (x, y) = (std::array::from_fn(|i| rng_free(k, i)), std::array::from_fn(|i| rng_free(k + 1, i)));
+            let expected = (0..LANES).fold(0, |m, i| m | (u32::from(x[i] <= y[i]) << i));
+            assert_eq!(lanes_le(&x, &y), expected);
+        }
+        assert!(hits > 10_000, "{hits}");
     }
 
     /// A fixed pseudo-random value in [0, 1) per (packet, lane).
