@@ -173,7 +173,12 @@ fn dump(dir: &Path, subdivide: u32) {
 /// Primary rays as 8-ray packets; the table as in `CpuTracer::closest`
 /// (analytic, first). Returns the rays that hit something.
 #[inline(always)]
-fn primary_packets(tracer: &CpuTracer, wide: &Bvh4, tris: &[TriangleEdges], rays: &[[Vec3A; 2]]) -> usize {
+fn primary_packets<const AVX: bool>(
+    tracer: &CpuTracer,
+    wide: &Bvh4,
+    tris: &[TriangleEdges],
+    rays: &[[Vec3A; 2]],
+) -> usize {
     rays.chunks(LANES)
         .map(|r| {
             let mut limit = [f32::INFINITY; LANES];
@@ -184,7 +189,8 @@ fn primary_packets(tracer: &CpuTracer, wide: &Bvh4, tris: &[TriangleEdges], rays
                 table |= u32::from(h.is_hit()) << i;
             }
             let p = Packet::new((1 << r.len()) - 1, |i| (r[i][0], r[i][1]));
-            let (_, tri) = packet::closest(wide, tris, &p, limit);
+            // SAFETY: `AVX` only from `primary_dispatch`'s AVX2 path.
+            let (_, tri) = unsafe { packet::closest::<AVX>(wide, tris, &p, limit) };
             (0..r.len())
                 .filter(|&i| tri[i] != u32::MAX || table & (1 << i) != 0)
                 .count()
@@ -194,11 +200,12 @@ fn primary_packets(tracer: &CpuTracer, wide: &Bvh4, tris: &[TriangleEdges], rays
 
 /// Shadow rays as 8-ray packets; returns the rays blocked.
 #[inline(always)]
-fn shadow_packets(wide: &Bvh4, tris: &[TriangleEdges], rays: &[[Vec3A; 2]]) -> usize {
+fn shadow_packets<const AVX: bool>(wide: &Bvh4, tris: &[TriangleEdges], rays: &[[Vec3A; 2]]) -> usize {
     rays.chunks(LANES)
         .map(|r| {
             let p = Packet::new((1 << r.len()) - 1, |i| (r[i][0], r[i][1]));
-            packet::any_hit(wide, tris, &p, f32::INFINITY).count_ones() as usize
+            // SAFETY: `AVX` only from `shadow_dispatch`'s AVX2 path.
+            unsafe { packet::any_hit::<AVX>(wide, tris, &p, f32::INFINITY) }.count_ones() as usize
         })
         .sum()
 }
@@ -217,12 +224,12 @@ fn primary_dispatch(tracer: &CpuTracer, wide: &Bvh4, tris: &[TriangleEdges], ray
     if has_avx2() {
         #[target_feature(enable = "avx2,sse4.1")]
         unsafe fn run(tracer: &CpuTracer, wide: &Bvh4, tris: &[TriangleEdges], rays: &[[Vec3A; 2]]) -> usize {
-            primary_packets(tracer, wide, tris, rays)
+            primary_packets::<true>(tracer, wide, tris, rays)
         }
         // SAFETY: the CPU has the features (checked above).
         return unsafe { run(tracer, wide, tris, rays) };
     }
-    primary_packets(tracer, wide, tris, rays)
+    primary_packets::<false>(tracer, wide, tris, rays)
 }
 
 /// `shadow_packets`, dispatched as `primary_dispatch`.
@@ -231,12 +238,12 @@ fn shadow_dispatch(wide: &Bvh4, tris: &[TriangleEdges], rays: &[[Vec3A; 2]]) -> 
     if has_avx2() {
         #[target_feature(enable = "avx2,sse4.1")]
         unsafe fn run(wide: &Bvh4, tris: &[TriangleEdges], rays: &[[Vec3A; 2]]) -> usize {
-            shadow_packets(wide, tris, rays)
+            shadow_packets::<true>(wide, tris, rays)
         }
         // SAFETY: the CPU has the features (checked above).
         return unsafe { run(wide, tris, rays) };
     }
-    shadow_packets(wide, tris, rays)
+    shadow_packets::<false>(wide, tris, rays)
 }
 
 fn trace(dir: &Path, subdivide: u32, traversal: Traversal, reps: usize) {

@@ -250,8 +250,11 @@ impl CpuTracer {
 
     /// `radiance` for a packet of rays: hit, surface and colour per lane
     /// (lanes outside `p.active` are left as misses).
+    ///
+    /// # Safety
+    /// With `AVX`, the CPU must have AVX (see `packet::closest`).
     #[inline(always)]
-    fn radiance_packet(&self, p: &Packet, rays: &[(Vec3A, Vec3A); LANES]) -> PacketRadiance {
+    unsafe fn radiance_packet<const AVX: bool>(&self, p: &Packet, rays: &[(Vec3A, Vec3A); LANES]) -> PacketRadiance {
         let mut out = PacketRadiance {
             hit: [Hit::NONE; LANES],
             surface: [None; LANES],
@@ -264,7 +267,8 @@ impl CpuTracer {
                 t_limit[i] = out.hit[i].t.min(f32::INFINITY);
             }
         }
-        let (t, tri) = packet::closest(&self.wide, &self.triangles, p, t_limit);
+        // SAFETY: passed on from the caller.
+        let (t, tri) = unsafe { packet::closest::<AVX>(&self.wide, &self.triangles, p, t_limit) };
         for i in 0..LANES {
             if p.active & (1 << i) == 0 {
                 continue;
@@ -294,7 +298,8 @@ impl CpuTracer {
                 let s = out.surface[i].as_ref().expect("cast lanes have a surface");
                 (shade::shadow_origin(&s.surface), dir)
             });
-            occluded[l] = packet::any_hit(&self.wide, &self.triangles, &shadow, f32::INFINITY);
+            // SAFETY: passed on from the caller.
+            occluded[l] = unsafe { packet::any_hit::<AVX>(&self.wide, &self.triangles, &shadow, f32::INFINITY) };
         }
         for i in 0..LANES {
             if let Some(s) = &out.surface[i] {
@@ -345,7 +350,8 @@ impl CpuTracer {
                     return;
                 }
                 let _ = avx2;
-                self.view_row(&ray, row, out);
+                // SAFETY: without AVX.
+                unsafe { self.view_row::<false>(&ray, row, out) };
             });
         debug_assert_eq!(frame.rgb.len(), w * h);
         frame
@@ -354,7 +360,10 @@ impl CpuTracer {
     /// One row of a view (see `render_view`).
     #[inline(always)]
     #[allow(clippy::needless_range_loop)] // lanes index several arrays
-    fn view_row(&self, ray: &ViewRays, row: usize, out: RowOut) {
+    ///
+    /// # Safety
+    /// With `AVX`, the CPU must have AVX (see `packet::closest`).
+    unsafe fn view_row<const AVX: bool>(&self, ray: &ViewRays, row: usize, out: RowOut) {
         let RowOut {
             rgb,
             depth,
@@ -371,7 +380,8 @@ impl CpuTracer {
                 for (i, r) in rays.iter_mut().enumerate().take(n) {
                     r.1 = cam.direction((start + i) as f32, row as f32);
                 }
-                let centre = self.radiance_packet(&Packet::new(active, |i| rays[i]), &rays);
+                // SAFETY: passed on from the caller.
+                let centre = unsafe { self.radiance_packet::<AVX>(&Packet::new(active, |i| rays[i]), &rays) };
                 let mut color = centre.color;
                 for i in 0..n {
                     if let Some(s) = centre.surface[i] {
@@ -386,7 +396,8 @@ impl CpuTracer {
                         let (du, dv) = jitter(ray.seed, ray.view_index, pixel, s);
                         r.1 = cam.direction((start + i) as f32 + du, row as f32 + dv);
                     }
-                    let sample = self.radiance_packet(&Packet::new(active, |i| rays[i]), &rays);
+                    // SAFETY: passed on from the caller.
+                    let sample = unsafe { self.radiance_packet::<AVX>(&Packet::new(active, |i| rays[i]), &rays) };
                     for i in 0..n {
                         color[i] += sample.color[i];
                     }
@@ -422,7 +433,8 @@ impl CpuTracer {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,sse4.1")]
     unsafe fn view_row_avx2(&self, ray: &ViewRays, row: usize, out: RowOut) {
-        self.view_row(ray, row, out)
+        // SAFETY: this function runs only where the CPU has AVX2.
+        unsafe { self.view_row::<true>(ray, row, out) }
     }
 
     /// Renders a top-down orthographic height map sampled at the grid's
@@ -461,7 +473,8 @@ impl CpuTracer {
                     return;
                 }
                 let _ = avx2;
-                self.heightmap_row(&cam, spp, seed, row, out);
+                // SAFETY: without AVX.
+                unsafe { self.heightmap_row::<false>(&cam, spp, seed, row, out) };
             });
         map
     }
@@ -469,7 +482,10 @@ impl CpuTracer {
     /// One row of a height map (see `render_heightmap`).
     #[inline(always)]
     #[allow(clippy::needless_range_loop)] // lanes index several arrays
-    fn heightmap_row(&self, cam: &OrthoCamera, spp: u32, seed: u32, row: usize, out: RowOut) {
+    ///
+    /// # Safety
+    /// With `AVX`, the CPU must have AVX (see `packet::closest`).
+    unsafe fn heightmap_row<const AVX: bool>(&self, cam: &OrthoCamera, spp: u32, seed: u32, row: usize, out: RowOut) {
         let RowOut {
             rgb,
             depth: height,
@@ -486,7 +502,8 @@ impl CpuTracer {
                 for (i, r) in rays.iter_mut().enumerate().take(n) {
                     r.0 = cam.origin(row as f64, (start + i) as f64);
                 }
-                let centre = self.radiance_packet(&Packet::new(active, |i| rays[i]), &rays);
+                // SAFETY: passed on from the caller.
+                let centre = unsafe { self.radiance_packet::<AVX>(&Packet::new(active, |i| rays[i]), &rays) };
                 let mut color = centre.color;
                 for i in 0..n {
                     if let Some(s) = centre.surface[i] {
@@ -505,7 +522,8 @@ impl CpuTracer {
                         let (dr, dc) = jitter(seed, u32::MAX, pixel, s);
                         r.0 = cam.origin(row as f64 + f64::from(dr), (start + i) as f64 + f64::from(dc));
                     }
-                    let sample = self.radiance_packet(&Packet::new(active, |i| rays[i]), &rays);
+                    // SAFETY: passed on from the caller.
+                    let sample = unsafe { self.radiance_packet::<AVX>(&Packet::new(active, |i| rays[i]), &rays) };
                     for i in 0..n {
                         color[i] += sample.color[i];
                     }
@@ -542,7 +560,8 @@ impl CpuTracer {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,sse4.1")]
     unsafe fn heightmap_row_avx2(&self, cam: &OrthoCamera, spp: u32, seed: u32, row: usize, out: RowOut) {
-        self.heightmap_row(cam, spp, seed, row, out)
+        // SAFETY: this function runs only where the CPU has AVX2.
+        unsafe { self.heightmap_row::<true>(cam, spp, seed, row, out) }
     }
 }
 

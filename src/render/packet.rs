@@ -85,8 +85,19 @@ struct Entry {
 /// before their `t_max`, and their entry distances (the single-ray slab
 /// arithmetic lane by lane).
 #[inline(always)]
-fn slab8(bvh: &Bvh4, node: usize, child: usize, p: &Packet, t_max: &[f32; LANES]) -> (u32, [f32; LANES]) {
+fn slab8<const AVX: bool>(
+    bvh: &Bvh4,
+    node: usize,
+    child: usize,
+    p: &Packet,
+    t_max: &[f32; LANES],
+) -> (u32, [f32; LANES]) {
     let (min, max) = bvh.child_box(node, child);
+    #[cfg(target_arch = "x86_64")]
+    if AVX {
+        // SAFETY: `AVX` is only set by callers compiled with AVX2 (see `closest`).
+        return unsafe { slab8_avx(min, max, p, t_max) };
+    }
     #[cfg(target_arch = "x86_64")]
     {
         // SAFETY: SSE is part of the x86-64 baseline; unaligned loads of
@@ -150,6 +161,32 @@ unsafe fn slab8_sse(min: [f32; 3], max: [f32; 3], p: &Packet, t_max: &[f32; LANE
     (mask & p.active, near)
 }
 
+/// [`slab8`] as one AVX operation per step over the eight rays (the same
+/// per-lane arithmetic as the SSE form).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+#[inline]
+unsafe fn slab8_avx(min: [f32; 3], max: [f32; 3], p: &Packet, t_max: &[f32; LANES]) -> (u32, [f32; LANES]) {
+    use std::arch::x86_64::*;
+    let mut near = [0.0f32; LANES];
+    // SAFETY: every pointer is to eight floats of an [f32; 8].
+    unsafe {
+        let mut n = _mm256_setzero_ps();
+        let mut f = _mm256_loadu_ps(t_max.as_ptr());
+        for a in 0..3 {
+            let o = _mm256_loadu_ps(p.o[a].as_ptr());
+            let inv = _mm256_loadu_ps(p.inv[a].as_ptr());
+            let t1 = _mm256_mul_ps(_mm256_sub_ps(_mm256_set1_ps(min[a]), o), inv);
+            let t2 = _mm256_mul_ps(_mm256_sub_ps(_mm256_set1_ps(max[a]), o), inv);
+            n = _mm256_max_ps(n, _mm256_min_ps(t1, t2));
+            f = _mm256_min_ps(f, _mm256_max_ps(t1, t2));
+        }
+        _mm256_storeu_ps(near.as_mut_ptr(), n);
+        let mask = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(n, f)) as u32;
+        (mask & p.active, near)
+    }
+}
+
 /// Lanes where `a[i] <= b[i]`.
 #[inline(always)]
 fn lanes_le(a: &[f32; LANES], b: &[f32; LANES]) -> u32 {
@@ -158,7 +195,10 @@ fn lanes_le(a: &[f32; LANES], b: &[f32; LANES]) -> u32 {
     unsafe {
         use std::arch::x86_64::*;
         let lo = _mm_movemask_ps(_mm_cmple_ps(_mm_loadu_ps(a.as_ptr()), _mm_loadu_ps(b.as_ptr())));
-        let hi = _mm_movemask_ps(_mm_cmple_ps(_mm_loadu_ps(a.as_ptr().add(4)), _mm_loadu_ps(b.as_ptr().add(4))));
+        let hi = _mm_movemask_ps(_mm_cmple_ps(
+            _mm_loadu_ps(a.as_ptr().add(4)),
+            _mm_loadu_ps(b.as_ptr().add(4)),
+        ));
         (lo | (hi << 4)) as u32
     }
     #[cfg(not(target_arch = "x86_64"))]
@@ -173,10 +213,20 @@ fn lanes_le(a: &[f32; LANES], b: &[f32; LANES]) -> u32 {
 
 /// Closest hits of a packet: `(t, triangle)` per lane, `(t_max, u32::MAX)`
 /// where a ray hits nothing before its `t_max` — per ray the answer of
-/// [`Bvh4::closest`].
+/// [`Bvh4::closest`]. `AVX`: box tests in 256-bit operations; the caller
+/// must be compiled with AVX2 (the tracer's `*_avx2` row functions), so
+/// only `unsafe` code may set it.
+///
+/// # Safety
+/// With `AVX`, the CPU must have AVX.
 #[inline(always)]
 #[allow(clippy::needless_range_loop)] // lanes index several arrays
-pub fn closest(bvh: &Bvh4, tris: &[TriangleEdges], p: &Packet, t_max: [f32; LANES]) -> ([f32; LANES], [u32; LANES]) {
+pub unsafe fn closest<const AVX: bool>(
+    bvh: &Bvh4,
+    tris: &[TriangleEdges],
+    p: &Packet,
+    t_max: [f32; LANES],
+) -> ([f32; LANES], [u32; LANES]) {
     let mut best_t = t_max;
     let mut best = [u32::MAX; LANES];
     if bvh.node_count() == 0 || p.active == 0 {
@@ -198,7 +248,7 @@ pub fn closest(bvh: &Bvh4, tris: &[TriangleEdges], p: &Packet, t_max: [f32; LANE
             if valid & (1 << child) == 0 {
                 continue;
             }
-            let (mask, near) = slab8(bvh, node, child, p, &best_t);
+            let (mask, near) = slab8::<AVX>(bvh, node, child, p, &best_t);
             let mask = mask & rays;
             if mask == 0 {
                 continue;
@@ -277,9 +327,12 @@ fn leaf_interval(min: [f32; 3], max: [f32; 3], p: &Packet, r: usize) -> (f32, f3
 }
 
 /// Which rays of a packet hit any triangle in (0, t_max): a bit per lane —
-/// per ray the answer of [`Bvh4::any_hit`].
+/// per ray the answer of [`Bvh4::any_hit`]. `AVX` as in [`closest`].
+///
+/// # Safety
+/// With `AVX`, the CPU must have AVX.
 #[inline(always)]
-pub fn any_hit(bvh: &Bvh4, tris: &[TriangleEdges], p: &Packet, t_max: f32) -> u32 {
+pub unsafe fn any_hit<const AVX: bool>(bvh: &Bvh4, tris: &[TriangleEdges], p: &Packet, t_max: f32) -> u32 {
     let mut blocked = 0u32;
     if bvh.node_count() == 0 || p.active == 0 {
         return 0;
@@ -303,7 +356,7 @@ pub fn any_hit(bvh: &Bvh4, tris: &[TriangleEdges], p: &Packet, t_max: f32) -> u3
             if valid & (1 << lane) == 0 {
                 continue;
             }
-            let (mask, _) = slab8(bvh, node, lane, p, &limit);
+            let (mask, _) = slab8::<AVX>(bvh, node, lane, p, &limit);
             let mask = mask & rays & !blocked;
             if mask == 0 {
                 continue;
@@ -404,8 +457,15 @@ mod tests {
                 0.3,
                 f32::INFINITY,
             ];
-            let (t, tri) = closest(&wide, &tris, &p, t_max);
-            let occluded = any_hit(&wide, &tris, &p, f32::INFINITY);
+            // SAFETY: without AVX.
+            let (t, tri) = unsafe { closest::<false>(&wide, &tris, &p, t_max) };
+            let occluded = unsafe { any_hit::<false>(&wide, &tris, &p, f32::INFINITY) };
+            #[cfg(target_arch = "x86_64")]
+            if is_x86_feature_detected!("avx") {
+                // SAFETY: the CPU has AVX.
+                assert_eq!(unsafe { closest::<true>(&wide, &tris, &p, t_max) }, (t, tri));
+                assert_eq!(unsafe { any_hit::<true>(&wide, &tris, &p, f32::INFINITY) }, occluded);
+            }
             for i in 0..LANES {
                 if active & (1 << i) == 0 {
                     assert_eq!(occluded & (1 << i), 0);
@@ -440,18 +500,37 @@ mod tests {
                 let d = Vec3A::new(f(3) - 0.5, if i % 3 == 0 { 0.0 } else { f(4) - 0.5 }, -1.0);
                 (o, d)
             });
-            let t_max = std::array::from_fn(|i| if i % 2 == 0 { f32::INFINITY } else { rng_free(8 * k + i, 5) * 2.0 });
+            let t_max = std::array::from_fn(|i| {
+                if i % 2 == 0 {
+                    f32::INFINITY
+                } else {
+                    rng_free(8 * k + i, 5) * 2.0
+                }
+            });
             // SAFETY: SSE is part of the x86-64 baseline.
             let (ma, na) = unsafe { slab8_sse(min, max, &p, &t_max) };
             let (mb, nb) = slab8_lanes(min, max, &p, &t_max);
             assert_eq!(ma, mb, "box {k}");
+            if is_x86_feature_detected!("avx") {
+                // SAFETY: the CPU has AVX.
+                let (mc, nc) = unsafe { slab8_avx(min, max, &p, &t_max) };
+                assert_eq!(mc, mb, "box {k}");
+                for i in 0..LANES {
+                    if mc & (1 << i) != 0 {
+                        assert_eq!(nc[i].to_bits(), nb[i].to_bits());
+                    }
+                }
+            }
             hits += ma.count_ones();
             for i in 0..LANES {
                 if ma & (1 << i) != 0 {
                     assert_eq!(na[i].to_bits(), nb[i].to_bits());
                 }
             }
-            let (x, y) = (std::array::from_fn(|i| rng_free(k, i)), std::array::from_fn(|i| rng_free(k + 1, i)));
+            let (x, y) = (
+                std::array::from_fn(|i| rng_free(k, i)),
+                std::array::from_fn(|i| rng_free(k + 1, i)),
+            );
             let expected = (0..LANES).fold(0, |m, i| m | (u32::from(x[i] <= y[i]) << i));
             assert_eq!(lanes_le(&x, &y), expected);
         }
