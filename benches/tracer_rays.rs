@@ -250,8 +250,7 @@ fn trace(dir: &Path, subdivide: u32, traversal: Traversal, reps: usize) {
     let (_, world) = world(subdivide);
     let mut tracer = CpuTracer::new(world);
     tracer.set_traversal(traversal);
-    let wide = Bvh4::from_binary(tracer.bvh());
-    let tris: Vec<TriangleEdges> = tracer.world.positions.iter().map(TriangleEdges::new).collect();
+    let (wide, tris) = (tracer.wide_bvh(), tracer.triangle_edges());
     let packets = traversal == Traversal::Packet8;
     let primary = read_rays(&dir.join("primary.f32"));
     let shadow = read_rays(&dir.join("shadow.f32"));
@@ -269,7 +268,7 @@ fn trace(dir: &Path, subdivide: u32, traversal: Traversal, reps: usize) {
                         .filter(|[o, d]| tracer.closest(*o, *d, f32::INFINITY).is_hit())
                         .count();
                 }
-                primary_dispatch(&tracer, &wide, &tris, c)
+                primary_dispatch(&tracer, wide, tris, c)
             })
             .sum::<usize>();
         let t1 = Instant::now();
@@ -279,7 +278,7 @@ fn trace(dir: &Path, subdivide: u32, traversal: Traversal, reps: usize) {
                 if !packets {
                     return c.iter().filter(|[o, d]| tracer.occluded(*o, *d)).count();
                 }
-                shadow_dispatch(&wide, &tris, c)
+                shadow_dispatch(wide, tris, c)
             })
             .sum::<usize>();
         let t2 = Instant::now();

@@ -155,19 +155,12 @@ unsafe fn slab4_sse(node: &Node4, ray: &RayLanes, t_max: f32) -> (u32, [f32; 4],
     }
 }
 
-/// The binary traversal's reciprocal direction (1/eps for tiny components).
+/// The ray with the binary traversal's reciprocal direction.
 #[inline(always)]
 fn ray_lanes(o: Vec3A, d: Vec3A) -> RayLanes {
-    let f = |x: f32| {
-        if x.abs() <= f32::EPSILON {
-            x.signum() / f32::EPSILON
-        } else {
-            1.0 / x
-        }
-    };
     RayLanes {
-        o: [o.x, o.y, o.z],
-        inv: [f(d.x), f(d.y), f(d.z)],
+        o: o.to_array(),
+        inv: super::bvh::inverse(d).to_array(),
     }
 }
 
@@ -379,13 +372,18 @@ fn area(n: &super::bvh::FlatNode) -> f32 {
     e[0] * e[1] + e[1] * e[2] + e[2] * e[0]
 }
 
+/// Random triangle soups for the traversal tests (here and in `packet`).
 #[cfg(test)]
-mod tests {
-    use super::*;
+pub(crate) mod test_soup {
+    use glam::Vec3A;
+
     use crate::random::Rng;
 
-    fn random_soup(rng: &mut Rng, n: usize) -> Vec<[Vec3A; 3]> {
-        (0..n)
+    /// `n` triangles in the unit square up to 0.3 m: mostly small, every
+    /// 7th large, every 3rd a flat 1 mm sliver (hits with large rounding),
+    /// plus a copy of every 5th (coincident triangles, so ties occur).
+    pub(crate) fn random_soup(rng: &mut Rng, n: usize) -> Vec<[Vec3A; 3]> {
+        let mut soup: Vec<[Vec3A; 3]> = (0..n)
             .map(|k| {
                 let c = Vec3A::new(
                     rng.uniform_f32(0.0, 1.0),
@@ -395,7 +393,6 @@ mod tests {
                 let s = if k % 7 == 0 { 0.2 } else { 0.03 };
                 let mut v = || c + Vec3A::new(rng.uniform_f32(-s, s), rng.uniform_f32(-s, s), rng.uniform_f32(-s, s));
                 if k % 3 == 0 {
-                    // A flat sliver, as keyboards have: hits with large rounding.
                     let (a, b) = (v(), v());
                     let b = Vec3A::new(b.x, b.y, a.z);
                     [a, b, b + Vec3A::new(1e-3, 0.0, 0.0)]
@@ -403,8 +400,18 @@ mod tests {
                     [v(), v(), v()]
                 }
             })
-            .collect()
+            .collect();
+        let copies: Vec<_> = soup.iter().step_by(5).copied().collect();
+        soup.extend(copies);
+        soup
     }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::test_soup::random_soup;
+    use super::*;
+    use crate::random::Rng;
 
     /// Both queries give the binary traversal's answers bit for bit, on
     /// random soups (with coincident copies, so ties occur) and rays from
@@ -413,9 +420,7 @@ mod tests {
     fn wide_traversal_matches_the_binary_one() {
         let mut rng = Rng::new(11);
         for &n in &[1usize, 2, 3, 5, 40, 3000] {
-            let mut soup = random_soup(&mut rng, n);
-            let copies: Vec<_> = soup.iter().step_by(5).copied().collect();
-            soup.extend(copies);
+            let soup = random_soup(&mut rng, n);
             let bvh = FlatBvh::build(&soup);
             let wide = Bvh4::from_binary(&bvh);
             let tris: Vec<TriangleEdges> = bvh

@@ -129,6 +129,16 @@ impl CpuTracer {
         &self.bvh
     }
 
+    /// The 4-wide BVH over the same triangles.
+    pub fn wide_bvh(&self) -> &Bvh4 {
+        &self.wide
+    }
+
+    /// The triangles in leaf order, prepared for intersection.
+    pub fn triangle_edges(&self) -> &[TriangleEdges] {
+        &self.triangles
+    }
+
     /// Chooses the traversal (the outputs are the same; for tests and benchmarks).
     pub fn set_traversal(&mut self, traversal: Traversal) {
         self.traversal = traversal;
@@ -264,7 +274,7 @@ impl CpuTracer {
         for i in 0..LANES {
             if p.active & (1 << i) != 0 {
                 out.hit[i] = self.table_hit(rays[i].0, rays[i].1, f32::INFINITY);
-                t_limit[i] = out.hit[i].t.min(f32::INFINITY);
+                t_limit[i] = out.hit[i].t;
             }
         }
         // SAFETY: passed on from the caller.
@@ -313,6 +323,53 @@ impl CpuTracer {
     /// enough lights for the per-packet shadow masks).
     fn packets(&self) -> bool {
         self.traversal == Traversal::Packet8 && self.world.lights.len() <= MAX_PACKET_LIGHTS
+    }
+
+    /// One image row traced eight pixels at a time: `ray(col, sample)` is
+    /// the ray of a pixel's sample (sample 0 the pixel centre, which gives
+    /// the label, instance and `depth_of` its hit), RGB the mean of `spp`
+    /// samples — the single-ray rows' arithmetic, pixel by pixel.
+    ///
+    /// # Safety
+    /// With `AVX`, the CPU must have AVX (see `packet::closest`).
+    #[inline(always)]
+    #[allow(clippy::needless_range_loop)] // lanes index several arrays
+    unsafe fn packet_row<const AVX: bool>(
+        &self,
+        out: RowOut,
+        spp: u32,
+        ray: impl Fn(usize, u32) -> (Vec3A, Vec3A),
+        depth_of: impl Fn(&Hit, &SurfaceHit) -> f32,
+    ) {
+        let w = out.rgb.len();
+        for start in (0..w).step_by(LANES) {
+            let n = (w - start).min(LANES);
+            let active = (1u32 << n) - 1;
+            let mut rays = [(Vec3A::ZERO, Vec3A::ZERO); LANES];
+            let mut color = [Vec3::ZERO; LANES];
+            for sample in 0..spp.max(1) {
+                for (i, r) in rays.iter_mut().enumerate().take(n) {
+                    *r = ray(start + i, sample);
+                }
+                // SAFETY: passed on from the caller.
+                let traced = unsafe { self.radiance_packet::<AVX>(&Packet::new(active, |i| rays[i]), &rays) };
+                for i in 0..n {
+                    if sample == 0 {
+                        color[i] = traced.color[i];
+                        if let Some(s) = &traced.surface[i] {
+                            out.depth[start + i] = depth_of(&traced.hit[i], s);
+                            out.labels[start + i] = s.class_id;
+                            out.instances[start + i] = s.instance_id;
+                        }
+                    } else {
+                        color[i] += traced.color[i];
+                    }
+                }
+            }
+            for i in 0..n {
+                out.rgb[start + i] = encode_rgb(color[i] / spp as f32);
+            }
+        }
     }
 
     /// Renders a perspective view: RGB from `spp` samples (sample 0 at the
@@ -373,39 +430,21 @@ impl CpuTracer {
         let (cam, spp) = (ray.cam, ray.spp);
         let w = rgb.len();
         if self.packets() {
-            for start in (0..w).step_by(LANES) {
-                let n = (w - start).min(LANES);
-                let active = (1u32 << n) - 1;
-                let mut rays = [(cam.origin, Vec3A::ZERO); LANES];
-                for (i, r) in rays.iter_mut().enumerate().take(n) {
-                    r.1 = cam.direction((start + i) as f32, row as f32);
+            let out = RowOut {
+                rgb,
+                depth,
+                labels,
+                instances,
+            };
+            let ray = |col: usize, sample: u32| {
+                if sample == 0 {
+                    return (cam.origin, cam.direction(col as f32, row as f32));
                 }
-                // SAFETY: passed on from the caller.
-                let centre = unsafe { self.radiance_packet::<AVX>(&Packet::new(active, |i| rays[i]), &rays) };
-                let mut color = centre.color;
-                for i in 0..n {
-                    if let Some(s) = centre.surface[i] {
-                        depth[start + i] = centre.hit[i].t;
-                        labels[start + i] = s.class_id;
-                        instances[start + i] = s.instance_id;
-                    }
-                }
-                for s in 1..spp {
-                    for (i, r) in rays.iter_mut().enumerate().take(n) {
-                        let pixel = (row * w + start + i) as u32;
-                        let (du, dv) = jitter(ray.seed, ray.view_index, pixel, s);
-                        r.1 = cam.direction((start + i) as f32 + du, row as f32 + dv);
-                    }
-                    // SAFETY: passed on from the caller.
-                    let sample = unsafe { self.radiance_packet::<AVX>(&Packet::new(active, |i| rays[i]), &rays) };
-                    for i in 0..n {
-                        color[i] += sample.color[i];
-                    }
-                }
-                for i in 0..n {
-                    rgb[start + i] = encode_rgb(color[i] / spp as f32);
-                }
-            }
+                let (du, dv) = jitter(ray.seed, ray.view_index, (row * w + col) as u32, sample);
+                (cam.origin, cam.direction(col as f32 + du, row as f32 + dv))
+            };
+            // SAFETY: passed on from the caller.
+            unsafe { self.packet_row::<AVX>(out, spp, ray, |hit, _| hit.t) };
             return;
         }
         for col in 0..w {
@@ -495,43 +534,28 @@ impl CpuTracer {
         let cols = rgb.len();
         let dir = OrthoCamera::DIRECTION;
         if self.packets() {
-            for start in (0..cols).step_by(LANES) {
-                let n = (cols - start).min(LANES);
-                let active = (1u32 << n) - 1;
-                let mut rays = [(Vec3A::ZERO, dir); LANES];
-                for (i, r) in rays.iter_mut().enumerate().take(n) {
-                    r.0 = cam.origin(row as f64, (start + i) as f64);
+            let out = RowOut {
+                rgb,
+                depth: height,
+                labels,
+                instances,
+            };
+            let ray = |col: usize, sample: u32| {
+                if sample == 0 {
+                    return (cam.origin(row as f64, col as f64), dir);
                 }
-                // SAFETY: passed on from the caller.
-                let centre = unsafe { self.radiance_packet::<AVX>(&Packet::new(active, |i| rays[i]), &rays) };
-                let mut color = centre.color;
-                for i in 0..n {
-                    if let Some(s) = centre.surface[i] {
-                        height[start + i] = if centre.hit[i].triangle == HIT_TABLE {
-                            0.0
-                        } else {
-                            s.surface.position.z.max(0.0)
-                        };
-                        labels[start + i] = s.class_id;
-                        instances[start + i] = s.instance_id;
-                    }
+                let (dr, dc) = jitter(seed, u32::MAX, (row * cols + col) as u32, sample);
+                (cam.origin(row as f64 + f64::from(dr), col as f64 + f64::from(dc)), dir)
+            };
+            let height_of = |hit: &Hit, s: &SurfaceHit| {
+                if hit.triangle == HIT_TABLE {
+                    0.0
+                } else {
+                    s.surface.position.z.max(0.0)
                 }
-                for s in 1..spp {
-                    for (i, r) in rays.iter_mut().enumerate().take(n) {
-                        let pixel = (row * cols + start + i) as u32;
-                        let (dr, dc) = jitter(seed, u32::MAX, pixel, s);
-                        r.0 = cam.origin(row as f64 + f64::from(dr), (start + i) as f64 + f64::from(dc));
-                    }
-                    // SAFETY: passed on from the caller.
-                    let sample = unsafe { self.radiance_packet::<AVX>(&Packet::new(active, |i| rays[i]), &rays) };
-                    for i in 0..n {
-                        color[i] += sample.color[i];
-                    }
-                }
-                for i in 0..n {
-                    rgb[start + i] = encode_rgb(color[i] / spp as f32);
-                }
-            }
+            };
+            // SAFETY: passed on from the caller.
+            unsafe { self.packet_row::<AVX>(out, spp, ray, height_of) };
             return;
         }
         for col in 0..cols {

@@ -392,6 +392,7 @@ mod tests {
     use super::*;
     use crate::random::Rng;
     use crate::render::bvh::FlatBvh;
+    use crate::render::bvh4::test_soup::random_soup;
 
     /// Every lane gets the single-ray answer, on soups with slivers and
     /// coincident copies, for coherent packets (a camera's neighbouring
@@ -399,26 +400,7 @@ mod tests {
     #[test]
     fn packets_match_single_rays() {
         let mut rng = Rng::new(21);
-        let mut soup: Vec<[Vec3A; 3]> = (0..3000)
-            .map(|k| {
-                let c = Vec3A::new(
-                    rng.uniform_f32(0.0, 1.0),
-                    rng.uniform_f32(0.0, 1.0),
-                    rng.uniform_f32(0.0, 0.3),
-                );
-                let s = if k % 7 == 0 { 0.2 } else { 0.03 };
-                let mut v = || c + Vec3A::new(rng.uniform_f32(-s, s), rng.uniform_f32(-s, s), rng.uniform_f32(-s, s));
-                if k % 3 == 0 {
-                    let (a, b) = (v(), v());
-                    let b = Vec3A::new(b.x, b.y, a.z);
-                    [a, b, b + Vec3A::new(1e-3, 0.0, 0.0)]
-                } else {
-                    [v(), v(), v()]
-                }
-            })
-            .collect();
-        let copies: Vec<_> = soup.iter().step_by(5).copied().collect();
-        soup.extend(copies);
+        let soup = random_soup(&mut rng, 3000);
         let bvh = FlatBvh::build(&soup);
         let wide = Bvh4::from_binary(&bvh);
         let tris: Vec<TriangleEdges> = bvh
