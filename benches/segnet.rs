@@ -49,6 +49,10 @@ fn main() {
         .filter(|w| w[0] == "--config")
         .map(|w| (w[1].clone(), std::path::PathBuf::from(&w[1])))
         .collect();
+    if args.iter().any(|a| a == "--layers") {
+        bench_layers(reps);
+        return;
+    }
     if configs.is_empty() {
         let models = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
         configs = vec![
@@ -66,6 +70,107 @@ fn main() {
     for (name, arch) in archs {
         println!("\n### {name} architecture\n");
         bench_arch(arch, reps, forward_only);
+    }
+}
+
+/// GFLOP/s of a 1024 x 1024 x 1024 sgemm by the `gemm` crate on all
+/// threads (best of five): the machine's own matrix multiply, in process.
+/// (numpy's OpenBLAS, the yardstick, runs within a few per cent of
+/// it; docs/performance.md has both.)
+fn sgemm_gflops() -> f64 {
+    let n = 1024usize;
+    let a: Vec<f32> = (0..n * n).map(|i| (i % 7) as f32 * 0.1).collect();
+    let b: Vec<f32> = (0..n * n).map(|i| (i % 5) as f32 * 0.1).collect();
+    let mut c = vec![0.0f32; n * n];
+    let best = (0..5)
+        .map(|_| {
+            let t = Instant::now();
+            // SAFETY: all three matrices are n x n, row-major.
+            unsafe {
+                gemm::gemm(
+                    n,
+                    n,
+                    n,
+                    c.as_mut_ptr(),
+                    1,
+                    n as isize,
+                    false,
+                    a.as_ptr(),
+                    1,
+                    n as isize,
+                    b.as_ptr(),
+                    1,
+                    n as isize,
+                    0.0,
+                    1.0,
+                    false,
+                    false,
+                    false,
+                    gemm::Parallelism::Rayon(0),
+                );
+            }
+            t.elapsed().as_secs_f64()
+        })
+        .fold(f64::INFINITY, f64::min);
+    2.0 * (n * n * n) as f64 / best / 1e9
+}
+
+/// `--layers`: each 3x3 layer shape of the bundled view network at
+/// 240x320 by the direct kernel and by Winograd's F(2x2, 3x3), alternated.
+fn bench_layers(reps: usize) {
+    use viewmap::segnet::nhwc::{Activations, PackedConv, Store, WinogradConv};
+    let mut rng = Rng::new(5);
+    println!("| layer (cin -> cout at h x w) | GFLOP | direct | Winograd |");
+    println!("| --- | --- | --- | --- |");
+    let shapes = [
+        (3, 8, 240, 320),
+        (8, 8, 240, 320),
+        (8, 16, 120, 160),
+        (16, 16, 120, 160),
+        (16, 32, 60, 80),
+        (32, 32, 60, 80),
+        (32, 64, 30, 40),
+        (64, 64, 30, 40),
+        (64, 128, 16, 20),
+        (128, 128, 16, 20),
+        (128, 64, 30, 40),
+        (64, 32, 60, 80),
+        (32, 16, 120, 160),
+        (16, 8, 240, 320),
+    ];
+    for (cin, cout, h, w) in shapes {
+        let x = Tensor::from_vec(
+            1,
+            cin,
+            h,
+            w,
+            (0..cin * h * w).map(|_| rng.uniform_f32(-1.0, 1.0)).collect(),
+        );
+        let x = Activations::from_nchw(&x);
+        let weight: Vec<f32> = (0..cout * cin * 9).map(|_| rng.uniform_f32(-0.1, 0.1)).collect();
+        let scale = vec![1.0f32; cout];
+        let shift = vec![0.01f32; cout];
+        let direct = PackedConv::new(cin, cout, 3, &weight, &scale, &shift, Store::AffineRelu);
+        let winograd = WinogradConv::new(cin, cout, &weight, &scale, &shift, Store::AffineRelu);
+        let (mut td, mut tw) = (Vec::new(), Vec::new());
+        for _ in 0..reps.max(5) {
+            td.push(time_s(1, || {
+                direct.apply(&x);
+            }));
+            tw.push(time_s(1, || {
+                winograd.apply(&x);
+            }));
+        }
+        let flops = 2.0 * 9.0 * (cin * cout * h * w) as f64;
+        let (td, tw) = (median(td), median(tw));
+        println!(
+            "| {cin} -> {cout} at {h}x{w} | {:.3} | {:.2} ms = {:.0} GFLOP/s | {:.2} ms = {:.0} GFLOP/s |",
+            flops / 1e9,
+            td * 1e3,
+            flops / td / 1e9,
+            tw * 1e3,
+            flops / tw / 1e9
+        );
     }
 }
 
@@ -118,6 +223,34 @@ fn bench_arch(arch: ArchConfig, reps: usize, forward_only: bool) {
         "| view forward, batch 8, per view | {:.1} ms = {:.1} GFLOP/s |",
         t8 * 1e3,
         f1 / t8 / 1e9
+    );
+    // The network alone on encoded inputs: the direct NHWC kernels against
+    // the im2col + GEMM path they replaced, alternated.
+    let rgb_v = Tensor::from_vec(1, 3, h, w, (0..3 * h * w).map(|_| rng.uniform_f32(-1.0, 1.0)).collect());
+    let geo_v = Tensor::from_vec(1, 2, h, w, (0..2 * h * w).map(|_| rng.uniform_f32(-1.0, 1.0)).collect());
+    let (mut direct, mut gemm_path) = (Vec::new(), Vec::new());
+    for _ in 0..reps {
+        direct.push(time_s(1, || {
+            net.infer(&rgb_v, &geo_v);
+        }));
+        gemm_path.push(time_s(1, || {
+            net.infer_gemm(&rgb_v, &geo_v);
+        }));
+    }
+    let (direct, gemm_path) = (median(direct), median(gemm_path));
+    println!(
+        "| network alone, batch 1: direct NHWC kernels / im2col + GEMM | {:.1} ms = {:.1} GFLOP/s / {:.1} ms = {:.1} GFLOP/s ({:.2}x) |",
+        direct * 1e3,
+        f1 / direct / 1e9,
+        gemm_path * 1e3,
+        f1 / gemm_path / 1e9,
+        gemm_path / direct
+    );
+    let yardstick = sgemm_gflops();
+    println!(
+        "| yardstick: the gemm crate's sgemm, 1024², all threads | {:.1} GFLOP/s (network alone: {:.2}x) |",
+        yardstick,
+        f1 / direct / 1e9 / yardstick
     );
     if forward_only {
         return;

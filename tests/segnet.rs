@@ -458,3 +458,251 @@ fn view_confusion_tool_counts_a_scene_by_hand() {
         "{stdout}"
     );
 }
+
+/// An f64 image: (channels, h, w, values).
+struct F64Image {
+    c: usize,
+    h: usize,
+    w: usize,
+    v: Vec<f64>,
+}
+
+/// The network's inference in f64 from the definitions (3x3 same-padded
+/// convolutions, batch norm on running statistics, ReLU, 2x2 max pooling,
+/// nearest upsampling, the global context, the 1x1 classifier): the exact
+/// answer both fp32 paths are measured against.
+fn infer_f64(net: &Network, rgb: &Tensor, geo: &Tensor) -> Vec<f64> {
+    use rayon::prelude::*;
+    use viewmap::segnet::model::ConvModule;
+    let to64 = |t: &Tensor| F64Image {
+        c: t.c,
+        h: t.h,
+        w: t.w,
+        v: t.data.iter().map(|&x| f64::from(x)).collect(),
+    };
+    let conv = |x: &F64Image, m: &ConvModule| -> F64Image {
+        let (h, w, cin, cout) = (x.h, x.w, x.c, m.conv.cout);
+        let eps = f64::from(viewmap::segnet::ops::BN_EPS);
+        let v: Vec<f64> = (0..cout)
+            .into_par_iter()
+            .flat_map_iter(|co| {
+                let mut plane = vec![0.0f64; h * w];
+                for ci in 0..cin {
+                    let src = &x.v[ci * h * w..(ci + 1) * h * w];
+                    for ky in 0..3 {
+                        for kx in 0..3 {
+                            let k = f64::from(m.conv.weight[(co * cin + ci) * 9 + ky * 3 + kx]);
+                            for y in 0..h {
+                                let sy = y as isize + ky as isize - 1;
+                                if sy < 0 || sy >= h as isize {
+                                    continue;
+                                }
+                                for xx in 0..w {
+                                    let sx = xx as isize + kx as isize - 1;
+                                    if sx >= 0 && sx < w as isize {
+                                        plane[y * w + xx] += k * src[sy as usize * w + sx as usize];
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+                let bn = &m.bn;
+                let scale = f64::from(bn.gamma[co]) / (f64::from(bn.running_var[co]) + eps).sqrt();
+                let shift = f64::from(bn.beta[co]) - f64::from(bn.running_mean[co]) * scale;
+                plane.into_iter().map(move |v| (v * scale + shift).max(0.0))
+            })
+            .collect();
+        F64Image { c: cout, h, w, v }
+    };
+    let add = |a: &mut F64Image, b: &F64Image| a.v.iter_mut().zip(&b.v).for_each(|(a, b)| *a += b);
+    let pool = |x: &F64Image| {
+        let (h, w) = (x.h / 2, x.w / 2);
+        let mut v = vec![0.0; x.c * h * w];
+        for c in 0..x.c {
+            for y in 0..h {
+                for xx in 0..w {
+                    let at = |dy: usize, dx: usize| x.v[(c * x.h + 2 * y + dy) * x.w + 2 * xx + dx];
+                    v[(c * h + y) * w + xx] = at(0, 0).max(at(0, 1)).max(at(1, 0)).max(at(1, 1));
+                }
+            }
+        }
+        F64Image { c: x.c, h, w, v }
+    };
+    let up = |x: &F64Image| {
+        let (h, w) = (2 * x.h, 2 * x.w);
+        let mut v = vec![0.0; x.c * h * w];
+        for c in 0..x.c {
+            for y in 0..h {
+                for xx in 0..w {
+                    v[(c * h + y) * w + xx] = x.v[(c * x.h + y / 2) * x.w + xx / 2];
+                }
+            }
+        }
+        F64Image { c: x.c, h, w, v }
+    };
+    let (mut a, mut b) = (to64(rgb), to64(geo));
+    let mut skips = Vec::new();
+    let stages = net.arch.stages();
+    for s in 0..stages {
+        for j in 0..net.arch.convs_per_stage {
+            a = conv(&a, &net.encoder[0][s][j]);
+            b = conv(&b, &net.encoder[1][s][j]);
+        }
+        add(&mut a, &b);
+        if s + 1 < stages {
+            let pooled = pool(&a);
+            skips.push(std::mem::replace(&mut a, pooled));
+            b = pool(&b);
+        }
+    }
+    if let Some(g) = &net.context {
+        let (c, hw) = (g.channels, a.h * a.w);
+        let mean: Vec<f64> = (0..c)
+            .map(|ch| a.v[ch * hw..(ch + 1) * hw].iter().sum::<f64>() / hw as f64)
+            .collect();
+        let hidden: Vec<f64> = (0..c)
+            .map(|k| {
+                let s: f64 = (0..c).map(|j| f64::from(g.hidden_weight[k * c + j]) * mean[j]).sum();
+                (f64::from(g.hidden_bias[k]) + s).max(0.0)
+            })
+            .collect();
+        for ch in 0..c {
+            let z: f64 = f64::from(g.out_bias[ch])
+                + (0..c)
+                    .map(|k| f64::from(g.out_weight[ch * c + k]) * hidden[k])
+                    .sum::<f64>();
+            a.v[ch * hw..(ch + 1) * hw].iter_mut().for_each(|v| *v += z);
+        }
+    }
+    for (d, step) in net.decoder.iter().enumerate() {
+        let s = stages - 2 - d;
+        a = conv(&up(&a), &step[0]);
+        add(&mut a, &skips[s]);
+        a = conv(&a, &step[1]);
+    }
+    let cl = &net.classifier;
+    let hw = a.h * a.w;
+    let mut logits = vec![0.0f64; cl.cout * hw];
+    for co in 0..cl.cout {
+        let bias = cl.bias.as_ref().map_or(0.0, |b| f64::from(b[co]));
+        for p in 0..hw {
+            logits[co * hw + p] = bias
+                + (0..cl.cin)
+                    .map(|ci| f64::from(cl.weight[co * cl.cin + ci]) * a.v[ci * hw + p])
+                    .sum::<f64>();
+        }
+    }
+    // Softmax per pixel.
+    let c = cl.cout;
+    for p in 0..hw {
+        let max = (0..c).map(|k| logits[k * hw + p]).fold(f64::NEG_INFINITY, f64::max);
+        let sum: f64 = (0..c).map(|k| (logits[k * hw + p] - max).exp()).sum();
+        for k in 0..c {
+            logits[k * hw + p] = (logits[k * hw + p] - max).exp() / sum;
+        }
+    }
+    logits
+}
+
+/// Inference's direct NHWC kernels (Winograd for most layers) against the
+/// im2col + GEMM path the training uses, both against the exact (f64)
+/// answer, on both bundled models and a rendered test scene's views and
+/// height map. Neither fp32 path is exact: the deep view network (with
+/// its global context) turns rounding into probability differences of
+/// about 1e-4, so the direct kernels must be as close to the exact
+/// answer as the GEMM path within a small factor, and give the same
+/// label wherever the exact answer's top two classes are more than 1e-3
+/// apart.
+#[test]
+fn direct_kernels_are_as_exact_as_the_gemm_path_on_the_bundled_models() {
+    use viewmap::segnet::label::load_model;
+    use viewmap::segnet::loss::softmax;
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = tmp.path().join("scene");
+    run_ok(
+        bin()
+            .args([
+                "render", "--seed", "11", "--split", "test", "--views", "2", "--crops", "0",
+            ])
+            .args(["--no-previews", "--out"])
+            .arg(&scene),
+    );
+    let mut cases = Vec::new();
+    for v in 0..2 {
+        let rgb = viewmap::io::png::read_rgb8(&scene.join(format!("views/{v:06}_rgb.png"))).unwrap();
+        let depth = viewmap::io::exr::read_y(&scene.join(format!("views/{v:06}_depth.exr"))).unwrap();
+        cases.push((Task::View, rgb, depth.2));
+    }
+    let rgb = viewmap::io::png::read_rgb8(&scene.join("heightmap/rgb.png")).unwrap();
+    let height = viewmap::io::exr::read_y(&scene.join("heightmap/height.exr")).unwrap();
+    cases.push((Task::Map, rgb, height.2));
+    for (task, (w, h, rgb), geometry) in cases {
+        let model = load_model(None, task).unwrap();
+        let spec = &model.input;
+        let s = model.network.arch.stride();
+        let (w, h) = (w as usize, h as usize);
+        let (pw, ph) = (w.div_ceil(s) * s, h.div_ceil(s) * s);
+        let mut rgb_t = Tensor::zeros(1, 3, ph, pw);
+        let mut geo_t = Tensor::zeros(1, 2, ph, pw);
+        for y in 0..h {
+            for x in 0..w {
+                let (i, o) = (y * w + x, y * pw + x);
+                for (c, &v) in rgb[i].iter().enumerate() {
+                    rgb_t.data[c * ph * pw + o] = (f32::from(v) / 255.0 - spec.rgb_mean) / spec.rgb_std;
+                }
+                let g = geometry[i];
+                if g.is_finite() && (task == Task::Map || g > 0.0) {
+                    geo_t.data[o] = (g - spec.geometry_offset_m) / spec.geometry_scale_m;
+                    geo_t.data[ph * pw + o] = 1.0;
+                }
+            }
+        }
+        let direct = softmax(&model.network.infer(&rgb_t, &geo_t));
+        let reference = softmax(&model.network.infer_gemm(&rgb_t, &geo_t));
+        let exact = infer_f64(&model.network, &rgb_t, &geo_t);
+        let worst = |t: &Tensor| {
+            t.data
+                .iter()
+                .zip(&exact)
+                .map(|(&a, &b)| (f64::from(a) - b).abs())
+                .fold(0.0f64, f64::max)
+        };
+        let between = direct
+            .data
+            .iter()
+            .zip(&reference.data)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        let (err_direct, err_gemm) = (worst(&direct), worst(&reference));
+        let plane = ph * pw;
+        let argmax = |p: usize, v: &dyn Fn(usize) -> f64| {
+            (0..4)
+                .max_by(|&a, &b| v(a * plane + p).total_cmp(&v(b * plane + p)))
+                .unwrap()
+        };
+        let (mut flips, mut clear) = (0, 0);
+        for p in 0..plane {
+            let mut e: Vec<f64> = (0..4).map(|c| exact[c * plane + p]).collect();
+            let truth = argmax(p, &|i| exact[i]);
+            e.sort_by(|a, b| b.total_cmp(a));
+            if e[0] - e[1] > 1e-3 {
+                clear += 1;
+                flips += usize::from(argmax(p, &|i| f64::from(direct.data[i])) != truth);
+            }
+        }
+        eprintln!(
+            "{task:?}: max |dp| against f64: direct kernels {err_direct:.2e}, im2col + GEMM {err_gemm:.2e}; \
+             between them {between:.2e}; {flips} labels differ from f64's of {clear} clear pixels"
+        );
+        // Measured: 6.5e-5 / 4.9e-5 and 2.8e-5 / 0.9e-5 on the views,
+        // 0.8e-5 / 0.7e-5 on the map (separate multiplies and adds round
+        // twice where the GEMM's fused multiply-adds round once).
+        assert!(
+            err_direct <= 1e-4 && err_direct <= 4.0 * err_gemm + 1e-6,
+            "{task:?}: direct kernels {err_direct} from the exact answer, GEMM {err_gemm}"
+        );
+        assert!(between <= 1e-3, "{task:?}: the two paths differ by {between}");
+        assert_eq!(flips, 0, "{task:?}: labels changed");
+    }
+}

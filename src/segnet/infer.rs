@@ -49,35 +49,40 @@ type TileResult = ((usize, usize), Tensor, (usize, usize));
 /// pixels outside the image are zero (invalid).
 fn encode_window(model: &Model, img: &Input, win: Window, rgb: &mut Tensor, geo: &mut Tensor, b: usize) {
     let Window { x0, y0, w, h } = win;
+    assert_eq!((rgb.w, rgb.h, geo.w, geo.h), (w, h, w, h), "window size");
     let spec = &model.input;
-    let hw = w * h;
     let depth = spec.geometry == "z_depth_m";
-    for y in 0..h {
-        for x in 0..w {
-            let (sx, sy) = (x0 + x, y0 + y);
-            let o = y * w + x;
-            if sx >= img.width || sy >= img.height {
-                for c in 0..3 {
-                    rgb.data[(b * 3 + c) * hw + o] = 0.0;
+    // One task per row of the window (pixel runs of w are rows).
+    let rows = rgb
+        .pixel_chunks_mut(w)
+        .into_iter()
+        .zip(geo.pixel_chunks_mut(w))
+        .filter(|((image, _, _), _)| *image == b);
+    rows.par_bridge()
+        .for_each(|((_, start, mut rgb_row), (_, _, mut geo_row))| {
+            let sy = y0 + start / w;
+            for x in 0..w {
+                let sx = x0 + x;
+                if sx >= img.width || sy >= img.height {
+                    for plane in rgb_row.iter_mut().chain(geo_row.iter_mut()) {
+                        plane[x] = 0.0;
+                    }
+                    continue;
                 }
-                geo.data[(b * 2) * hw + o] = 0.0;
-                geo.data[(b * 2 + 1) * hw + o] = 0.0;
-                continue;
+                let i = sy * img.width + sx;
+                for (c, plane) in rgb_row.iter_mut().enumerate() {
+                    plane[x] = (f32::from(img.rgb[i][c]) / 255.0 - spec.rgb_mean) / spec.rgb_std;
+                }
+                let g = img.geometry[i];
+                let valid = g.is_finite() && (!depth || g > 0.0);
+                geo_row[0][x] = if valid {
+                    (g - spec.geometry_offset_m) / spec.geometry_scale_m
+                } else {
+                    0.0
+                };
+                geo_row[1][x] = if valid { 1.0 } else { 0.0 };
             }
-            let i = sy * img.width + sx;
-            for c in 0..3 {
-                rgb.data[(b * 3 + c) * hw + o] = (f32::from(img.rgb[i][c]) / 255.0 - spec.rgb_mean) / spec.rgb_std;
-            }
-            let g = img.geometry[i];
-            let valid = g.is_finite() && (!depth || g > 0.0);
-            geo.data[(b * 2) * hw + o] = if valid {
-                (g - spec.geometry_offset_m) / spec.geometry_scale_m
-            } else {
-                0.0
-            };
-            geo.data[(b * 2 + 1) * hw + o] = if valid { 1.0 } else { 0.0 };
-        }
-    }
+        });
 }
 
 fn round_up(v: usize, m: usize) -> usize {

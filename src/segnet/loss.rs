@@ -8,22 +8,23 @@ use crate::classes::NO_LABEL;
 
 /// Softmax of logits (N, C, H, W) per pixel, in place into probabilities.
 pub fn softmax(logits: &Tensor) -> Tensor {
-    let (c, hw) = (logits.c, logits.plane());
     let mut out = logits.clone();
-    out.data.par_chunks_mut(c * hw).for_each(|img| {
-        for p in 0..hw {
-            let max = (0..c).map(|k| img[k * hw + p]).fold(f32::NEG_INFINITY, f32::max);
-            let mut sum = 0.0;
-            for k in 0..c {
-                let e = (img[k * hw + p] - max).exp();
-                img[k * hw + p] = e;
-                sum += e;
+    out.pixel_chunks_mut(4096)
+        .into_par_iter()
+        .for_each(|(_, _, mut planes)| {
+            for p in 0..planes[0].len() {
+                let max = planes.iter().map(|k| k[p]).fold(f32::NEG_INFINITY, f32::max);
+                let mut sum = 0.0;
+                for k in planes.iter_mut() {
+                    let e = (k[p] - max).exp();
+                    k[p] = e;
+                    sum += e;
+                }
+                for k in planes.iter_mut() {
+                    k[p] /= sum;
+                }
             }
-            for k in 0..c {
-                img[k * hw + p] /= sum;
-            }
-        }
-    });
+        });
     out
 }
 

@@ -4,6 +4,9 @@
 //! - [`ops`]: tensors and the layers' forward and backward passes
 //!   (im2col + GEMM convolutions in parallel row tiles, batch norm, ReLU,
 //!   pooling, upsampling, dropout).
+//! - [`nhwc`]: inference's kernels on NHWC activations (direct convolution
+//!   with batch norm and ReLU fused, pooling, upsampling), the same bits
+//!   on every CPU.
 //! - [`model`]: the architecture ([`ArchConfig`]), parameters, inference,
 //!   training pass, and the receptive field computed from the layers.
 //! - [`loss`], [`optim`]: cross-entropy (ignores 255), Adam with decay.
@@ -24,8 +27,8 @@
 //!   normalisation, training record, metrics); [`record`]: the records it
 //!   carries (its schema), which train / calibrate / evaluate fill in.
 //!
-//! Inside, the stack is one way (tests/layering.rs checks it): ops -> loss /
-//! optim -> model -> record -> file -> infer -> data -> evaluate -> label /
+//! Inside, the stack is one way (tests/layering.rs checks it): ops -> nhwc /
+//! loss / optim -> model -> record -> file -> infer -> data -> evaluate -> label /
 //! calibrate -> train.
 //!
 //! Why not burn: the design proposed burn 0.22 with its `flex` CPU backend,
@@ -42,6 +45,7 @@ pub mod infer;
 pub mod label;
 pub mod loss;
 pub mod model;
+pub mod nhwc;
 pub mod ops;
 pub mod optim;
 pub mod record;

@@ -68,6 +68,25 @@ impl Tensor {
         out
     }
 
+    /// The tensor cut into runs of up to `chunk` pixels of one image, each
+    /// as (image, first pixel, its slice of every channel plane): disjoint
+    /// pieces that per-pixel work can run on in parallel.
+    pub fn pixel_chunks_mut(&mut self, chunk: usize) -> Vec<(usize, usize, Vec<&mut [f32]>)> {
+        let (c, hw) = (self.c, self.plane());
+        let mut out = Vec::new();
+        for (b, image) in self.data.chunks_mut(c * hw).enumerate() {
+            let mut planes: Vec<_> = image.chunks_mut(hw).map(|p| p.chunks_mut(chunk)).collect();
+            for start in (0..hw).step_by(chunk) {
+                let pieces = planes
+                    .iter_mut()
+                    .map(|p| p.next().expect("one piece per plane"))
+                    .collect();
+                out.push((b, start, pieces));
+            }
+        }
+        out
+    }
+
     /// Adds `other` element-wise (same shape).
     pub fn add_assign(&mut self, other: &Tensor) {
         assert_eq!(self.shape(), other.shape(), "add: shapes differ");

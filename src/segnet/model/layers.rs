@@ -90,26 +90,36 @@ impl GlobalContext {
         for (m, values) in mean.iter_mut().zip(x.data.chunks_exact(plane)) {
             *m = (values.iter().map(|&v| f64::from(v)).sum::<f64>() / plane as f64) as f32;
         }
-        let mut hidden = vec![0.0f32; x.n * c];
-        let mut z = vec![0.0f32; c];
-        for b in 0..x.n {
+        let (hidden, z) = self.hidden_and_shifts(&mean, x.n);
+        for (values, &shift) in x.data.chunks_exact_mut(plane).zip(&z) {
+            values.iter_mut().for_each(|v| *v += shift);
+        }
+        ContextCache { mean, hidden }
+    }
+
+    /// What [`forward`](Self::forward) adds to each channel of each sample
+    /// (`[b * C + ch]`), given the channel means (`[b * C + ch]`).
+    pub(super) fn shifts(&self, mean: &[f32], n: usize) -> Vec<f32> {
+        self.hidden_and_shifts(mean, n).1
+    }
+
+    /// The hidden activations and the shifts, per sample.
+    fn hidden_and_shifts(&self, mean: &[f32], n: usize) -> (Vec<f32>, Vec<f32>) {
+        let c = self.channels;
+        let mut hidden = vec![0.0f32; n * c];
+        let mut z = vec![0.0f32; n * c];
+        for b in 0..n {
             let m = &mean[b * c..(b + 1) * c];
             let a = &mut hidden[b * c..(b + 1) * c];
             for (k, a_k) in a.iter_mut().enumerate() {
                 let row = &self.hidden_weight[k * c..(k + 1) * c];
                 *a_k = (self.hidden_bias[k] + dot(row, m)).max(0.0);
             }
-            for (ch, z_ch) in z.iter_mut().enumerate() {
+            for (ch, z_ch) in z[b * c..(b + 1) * c].iter_mut().enumerate() {
                 *z_ch = self.out_bias[ch] + dot(&self.out_weight[ch * c..(ch + 1) * c], a);
             }
-            for (ch, &shift) in z.iter().enumerate() {
-                let start = (b * c + ch) * plane;
-                for v in &mut x.data[start..start + plane] {
-                    *v += shift;
-                }
-            }
         }
-        ContextCache { mean, hidden }
+        (hidden, z)
     }
 
     /// Given the gradient `dy` of the module's output, turns it into the

@@ -12,12 +12,14 @@
 //! forward and backward passes), `surgery` (grow, widen, revive, add
 //! global context: new networks that start computing what an old one did).
 
+use super::nhwc::{self, Activations, Conv3x3, PackedConv, Store};
 use super::ops::{
     BN_EPS, BatchNorm, BnCache, ConvWeights, Tensor, bn_backward, bn_forward_train, channel_stats, conv_affine_relu,
     conv_backward, conv_forward, dropout_mask, maxpool_backward, maxpool_forward, relu_backward, relu_inplace,
     upsample_backward, upsample_forward,
 };
 use crate::random::Rng;
+use rayon::prelude::*;
 
 mod arch;
 mod layers;
@@ -42,6 +44,41 @@ pub struct Network {
     pub decoder: Vec<[ConvModule; 2]>,
     /// The 1x1 classifier (with bias: calibration offsets live there).
     pub classifier: ConvWeights,
+    /// Inference's packed conv modules.
+    pub packed: PackCache,
+}
+
+/// Inference's conv modules packed for the NHWC kernels (batch norm
+/// folded in), kept between calls for as long as the weights they were
+/// packed from are unchanged: packing a pass's weights costs a tenth of
+/// the pass. Every call compares the weights with the copy it holds, so
+/// training and surgery, which change the public fields, never meet
+/// stale packs. Clones start empty; it never takes part in equality.
+#[derive(Default)]
+pub struct PackCache(std::sync::Mutex<Option<std::sync::Arc<PackedModules>>>);
+
+/// The packs and the weights they came from.
+struct PackedModules {
+    source: Vec<f32>,
+    modules: Vec<Conv3x3>,
+}
+
+impl Clone for PackCache {
+    fn clone(&self) -> Self {
+        PackCache::default()
+    }
+}
+
+impl PartialEq for PackCache {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
+}
+
+impl std::fmt::Debug for PackCache {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("PackCache")
+    }
 }
 
 /// Gradients, with the same layout as the parameters (flattened).
@@ -96,6 +133,7 @@ impl Network {
             context,
             decoder,
             classifier,
+            packed: PackCache::default(),
         }
     }
 
@@ -213,9 +251,100 @@ impl Network {
             .sum()
     }
 
+    /// The conv modules in a fixed order: encoder branch, stage, module;
+    /// then decoder step, module.
+    fn modules(&self) -> impl Iterator<Item = &ConvModule> {
+        self.encoder
+            .iter()
+            .flatten()
+            .flatten()
+            .chain(self.decoder.iter().flatten())
+    }
+
+    /// Index in [`modules`](Self::modules) of encoder module j of stage s of a branch.
+    fn encoder_index(&self, branch: usize, s: usize, j: usize) -> usize {
+        (branch * self.arch.stages() + s) * self.arch.convs_per_stage + j
+    }
+
+    /// The packed conv modules, from the cache when the weights match it.
+    fn packed_modules(&self) -> std::sync::Arc<PackedModules> {
+        let source: Vec<&[f32]> = self
+            .modules()
+            .flat_map(|m| {
+                let bn = &m.bn;
+                [
+                    &m.conv.weight[..],
+                    &bn.gamma,
+                    &bn.beta,
+                    &bn.running_mean,
+                    &bn.running_var,
+                ]
+            })
+            .collect();
+        let mut cache = self.packed.0.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(p) = cache.as_ref() {
+            let total: usize = source.iter().map(|s| s.len()).sum();
+            let mut held = p.source.iter();
+            if total == p.source.len()
+                && source.iter().all(|s| {
+                    s.iter()
+                        .all(|v| held.next().is_some_and(|h| h.to_bits() == v.to_bits()))
+                })
+            {
+                return p.clone();
+            }
+        }
+        let modules: Vec<&ConvModule> = self.modules().collect();
+        let packed = std::sync::Arc::new(PackedModules {
+            source: source.concat(),
+            modules: modules
+                .par_iter()
+                .map(|m| {
+                    let (scale, shift) = folded_batch_norm(m);
+                    Conv3x3::new(
+                        m.conv.cin,
+                        m.conv.cout,
+                        &m.conv.weight,
+                        &scale,
+                        &shift,
+                        Store::AffineRelu,
+                    )
+                })
+                .collect(),
+        });
+        *cache = Some(packed.clone());
+        packed
+    }
+
     /// Inference: logits (N, C, H, W) of inputs whose H and W are multiples
-    /// of the stride (batch norm on running statistics, no dropout).
+    /// of the stride (batch norm on running statistics, no dropout), by the
+    /// direct NHWC kernels of [`nhwc`](crate::segnet::nhwc).
     pub fn infer(&self, rgb: &Tensor, geo: &Tensor) -> Tensor {
+        self.check_input(rgb);
+        let packed = self.packed_modules();
+        let modules = &packed.modules;
+        let (mut y, skips) = self.encode_nhwc(modules, rgb, geo);
+        if let Some(g) = &self.context {
+            let shift = g.shifts(&y.channel_means(), y.n);
+            y.add_per_channel(&shift);
+        }
+        let decoder0 = self.encoder_index(2, 0, 0);
+        for d in 0..self.decoder.len() {
+            let s = self.arch.stages() - 2 - d;
+            y = modules[decoder0 + 2 * d].apply_add(&nhwc::upsample(&y), &skips[s]);
+            y = modules[decoder0 + 2 * d + 1].apply(&y);
+        }
+        let c = &self.classifier;
+        let bias = c.bias.clone().unwrap_or_else(|| vec![0.0; c.cout]);
+        PackedConv::new(c.cin, c.cout, c.k, &c.weight, &[], &bias, Store::Bias)
+            .apply(&y)
+            .to_nchw()
+    }
+
+    /// [`infer`](Self::infer) by the training's NCHW operations (im2col +
+    /// GEMM): the reference the direct kernels are tested against, and the
+    /// benchmark's baseline.
+    pub fn infer_gemm(&self, rgb: &Tensor, geo: &Tensor) -> Tensor {
         let (mut y, skips) = self.encode(rgb, geo);
         if let Some(g) = &self.context {
             g.forward(&mut y);
@@ -236,10 +365,7 @@ impl Network {
         )
     }
 
-    /// The encoder in inference mode: the bottleneck (fused features of the
-    /// deepest stage) and the skips (fused features of every other stage,
-    /// shallowest first).
-    fn encode(&self, rgb: &Tensor, geo: &Tensor) -> (Tensor, Vec<Tensor>) {
+    fn check_input(&self, rgb: &Tensor) {
         let stride = self.arch.stride();
         assert!(
             rgb.h % stride == 0 && rgb.w % stride == 0,
@@ -247,6 +373,38 @@ impl Network {
             rgb.h,
             rgb.w
         );
+    }
+
+    /// [`encode`](Self::encode) on NHWC activations.
+    fn encode_nhwc(&self, modules: &[Conv3x3], rgb: &Tensor, geo: &Tensor) -> (Activations, Vec<Activations>) {
+        let module = |branch, s, j| &modules[self.encoder_index(branch, s, j)];
+        let (mut x_rgb, mut x_geo) = (Activations::from_nchw(rgb), Activations::from_nchw(geo));
+        let mut skips = Vec::new();
+        let last = self.arch.convs_per_stage - 1;
+        for s in 0..self.arch.stages() {
+            for j in 0..=last {
+                x_geo = module(1, s, j).apply(&x_geo);
+                // The stage's last RGB module adds the depth branch as it stores.
+                x_rgb = if j == last {
+                    module(0, s, j).apply_add(&x_rgb, &x_geo)
+                } else {
+                    module(0, s, j).apply(&x_rgb)
+                };
+            }
+            if s + 1 < self.arch.stages() {
+                let pooled = nhwc::maxpool(&x_rgb);
+                skips.push(std::mem::replace(&mut x_rgb, pooled));
+                x_geo = nhwc::maxpool(&x_geo);
+            }
+        }
+        (x_rgb, skips)
+    }
+
+    /// The encoder in inference mode: the bottleneck (fused features of the
+    /// deepest stage) and the skips (fused features of every other stage,
+    /// shallowest first).
+    fn encode(&self, rgb: &Tensor, geo: &Tensor) -> (Tensor, Vec<Tensor>) {
+        self.check_input(rgb);
         let mut x_rgb = run_infer(&self.encoder[0][0][0], rgb);
         let mut x_geo = run_infer(&self.encoder[1][0][0], geo);
         let mut skips: Vec<Tensor> = Vec::new();
@@ -270,15 +428,21 @@ impl Network {
     }
 }
 
-/// A conv module in inference mode: batch norm on running statistics,
-/// folded into the convolution's epilogue with the ReLU.
-fn run_infer(m: &ConvModule, x: &Tensor) -> Tensor {
-    let (scale, shift): (Vec<f32>, Vec<f32>) = (0..m.conv.cout)
+/// A conv module's batch norm on running statistics as a per-channel
+/// scale and shift.
+fn folded_batch_norm(m: &ConvModule) -> (Vec<f32>, Vec<f32>) {
+    (0..m.conv.cout)
         .map(|c| {
             let s = m.bn.gamma[c] / (m.bn.running_var[c] + BN_EPS).sqrt();
             (s, m.bn.beta[c] - m.bn.running_mean[c] * s)
         })
-        .unzip();
+        .unzip()
+}
+
+/// A conv module in inference mode: batch norm on running statistics,
+/// folded into the convolution's epilogue with the ReLU.
+fn run_infer(m: &ConvModule, x: &Tensor) -> Tensor {
+    let (scale, shift) = folded_batch_norm(m);
     conv_affine_relu(x, &m.conv.weight, &scale, &shift, m.conv.cout)
 }
 

@@ -178,6 +178,7 @@ impl Network {
             context: None,
             decoder,
             classifier,
+            packed: PackCache::default(),
         })
     }
 

@@ -1,0 +1,238 @@
+//! Direct convolution (3x3 or 1x1, stride 1, "same" zero padding) on
+//! [`Activations`]: the weights packed as `[group][ky][kx][ci][Q *
+//! LANES]`, one output row per task, P pixels x Q vectors of sums in
+//! registers.
+
+use rayon::prelude::*;
+
+#[cfg(not(target_arch = "x86_64"))]
+use super::simd::Scalar;
+#[cfg(target_arch = "x86_64")]
+use super::simd::{Avx, Sse};
+use super::simd::{Epilogue, Isa, Op, Store, Taps, run_tiles};
+use super::{Activations, LANES, has_avx2};
+
+/// A convolution's weights packed for the kernel, with its per-channel
+/// scale and shift (padded channels: zero).
+#[derive(Clone, Debug)]
+pub struct PackedConv {
+    /// Input channels.
+    pub cin: usize,
+    /// Output channels.
+    pub cout: usize,
+    /// Kernel size: 3 or 1.
+    pub k: usize,
+    /// Output vectors per group (Q).
+    pub group: usize,
+    /// `[group][ky][kx][ci][Q][LANES]`.
+    weights: Vec<f32>,
+    scale: Vec<f32>,
+    shift: Vec<f32>,
+    store: Store,
+}
+
+/// Output vectors per group for `cout` channels: two where they pair up.
+pub(super) fn group_for(cout: usize) -> usize {
+    if cout.div_ceil(LANES) % 2 == 0 { 2 } else { 1 }
+}
+
+/// The per-channel scale and shift of a store, padded with zeros to a
+/// multiple of [`LANES`] (`scale` only for [`Store::AffineRelu`]).
+pub(super) fn padded_scale_shift(cout: usize, scale: &[f32], shift: &[f32], store: Store) -> (Vec<f32>, Vec<f32>) {
+    let padded = cout.div_ceil(LANES) * LANES;
+    let mut sc = vec![0.0f32; padded];
+    let mut sh = vec![0.0f32; padded];
+    if store == Store::AffineRelu {
+        sc[..cout].copy_from_slice(scale);
+    }
+    sh[..cout].copy_from_slice(shift);
+    (sc, sh)
+}
+
+impl PackedConv {
+    /// Packs `weight[co][ci * k*k + ky*k + kx]` (the layout of
+    /// [`ConvWeights`](super::ops::ConvWeights)); `scale` is used by
+    /// [`Store::AffineRelu`] only (pass an empty slice for a bias).
+    pub fn new(
+        cin: usize,
+        cout: usize,
+        k: usize,
+        weight: &[f32],
+        scale: &[f32],
+        shift: &[f32],
+        store: Store,
+    ) -> PackedConv {
+        assert!(k == 1 || k == 3, "kernel size {k}");
+        assert_eq!(weight.len(), cout * cin * k * k, "conv weight size");
+        assert_eq!(shift.len(), cout, "shift size");
+        let q = group_for(cout);
+        let padded = cout.div_ceil(LANES) * LANES;
+        let groups = padded / (q * LANES);
+        let kk = k * k;
+        let mut weights = vec![0.0f32; groups * kk * cin * q * LANES];
+        for co in 0..cout {
+            let (g, within) = (co / (q * LANES), co % (q * LANES));
+            for ci in 0..cin {
+                for t in 0..kk {
+                    weights[((g * kk + t) * cin + ci) * q * LANES + within] = weight[(co * cin + ci) * kk + t];
+                }
+            }
+        }
+        let (sc, sh) = padded_scale_shift(cout, scale, shift, store);
+        PackedConv {
+            cin,
+            cout,
+            k,
+            group: q,
+            weights,
+            scale: sc,
+            shift: sh,
+            store,
+        }
+    }
+
+    /// The convolution (stride 1, "same" zero padding) of `x`.
+    pub fn apply(&self, x: &Activations) -> Activations {
+        self.apply_isa(x, None, has_avx2())
+    }
+
+    /// The convolution of `x` with `residual` (of the output's shape) added
+    /// after batch norm and ReLU.
+    pub fn apply_add(&self, x: &Activations, residual: &Activations) -> Activations {
+        self.apply_isa(x, Some(residual), has_avx2())
+    }
+
+    /// [`apply`](Self::apply) or [`apply_add`](Self::apply_add) by the AVX2
+    /// build (`avx2`, which the CPU must have) or the portable one.
+    pub(super) fn apply_isa(&self, x: &Activations, residual: Option<&Activations>, avx2: bool) -> Activations {
+        assert_eq!(x.c, self.cin, "conv input channels");
+        check_residual(residual, self.cout, x, self.store);
+        let mut out = Activations::bordered(x.n, self.cout, x.h, x.w);
+        let out_stride = out.stride;
+        out.interior_rows_mut().into_par_iter().for_each(|(b, y, dst)| {
+            let job = RowJob {
+                conv: self,
+                x,
+                b,
+                y,
+                out_stride,
+                residual,
+            };
+            #[cfg(target_arch = "x86_64")]
+            if avx2 {
+                // SAFETY: the CPU has AVX2 (checked at run time).
+                unsafe { job.run_avx2(dst) };
+                return;
+            }
+            let _ = avx2;
+            job.run(dst);
+        });
+        out
+    }
+}
+
+/// Checks that a residual has the output's shape (and the store adds one).
+pub(super) fn check_residual(residual: Option<&Activations>, cout: usize, x: &Activations, store: Store) {
+    if let Some(r) = residual {
+        assert_eq!((r.n, r.c, r.h, r.w), (x.n, cout, x.h, x.w), "residual shape");
+        assert_eq!(store, Store::AffineRelu, "a residual follows batch norm and ReLU");
+    }
+}
+
+/// One output row of one image.
+struct RowJob<'a> {
+    conv: &'a PackedConv,
+    x: &'a Activations,
+    b: usize,
+    y: usize,
+    /// Floats per output pixel.
+    out_stride: usize,
+    /// What the store adds after batch norm and ReLU (the output's layout).
+    residual: Option<&'a Activations>,
+}
+
+impl RowJob<'_> {
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn run_avx2(&self, dst: &mut [f32]) {
+        // SAFETY: as `run`'s; AVX is enabled here.
+        unsafe {
+            match self.conv.group {
+                2 => self.groups::<Avx, 2, 6>(dst),
+                _ => self.groups::<Avx, 1, 8>(dst),
+            }
+        }
+    }
+
+    /// Fills the row's pixels (`dst`: the output's padded row).
+    fn run(&self, dst: &mut [f32]) {
+        // SAFETY: SSE is part of the x86-64 baseline; `groups` stays in bounds.
+        #[cfg(target_arch = "x86_64")]
+        unsafe {
+            match self.conv.group {
+                2 => self.groups::<Sse, 4, 3>(dst),
+                _ => self.groups::<Sse, 2, 6>(dst),
+            }
+        }
+        // SAFETY: `groups` stays in bounds.
+        #[cfg(not(target_arch = "x86_64"))]
+        unsafe {
+            match self.conv.group {
+                2 => self.groups::<Scalar, 16, 1>(dst),
+                _ => self.groups::<Scalar, 8, 1>(dst),
+            }
+        }
+    }
+
+    /// Every group of output channels of the row, V vectors (of I::WIDTH
+    /// lanes) per pixel, P pixels at a time.
+    ///
+    /// # Safety
+    /// The instruction set must be available; `dst` is the output's padded row.
+    #[inline(always)]
+    unsafe fn groups<I: Isa, const V: usize, const P: usize>(&self, dst: &mut [f32]) {
+        let (conv, x) = (self.conv, self.x);
+        let w = x.w;
+        let out_stride = self.out_stride;
+        let lanes = conv.group * LANES;
+        assert_eq!(V * I::WIDTH, lanes, "vectors per group");
+        assert!(out_stride >= lanes && x.stride >= conv.cin && dst.len() >= (w + 2) * out_stride);
+        let per_group = conv.k * conv.k * conv.cin * lanes;
+        let groups = conv.weights.len() / per_group;
+        // The tap of output pixel 0 that is top-left (3x3) or centre (1x1).
+        let (dy, dx) = if conv.k == 3 { (-1, -1) } else { (0, 0) };
+        let src0 = x.offset(self.b, self.y as isize + dy, dx);
+        // The taps reach `k` rows of `w + k - 1` pixels from src0.
+        assert!(src0 + (conv.k - 1) * x.row_len() + (w + conv.k - 2) * x.stride + x.stride <= x.data.len());
+        let taps = Taps {
+            k: conv.k,
+            cin: conv.cin,
+            pixel_stride: x.stride,
+            row_len: x.row_len(),
+        };
+        for g in 0..groups {
+            let c0 = g * lanes;
+            // SAFETY: the asserts above bound every read; writes stay in
+            // pixels 1..=w of the row, channels c0..c0 + lanes.
+            unsafe {
+                let e = Epilogue {
+                    op: Op::of(conv.store, self.residual.is_some()),
+                    scale: conv.scale.as_ptr().add(c0),
+                    shift: conv.shift.as_ptr().add(c0),
+                    residual: self.residual.map_or(std::ptr::null(), |r| {
+                        r.data.as_ptr().add(r.offset(self.b, self.y as isize, 0) + c0)
+                    }),
+                };
+                run_tiles::<I, V, P>(
+                    taps,
+                    x.data.as_ptr().add(src0),
+                    w,
+                    conv.weights.as_ptr().add(g * per_group),
+                    dst.as_mut_ptr().add(out_stride + c0),
+                    out_stride,
+                    e,
+                );
+            }
+        }
+    }
+}

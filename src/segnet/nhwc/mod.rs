@@ -1,0 +1,575 @@
+//! Inference kernels on NHWC activations with a zero halo: direct 3x3 and
+//! 1x1 convolution with batch norm, ReLU or bias fused into the store, 2x2
+//! max pooling, nearest 2x upsampling and the skip sum.
+//!
+//! Why not im2col + GEMM (what [`ops`](super::ops) does for training): the
+//! network's full-resolution layers have 8 to 16 channels, so an im2col
+//! copy is nine times the activations and the GEMM has 8 to 16 rows; the
+//! copies and zeroing cost as much as the products. Here an
+//! [`Activations`] buffer keeps the channels of a pixel together, padded
+//! to a multiple of 8 (one 256-bit vector), and stores a one-pixel border
+//! of zeros, so a 3x3 tap never tests a bound. A [`PackedConv`] holds the
+//! weights as `[group][ky][kx][ci][Q * 8]` (Q output vectors per group),
+//! packed once per pass. The kernel keeps P pixels x Q vectors of sums in
+//! registers and streams the weights past them.
+//!
+//! Every sum runs over (ky, kx, ci) in that order, as separate multiplies
+//! and adds (never fused): the portable build and the AVX2 build (chosen
+//! at run time) give the same bits, on every CPU and at any thread count.
+
+use rayon::prelude::*;
+
+use super::ops::Tensor;
+
+mod direct;
+mod simd;
+mod winograd;
+
+pub use direct::PackedConv;
+pub use simd::Store;
+pub use winograd::WinogradConv;
+
+/// Lanes per channel vector; channel counts are padded to a multiple.
+pub const LANES: usize = 8;
+
+/// NHWC activations with a zero border: `data[offset(b, y, x) + c]` is
+/// channel c of pixel (x, y) of image b, `offset(b, y, x) = ((b * rows +
+/// y + 1) * cols + x + 1) * stride`. The border is one pixel wide, plus
+/// one more row (column) where the height (width) is odd, so that
+/// Winograd's 4x4 patches of 2x2 tiles stay inside. Padded channels and
+/// the border stay zero.
+#[derive(Debug, PartialEq)]
+pub struct Activations {
+    /// Batch size.
+    pub n: usize,
+    /// Height (without the border).
+    pub h: usize,
+    /// Width (without the border).
+    pub w: usize,
+    /// Channels.
+    pub c: usize,
+    /// Floats per pixel: `c` rounded up to a multiple of [`LANES`].
+    pub stride: usize,
+    /// The values.
+    pub data: Vec<f32>,
+}
+
+impl Clone for Activations {
+    fn clone(&self) -> Self {
+        let mut data = take_buffer(self.data.len());
+        data.copy_from_slice(&self.data);
+        Activations { data, ..*self }
+    }
+}
+
+impl Drop for Activations {
+    fn drop(&mut self) {
+        give_back(std::mem::take(&mut self.data));
+    }
+}
+
+/// Buffers of dropped activations, reused by later ones: each layer's
+/// output would otherwise be fresh memory, which the kernel maps and
+/// zeroes page by page (a tenth of a view's time).
+static POOL: std::sync::Mutex<Vec<Vec<f32>>> = std::sync::Mutex::new(Vec::new());
+
+/// The most floats the pool keeps (1 GiB).
+const POOL_FLOATS: usize = 1 << 28;
+
+/// A buffer of `len` floats, from the pool where one fits (its values
+/// are left over from earlier use).
+fn take_buffer(len: usize) -> Vec<f32> {
+    let reused = {
+        let mut pool = POOL.lock().unwrap_or_else(|e| e.into_inner());
+        let best = pool
+            .iter()
+            .enumerate()
+            .filter(|(_, b)| b.capacity() >= len)
+            .min_by_key(|(_, b)| b.capacity())
+            .map(|(i, _)| i);
+        best.map(|i| pool.swap_remove(i))
+    };
+    match reused {
+        Some(mut b) => {
+            if b.len() >= len {
+                b.truncate(len);
+            } else {
+                b.resize(len, 0.0);
+            }
+            b
+        }
+        None => vec![0.0; len],
+    }
+}
+
+/// Returns a buffer to the pool (or frees it when the pool is full).
+fn give_back(buffer: Vec<f32>) {
+    if buffer.capacity() == 0 {
+        return;
+    }
+    let mut pool = POOL.lock().unwrap_or_else(|e| e.into_inner());
+    let held: usize = pool.iter().map(Vec::capacity).sum();
+    if held + buffer.capacity() <= POOL_FLOATS {
+        pool.push(buffer);
+    }
+}
+
+impl Activations {
+    /// Zeros, border included.
+    pub fn zeros(n: usize, c: usize, h: usize, w: usize) -> Activations {
+        let mut a = Activations::bordered(n, c, h, w);
+        a.data.fill(0.0);
+        a
+    }
+
+    /// A zero border around an interior of unspecified values: for an
+    /// output whose every interior float (padded channels included) is
+    /// written next.
+    fn bordered(n: usize, c: usize, h: usize, w: usize) -> Activations {
+        let stride = c.div_ceil(LANES) * LANES;
+        let (rows, cols) = (h + 2 + h % 2, w + 2 + w % 2);
+        let mut a = Activations {
+            n,
+            h,
+            w,
+            c,
+            stride,
+            data: take_buffer(n * rows * cols * stride),
+        };
+        let row_len = a.row_len();
+        for image in a.data.chunks_mut(rows * row_len) {
+            image[..row_len].fill(0.0);
+            image[(h + 1) * row_len..].fill(0.0);
+            for row in image[row_len..(h + 1) * row_len].chunks_mut(row_len) {
+                row[..stride].fill(0.0);
+                row[(w + 1) * stride..].fill(0.0);
+            }
+        }
+        a
+    }
+
+    /// Padded rows per image.
+    fn rows(&self) -> usize {
+        self.h + 2 + self.h % 2
+    }
+
+    /// Floats per padded row.
+    fn row_len(&self) -> usize {
+        (self.w + 2 + self.w % 2) * self.stride
+    }
+
+    /// Offset of pixel (x, y) of image b (border coordinates from -1).
+    fn offset(&self, b: usize, y: isize, x: isize) -> usize {
+        let row = (b * self.rows()) as isize + y + 1;
+        row as usize * self.row_len() + (x + 1) as usize * self.stride
+    }
+
+    /// Each interior row as (image, y, the padded row), for one task each.
+    fn interior_rows_mut(&mut self) -> Vec<(usize, usize, &mut [f32])> {
+        let (h, rows, row_len) = (self.h, self.rows(), self.row_len());
+        self.data
+            .chunks_mut(rows * row_len)
+            .enumerate()
+            .flat_map(|(b, image)| {
+                image[row_len..(h + 1) * row_len]
+                    .chunks_mut(row_len)
+                    .enumerate()
+                    .map(move |(y, row)| (b, y, row))
+            })
+            .collect()
+    }
+
+    /// From an NCHW tensor.
+    pub fn from_nchw(t: &Tensor) -> Activations {
+        let mut a = Activations::zeros(t.n, t.c, t.h, t.w);
+        let (c, h, w, stride) = (t.c, t.h, t.w, a.stride);
+        a.interior_rows_mut().into_par_iter().for_each(|(b, y, row)| {
+            for x in 0..w {
+                for ch in 0..c {
+                    row[(x + 1) * stride + ch] = t.data[((b * c + ch) * h + y) * w + x];
+                }
+            }
+        });
+        a
+    }
+
+    /// To an NCHW tensor (the border and padded channels dropped).
+    pub fn to_nchw(&self) -> Tensor {
+        let (n, c, h, w) = (self.n, self.c, self.h, self.w);
+        let mut t = Tensor::zeros(n, c, h, w);
+        t.data.par_chunks_mut(c * h * w).enumerate().for_each(|(b, dst)| {
+            for ch in 0..c {
+                for y in 0..h {
+                    for x in 0..w {
+                        dst[(ch * h + y) * w + x] = self.data[self.offset(b, y as isize, x as isize) + ch];
+                    }
+                }
+            }
+        });
+        t
+    }
+
+    /// Adds `other` element-wise (same shape; borders and padding stay zero).
+    pub fn add_assign(&mut self, other: &Activations) {
+        assert_eq!(
+            (self.n, self.c, self.h, self.w),
+            (other.n, other.c, other.h, other.w),
+            "add: shapes differ"
+        );
+        self.data
+            .par_chunks_mut(1 << 14)
+            .zip(other.data.par_chunks(1 << 14))
+            .for_each(|(a, b)| a.iter_mut().zip(b).for_each(|(a, b)| *a += b));
+    }
+
+    /// Adds `shift[b * c + ch]` to channel ch of every pixel of image b.
+    pub fn add_per_channel(&mut self, shift: &[f32]) {
+        let (c, w, stride) = (self.c, self.w, self.stride);
+        self.interior_rows_mut().into_par_iter().for_each(|(b, _, row)| {
+            let s = &shift[b * c..(b + 1) * c];
+            for x in 0..w {
+                let o = (x + 1) * stride;
+                row[o..o + c].iter_mut().zip(s).for_each(|(v, s)| *v += s);
+            }
+        });
+    }
+
+    /// The mean of each channel of each image over its pixels (`[b * c +
+    /// ch]`), summed in f64 in row-major pixel order, as an NCHW plane sum.
+    pub fn channel_means(&self) -> Vec<f32> {
+        let (c, h, w) = (self.c, self.h, self.w);
+        let mut means = vec![0.0f32; self.n * c];
+        let mut sums = vec![0.0f64; c];
+        for b in 0..self.n {
+            sums.fill(0.0);
+            for y in 0..h {
+                for x in 0..w {
+                    let o = self.offset(b, y as isize, x as isize);
+                    sums.iter_mut()
+                        .zip(&self.data[o..o + c])
+                        .for_each(|(s, &v)| *s += f64::from(v));
+                }
+            }
+            for (m, s) in means[b * c..(b + 1) * c].iter_mut().zip(&sums) {
+                *m = (s / (h * w) as f64) as f32;
+            }
+        }
+        means
+    }
+}
+
+/// 2x2 max pooling (even sizes): the first of the largest, as
+/// [`maxpool_forward`](super::ops::maxpool_forward) picks it.
+pub fn maxpool(x: &Activations) -> Activations {
+    assert!(
+        x.h % 2 == 0 && x.w % 2 == 0,
+        "max pooling needs even sizes, got {}x{}",
+        x.h,
+        x.w
+    );
+    let (oh, ow) = (x.h / 2, x.w / 2);
+    let mut out = Activations::bordered(x.n, x.c, oh, ow);
+    let stride = x.stride;
+    out.interior_rows_mut().into_par_iter().for_each(|(b, y, row)| {
+        for xo in 0..ow {
+            let o = (xo + 1) * stride;
+            let s00 = x.offset(b, 2 * y as isize, 2 * xo as isize);
+            let s10 = x.offset(b, 2 * y as isize + 1, 2 * xo as isize);
+            let (a, bb) = (&x.data[s00..s00 + 2 * stride], &x.data[s10..s10 + 2 * stride]);
+            // Padded channels: the largest of zeros, zero.
+            for (ch, dst) in row[o..o + stride].iter_mut().enumerate() {
+                let mut best = a[ch];
+                for v in [a[stride + ch], bb[ch], bb[stride + ch]] {
+                    if v > best {
+                        best = v;
+                    }
+                }
+                *dst = best;
+            }
+        }
+    });
+    out
+}
+
+/// Nearest-neighbour 2x upsampling.
+pub fn upsample(x: &Activations) -> Activations {
+    let (oh, ow) = (2 * x.h, 2 * x.w);
+    let mut out = Activations::bordered(x.n, x.c, oh, ow);
+    let stride = x.stride;
+    out.interior_rows_mut().into_par_iter().for_each(|(b, y, row)| {
+        for xo in 0..ow {
+            let s = x.offset(b, (y / 2) as isize, (xo / 2) as isize);
+            row[(xo + 1) * stride..(xo + 2) * stride].copy_from_slice(&x.data[s..s + stride]);
+        }
+    });
+    out
+}
+
+/// Input and output channels from which a 3x3 convolution takes
+/// Winograd's F(2x2, 3x3): with fewer, the transforms cost as much as the
+/// multiplies they save (`cargo bench --bench segnet -- --layers`).
+pub const WINOGRAD_MIN_CIN: usize = 8;
+/// See [`WINOGRAD_MIN_CIN`].
+pub const WINOGRAD_MIN_COUT: usize = 16;
+
+/// A 3x3 convolution packed for the kernel that suits its channel
+/// counts: Winograd's F(2x2, 3x3) where it pays, else direct.
+#[derive(Clone, Debug)]
+pub enum Conv3x3 {
+    /// Direct convolution.
+    Direct(PackedConv),
+    /// Winograd's F(2x2, 3x3).
+    Winograd(WinogradConv),
+}
+
+impl Conv3x3 {
+    /// Packs `weight[co][ci * 9 + ky * 3 + kx]`; the store as [`PackedConv::new`]'s.
+    pub fn new(cin: usize, cout: usize, weight: &[f32], scale: &[f32], shift: &[f32], store: Store) -> Conv3x3 {
+        if cin >= WINOGRAD_MIN_CIN && cout >= WINOGRAD_MIN_COUT {
+            Conv3x3::Winograd(WinogradConv::new(cin, cout, weight, scale, shift, store))
+        } else {
+            Conv3x3::Direct(PackedConv::new(cin, cout, 3, weight, scale, shift, store))
+        }
+    }
+
+    /// The convolution (stride 1, "same" zero padding) of `x`.
+    pub fn apply(&self, x: &Activations) -> Activations {
+        match self {
+            Conv3x3::Direct(c) => c.apply(x),
+            Conv3x3::Winograd(c) => c.apply(x),
+        }
+    }
+
+    /// The convolution of `x` with `residual` (of the output's shape)
+    /// added after batch norm and ReLU: the same bits as
+    /// [`apply`](Self::apply) followed by [`Activations::add_assign`].
+    pub fn apply_add(&self, x: &Activations, residual: &Activations) -> Activations {
+        match self {
+            Conv3x3::Direct(c) => c.apply_add(x, residual),
+            Conv3x3::Winograd(c) => c.apply_add(x, residual),
+        }
+    }
+}
+
+/// Whether the kernels can run their AVX2 build (the same arithmetic;
+/// `VIEWMAP_PORTABLE=1` forces the portable one).
+fn has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::env::var_os("VIEWMAP_PORTABLE").is_none() && is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::random::Rng;
+
+    fn random_tensor(rng: &mut Rng, n: usize, c: usize, h: usize, w: usize) -> Tensor {
+        Tensor::from_vec(n, c, h, w, (0..n * c * h * w).map(|_| rng.normal() as f32).collect())
+    }
+
+    /// Direct convolution in f64, written from the definition.
+    fn conv_reference(x: &Tensor, weight: &[f32], cout: usize, k: usize) -> Vec<f64> {
+        let (n, cin, h, w) = (x.n, x.c, x.h, x.w);
+        let pad = (k / 2) as isize;
+        let mut out = vec![0.0f64; n * cout * h * w];
+        for b in 0..n {
+            for co in 0..cout {
+                for y in 0..h {
+                    for xx in 0..w {
+                        let mut s = 0.0f64;
+                        for ci in 0..cin {
+                            for ky in 0..k {
+                                for kx in 0..k {
+                                    let (sy, sx) = (y as isize + ky as isize - pad, xx as isize + kx as isize - pad);
+                                    if sy >= 0 && sx >= 0 && (sy as usize) < h && (sx as usize) < w {
+                                        s += f64::from(weight[(co * cin + ci) * k * k + ky * k + kx])
+                                            * f64::from(x.at(b, ci, sy as usize, sx as usize));
+                                    }
+                                }
+                            }
+                        }
+                        out[((b * cout + co) * h + y) * w + xx] = s;
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn conv_matches_the_definition_for_every_shape_and_tail() {
+        let mut rng = Rng::new(41);
+        // Channel counts below, at and past a vector, odd and paired groups,
+        // widths that leave every tail length.
+        for &(cin, cout, k, h, w) in &[
+            (3, 8, 3, 5, 9),
+            (2, 8, 3, 4, 13),
+            (8, 16, 3, 3, 11),
+            (16, 24, 3, 6, 7),
+            (5, 4, 1, 3, 10),
+            (8, 4, 1, 2, 15),
+            (12, 32, 3, 4, 6),
+            (16, 16, 3, 6, 10),
+            (8, 8, 3, 2, 18),
+            (32, 24, 3, 4, 4),
+        ] {
+            let x = random_tensor(&mut rng, 2, cin, h, w);
+            let weight: Vec<f32> = (0..cout * cin * k * k).map(|_| rng.normal() as f32).collect();
+            let scale: Vec<f32> = (0..cout).map(|_| rng.normal() as f32).collect();
+            let shift: Vec<f32> = (0..cout).map(|_| rng.normal() as f32).collect();
+            let want = conv_reference(&x, &weight, cout, k);
+            let input = Activations::from_nchw(&x);
+            for (store, winograd) in [
+                (Store::AffineRelu, false),
+                (Store::Bias, false),
+                (Store::AffineRelu, true),
+                (Store::Bias, true),
+            ] {
+                if winograd && k != 3 {
+                    continue;
+                }
+                let got = if winograd {
+                    WinogradConv::new(cin, cout, &weight, &scale, &shift, store).apply(&input)
+                } else {
+                    PackedConv::new(cin, cout, k, &weight, &scale, &shift, store).apply(&input)
+                };
+                assert_eq!((got.c, got.h, got.w), (cout, h, w));
+                let got = got.to_nchw();
+                for (i, (&g, &s)) in got.data.iter().zip(&want).enumerate() {
+                    let co = (i / (h * w)) % cout;
+                    let e = match store {
+                        Store::AffineRelu => (s * f64::from(scale[co]) + f64::from(shift[co])).max(0.0),
+                        Store::Bias => s + f64::from(shift[co]),
+                    };
+                    assert!(
+                        (f64::from(g) - e).abs() <= 1e-4 * (1.0 + e.abs()),
+                        "cin {cin} cout {cout} k {k} {h}x{w} {store:?} winograd {winograd} at {i}: {g} vs {e}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn border_and_padded_channels_stay_zero() {
+        let mut rng = Rng::new(3);
+        let x = random_tensor(&mut rng, 1, 3, 4, 6);
+        let weight: Vec<f32> = (0..5 * 3 * 9).map(|_| rng.normal() as f32).collect();
+        let shift = vec![1.0f32; 5];
+        let input = Activations::from_nchw(&x);
+        for out in [
+            PackedConv::new(3, 5, 3, &weight, &[], &shift, Store::Bias).apply(&input),
+            WinogradConv::new(3, 5, &weight, &[], &shift, Store::Bias).apply(&input),
+        ] {
+            for y in -1..=4isize {
+                for xx in -1..=6isize {
+                    let o = out.offset(0, y, xx);
+                    let inside = (0..4).contains(&y) && (0..6).contains(&xx);
+                    for c in 0..out.stride {
+                        if !inside || c >= 5 {
+                            assert_eq!(out.data[o + c], 0.0, "({xx}, {y}) channel {c}");
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn pooling_upsampling_sums_and_means_match_the_nchw_ops() {
+        let mut rng = Rng::new(8);
+        let x = random_tensor(&mut rng, 2, 11, 6, 8);
+        let a = Activations::from_nchw(&x);
+        assert_eq!(a.to_nchw(), x);
+        assert_eq!(maxpool(&a).to_nchw(), crate::segnet::ops::maxpool_forward(&x).0);
+        assert_eq!(upsample(&a).to_nchw(), crate::segnet::ops::upsample_forward(&x));
+        let y = random_tensor(&mut rng, 2, 11, 6, 8);
+        let mut sum = a.clone();
+        sum.add_assign(&Activations::from_nchw(&y));
+        assert_eq!(sum.to_nchw(), x.add(&y));
+        let means = a.channel_means();
+        for (i, plane) in x.data.chunks_exact(48).enumerate() {
+            let m = (plane.iter().map(|&v| f64::from(v)).sum::<f64>() / 48.0) as f32;
+            assert_eq!(means[i], m);
+        }
+        let shift: Vec<f32> = (0..22).map(|i| i as f32).collect();
+        let mut shifted = a.clone();
+        shifted.add_per_channel(&shift);
+        let back = shifted.to_nchw();
+        for (i, plane) in back.data.chunks_exact(48).enumerate() {
+            for (j, &v) in plane.iter().enumerate() {
+                assert_eq!(v, x.data[i * 48 + j] + shift[i]);
+            }
+        }
+    }
+
+    #[test]
+    fn fused_residuals_are_the_separate_sum_bit_for_bit() {
+        let mut rng = Rng::new(21);
+        let bits = |a: &Activations| a.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        for &(cin, cout, h, w) in &[(8, 8, 5, 11), (16, 32, 6, 9), (4, 16, 3, 4)] {
+            let x = Activations::from_nchw(&random_tensor(&mut rng, 2, cin, h, w));
+            let residual = Activations::from_nchw(&random_tensor(&mut rng, 2, cout, h, w));
+            let weight: Vec<f32> = (0..cout * cin * 9).map(|_| rng.normal() as f32).collect();
+            let scale: Vec<f32> = (0..cout).map(|_| rng.normal() as f32).collect();
+            let shift: Vec<f32> = (0..cout).map(|_| rng.normal() as f32).collect();
+            for conv in [
+                Conv3x3::Direct(PackedConv::new(
+                    cin,
+                    cout,
+                    3,
+                    &weight,
+                    &scale,
+                    &shift,
+                    Store::AffineRelu,
+                )),
+                Conv3x3::Winograd(WinogradConv::new(cin, cout, &weight, &scale, &shift, Store::AffineRelu)),
+            ] {
+                let mut separate = conv.apply(&x);
+                separate.add_assign(&residual);
+                let fused = conv.apply_add(&x, &residual);
+                assert_eq!(bits(&fused), bits(&separate), "{cin}->{cout} {h}x{w}");
+            }
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn portable_and_avx2_builds_give_the_same_bits() {
+        if !is_x86_feature_detected!("avx2") {
+            return;
+        }
+        let mut rng = Rng::new(12);
+        let bits = |a: &Activations| a.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        for &(cin, cout, h, w) in &[(16, 32, 6, 22), (3, 8, 4, 13), (8, 24, 2, 10), (64, 16, 4, 6)] {
+            let x = Activations::from_nchw(&random_tensor(&mut rng, 2, cin, h, w));
+            let weight: Vec<f32> = (0..cout * cin * 9).map(|_| rng.normal() as f32).collect();
+            let scale: Vec<f32> = (0..cout).map(|_| rng.normal() as f32).collect();
+            let shift: Vec<f32> = (0..cout).map(|_| rng.normal() as f32).collect();
+            let residual = Activations::from_nchw(&random_tensor(&mut rng, 2, cout, h, w));
+            let direct = PackedConv::new(cin, cout, 3, &weight, &scale, &shift, Store::AffineRelu);
+            let winograd = WinogradConv::new(cin, cout, &weight, &scale, &shift, Store::AffineRelu);
+            for r in [None, Some(&residual)] {
+                let portable = direct.apply_isa(&x, r, false);
+                assert!(portable.data.iter().any(|&v| v != 0.0));
+                assert_eq!(
+                    bits(&portable),
+                    bits(&direct.apply_isa(&x, r, true)),
+                    "direct {cin}->{cout}"
+                );
+                let portable = winograd.apply_isa(&x, r, false);
+                assert_eq!(
+                    bits(&portable),
+                    bits(&winograd.apply_isa(&x, r, true)),
+                    "winograd {cin}->{cout}"
+                );
+            }
+        }
+    }
+}

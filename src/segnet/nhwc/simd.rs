@@ -1,0 +1,368 @@
+//! The vector instruction sets the kernels are written against ([`Isa`]:
+//! AVX, SSE, or one lane at a time) and the micro-kernel they share
+//! ([`sums`], [`store`], [`run_tiles`]): P neighbouring pixels x V output
+//! vectors of sums kept in registers while the weights stream past.
+//!
+//! Every lane does the same IEEE single-precision multiply, then add
+//! (never fused), in the same order in every implementation, so the
+//! AVX2 build and the portable build give the same bits.
+
+/// What the kernels do to each sum before storing it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Store {
+    /// `max(0, sum * scale + shift)`: batch norm on running statistics, then ReLU.
+    AffineRelu,
+    /// `sum + shift`: a bias.
+    Bias,
+}
+
+/// What the micro-kernel's store does: a convolution's [`Store`], or the
+/// two inside ones.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(super) enum Op {
+    AffineRelu,
+    Bias,
+    /// The sum itself (Winograd's products, transformed later).
+    Raw,
+    /// As `AffineRelu`, then a residual of the output's layout added (a
+    /// skip connection, a branch sum).
+    AffineReluAdd,
+}
+
+impl Op {
+    /// The op of a convolution's store, with or without a residual.
+    pub fn of(store: Store, residual: bool) -> Op {
+        match (store, residual) {
+            (Store::AffineRelu, false) => Op::AffineRelu,
+            (Store::AffineRelu, true) => Op::AffineReluAdd,
+            (Store::Bias, _) => Op::Bias,
+        }
+    }
+}
+
+/// The vector operations the kernel needs, on `WIDTH` lanes: one
+/// implementation per instruction set, each lane the same IEEE single
+/// multiply and add, so all give the same bits.
+pub(super) trait Isa {
+    /// A vector.
+    type V: Copy;
+    /// Lanes per vector.
+    const WIDTH: usize;
+    /// Zero in every lane.
+    unsafe fn zero() -> Self::V;
+    /// `*p` in every lane.
+    unsafe fn splat(p: *const f32) -> Self::V;
+    /// WIDTH floats from `p`.
+    unsafe fn load(p: *const f32) -> Self::V;
+    /// WIDTH floats to `p`.
+    unsafe fn store(p: *mut f32, v: Self::V);
+    /// `acc + a * b`, rounded twice (not fused).
+    unsafe fn mul_add(acc: Self::V, a: Self::V, b: Self::V) -> Self::V;
+    /// `max(v * scale + shift, 0)` (0 where v * scale + shift is NaN).
+    unsafe fn affine_relu(v: Self::V, scale: Self::V, shift: Self::V) -> Self::V;
+    /// `a + b`.
+    unsafe fn add(a: Self::V, b: Self::V) -> Self::V;
+    /// `a - b`.
+    unsafe fn sub(a: Self::V, b: Self::V) -> Self::V;
+}
+
+/// 256-bit AVX vectors (in the AVX2 build only).
+#[cfg(target_arch = "x86_64")]
+pub(super) struct Avx;
+
+#[cfg(target_arch = "x86_64")]
+impl Isa for Avx {
+    type V = std::arch::x86_64::__m256;
+    const WIDTH: usize = 8;
+    #[inline(always)]
+    unsafe fn zero() -> Self::V {
+        unsafe { std::arch::x86_64::_mm256_setzero_ps() }
+    }
+    #[inline(always)]
+    unsafe fn splat(p: *const f32) -> Self::V {
+        unsafe { std::arch::x86_64::_mm256_broadcast_ss(&*p) }
+    }
+    #[inline(always)]
+    unsafe fn load(p: *const f32) -> Self::V {
+        unsafe { std::arch::x86_64::_mm256_loadu_ps(p) }
+    }
+    #[inline(always)]
+    unsafe fn store(p: *mut f32, v: Self::V) {
+        unsafe { std::arch::x86_64::_mm256_storeu_ps(p, v) }
+    }
+    #[inline(always)]
+    unsafe fn mul_add(acc: Self::V, a: Self::V, b: Self::V) -> Self::V {
+        use std::arch::x86_64::*;
+        unsafe { _mm256_add_ps(acc, _mm256_mul_ps(a, b)) }
+    }
+    #[inline(always)]
+    unsafe fn affine_relu(v: Self::V, scale: Self::V, shift: Self::V) -> Self::V {
+        use std::arch::x86_64::*;
+        // max_ps returns its second operand (zero) where the first is NaN.
+        unsafe { _mm256_max_ps(_mm256_add_ps(_mm256_mul_ps(v, scale), shift), _mm256_setzero_ps()) }
+    }
+    #[inline(always)]
+    unsafe fn add(a: Self::V, b: Self::V) -> Self::V {
+        unsafe { std::arch::x86_64::_mm256_add_ps(a, b) }
+    }
+    #[inline(always)]
+    unsafe fn sub(a: Self::V, b: Self::V) -> Self::V {
+        unsafe { std::arch::x86_64::_mm256_sub_ps(a, b) }
+    }
+}
+
+/// 128-bit SSE vectors (the x86-64 baseline: the portable build).
+#[cfg(target_arch = "x86_64")]
+pub(super) struct Sse;
+
+#[cfg(target_arch = "x86_64")]
+impl Isa for Sse {
+    type V = std::arch::x86_64::__m128;
+    const WIDTH: usize = 4;
+    #[inline(always)]
+    unsafe fn zero() -> Self::V {
+        unsafe { std::arch::x86_64::_mm_setzero_ps() }
+    }
+    #[inline(always)]
+    unsafe fn splat(p: *const f32) -> Self::V {
+        unsafe { std::arch::x86_64::_mm_set1_ps(*p) }
+    }
+    #[inline(always)]
+    unsafe fn load(p: *const f32) -> Self::V {
+        unsafe { std::arch::x86_64::_mm_loadu_ps(p) }
+    }
+    #[inline(always)]
+    unsafe fn store(p: *mut f32, v: Self::V) {
+        unsafe { std::arch::x86_64::_mm_storeu_ps(p, v) }
+    }
+    #[inline(always)]
+    unsafe fn mul_add(acc: Self::V, a: Self::V, b: Self::V) -> Self::V {
+        use std::arch::x86_64::*;
+        unsafe { _mm_add_ps(acc, _mm_mul_ps(a, b)) }
+    }
+    #[inline(always)]
+    unsafe fn affine_relu(v: Self::V, scale: Self::V, shift: Self::V) -> Self::V {
+        use std::arch::x86_64::*;
+        unsafe { _mm_max_ps(_mm_add_ps(_mm_mul_ps(v, scale), shift), _mm_setzero_ps()) }
+    }
+    #[inline(always)]
+    unsafe fn add(a: Self::V, b: Self::V) -> Self::V {
+        unsafe { std::arch::x86_64::_mm_add_ps(a, b) }
+    }
+    #[inline(always)]
+    unsafe fn sub(a: Self::V, b: Self::V) -> Self::V {
+        unsafe { std::arch::x86_64::_mm_sub_ps(a, b) }
+    }
+}
+
+/// One lane at a time (other architectures).
+#[cfg(not(target_arch = "x86_64"))]
+pub(super) struct Scalar;
+
+#[cfg(not(target_arch = "x86_64"))]
+impl Isa for Scalar {
+    type V = f32;
+    const WIDTH: usize = 1;
+    #[inline(always)]
+    unsafe fn zero() -> f32 {
+        0.0
+    }
+    #[inline(always)]
+    unsafe fn splat(p: *const f32) -> f32 {
+        unsafe { *p }
+    }
+    #[inline(always)]
+    unsafe fn load(p: *const f32) -> f32 {
+        unsafe { *p }
+    }
+    #[inline(always)]
+    unsafe fn store(p: *mut f32, v: f32) {
+        unsafe { *p = v }
+    }
+    #[inline(always)]
+    unsafe fn mul_add(acc: f32, a: f32, b: f32) -> f32 {
+        acc + a * b
+    }
+    #[inline(always)]
+    unsafe fn affine_relu(v: f32, scale: f32, shift: f32) -> f32 {
+        let y = v * scale + shift;
+        if y > 0.0 { y } else { 0.0 }
+    }
+    #[inline(always)]
+    unsafe fn add(a: f32, b: f32) -> f32 {
+        a + b
+    }
+    #[inline(always)]
+    unsafe fn sub(a: f32, b: f32) -> f32 {
+        a - b
+    }
+}
+
+/// Where the micro-kernel reads: `k x k` taps of `cin` channels at each
+/// pixel, pixels `pixel_stride` floats apart, tap rows `row_len` apart.
+#[derive(Clone, Copy)]
+pub(super) struct Taps {
+    pub k: usize,
+    pub cin: usize,
+    pub pixel_stride: usize,
+    pub row_len: usize,
+}
+
+/// Per-channel scale and shift of a store (pointers at its first
+/// channel), and for `Op::AffineReluAdd` the residual's element that
+/// matches the output pointer the store is given (it moves with it).
+#[derive(Clone, Copy)]
+pub(super) struct Epilogue {
+    pub op: Op,
+    pub scale: *const f32,
+    pub shift: *const f32,
+    pub residual: *const f32,
+}
+
+impl Epilogue {
+    /// The epilogue for an output pointer `k` floats further on.
+    #[inline(always)]
+    pub fn advanced(self, k: usize) -> Epilogue {
+        Epilogue {
+            residual: self.residual.wrapping_add(k),
+            ..self
+        }
+    }
+}
+
+/// The sums over (ky, kx, ci) of P pixels x V vectors; `src` is the first
+/// pixel's first tap, `weights` `[ky][kx][ci][V * WIDTH]`.
+///
+/// # Safety
+/// The instruction set must be available and every read in bounds.
+#[inline(always)]
+pub(super) unsafe fn sums<I: Isa, const V: usize, const P: usize>(
+    taps: Taps,
+    src: *const f32,
+    weights: *const f32,
+) -> [[I::V; V]; P] {
+    unsafe {
+        let mut acc = [[I::zero(); V]; P];
+        let mut wp = weights;
+        for ky in 0..taps.k {
+            for kx in 0..taps.k {
+                let base = src.add(ky * taps.row_len + kx * taps.pixel_stride);
+                for ci in 0..taps.cin {
+                    let mut wv = [I::zero(); V];
+                    for (v, w) in wv.iter_mut().enumerate() {
+                        *w = I::load(wp.add(v * I::WIDTH));
+                    }
+                    wp = wp.add(V * I::WIDTH);
+                    for (p, acc_p) in acc.iter_mut().enumerate() {
+                        let s = I::splat(base.add(p * taps.pixel_stride + ci));
+                        for (a, &w) in acc_p.iter_mut().zip(&wv) {
+                            *a = I::mul_add(*a, s, w);
+                        }
+                    }
+                }
+            }
+        }
+        acc
+    }
+}
+
+/// One vector through the epilogue (`c`: its first channel's offset from
+/// the epilogue's scale and shift; `o`: its offset from the output
+/// pointer the epilogue matches).
+///
+/// # Safety
+/// As [`sums`]; the epilogue's pointers reach channel `c + WIDTH` and
+/// the residual offset `o + WIDTH`.
+#[inline(always)]
+pub(super) unsafe fn finish<I: Isa>(a: I::V, e: Epilogue, c: usize, o: usize) -> I::V {
+    unsafe {
+        match e.op {
+            Op::AffineRelu => I::affine_relu(a, I::load(e.scale.add(c)), I::load(e.shift.add(c))),
+            Op::Bias => I::add(a, I::load(e.shift.add(c))),
+            Op::Raw => a,
+            Op::AffineReluAdd => I::add(
+                I::affine_relu(a, I::load(e.scale.add(c)), I::load(e.shift.add(c))),
+                I::load(e.residual.add(o)),
+            ),
+        }
+    }
+}
+
+/// Stores P pixels x V vectors through the epilogue (pixel p at `out + p * out_stride`).
+///
+/// # Safety
+/// As [`finish`]; every write in bounds.
+#[inline(always)]
+pub(super) unsafe fn store<I: Isa, const V: usize, const P: usize>(
+    acc: &[[I::V; V]; P],
+    out: *mut f32,
+    out_stride: usize,
+    e: Epilogue,
+) {
+    unsafe {
+        for (p, acc_p) in acc.iter().enumerate() {
+            for (v, &a) in acc_p.iter().enumerate() {
+                let o = p * out_stride + v * I::WIDTH;
+                I::store(out.add(o), finish::<I>(a, e, v * I::WIDTH, o));
+            }
+        }
+    }
+}
+
+/// `n` pixels, P at a time, then the rest (fewer than P, at most 7) in
+/// one tile of their own: sums and store.
+///
+/// # Safety
+/// As [`sums`] and [`store`] for every pixel.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+pub(super) unsafe fn run_tiles<I: Isa, const V: usize, const P: usize>(
+    taps: Taps,
+    src: *const f32,
+    n: usize,
+    weights: *const f32,
+    out: *mut f32,
+    out_stride: usize,
+    e: Epilogue,
+) {
+    debug_assert!(P <= 8);
+    unsafe {
+        let mut px = 0;
+        while px + P <= n {
+            one_tile::<I, V, P>(taps, src, px, weights, out, out_stride, e);
+            px += P;
+        }
+        // A single pixel's sums are one chain of dependent adds: the rest
+        // goes as one tile, so that its chains overlap.
+        match n - px {
+            0 => {}
+            1 => one_tile::<I, V, 1>(taps, src, px, weights, out, out_stride, e),
+            2 => one_tile::<I, V, 2>(taps, src, px, weights, out, out_stride, e),
+            3 => one_tile::<I, V, 3>(taps, src, px, weights, out, out_stride, e),
+            4 => one_tile::<I, V, 4>(taps, src, px, weights, out, out_stride, e),
+            5 => one_tile::<I, V, 5>(taps, src, px, weights, out, out_stride, e),
+            6 => one_tile::<I, V, 6>(taps, src, px, weights, out, out_stride, e),
+            _ => one_tile::<I, V, 7>(taps, src, px, weights, out, out_stride, e),
+        }
+    }
+}
+
+/// Pixels px..px + P: sums and store.
+///
+/// # Safety
+/// As [`run_tiles`].
+#[inline(always)]
+unsafe fn one_tile<I: Isa, const V: usize, const P: usize>(
+    taps: Taps,
+    src: *const f32,
+    px: usize,
+    weights: *const f32,
+    out: *mut f32,
+    out_stride: usize,
+    e: Epilogue,
+) {
+    unsafe {
+        let acc = sums::<I, V, P>(taps, src.add(px * taps.pixel_stride), weights);
+        store::<I, V, P>(&acc, out.add(px * out_stride), out_stride, e.advanced(px * out_stride));
+    }
+}

@@ -1,0 +1,340 @@
+//! 3x3 convolution by Winograd's minimal filtering F(2x2, 3x3) (Lavin &
+//! Gray 2016): each 2x2 block of outputs takes 16 multiplies per input
+//! and output channel pair instead of 36.
+//!
+//! Per task, one row of 2x2 output tiles of one image:
+//! 1. each tile's 4x4 input patch d becomes V = Bᵀ d B, per channel
+//!    (adds and subtracts only), stored `[ξ][tile][ci]` for the 16 ξ;
+//! 2. for each ξ, M[ξ] = V[ξ] · U[ξ], a (tiles x cin) by (cin x cout)
+//!    product by the direct kernels' micro-kernel (U = G g Gᵀ, the
+//!    transformed weights, packed once as `[group][ξ][ci][Q * LANES]`);
+//! 3. Y = Aᵀ M A per tile and channel, through batch norm and ReLU, to
+//!    the 2x2 output pixels.
+//!
+//! The arithmetic differs from the direct sum by rounding only (about
+//! 1e-7 relative on this network's activations; tests bound it against
+//! an f64 reference), and is the same in every build.
+
+use rayon::prelude::*;
+
+use super::direct::{check_residual, group_for, padded_scale_shift};
+#[cfg(not(target_arch = "x86_64"))]
+use super::simd::Scalar;
+#[cfg(target_arch = "x86_64")]
+use super::simd::{Avx, Sse};
+use super::simd::{Epilogue, Isa, Op, Store, Taps, finish, run_tiles};
+use super::{Activations, LANES, has_avx2};
+
+/// A 3x3 convolution's weights transformed and packed for F(2x2, 3x3),
+/// with its per-channel scale and shift.
+#[derive(Clone, Debug)]
+pub struct WinogradConv {
+    /// Input channels.
+    pub cin: usize,
+    /// Output channels.
+    pub cout: usize,
+    /// Output vectors per group (Q).
+    group: usize,
+    /// `[group][ξ][ci][Q * LANES]`, ξ = 4 * row + column of U = G g Gᵀ.
+    weights: Vec<f32>,
+    scale: Vec<f32>,
+    shift: Vec<f32>,
+    store: Store,
+}
+
+/// G of F(2x2, 3x3).
+const G: [[f64; 3]; 4] = [[1.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5], [0.0, 0.0, 1.0]];
+
+impl WinogradConv {
+    /// Transforms and packs `weight[co][ci * 9 + ky * 3 + kx]` (the layout
+    /// of [`ConvWeights`](crate::segnet::ops::ConvWeights)); the store as
+    /// [`PackedConv::new`](super::PackedConv::new)'s.
+    pub fn new(cin: usize, cout: usize, weight: &[f32], scale: &[f32], shift: &[f32], store: Store) -> WinogradConv {
+        assert_eq!(weight.len(), cout * cin * 9, "conv weight size");
+        assert_eq!(shift.len(), cout, "shift size");
+        let q = group_for(cout);
+        let lanes = q * LANES;
+        let groups = cout.div_ceil(LANES) * LANES / lanes;
+        let mut weights = vec![0.0f32; groups * 16 * cin * lanes];
+        for co in 0..cout {
+            let (g, within) = (co / lanes, co % lanes);
+            for ci in 0..cin {
+                let k = &weight[(co * cin + ci) * 9..(co * cin + ci + 1) * 9];
+                // U = G g Gᵀ in f64, rounded once.
+                for i in 0..4 {
+                    for j in 0..4 {
+                        let mut u = 0.0f64;
+                        for a in 0..3 {
+                            for b in 0..3 {
+                                u += G[i][a] * f64::from(k[a * 3 + b]) * G[j][b];
+                            }
+                        }
+                        weights[((g * 16 + i * 4 + j) * cin + ci) * lanes + within] = u as f32;
+                    }
+                }
+            }
+        }
+        let (scale, shift) = padded_scale_shift(cout, scale, shift, store);
+        WinogradConv {
+            cin,
+            cout,
+            group: q,
+            weights,
+            scale,
+            shift,
+            store,
+        }
+    }
+
+    /// The convolution (stride 1, "same" zero padding) of `x`.
+    pub fn apply(&self, x: &Activations) -> Activations {
+        self.apply_isa(x, None, has_avx2())
+    }
+
+    /// The convolution of `x` with `residual` (of the output's shape) added
+    /// after batch norm and ReLU.
+    pub fn apply_add(&self, x: &Activations, residual: &Activations) -> Activations {
+        self.apply_isa(x, Some(residual), has_avx2())
+    }
+
+    /// [`apply`](Self::apply) or [`apply_add`](Self::apply_add) by the AVX2
+    /// build (`avx2`, which the CPU must have) or the portable one.
+    pub(super) fn apply_isa(&self, x: &Activations, residual: Option<&Activations>, avx2: bool) -> Activations {
+        assert_eq!(x.c, self.cin, "conv input channels");
+        check_residual(residual, self.cout, x, self.store);
+        let mut out = Activations::bordered(x.n, self.cout, x.h, x.w);
+        let (h, rows, row_len) = (x.h, out.rows(), out.row_len());
+        // Two output rows per task (one where the height is odd): (image, tile row).
+        let pairs: Vec<(usize, &mut [f32])> = out
+            .data
+            .chunks_mut(rows * row_len)
+            .enumerate()
+            .flat_map(|(b, img)| {
+                img[row_len..(h + 1) * row_len]
+                    .chunks_mut(2 * row_len)
+                    .map(move |rows| (b, rows))
+            })
+            .collect();
+        let tiles = x.w.div_ceil(2);
+        let scratch = || {
+            (
+                vec![0.0f32; 16 * tiles * x.stride],
+                vec![0.0f32; 16 * tiles * self.cout.div_ceil(LANES) * LANES],
+            )
+        };
+        pairs
+            .into_par_iter()
+            .enumerate()
+            .for_each_init(scratch, |(v, m), (i, (b, rows))| {
+                let job = TileRow {
+                    conv: self,
+                    x,
+                    b,
+                    ty: i % h.div_ceil(2),
+                    residual,
+                };
+                #[cfg(target_arch = "x86_64")]
+                if avx2 {
+                    // SAFETY: the CPU has AVX2 (checked at run time).
+                    unsafe { job.run_avx2(rows, v, m) };
+                    return;
+                }
+                let _ = avx2;
+                job.run(rows, v, m);
+            });
+        out
+    }
+}
+
+/// One row of 2x2 output tiles of one image.
+struct TileRow<'a> {
+    conv: &'a WinogradConv,
+    x: &'a Activations,
+    b: usize,
+    ty: usize,
+    /// What the store adds after batch norm and ReLU (the output's layout).
+    residual: Option<&'a Activations>,
+}
+
+impl TileRow<'_> {
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn run_avx2(&self, rows: &mut [f32], v: &mut [f32], m: &mut [f32]) {
+        // SAFETY: as `run`'s; AVX is enabled here.
+        unsafe {
+            match self.conv.group {
+                2 => self.steps::<Avx, 2, 6>(rows, v, m),
+                _ => self.steps::<Avx, 1, 8>(rows, v, m),
+            }
+        }
+    }
+
+    /// Fills two output rows, or the last one of an odd height (`rows`:
+    /// the output's padded rows; `v`, `m`: scratch for V and M).
+    fn run(&self, rows: &mut [f32], v: &mut [f32], m: &mut [f32]) {
+        // SAFETY: SSE is part of the x86-64 baseline; `steps` stays in bounds.
+        #[cfg(target_arch = "x86_64")]
+        unsafe {
+            match self.conv.group {
+                2 => self.steps::<Sse, 4, 3>(rows, v, m),
+                _ => self.steps::<Sse, 2, 6>(rows, v, m),
+            }
+        }
+        // SAFETY: `steps` stays in bounds.
+        #[cfg(not(target_arch = "x86_64"))]
+        unsafe {
+            match self.conv.group {
+                2 => self.steps::<Scalar, 16, 1>(rows, v, m),
+                _ => self.steps::<Scalar, 8, 1>(rows, v, m),
+            }
+        }
+    }
+
+    /// The three steps, V vectors (of I::WIDTH lanes) per group, P tiles at
+    /// a time in the products.
+    ///
+    /// # Safety
+    /// The instruction set must be available.
+    #[inline(always)]
+    unsafe fn steps<I: Isa, const V: usize, const P: usize>(&self, rows: &mut [f32], v: &mut [f32], m: &mut [f32]) {
+        let (conv, x) = (self.conv, self.x);
+        let tiles = x.w.div_ceil(2);
+        let (cs, row_len) = (x.stride, x.row_len());
+        let lanes = conv.group * LANES;
+        let cp = conv.cout.div_ceil(LANES) * LANES;
+        assert_eq!(V * I::WIDTH, lanes, "vectors per group");
+        assert!(v.len() >= 16 * tiles * cs && m.len() >= 16 * tiles * cp);
+        // The output's padded rows have the input's columns.
+        let out_row = row_len / cs * cp;
+        let out_rows = rows.len() / out_row;
+        assert!(
+            rows.len() % out_row == 0 && (1..=2).contains(&out_rows),
+            "one or two output rows"
+        );
+        // Patch of tile 0: padded rows 2ty..2ty+3, columns 0..3 (the last
+        // tile's reach the extra column of an odd width).
+        let src0 = x.offset(self.b, 2 * self.ty as isize - 1, -1);
+        assert!(src0 + 3 * row_len + (2 * tiles + 2) * cs <= x.data.len(), "patch rows");
+        let groups = cp / lanes;
+        // SAFETY: the asserts above bound every read and write: patches
+        // lie in rows 2ty..2ty+3 of the padded input, V and M hold 16
+        // planes of `tiles` tiles, outputs lie in the two rows.
+        unsafe {
+            let src = x.data.as_ptr().add(src0);
+            // 1. V = Bᵀ d B.
+            let vp = v.as_mut_ptr();
+            for t in 0..tiles {
+                let mut c = 0;
+                while c < cs {
+                    let mut d = [[I::zero(); 4]; 4];
+                    for (i, row) in d.iter_mut().enumerate() {
+                        for (j, e) in row.iter_mut().enumerate() {
+                            *e = I::load(src.add(i * row_len + (2 * t + j) * cs + c));
+                        }
+                    }
+                    let r = input_transform::<I>(&d);
+                    for (xi, &e) in r.iter().flatten().enumerate() {
+                        I::store(vp.add((xi * tiles + t) * cs + c), e);
+                    }
+                    c += I::WIDTH;
+                }
+            }
+            // 2. M[ξ] = V[ξ] · U[ξ].
+            let taps = Taps {
+                k: 1,
+                cin: conv.cin,
+                pixel_stride: cs,
+                row_len: 0,
+            };
+            let raw = Epilogue {
+                op: Op::Raw,
+                scale: std::ptr::null(),
+                shift: std::ptr::null(),
+                residual: std::ptr::null(),
+            };
+            for xi in 0..16 {
+                for g in 0..groups {
+                    run_tiles::<I, V, P>(
+                        taps,
+                        v.as_ptr().add(xi * tiles * cs),
+                        tiles,
+                        conv.weights.as_ptr().add((g * 16 + xi) * conv.cin * lanes),
+                        m.as_mut_ptr().add(xi * tiles * cp + g * lanes),
+                        cp,
+                        raw,
+                    );
+                }
+            }
+            // 3. Y = Aᵀ M A, through the epilogue.
+            // The residual's element at the first output row's padded column 0.
+            let e = Epilogue {
+                op: Op::of(conv.store, self.residual.is_some()),
+                scale: conv.scale.as_ptr(),
+                shift: conv.shift.as_ptr(),
+                residual: self.residual.map_or(std::ptr::null(), |r| {
+                    r.data.as_ptr().add(r.offset(self.b, 2 * self.ty as isize, -1))
+                }),
+            };
+            let out = rows.as_mut_ptr();
+            for t in 0..tiles {
+                // An odd width's last tile has one column.
+                let cols = (x.w - 2 * t).min(2);
+                let mut c = 0;
+                while c < cp {
+                    let mut mm = [[I::zero(); 4]; 4];
+                    for (xi, e) in mm.iter_mut().flatten().enumerate() {
+                        *e = I::load(m.as_ptr().add((xi * tiles + t) * cp + c));
+                    }
+                    let y = output_transform::<I>(&mm);
+                    for (i, row) in y.iter().enumerate().take(out_rows) {
+                        for (j, &val) in row.iter().enumerate().take(cols) {
+                            let o = i * out_row + (2 * t + j + 1) * cp + c;
+                            I::store(out.add(o), finish::<I>(val, e, c, o));
+                        }
+                    }
+                    c += I::WIDTH;
+                }
+            }
+        }
+    }
+}
+
+/// Bᵀ d B, with Bᵀ = [[1, 0, -1, 0], [0, 1, 1, 0], [0, -1, 1, 0], [0, 1, 0, -1]].
+#[inline(always)]
+unsafe fn input_transform<I: Isa>(d: &[[I::V; 4]; 4]) -> [[I::V; 4]; 4] {
+    unsafe {
+        let mut t = [[I::zero(); 4]; 4];
+        for j in 0..4 {
+            t[0][j] = I::sub(d[0][j], d[2][j]);
+            t[1][j] = I::add(d[1][j], d[2][j]);
+            t[2][j] = I::sub(d[2][j], d[1][j]);
+            t[3][j] = I::sub(d[1][j], d[3][j]);
+        }
+        let mut r = [[I::zero(); 4]; 4];
+        for i in 0..4 {
+            r[i][0] = I::sub(t[i][0], t[i][2]);
+            r[i][1] = I::add(t[i][1], t[i][2]);
+            r[i][2] = I::sub(t[i][2], t[i][1]);
+            r[i][3] = I::sub(t[i][1], t[i][3]);
+        }
+        r
+    }
+}
+
+/// Aᵀ M A, with Aᵀ = [[1, 1, 1, 0], [0, 1, -1, -1]].
+#[inline(always)]
+unsafe fn output_transform<I: Isa>(m: &[[I::V; 4]; 4]) -> [[I::V; 2]; 2] {
+    unsafe {
+        let mut s = [[I::zero(); 4]; 2];
+        for j in 0..4 {
+            s[0][j] = I::add(I::add(m[0][j], m[1][j]), m[2][j]);
+            s[1][j] = I::sub(I::sub(m[1][j], m[2][j]), m[3][j]);
+        }
+        let mut y = [[I::zero(); 2]; 2];
+        for i in 0..2 {
+            y[i][0] = I::add(I::add(s[i][0], s[i][1]), s[i][2]);
+            y[i][1] = I::sub(I::sub(s[i][1], s[i][2]), s[i][3]);
+        }
+        y
+    }
+}
