@@ -16,7 +16,7 @@
 use rayon::prelude::*;
 
 use super::file::Model;
-use super::loss::softmax;
+use super::nhwc::Activations;
 use super::ops::Tensor;
 use crate::classes::{NO_LABEL, NUM_CLASSES};
 
@@ -47,42 +47,46 @@ type TileResult = ((usize, usize), Tensor, (usize, usize));
 
 /// Normalised network input of a window of an image into batch slot `b`;
 /// pixels outside the image are zero (invalid).
-fn encode_window(model: &Model, img: &Input, win: Window, rgb: &mut Tensor, geo: &mut Tensor, b: usize) {
+fn encode_window(model: &Model, img: &Input, win: Window, rgb: &mut Activations, geo: &mut Activations, b: usize) {
     let Window { x0, y0, w, h } = win;
     assert_eq!((rgb.w, rgb.h, geo.w, geo.h), (w, h, w, h), "window size");
     let spec = &model.input;
     let depth = spec.geometry == "z_depth_m";
-    // One task per row of the window (pixel runs of w are rows).
-    let rows = rgb
-        .pixel_chunks_mut(w)
+    let (rgb_stride, geo_stride) = (rgb.stride, geo.stride);
+    // One task per row of the window.
+    let rows: Vec<_> = rgb
+        .interior_rows_mut()
         .into_iter()
-        .zip(geo.pixel_chunks_mut(w))
-        .filter(|((image, _, _), _)| *image == b);
-    rows.par_bridge()
-        .for_each(|((_, start, mut rgb_row), (_, _, mut geo_row))| {
-            let sy = y0 + start / w;
-            for x in 0..w {
-                let sx = x0 + x;
-                if sx >= img.width || sy >= img.height {
-                    for plane in rgb_row.iter_mut().chain(geo_row.iter_mut()) {
-                        plane[x] = 0.0;
-                    }
-                    continue;
-                }
-                let i = sy * img.width + sx;
-                for (c, plane) in rgb_row.iter_mut().enumerate() {
-                    plane[x] = (f32::from(img.rgb[i][c]) / 255.0 - spec.rgb_mean) / spec.rgb_std;
-                }
-                let g = img.geometry[i];
-                let valid = g.is_finite() && (!depth || g > 0.0);
-                geo_row[0][x] = if valid {
-                    (g - spec.geometry_offset_m) / spec.geometry_scale_m
-                } else {
-                    0.0
-                };
-                geo_row[1][x] = if valid { 1.0 } else { 0.0 };
+        .zip(geo.interior_rows_mut())
+        .filter(|((image, _, _), _)| *image == b)
+        .collect();
+    rows.into_par_iter().for_each(|((_, y, rgb_row), (_, _, geo_row))| {
+        let sy = y0 + y;
+        for x in 0..w {
+            let sx = x0 + x;
+            let (px_rgb, px_geo) = (
+                &mut rgb_row[(x + 1) * rgb_stride..(x + 1) * rgb_stride + 3],
+                &mut geo_row[(x + 1) * geo_stride..(x + 1) * geo_stride + 2],
+            );
+            if sx >= img.width || sy >= img.height {
+                px_rgb.fill(0.0);
+                px_geo.fill(0.0);
+                continue;
             }
-        });
+            let i = sy * img.width + sx;
+            for (c, v) in px_rgb.iter_mut().enumerate() {
+                *v = (f32::from(img.rgb[i][c]) / 255.0 - spec.rgb_mean) / spec.rgb_std;
+            }
+            let g = img.geometry[i];
+            let valid = g.is_finite() && (!depth || g > 0.0);
+            px_geo[0] = if valid {
+                (g - spec.geometry_offset_m) / spec.geometry_scale_m
+            } else {
+                0.0
+            };
+            px_geo[1] = if valid { 1.0 } else { 0.0 };
+        }
+    });
 }
 
 fn round_up(v: usize, m: usize) -> usize {
@@ -92,10 +96,10 @@ fn round_up(v: usize, m: usize) -> usize {
 /// Probabilities (C, H, W) of a window of the image whose size is a
 /// multiple of the stride (positions outside the image are zero input).
 fn window_probs(model: &Model, img: &Input, x0: usize, y0: usize, w: usize, h: usize) -> Tensor {
-    let mut rgb = Tensor::zeros(1, 3, h, w);
-    let mut geo = Tensor::zeros(1, 2, h, w);
+    let mut rgb = Activations::zeros(1, 3, h, w);
+    let mut geo = Activations::zeros(1, 2, h, w);
     encode_window(model, img, Window { x0, y0, w, h }, &mut rgb, &mut geo, 0);
-    softmax(&model.network.infer(&rgb, &geo))
+    model.network.probabilities(&rgb, &geo)
 }
 
 /// Class probabilities (C, H, W), flattened, of one image in one pass.
@@ -116,8 +120,8 @@ pub fn predict_batch(model: &Model, imgs: &[Input]) -> Vec<Vec<f32>> {
     let s = model.network.arch.stride();
     let (pw, ph) = (round_up(w, s), round_up(h, s));
     let n = imgs.len();
-    let mut rgb = Tensor::zeros(n, 3, ph, pw);
-    let mut geo = Tensor::zeros(n, 2, ph, pw);
+    let mut rgb = Activations::zeros(n, 3, ph, pw);
+    let mut geo = Activations::zeros(n, 2, ph, pw);
     for (b, img) in imgs.iter().enumerate() {
         encode_window(
             model,
@@ -133,7 +137,7 @@ pub fn predict_batch(model: &Model, imgs: &[Input]) -> Vec<Vec<f32>> {
             b,
         );
     }
-    let probs = softmax(&model.network.infer(&rgb, &geo));
+    let probs = model.network.probabilities(&rgb, &geo);
     (0..n)
         .map(|b| {
             let mut out = vec![0.0f32; NUM_CLASSES * w * h];

@@ -283,14 +283,16 @@ impl Network {
             .collect();
         let mut cache = self.packed.0.lock().unwrap_or_else(|e| e.into_inner());
         if let Some(p) = cache.as_ref() {
-            let total: usize = source.iter().map(|s| s.len()).sum();
-            let mut held = p.source.iter();
-            if total == p.source.len()
-                && source.iter().all(|s| {
-                    s.iter()
-                        .all(|v| held.next().is_some_and(|h| h.to_bits() == v.to_bits()))
-                })
-            {
+            // Bit patterns compared as bytes (a memcmp per slice).
+            let mut held: &[f32] = &p.source;
+            let same = source.iter().all(|s| {
+                held.len() >= s.len() && {
+                    let (head, rest) = held.split_at(s.len());
+                    held = rest;
+                    as_bytes(head) == as_bytes(s)
+                }
+            });
+            if same && held.is_empty() {
                 return p.clone();
             }
         }
@@ -320,7 +322,25 @@ impl Network {
     /// of the stride (batch norm on running statistics, no dropout), by the
     /// direct NHWC kernels of [`nhwc`](crate::segnet::nhwc).
     pub fn infer(&self, rgb: &Tensor, geo: &Tensor) -> Tensor {
-        self.check_input(rgb);
+        self.infer_nhwc(&Activations::from_nchw(rgb), &Activations::from_nchw(geo))
+            .to_nchw()
+    }
+
+    /// Class probabilities (N, C, H, W) of NHWC inputs (the softmax of
+    /// [`infer`](Self::infer)'s logits, bit for bit).
+    pub fn probabilities(&self, rgb: &Activations, geo: &Activations) -> Tensor {
+        self.infer_nhwc(rgb, geo).softmax_nchw()
+    }
+
+    /// [`infer`](Self::infer) on NHWC inputs, to NHWC logits.
+    pub fn infer_nhwc(&self, rgb: &Activations, geo: &Activations) -> Activations {
+        let stride = self.arch.stride();
+        assert!(
+            rgb.h % stride == 0 && rgb.w % stride == 0,
+            "input {}x{} not a multiple of {stride}",
+            rgb.h,
+            rgb.w
+        );
         let packed = self.packed_modules();
         let modules = &packed.modules;
         let (mut y, skips) = self.encode_nhwc(modules, rgb, geo);
@@ -336,9 +356,7 @@ impl Network {
         }
         let c = &self.classifier;
         let bias = c.bias.clone().unwrap_or_else(|| vec![0.0; c.cout]);
-        PackedConv::new(c.cin, c.cout, c.k, &c.weight, &[], &bias, Store::Bias)
-            .apply(&y)
-            .to_nchw()
+        PackedConv::new(c.cin, c.cout, c.k, &c.weight, &[], &bias, Store::Bias).apply(&y)
     }
 
     /// [`infer`](Self::infer) by the training's NCHW operations (im2col +
@@ -376,13 +394,24 @@ impl Network {
     }
 
     /// [`encode`](Self::encode) on NHWC activations.
-    fn encode_nhwc(&self, modules: &[Conv3x3], rgb: &Tensor, geo: &Tensor) -> (Activations, Vec<Activations>) {
+    fn encode_nhwc(
+        &self,
+        modules: &[Conv3x3],
+        rgb: &Activations,
+        geo: &Activations,
+    ) -> (Activations, Vec<Activations>) {
         let module = |branch, s, j| &modules[self.encoder_index(branch, s, j)];
-        let (mut x_rgb, mut x_geo) = (Activations::from_nchw(rgb), Activations::from_nchw(geo));
         let mut skips = Vec::new();
         let last = self.arch.convs_per_stage - 1;
+        // Stage 0's first modules read the inputs.
+        let mut x_geo = module(1, 0, 0).apply(geo);
+        let mut x_rgb = if last == 0 {
+            module(0, 0, 0).apply_add(rgb, &x_geo)
+        } else {
+            module(0, 0, 0).apply(rgb)
+        };
         for s in 0..self.arch.stages() {
-            for j in 0..=last {
+            for j in (if s == 0 { 1 } else { 0 })..=last {
                 x_geo = module(1, s, j).apply(&x_geo);
                 // The stage's last RGB module adds the depth branch as it stores.
                 x_rgb = if j == last {
@@ -426,6 +455,12 @@ impl Network {
         }
         (x_rgb, skips)
     }
+}
+
+/// The bytes of floats (to compare bit patterns with a memcmp).
+fn as_bytes(v: &[f32]) -> &[u8] {
+    // SAFETY: any f32 is four initialised bytes; u8 has no alignment.
+    unsafe { std::slice::from_raw_parts(v.as_ptr().cast::<u8>(), std::mem::size_of_val(v)) }
 }
 
 /// A conv module's batch norm on running statistics as a per-channel

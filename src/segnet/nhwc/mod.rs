@@ -164,8 +164,9 @@ impl Activations {
         row as usize * self.row_len() + (x + 1) as usize * self.stride
     }
 
-    /// Each interior row as (image, y, the padded row), for one task each.
-    fn interior_rows_mut(&mut self) -> Vec<(usize, usize, &mut [f32])> {
+    /// Each interior row as (image, y, the padded row: pixel x's channels
+    /// start at `(x + 1) * stride`), for one task each.
+    pub fn interior_rows_mut(&mut self) -> Vec<(usize, usize, &mut [f32])> {
         let (h, rows, row_len) = (self.h, self.rows(), self.row_len());
         self.data
             .chunks_mut(rows * row_len)
@@ -206,6 +207,35 @@ impl Activations {
                 }
             }
         });
+        t
+    }
+
+    /// Per-pixel softmax over the channels, as an NCHW tensor: the same
+    /// arithmetic as [`softmax`](crate::segnet::loss::softmax) of
+    /// [`to_nchw`](Self::to_nchw), bit for bit, with the channels of a
+    /// pixel read together.
+    pub fn softmax_nchw(&self) -> Tensor {
+        let (n, c, h, w, stride) = (self.n, self.c, self.h, self.w, self.stride);
+        let mut t = Tensor::zeros(n, c, h, w);
+        t.pixel_chunks_mut(w)
+            .into_par_iter()
+            .for_each(|(b, start, mut planes)| {
+                let y = start / w;
+                let row = self.offset(b, y as isize, 0);
+                for x in 0..w {
+                    let v = &self.data[row + x * stride..row + x * stride + c];
+                    let max = v.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                    let mut sum = 0.0;
+                    for (plane, &l) in planes.iter_mut().zip(v) {
+                        let e = (l - max).exp();
+                        plane[x] = e;
+                        sum += e;
+                    }
+                    for plane in planes.iter_mut() {
+                        plane[x] /= sum;
+                    }
+                }
+            });
         t
     }
 
@@ -275,11 +305,13 @@ pub fn maxpool(x: &Activations) -> Activations {
             let o = (xo + 1) * stride;
             let s00 = x.offset(b, 2 * y as isize, 2 * xo as isize);
             let s10 = x.offset(b, 2 * y as isize + 1, 2 * xo as isize);
-            let (a, bb) = (&x.data[s00..s00 + 2 * stride], &x.data[s10..s10 + 2 * stride]);
+            let (top, bottom) = (&x.data[s00..s00 + 2 * stride], &x.data[s10..s10 + 2 * stride]);
+            let (a, b1) = top.split_at(stride);
+            let (c2, d) = bottom.split_at(stride);
             // Padded channels: the largest of zeros, zero.
-            for (ch, dst) in row[o..o + stride].iter_mut().enumerate() {
-                let mut best = a[ch];
-                for v in [a[stride + ch], bb[ch], bb[stride + ch]] {
+            for ((((dst, &a), &b1), &c2), &d) in row[o..o + stride].iter_mut().zip(a).zip(b1).zip(c2).zip(d) {
+                let mut best = a;
+                for v in [b1, c2, d] {
                     if v > best {
                         best = v;
                     }
