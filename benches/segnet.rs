@@ -14,6 +14,7 @@ use viewmap::segnet::infer::{
     Input, label_map_single, label_map_sliding_window, label_map_tiled, predict_batch, sliding_window_cost,
 };
 use viewmap::segnet::loss::cross_entropy;
+use viewmap::segnet::nhwc::Activations;
 use viewmap::segnet::ops::Tensor;
 use viewmap::segnet::train::TrainConfig;
 use viewmap::segnet::{ArchConfig, Network};
@@ -118,7 +119,7 @@ fn sgemm_gflops() -> f64 {
 /// `--layers`: each 3x3 layer shape of the bundled view network at
 /// 240x320 by the direct kernel and by Winograd's F(2x2, 3x3), alternated.
 fn bench_layers(reps: usize) {
-    use viewmap::segnet::nhwc::{Activations, PackedConv, Store, WinogradConv};
+    use viewmap::segnet::nhwc::{PackedConv, Store, WinogradConv};
     let mut rng = Rng::new(5);
     println!("| layer (cin -> cout at h x w) | GFLOP | direct | Winograd |");
     println!("| --- | --- | --- | --- |");
@@ -224,14 +225,15 @@ fn bench_arch(arch: ArchConfig, reps: usize, forward_only: bool) {
         t8 * 1e3,
         f1 / t8 / 1e9
     );
-    // The network alone on encoded inputs: the direct NHWC kernels against
-    // the im2col + GEMM path they replaced, alternated.
+    // The network alone on encoded inputs (logits, no softmax): the direct
+    // NHWC kernels against the im2col + GEMM path they replaced, alternated.
     let rgb_v = Tensor::from_vec(1, 3, h, w, (0..3 * h * w).map(|_| rng.uniform_f32(-1.0, 1.0)).collect());
     let geo_v = Tensor::from_vec(1, 2, h, w, (0..2 * h * w).map(|_| rng.uniform_f32(-1.0, 1.0)).collect());
+    let (rgb_a, geo_a) = (Activations::from_nchw(&rgb_v), Activations::from_nchw(&geo_v));
     let (mut direct, mut gemm_path) = (Vec::new(), Vec::new());
     for _ in 0..reps {
         direct.push(time_s(1, || {
-            net.infer(&rgb_v, &geo_v);
+            net.infer_nhwc(&rgb_a, &geo_a);
         }));
         gemm_path.push(time_s(1, || {
             net.infer_gemm(&rgb_v, &geo_v);
