@@ -351,7 +351,7 @@ impl Network {
         let decoder0 = self.encoder_index(2, 0, 0);
         for d in 0..self.decoder.len() {
             let s = self.arch.stages() - 2 - d;
-            y = modules[decoder0 + 2 * d].apply_add(&nhwc::upsample(&y), &skips[s]);
+            y = modules[decoder0 + 2 * d].apply_upsampled_add(&y, &skips[s]);
             y = modules[decoder0 + 2 * d + 1].apply(&y);
         }
         let c = &self.classifier;

@@ -106,7 +106,7 @@ impl PackedConv {
     /// build (`avx2`, which the CPU must have) or the portable one.
     pub(super) fn apply_isa(&self, x: &Activations, residual: Option<&Activations>, avx2: bool) -> Activations {
         assert_eq!(x.c, self.cin, "conv input channels");
-        check_residual(residual, self.cout, x, self.store);
+        check_residual(residual, self.cout, (x.n, x.h, x.w), self.store);
         let mut out = Activations::bordered(x.n, self.cout, x.h, x.w);
         let out_stride = out.stride;
         out.interior_rows_mut().into_par_iter().for_each(|(b, y, dst)| {
@@ -131,10 +131,11 @@ impl PackedConv {
     }
 }
 
-/// Checks that a residual has the output's shape (and the store adds one).
-pub(super) fn check_residual(residual: Option<&Activations>, cout: usize, x: &Activations, store: Store) {
+/// Checks that a residual has the output's shape (`cout` channels, `(n,
+/// h, w)`), and that the store is one a residual can follow.
+pub(super) fn check_residual(residual: Option<&Activations>, cout: usize, (n, h, w): (usize, usize, usize), store: Store) {
     if let Some(r) = residual {
-        assert_eq!((r.n, r.c, r.h, r.w), (x.n, cout, x.h, x.w), "residual shape");
+        assert_eq!((r.n, r.c, r.h, r.w), (n, cout, h, w), "residual shape");
         assert_eq!(store, Store::AffineRelu, "a residual follows batch norm and ReLU");
     }
 }

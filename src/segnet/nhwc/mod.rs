@@ -381,6 +381,15 @@ impl Conv3x3 {
             Conv3x3::Winograd(c) => c.apply_add(x, residual),
         }
     }
+
+    /// [`apply_add`](Self::apply_add) of [`upsample`]`(x)`, bit for bit
+    /// (Winograd reads the upsampling from `x` without writing it).
+    pub fn apply_upsampled_add(&self, x: &Activations, residual: &Activations) -> Activations {
+        match self {
+            Conv3x3::Direct(c) => c.apply_add(&upsample(x), residual),
+            Conv3x3::Winograd(c) => c.apply_upsampled_add(x, residual),
+        }
+    }
 }
 
 /// Whether the kernels can run their AVX2 build (the same arithmetic;
@@ -567,6 +576,14 @@ mod tests {
                 separate.add_assign(&residual);
                 let fused = conv.apply_add(&x, &residual);
                 assert_eq!(bits(&fused), bits(&separate), "{cin}->{cout} {h}x{w}");
+                // The upsampling read in place, from a half-size input.
+                let half = Activations::from_nchw(&random_tensor(&mut rng, 2, cin, h.div_ceil(2), w.div_ceil(2)));
+                let big = Activations::from_nchw(&random_tensor(&mut rng, 2, cout, 2 * half.h, 2 * half.w));
+                assert_eq!(
+                    bits(&conv.apply_upsampled_add(&half, &big)),
+                    bits(&conv.apply_add(&upsample(&half), &big)),
+                    "upsampled {cin}->{cout} {h}x{w}"
+                );
             }
         }
     }

@@ -97,13 +97,36 @@ impl WinogradConv {
         self.apply_isa(x, Some(residual), has_avx2())
     }
 
+    /// The convolution of the nearest 2x upsampling of `x`, with `residual`
+    /// (of the output's shape) added after batch norm and ReLU: the same
+    /// bits as [`apply_add`](Self::apply_add) of
+    /// [`upsample`](super::upsample)`(x)`, without writing the upsampled
+    /// copy (each 4x4 patch of it is a 3x3 patch of `x` with its middle row
+    /// and column repeated).
+    pub fn apply_upsampled_add(&self, x: &Activations, residual: &Activations) -> Activations {
+        self.apply_from(x, true, Some(residual), has_avx2())
+    }
+
     /// [`apply`](Self::apply) or [`apply_add`](Self::apply_add) by the AVX2
     /// build (`avx2`, which the CPU must have) or the portable one.
     pub(super) fn apply_isa(&self, x: &Activations, residual: Option<&Activations>, avx2: bool) -> Activations {
+        self.apply_from(x, false, residual, avx2)
+    }
+
+    /// The convolution of `x`, or of its upsampling (`upsampled`).
+    pub(super) fn apply_from(
+        &self,
+        x: &Activations,
+        upsampled: bool,
+        residual: Option<&Activations>,
+        avx2: bool,
+    ) -> Activations {
         assert_eq!(x.c, self.cin, "conv input channels");
-        check_residual(residual, self.cout, x, self.store);
-        let mut out = Activations::bordered(x.n, self.cout, x.h, x.w);
-        let (h, rows, row_len) = (x.h, out.rows(), out.row_len());
+        let scale = if upsampled { 2 } else { 1 };
+        let (h, w) = (x.h * scale, x.w * scale);
+        check_residual(residual, self.cout, (x.n, h, w), self.store);
+        let mut out = Activations::bordered(x.n, self.cout, h, w);
+        let (rows, row_len) = (out.rows(), out.row_len());
         // Two output rows per task (one where the height is odd): (image, tile row).
         let pairs: Vec<(usize, &mut [f32])> = out
             .data
@@ -115,7 +138,7 @@ impl WinogradConv {
                     .map(move |rows| (b, rows))
             })
             .collect();
-        let tiles = x.w.div_ceil(2);
+        let tiles = w.div_ceil(2);
         let scratch = || {
             (
                 vec![0.0f32; 16 * tiles * x.stride],
@@ -129,6 +152,8 @@ impl WinogradConv {
                 let job = TileRow {
                     conv: self,
                     x,
+                    upsampled,
+                    w,
                     b,
                     ty: i % h.div_ceil(2),
                     residual,
@@ -150,6 +175,10 @@ impl WinogradConv {
 struct TileRow<'a> {
     conv: &'a WinogradConv,
     x: &'a Activations,
+    /// Whether the input is the nearest 2x upsampling of `x`.
+    upsampled: bool,
+    /// The output's width.
+    w: usize,
     b: usize,
     ty: usize,
     /// What the store adds after batch norm and ReLU (the output's layout).
@@ -197,24 +226,34 @@ impl TileRow<'_> {
     /// The instruction set must be available.
     #[inline(always)]
     unsafe fn steps<I: Isa, const V: usize, const P: usize>(&self, rows: &mut [f32], v: &mut [f32], m: &mut [f32]) {
-        let (conv, x) = (self.conv, self.x);
-        let tiles = x.w.div_ceil(2);
+        let (conv, x, w) = (self.conv, self.x, self.w);
+        let tiles = w.div_ceil(2);
         let (cs, row_len) = (x.stride, x.row_len());
         let lanes = conv.group * LANES;
         let cp = conv.cout.div_ceil(LANES) * LANES;
         assert_eq!(V * I::WIDTH, lanes, "vectors per group");
         assert!(v.len() >= 16 * tiles * cs && m.len() >= 16 * tiles * cp);
-        // The output's padded rows have the input's columns.
-        let out_row = row_len / cs * cp;
+        // The output's padded rows: w + 2 pixels, one more for an odd width.
+        let out_row = (w + 2 + w % 2) * cp;
         let out_rows = rows.len() / out_row;
         assert!(
             rows.len() % out_row == 0 && (1..=2).contains(&out_rows),
             "one or two output rows"
         );
-        // Patch of tile 0: padded rows 2ty..2ty+3, columns 0..3 (the last
-        // tile's reach the extra column of an odd width).
-        let src0 = x.offset(self.b, 2 * self.ty as isize - 1, -1);
-        assert!(src0 + 3 * row_len + (2 * tiles + 2) * cs <= x.data.len(), "patch rows");
+        // Patch element (i, j) of tile t: at src0 + rows[i] * row_len +
+        // (cols[j] + step * t) * cs. Plain input: padded rows 2ty..2ty+3,
+        // columns 2t..2t+3 (the last tile's reach the extra column of an odd
+        // width). Upsampled: rows ty..ty+2 and columns t..t+2 of `x`, the
+        // middle ones twice.
+        let (src0, rows_at, cols_at, step) = if self.upsampled {
+            (x.offset(self.b, self.ty as isize - 1, -1), [0, 1, 1, 2], [0, 1, 1, 2], 1)
+        } else {
+            (x.offset(self.b, 2 * self.ty as isize - 1, -1), [0, 1, 2, 3], [0, 1, 2, 3], 2)
+        };
+        assert!(
+            src0 + rows_at[3] * row_len + (step * (tiles - 1) + cols_at[3] + 1) * cs <= x.data.len(),
+            "patch rows"
+        );
         let groups = cp / lanes;
         // SAFETY: the asserts above bound every read and write: patches
         // lie in rows 2ty..2ty+3 of the padded input, V and M hold 16
@@ -227,9 +266,9 @@ impl TileRow<'_> {
                 let mut c = 0;
                 while c < cs {
                     let mut d = [[I::zero(); 4]; 4];
-                    for (i, row) in d.iter_mut().enumerate() {
-                        for (j, e) in row.iter_mut().enumerate() {
-                            *e = I::load(src.add(i * row_len + (2 * t + j) * cs + c));
+                    for (row, &ri) in d.iter_mut().zip(&rows_at) {
+                        for (e, &cj) in row.iter_mut().zip(&cols_at) {
+                            *e = I::load(src.add(ri * row_len + (step * t + cj) * cs + c));
                         }
                     }
                     let r = input_transform::<I>(&d);
@@ -278,7 +317,7 @@ impl TileRow<'_> {
             let out = rows.as_mut_ptr();
             for t in 0..tiles {
                 // An odd width's last tile has one column.
-                let cols = (x.w - 2 * t).min(2);
+                let cols = (w - 2 * t).min(2);
                 let mut c = 0;
                 while c < cp {
                     let mut mm = [[I::zero(); 4]; 4];
