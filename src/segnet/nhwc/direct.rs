@@ -9,7 +9,7 @@ use rayon::prelude::*;
 use super::simd::Scalar;
 #[cfg(target_arch = "x86_64")]
 use super::simd::{Avx, Sse};
-use super::simd::{Epilogue, Isa, Op, Store, Taps, run_tiles};
+use super::simd::{Epilogue, Isa, Op, Store, Taps, run_tiles, run_tiles_two_rows};
 use super::{Activations, LANES, has_avx2};
 
 /// A convolution's weights packed for the kernel, with its per-channel
@@ -109,7 +109,21 @@ impl PackedConv {
         check_residual(residual, self.cout, (x.n, x.h, x.w), self.store);
         let mut out = Activations::bordered(x.n, self.cout, x.h, x.w);
         let out_stride = out.stride;
-        out.interior_rows_mut().into_par_iter().for_each(|(b, y, dst)| {
+        // One vector of outputs per pixel: two rows per task, sharing loads.
+        let pairs = self.k == 3 && self.group == 1;
+        let (h, rows, row_len) = (x.h, out.rows(), out.row_len());
+        let tasks: Vec<(usize, usize, &mut [f32])> = out
+            .data
+            .chunks_mut(rows * row_len)
+            .enumerate()
+            .flat_map(|(b, image)| {
+                image[row_len..(h + 1) * row_len]
+                    .chunks_mut(if pairs { 2 * row_len } else { row_len })
+                    .enumerate()
+                    .map(move |(i, dst)| (b, if pairs { 2 * i } else { i }, dst))
+            })
+            .collect();
+        tasks.into_par_iter().for_each(|(b, y, dst)| {
             let job = RowJob {
                 conv: self,
                 x,
@@ -133,7 +147,12 @@ impl PackedConv {
 
 /// Checks that a residual has the output's shape (`cout` channels, `(n,
 /// h, w)`), and that the store is one a residual can follow.
-pub(super) fn check_residual(residual: Option<&Activations>, cout: usize, (n, h, w): (usize, usize, usize), store: Store) {
+pub(super) fn check_residual(
+    residual: Option<&Activations>,
+    cout: usize,
+    (n, h, w): (usize, usize, usize),
+    store: Store,
+) {
     if let Some(r) = residual {
         assert_eq!((r.n, r.c, r.h, r.w), (n, cout, h, w), "residual shape");
         assert_eq!(store, Store::AffineRelu, "a residual follows batch norm and ReLU");
@@ -156,55 +175,69 @@ impl RowJob<'_> {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     unsafe fn run_avx2(&self, dst: &mut [f32]) {
+        let two = dst.len() > (self.x.w + 2 + self.x.w % 2) * self.out_stride;
         // SAFETY: as `run`'s; AVX is enabled here.
         unsafe {
-            match self.conv.group {
-                2 => self.groups::<Avx, 2, 6>(dst),
-                _ => self.groups::<Avx, 1, 8>(dst),
+            match (self.conv.group, two) {
+                (2, _) => self.groups::<Avx, 2, 6, false>(dst),
+                (_, true) => self.groups::<Avx, 1, 5, true>(dst),
+                _ => self.groups::<Avx, 1, 8, false>(dst),
             }
         }
     }
 
-    /// Fills the row's pixels (`dst`: the output's padded row).
+    /// Fills the row's pixels (`dst`: the output's padded row, or two
+    /// padded rows where the conv has one vector of outputs, 3x3).
     fn run(&self, dst: &mut [f32]) {
+        let two = dst.len() > (self.x.w + 2 + self.x.w % 2) * self.out_stride;
         // SAFETY: SSE is part of the x86-64 baseline; `groups` stays in bounds.
         #[cfg(target_arch = "x86_64")]
         unsafe {
-            match self.conv.group {
-                2 => self.groups::<Sse, 4, 3>(dst),
-                _ => self.groups::<Sse, 2, 6>(dst),
+            match (self.conv.group, two) {
+                (2, _) => self.groups::<Sse, 4, 3, false>(dst),
+                (_, true) => self.groups::<Sse, 2, 3, true>(dst),
+                _ => self.groups::<Sse, 2, 6, false>(dst),
             }
         }
         // SAFETY: `groups` stays in bounds.
         #[cfg(not(target_arch = "x86_64"))]
         unsafe {
-            match self.conv.group {
-                2 => self.groups::<Scalar, 16, 1>(dst),
-                _ => self.groups::<Scalar, 8, 1>(dst),
+            match (self.conv.group, two) {
+                (2, _) => self.groups::<Scalar, 16, 1, false>(dst),
+                (_, true) => self.groups::<Scalar, 8, 1, true>(dst),
+                _ => self.groups::<Scalar, 8, 1, false>(dst),
             }
         }
     }
 
-    /// Every group of output channels of the row, V vectors (of I::WIDTH
-    /// lanes) per pixel, P pixels at a time.
+    /// Every group of output channels of the row (of rows y and y + 1:
+    /// TWO), V vectors (of I::WIDTH lanes) per pixel, P pixels at a time.
     ///
     /// # Safety
-    /// The instruction set must be available; `dst` is the output's padded row.
+    /// The instruction set must be available; `dst` is the output's padded
+    /// row (two rows: TWO).
     #[inline(always)]
-    unsafe fn groups<I: Isa, const V: usize, const P: usize>(&self, dst: &mut [f32]) {
+    unsafe fn groups<I: Isa, const V: usize, const P: usize, const TWO: bool>(&self, dst: &mut [f32]) {
         let (conv, x) = (self.conv, self.x);
         let w = x.w;
         let out_stride = self.out_stride;
         let lanes = conv.group * LANES;
+        let out_row = (w + 2 + w % 2) * out_stride;
         assert_eq!(V * I::WIDTH, lanes, "vectors per group");
-        assert!(out_stride >= lanes && x.stride >= conv.cin && dst.len() >= (w + 2) * out_stride);
+        assert!(out_stride >= lanes && x.stride >= conv.cin);
+        assert_eq!(dst.len(), if TWO { 2 * out_row } else { out_row }, "output rows");
+        assert!(
+            !TWO || (conv.k == 3 && self.y + 1 < x.h),
+            "two rows of a 3x3 convolution"
+        );
         let per_group = conv.k * conv.k * conv.cin * lanes;
         let groups = conv.weights.len() / per_group;
         // The tap of output pixel 0 that is top-left (3x3) or centre (1x1).
         let (dy, dx) = if conv.k == 3 { (-1, -1) } else { (0, 0) };
         let src0 = x.offset(self.b, self.y as isize + dy, dx);
-        // The taps reach `k` rows of `w + k - 1` pixels from src0.
-        assert!(src0 + (conv.k - 1) * x.row_len() + (w + conv.k - 2) * x.stride + x.stride <= x.data.len());
+        // The taps reach `k` rows (one more: TWO) of `w + k - 1` pixels from src0.
+        let reach = conv.k - 1 + usize::from(TWO);
+        assert!(src0 + reach * x.row_len() + (w + conv.k - 2) * x.stride + x.stride <= x.data.len());
         let taps = Taps {
             k: conv.k,
             cin: conv.cin,
@@ -216,23 +249,29 @@ impl RowJob<'_> {
             // SAFETY: the asserts above bound every read; writes stay in
             // pixels 1..=w of the row, channels c0..c0 + lanes.
             unsafe {
-                let e = Epilogue {
+                let epilogue = |y: usize| Epilogue {
                     op: Op::of(conv.store, self.residual.is_some()),
                     scale: conv.scale.as_ptr().add(c0),
                     shift: conv.shift.as_ptr().add(c0),
                     residual: self.residual.map_or(std::ptr::null(), |r| {
-                        r.data.as_ptr().add(r.offset(self.b, self.y as isize, 0) + c0)
+                        r.data.as_ptr().add(r.offset(self.b, y as isize, 0) + c0)
                     }),
                 };
-                run_tiles::<I, V, P>(
-                    taps,
-                    x.data.as_ptr().add(src0),
-                    w,
-                    conv.weights.as_ptr().add(g * per_group),
-                    dst.as_mut_ptr().add(out_stride + c0),
-                    out_stride,
-                    e,
-                );
+                let (src, weights) = (x.data.as_ptr().add(src0), conv.weights.as_ptr().add(g * per_group));
+                let out = dst.as_mut_ptr().add(out_stride + c0);
+                if TWO {
+                    run_tiles_two_rows::<I, V, P>(
+                        taps,
+                        src,
+                        w,
+                        weights,
+                        [out, out.add(out_row)],
+                        out_stride,
+                        [epilogue(self.y), epilogue(self.y + 1)],
+                    );
+                } else {
+                    run_tiles::<I, V, P>(taps, src, w, weights, out, out_stride, epilogue(self.y));
+                }
             }
         }
     }

@@ -266,6 +266,140 @@ pub(super) unsafe fn sums<I: Isa, const V: usize, const P: usize>(
     }
 }
 
+/// The sums of two neighbouring output rows at once (3x3 taps): each
+/// input value loaded feeds both rows' sums (input row r is tap row r of
+/// the upper output row and r - 1 of the lower), so a load serves two
+/// multiply-adds where the one-row kernel spends one per multiply-add.
+/// Each sum still runs over (ky, kx, ci) in order: the same bits as
+/// [`sums`] of each row.
+///
+/// # Safety
+/// As [`sums`], with four input rows from `src` (the upper row's first tap).
+#[inline(always)]
+pub(super) unsafe fn sums_two_rows<I: Isa, const V: usize, const P: usize>(
+    taps: Taps,
+    src: *const f32,
+    weights: *const f32,
+) -> [[[I::V; V]; P]; 2] {
+    debug_assert_eq!(taps.k, 3);
+    unsafe {
+        let mut acc = [[[I::zero(); V]; P]; 2];
+        // Input row r: tap row r of the upper row (r < 3), r - 1 of the lower (r > 0).
+        input_row::<I, V, P, true, false>(&mut acc, taps, src, weights, 0);
+        input_row::<I, V, P, true, true>(&mut acc, taps, src, weights, 1);
+        input_row::<I, V, P, true, true>(&mut acc, taps, src, weights, 2);
+        input_row::<I, V, P, false, true>(&mut acc, taps, src, weights, 3);
+        acc
+    }
+}
+
+/// Input row `r`'s terms of [`sums_two_rows`], into the upper row's sums
+/// (UPPER: tap row r) and the lower row's (LOWER: tap row r - 1).
+///
+/// # Safety
+/// As [`sums_two_rows`].
+#[inline(always)]
+unsafe fn input_row<I: Isa, const V: usize, const P: usize, const UPPER: bool, const LOWER: bool>(
+    acc: &mut [[[I::V; V]; P]; 2],
+    taps: Taps,
+    src: *const f32,
+    weights: *const f32,
+    r: usize,
+) {
+    unsafe {
+        let tap_len = taps.cin * V * I::WIDTH;
+        for kx in 0..3 {
+            let base = src.add(r * taps.row_len + kx * taps.pixel_stride);
+            let w_upper = weights.wrapping_add((r * 3 + kx) * tap_len);
+            let w_lower = weights.wrapping_add(((r + 2) % 3 * 3 + kx) * tap_len);
+            for ci in 0..taps.cin {
+                let (mut wu, mut wl) = ([I::zero(); V], [I::zero(); V]);
+                for v in 0..V {
+                    let o = ci * V * I::WIDTH + v * I::WIDTH;
+                    if UPPER {
+                        wu[v] = I::load(w_upper.add(o));
+                    }
+                    if LOWER {
+                        wl[v] = I::load(w_lower.add(o));
+                    }
+                }
+                for p in 0..P {
+                    let s = I::splat(base.add(p * taps.pixel_stride + ci));
+                    if UPPER {
+                        for v in 0..V {
+                            acc[0][p][v] = I::mul_add(acc[0][p][v], s, wu[v]);
+                        }
+                    }
+                    if LOWER {
+                        for v in 0..V {
+                            acc[1][p][v] = I::mul_add(acc[1][p][v], s, wl[v]);
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// As [`run_tiles`] for two neighbouring output rows (`out[0]`, `out[1]`,
+/// with their epilogues) from [`sums_two_rows`].
+///
+/// # Safety
+/// As [`sums_two_rows`] and [`store`] for every pixel of both rows.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+pub(super) unsafe fn run_tiles_two_rows<I: Isa, const V: usize, const P: usize>(
+    taps: Taps,
+    src: *const f32,
+    n: usize,
+    weights: *const f32,
+    out: [*mut f32; 2],
+    out_stride: usize,
+    e: [Epilogue; 2],
+) {
+    debug_assert!(P <= 8);
+    unsafe {
+        let mut px = 0;
+        while px + P <= n {
+            two_row_tile::<I, V, P>(taps, src, px, weights, out, out_stride, e);
+            px += P;
+        }
+        match n - px {
+            0 => {}
+            1 => two_row_tile::<I, V, 1>(taps, src, px, weights, out, out_stride, e),
+            2 => two_row_tile::<I, V, 2>(taps, src, px, weights, out, out_stride, e),
+            3 => two_row_tile::<I, V, 3>(taps, src, px, weights, out, out_stride, e),
+            4 => two_row_tile::<I, V, 4>(taps, src, px, weights, out, out_stride, e),
+            5 => two_row_tile::<I, V, 5>(taps, src, px, weights, out, out_stride, e),
+            6 => two_row_tile::<I, V, 6>(taps, src, px, weights, out, out_stride, e),
+            _ => two_row_tile::<I, V, 7>(taps, src, px, weights, out, out_stride, e),
+        }
+    }
+}
+
+/// Pixels px..px + P of both rows: sums and stores.
+///
+/// # Safety
+/// As [`run_tiles_two_rows`].
+#[inline(always)]
+unsafe fn two_row_tile<I: Isa, const V: usize, const P: usize>(
+    taps: Taps,
+    src: *const f32,
+    px: usize,
+    weights: *const f32,
+    out: [*mut f32; 2],
+    out_stride: usize,
+    e: [Epilogue; 2],
+) {
+    unsafe {
+        let acc = sums_two_rows::<I, V, P>(taps, src.add(px * taps.pixel_stride), weights);
+        for row in 0..2 {
+            let k = px * out_stride;
+            store::<I, V, P>(&acc[row], out[row].add(k), out_stride, e[row].advanced(k));
+        }
+    }
+}
+
 /// One vector through the epilogue (`c`: its first channel's offset from
 /// the epilogue's scale and shift; `o`: its offset from the output
 /// pointer the epilogue matches).

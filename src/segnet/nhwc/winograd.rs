@@ -246,9 +246,19 @@ impl TileRow<'_> {
         // width). Upsampled: rows ty..ty+2 and columns t..t+2 of `x`, the
         // middle ones twice.
         let (src0, rows_at, cols_at, step) = if self.upsampled {
-            (x.offset(self.b, self.ty as isize - 1, -1), [0, 1, 1, 2], [0, 1, 1, 2], 1)
+            (
+                x.offset(self.b, self.ty as isize - 1, -1),
+                [0, 1, 1, 2],
+                [0, 1, 1, 2],
+                1,
+            )
         } else {
-            (x.offset(self.b, 2 * self.ty as isize - 1, -1), [0, 1, 2, 3], [0, 1, 2, 3], 2)
+            (
+                x.offset(self.b, 2 * self.ty as isize - 1, -1),
+                [0, 1, 2, 3],
+                [0, 1, 2, 3],
+                2,
+            )
         };
         assert!(
             src0 + rows_at[3] * row_len + (step * (tiles - 1) + cols_at[3] + 1) * cs <= x.data.len(),
