@@ -299,6 +299,7 @@ pub(super) unsafe fn sums_two_rows<I: Isa, const V: usize, const P: usize>(
 /// # Safety
 /// As [`sums_two_rows`].
 #[inline(always)]
+#[allow(clippy::needless_range_loop)] // acc[0][p] and acc[1][p] side by side
 unsafe fn input_row<I: Isa, const V: usize, const P: usize, const UPPER: bool, const LOWER: bool>(
     acc: &mut [[[I::V; V]; P]; 2],
     taps: Taps,
