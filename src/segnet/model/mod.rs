@@ -334,13 +334,7 @@ impl Network {
 
     /// [`infer`](Self::infer) on NHWC inputs, to NHWC logits.
     pub fn infer_nhwc(&self, rgb: &Activations, geo: &Activations) -> Activations {
-        let stride = self.arch.stride();
-        assert!(
-            rgb.h % stride == 0 && rgb.w % stride == 0,
-            "input {}x{} not a multiple of {stride}",
-            rgb.h,
-            rgb.w
-        );
+        self.check_input_size(rgb.h, rgb.w);
         let packed = self.packed_modules();
         let modules = &packed.modules;
         let (mut y, skips) = self.encode_nhwc(modules, rgb, geo);
@@ -383,13 +377,12 @@ impl Network {
         )
     }
 
-    fn check_input(&self, rgb: &Tensor) {
+    /// Inputs must be a multiple of the stride in both directions.
+    fn check_input_size(&self, h: usize, w: usize) {
         let stride = self.arch.stride();
         assert!(
-            rgb.h % stride == 0 && rgb.w % stride == 0,
-            "input {}x{} not a multiple of {stride}",
-            rgb.h,
-            rgb.w
+            h % stride == 0 && w % stride == 0,
+            "input {h}x{w} not a multiple of {stride}"
         );
     }
 
@@ -433,7 +426,7 @@ impl Network {
     /// deepest stage) and the skips (fused features of every other stage,
     /// shallowest first).
     fn encode(&self, rgb: &Tensor, geo: &Tensor) -> (Tensor, Vec<Tensor>) {
-        self.check_input(rgb);
+        self.check_input_size(rgb.h, rgb.w);
         let mut x_rgb = run_infer(&self.encoder[0][0][0], rgb);
         let mut x_geo = run_infer(&self.encoder[1][0][0], geo);
         let mut skips: Vec<Tensor> = Vec::new();

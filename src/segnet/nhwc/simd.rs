@@ -230,6 +230,23 @@ impl Epilogue {
     }
 }
 
+/// Calls `$f::<I, V, R>(args)` for the R = `$rest` pixels left after the
+/// full tiles (0 to 7; the const parameter needs a literal per case).
+macro_rules! by_rest {
+    ($rest:expr, $f:ident($($arg:expr),*)) => {
+        match $rest {
+            0 => {}
+            1 => $f::<I, V, 1>($($arg),*),
+            2 => $f::<I, V, 2>($($arg),*),
+            3 => $f::<I, V, 3>($($arg),*),
+            4 => $f::<I, V, 4>($($arg),*),
+            5 => $f::<I, V, 5>($($arg),*),
+            6 => $f::<I, V, 6>($($arg),*),
+            _ => $f::<I, V, 7>($($arg),*),
+        }
+    };
+}
+
 /// The sums over (ky, kx, ci) of P pixels x V vectors; `src` is the first
 /// pixel's first tap, `weights` `[ky][kx][ci][V * WIDTH]`.
 ///
@@ -365,16 +382,7 @@ pub(super) unsafe fn run_tiles_two_rows<I: Isa, const V: usize, const P: usize>(
             two_row_tile::<I, V, P>(taps, src, px, weights, out, out_stride, e);
             px += P;
         }
-        match n - px {
-            0 => {}
-            1 => two_row_tile::<I, V, 1>(taps, src, px, weights, out, out_stride, e),
-            2 => two_row_tile::<I, V, 2>(taps, src, px, weights, out, out_stride, e),
-            3 => two_row_tile::<I, V, 3>(taps, src, px, weights, out, out_stride, e),
-            4 => two_row_tile::<I, V, 4>(taps, src, px, weights, out, out_stride, e),
-            5 => two_row_tile::<I, V, 5>(taps, src, px, weights, out, out_stride, e),
-            6 => two_row_tile::<I, V, 6>(taps, src, px, weights, out, out_stride, e),
-            _ => two_row_tile::<I, V, 7>(taps, src, px, weights, out, out_stride, e),
-        }
+        by_rest!(n - px, two_row_tile(taps, src, px, weights, out, out_stride, e));
     }
 }
 
@@ -469,16 +477,7 @@ pub(super) unsafe fn run_tiles<I: Isa, const V: usize, const P: usize>(
         }
         // A single pixel's sums are one chain of dependent adds: the rest
         // goes as one tile, so that its chains overlap.
-        match n - px {
-            0 => {}
-            1 => one_tile::<I, V, 1>(taps, src, px, weights, out, out_stride, e),
-            2 => one_tile::<I, V, 2>(taps, src, px, weights, out, out_stride, e),
-            3 => one_tile::<I, V, 3>(taps, src, px, weights, out, out_stride, e),
-            4 => one_tile::<I, V, 4>(taps, src, px, weights, out, out_stride, e),
-            5 => one_tile::<I, V, 5>(taps, src, px, weights, out, out_stride, e),
-            6 => one_tile::<I, V, 6>(taps, src, px, weights, out, out_stride, e),
-            _ => one_tile::<I, V, 7>(taps, src, px, weights, out, out_stride, e),
-        }
+        by_rest!(n - px, one_tile(taps, src, px, weights, out, out_stride, e));
     }
 }
 
