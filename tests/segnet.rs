@@ -706,3 +706,22 @@ fn direct_kernels_are_as_exact_as_the_gemm_path_on_the_bundled_models() {
         assert_eq!(flips, 0, "{task:?}: labels changed");
     }
 }
+
+/// Inference's packed weights follow the weights: after a change in place
+/// (what training and surgery do), a network infers what a fresh copy of
+/// it infers, not what it inferred before.
+#[test]
+fn inference_never_uses_stale_packed_weights() {
+    let mut rng = Rng::new(4);
+    let mut net = Network::new(small_arch(), 9);
+    let (w, h) = (24, 16);
+    let rgb = Tensor::from_vec(1, 3, h, w, (0..3 * h * w).map(|_| rng.uniform_f32(-1.0, 1.0)).collect());
+    let geo = Tensor::from_vec(1, 2, h, w, (0..2 * h * w).map(|_| rng.uniform_f32(-1.0, 1.0)).collect());
+    let before = net.infer(&rgb, &geo);
+    assert_eq!(net.infer(&rgb, &geo), before, "the cached packs give the same answer");
+    net.encoder[1][0][0].conv.weight[3] += 0.5;
+    net.decoder[0][1].bn.running_mean[0] -= 0.25;
+    let after = net.infer(&rgb, &geo);
+    assert_ne!(after, before, "the change reached the output");
+    assert_eq!(after, net.clone().infer(&rgb, &geo), "as a fresh copy infers");
+}

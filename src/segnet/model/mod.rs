@@ -281,21 +281,25 @@ impl Network {
                 ]
             })
             .collect();
-        let mut cache = self.packed.0.lock().unwrap_or_else(|e| e.into_inner());
-        if let Some(p) = cache.as_ref() {
-            // Bit patterns compared as bytes (a memcmp per slice).
-            let mut held: &[f32] = &p.source;
-            let same = source.iter().all(|s| {
-                held.len() >= s.len() && {
-                    let (head, rest) = held.split_at(s.len());
-                    held = rest;
-                    as_bytes(head) == as_bytes(s)
+        {
+            let cache = self.packed.0.lock().unwrap_or_else(|e| e.into_inner());
+            if let Some(p) = cache.as_ref() {
+                // Bit patterns compared as bytes (a memcmp per slice).
+                let mut held: &[f32] = &p.source;
+                let same = source.iter().all(|s| {
+                    held.len() >= s.len() && {
+                        let (head, rest) = held.split_at(s.len());
+                        held = rest;
+                        as_bytes(head) == as_bytes(s)
+                    }
+                });
+                if same && held.is_empty() {
+                    return p.clone();
                 }
-            });
-            if same && held.is_empty() {
-                return p.clone();
             }
         }
+        // Packed with the lock released: the packing runs on the thread
+        // pool, whose workers may be waiting for the lock themselves.
         let modules: Vec<&ConvModule> = self.modules().collect();
         let packed = std::sync::Arc::new(PackedModules {
             source: source.concat(),
@@ -314,7 +318,7 @@ impl Network {
                 })
                 .collect(),
         });
-        *cache = Some(packed.clone());
+        *self.packed.0.lock().unwrap_or_else(|e| e.into_inner()) = Some(packed.clone());
         packed
     }
 
