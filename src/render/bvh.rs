@@ -188,6 +188,15 @@ impl FlatBvh {
         flat
     }
 
+    /// The edge form of `triangles` (the soup this tree was built from),
+    /// in leaf order: what the traversals take.
+    pub fn edges_in_leaf_order(&self, triangles: &[[Vec3A; 3]]) -> Vec<TriangleEdges> {
+        self.order
+            .iter()
+            .map(|&i| TriangleEdges::new(&triangles[i as usize]))
+            .collect()
+    }
+
     /// For each triangle (leaf order), the index of its leaf node.
     pub fn leaf_of_triangles(&self) -> Vec<u32> {
         let mut leaf = vec![0; self.order.len()];
@@ -414,11 +423,7 @@ mod tests {
             ]);
         }
         let bvh = FlatBvh::build(&input);
-        let tris: Vec<TriangleEdges> = bvh
-            .order
-            .iter()
-            .map(|&i| TriangleEdges::new(&input[i as usize]))
-            .collect();
+        let tris = bvh.edges_in_leaf_order(&input);
         let mut tied_rays = 0;
         for _ in 0..2000 {
             let (px, py) = (rng.uniform_f32(1.0, 2.0), rng.uniform_f32(1.0, 2.0));

@@ -423,11 +423,7 @@ mod tests {
             let soup = random_soup(&mut rng, n);
             let bvh = FlatBvh::build(&soup);
             let wide = Bvh4::from_binary(&bvh);
-            let tris: Vec<TriangleEdges> = bvh
-                .order
-                .iter()
-                .map(|&i| TriangleEdges::new(&soup[i as usize]))
-                .collect();
+            let tris = bvh.edges_in_leaf_order(&soup);
             let leaf_of = bvh.leaf_of_triangles();
             let (mut hits, mut blocked) = (0, 0);
             for k in 0..4000 {

@@ -403,11 +403,7 @@ mod tests {
         let soup = random_soup(&mut rng, 3000);
         let bvh = FlatBvh::build(&soup);
         let wide = Bvh4::from_binary(&bvh);
-        let tris: Vec<TriangleEdges> = bvh
-            .order
-            .iter()
-            .map(|&i| TriangleEdges::new(&soup[i as usize]))
-            .collect();
+        let tris = bvh.edges_in_leaf_order(&soup);
         let (mut hits, mut blocked) = (0, 0);
         for k in 0..3000 {
             let active = if k % 5 == 0 {

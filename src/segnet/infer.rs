@@ -45,22 +45,23 @@ struct Window {
 /// One tile of the tiled method: its core origin, probabilities, window origin.
 type TileResult = ((usize, usize), Tensor, (usize, usize));
 
-/// Normalised network input of a window of an image into batch slot `b`;
-/// pixels outside the image are zero (invalid).
-fn encode_window(model: &Model, img: &Input, win: Window, rgb: &mut Activations, geo: &mut Activations, b: usize) {
+/// Normalised network input of the same window of each image, image b
+/// into batch slot b; pixels outside the image are zero (invalid).
+fn encode_windows(model: &Model, imgs: &[Input], win: Window, rgb: &mut Activations, geo: &mut Activations) {
     let Window { x0, y0, w, h } = win;
     assert_eq!((rgb.w, rgb.h, geo.w, geo.h), (w, h, w, h), "window size");
+    assert_eq!((rgb.n, geo.n), (imgs.len(), imgs.len()), "one batch slot per image");
     let spec = &model.input;
     let depth = spec.geometry == "z_depth_m";
     let (rgb_stride, geo_stride) = (rgb.stride, geo.stride);
-    // One task per row of the window.
+    // One task per row of the window in each image.
     let rows: Vec<_> = rgb
         .interior_rows_mut()
         .into_iter()
         .zip(geo.interior_rows_mut())
-        .filter(|((image, _, _), _)| *image == b)
         .collect();
-    rows.into_par_iter().for_each(|((_, y, rgb_row), (_, _, geo_row))| {
+    rows.into_par_iter().for_each(|((b, y, rgb_row), (_, _, geo_row))| {
+        let img = &imgs[b];
         let sy = y0 + y;
         for x in 0..w {
             let sx = x0 + x;
@@ -98,7 +99,13 @@ fn round_up(v: usize, m: usize) -> usize {
 fn window_probs(model: &Model, img: &Input, x0: usize, y0: usize, w: usize, h: usize) -> Tensor {
     let mut rgb = Activations::zeros(1, 3, h, w);
     let mut geo = Activations::zeros(1, 2, h, w);
-    encode_window(model, img, Window { x0, y0, w, h }, &mut rgb, &mut geo, 0);
+    encode_windows(
+        model,
+        std::slice::from_ref(img),
+        Window { x0, y0, w, h },
+        &mut rgb,
+        &mut geo,
+    );
     model.network.probabilities(&rgb, &geo)
 }
 
@@ -122,21 +129,13 @@ pub fn predict_batch(model: &Model, imgs: &[Input]) -> Vec<Vec<f32>> {
     let n = imgs.len();
     let mut rgb = Activations::zeros(n, 3, ph, pw);
     let mut geo = Activations::zeros(n, 2, ph, pw);
-    for (b, img) in imgs.iter().enumerate() {
-        encode_window(
-            model,
-            img,
-            Window {
-                x0: 0,
-                y0: 0,
-                w: pw,
-                h: ph,
-            },
-            &mut rgb,
-            &mut geo,
-            b,
-        );
-    }
+    let whole = Window {
+        x0: 0,
+        y0: 0,
+        w: pw,
+        h: ph,
+    };
+    encode_windows(model, imgs, whole, &mut rgb, &mut geo);
     let probs = model.network.probabilities(&rgb, &geo);
     (0..n)
         .map(|b| {
