@@ -13,6 +13,39 @@ pub fn srgb_to_linear(c: f32) -> f32 {
     }
 }
 
+/// Luminance of a linear sRGB colour (Rec. 709 weights).
+#[inline(always)]
+pub fn luminance(c: Vec3) -> f32 {
+    0.2126 * c.x + 0.7152 * c.y + 0.0722 * c.z
+}
+
+/// The linear RGB colour of a black body at `kelvin` (1000–40000 K),
+/// scaled to luminance 1: Tanner Helland's fit of the blackbody sRGB
+/// colours, linearised. 6500 K is close to white.
+pub fn blackbody_rgb(kelvin: f64) -> [f32; 3] {
+    let t = kelvin.clamp(1000.0, 40000.0) / 100.0;
+    let r = if t <= 66.0 {
+        255.0
+    } else {
+        329.698_727_446 * (t - 60.0).powf(-0.133_204_759_2)
+    };
+    let g = if t <= 66.0 {
+        99.470_802_586_1 * t.ln() - 161.119_568_166_1
+    } else {
+        288.122_169_528_3 * (t - 60.0).powf(-0.075_514_849_2)
+    };
+    let b = if t >= 66.0 {
+        255.0
+    } else if t <= 19.0 {
+        0.0
+    } else {
+        138.517_731_223_1 * (t - 10.0).ln() - 305.044_792_730_7
+    };
+    let lin = [r, g, b].map(|v| srgb_to_linear((v.clamp(0.0, 255.0) / 255.0) as f32));
+    let y = luminance(Vec3::from(lin)).max(1e-6);
+    lin.map(|v| v / y)
+}
+
 /// Linear [0, 1] to an 8-bit sRGB value (rounded, clamped).
 #[inline(always)]
 pub fn linear_to_srgb8(v: f32) -> u8 {

@@ -126,6 +126,12 @@ impl Config {
         self.render.validate(&c)?;
         self.trajectory.validate(&c)?;
         self.fusion.validate(&c)?;
+        if self.lights.needs_path_integrator() && self.render.integrator != crate::scene::Integrator::Path {
+            return Err(c.fail(
+                "lights",
+                "area lights and environments light only path-traced images: set render.integrator = \"path\"",
+            ));
+        }
         let d = &self.dataset.scenes;
         if d.train + d.val + d.test == 0 {
             return Err(c.fail(

@@ -16,8 +16,12 @@ pub struct Frame {
     pub pose: Pose,
     /// sRGB, row-major.
     pub rgb: Vec<[u8; 3]>,
-    /// z-depth in metres, NaN where the ray hit nothing.
+    /// z-depth in metres as the camera measures it, NaN where the ray hit
+    /// nothing or the sensor returned nothing: exact for the ideal sensor.
     pub depth: Vec<f32>,
+    /// The exact z-depth when `depth` comes from a sensor model (the
+    /// ground truth; None when `depth` is itself exact).
+    pub ideal_depth: Option<Vec<f32>>,
     /// Class ids, `NO_LABEL` where the ray hit nothing.
     pub labels: Vec<u8>,
     /// Instance ids (0 = no object).
@@ -33,9 +37,15 @@ impl Frame {
             pose,
             rgb: vec![[0; 3]; n],
             depth: vec![f32::NAN; n],
+            ideal_depth: None,
             labels: vec![NO_LABEL; n],
             instances: vec![0; n],
         }
+    }
+
+    /// The exact z-depth (the sensor's ground truth, or `depth` itself).
+    pub fn exact_depth(&self) -> &[f32] {
+        self.ideal_depth.as_deref().unwrap_or(&self.depth)
     }
 
     /// Image width in pixels.

@@ -79,3 +79,10 @@ impl Checker<'_> {
         }
     }
 }
+
+/// Whether a value equals its type's default: new keys are left out of
+/// serialised configs and scene.json at their defaults, so files written
+/// before the keys existed keep their bytes (and their config hashes).
+pub fn is_default<T: Default + PartialEq>(v: &T) -> bool {
+    *v == T::default()
+}

@@ -1,4 +1,5 @@
-//! Materials: a Lambertian albedo given by a procedural texture.
+//! Materials: a Lambertian albedo given by a procedural texture, and the
+//! [`Finish`] the path integrator layers over it (GGX gloss, metalness).
 //!
 //! Colours are **linear** RGB in [0, 1] (converted to sRGB only when an image
 //! is written). Textures are evaluated at a 3-D point: object-local
@@ -165,6 +166,81 @@ impl Material {
             }
         }
         Ok(())
+    }
+}
+
+/// How glossy a material is, for the path integrator (`render.integrator =
+/// "path"`): a GGX microfacet specular layer over the Lambertian albedo.
+/// The direct integrator ignores it. [`Finish::LAMBERTIAN`] has no layer.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Finish {
+    /// Perceptual roughness in [0, 1] (GGX alpha = roughness^2).
+    pub roughness: f32,
+    /// 0 = dielectric (diffuse base under a clear coat), 1 = metal (the
+    /// albedo tints the reflection and there is no diffuse base).
+    pub metalness: f32,
+    /// A dielectric's reflectance at normal incidence (0.04 for plastics
+    /// and varnish; 0 = no specular layer).
+    pub specular: f32,
+}
+
+impl Finish {
+    /// A purely Lambertian surface (what the direct integrator shades).
+    pub const LAMBERTIAN: Finish = Finish {
+        roughness: 1.0,
+        metalness: 0.0,
+        specular: 0.0,
+    };
+
+    /// Checks the ranges, naming the problem.
+    pub fn check(&self) -> Result<(), String> {
+        for (name, v) in [
+            ("roughness", self.roughness),
+            ("metalness", self.metalness),
+            ("specular", self.specular),
+        ] {
+            if !(v.is_finite() && (0.0..=1.0).contains(&v)) {
+                return Err(format!("finish.{name} must be in [0, 1] (got {v})"));
+            }
+        }
+        Ok(())
+    }
+
+    /// A finish sampled for a material from its role (the procedural
+    /// assets' material names, or "table" with its texture family):
+    /// glossy key caps, matte remote bodies, painted or metallic plane
+    /// skins, varnished wood, cloth-like plain table covers.
+    pub fn sample_for(name: &str, albedo: &Texture, rng: &mut Rng) -> Finish {
+        let dielectric = |rng: &mut Rng, lo: f32, hi: f32| Finish {
+            roughness: rng.uniform_f32(lo, hi),
+            metalness: 0.0,
+            specular: 0.04,
+        };
+        match name {
+            "keyboard_keys" | "remote_buttons" | "remote_power" | "remote_dpad" => dielectric(rng, 0.15, 0.35),
+            "keyboard_body" | "keyboard_accent" => dielectric(rng, 0.35, 0.6),
+            "remote_body" => dielectric(rng, 0.45, 0.75),
+            "plane_fuselage" | "plane_wings" | "plane_tail" | "plane_engines" => {
+                if rng.chance(0.3) {
+                    Finish {
+                        roughness: rng.uniform_f32(0.2, 0.45),
+                        metalness: 1.0,
+                        specular: 0.04,
+                    }
+                } else {
+                    dielectric(rng, 0.2, 0.45)
+                }
+            }
+            "table" => match albedo {
+                Texture::Wood { .. } => dielectric(rng, 0.2, 0.4),
+                Texture::Plain { .. } => dielectric(rng, 0.8, 1.0),
+                Texture::Checker { .. } => dielectric(rng, 0.6, 0.9),
+                _ => dielectric(rng, 0.4, 0.8),
+            },
+            // Loaded meshes and anything else: a moderately rough plastic.
+            _ => dielectric(rng, 0.4, 0.7),
+        }
     }
 }
 

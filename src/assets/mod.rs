@@ -33,7 +33,7 @@ use crate::geometry::{Mesh, shapes};
 use crate::random::Rng;
 pub use config::{AssetsConfig, CategorySource};
 pub use loader::{MeshFormat, file_sha256, load_mesh_file};
-pub use material::{Material, Rgb, Texture};
+pub use material::{Finish, Material, Rgb, Texture};
 
 /// A data split.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize, clap::ValueEnum)]

@@ -6,6 +6,12 @@
 //! heightmap/{rgb.png, height.exr, height.png, labels.png, instances.png, meta.json, preview.png}
 //! views/NNNNNN_{rgb.png, depth.exr, depth.png, labels.png, instances.png, preview.png}
 //! ```
+//!
+//! `NNNNNN_depth.*` is always the exact z-depth. Under a depth sensor model
+//! (`render.depth_sensor`) the measurement is written beside it as
+//! `NNNNNN_depth_sensor.{exr,png}`, and reading the view back gives it as
+//! `Frame::depth` (what a camera delivers) with the exact one as
+//! `Frame::ideal_depth`.
 
 use std::path::Path;
 
@@ -191,9 +197,15 @@ pub fn write_view(views_dir: &Path, index: usize, frame: &Frame, previews: bool)
     let stem = view_stem(index);
     let p = |suffix: &str| views_dir.join(format!("{stem}_{suffix}"));
     png::write_rgb8(&p("rgb.png"), w, h, &frame.rgb)?;
-    exr::write_y(&p("depth.exr"), w, h, &frame.depth)?;
-    let depth_mm: Vec<u16> = frame.depth.iter().map(|&d| png::depth_to_png(d)).collect();
+    let exact = frame.exact_depth();
+    exr::write_y(&p("depth.exr"), w, h, exact)?;
+    let depth_mm: Vec<u16> = exact.iter().map(|&d| png::depth_to_png(d)).collect();
     png::write_gray16(&p("depth.png"), w, h, &depth_mm)?;
+    if frame.ideal_depth.is_some() {
+        exr::write_y(&p("depth_sensor.exr"), w, h, &frame.depth)?;
+        let sensor_mm: Vec<u16> = frame.depth.iter().map(|&d| png::depth_to_png(d)).collect();
+        png::write_gray16(&p("depth_sensor.png"), w, h, &sensor_mm)?;
+    }
     png::write_gray8(&p("labels.png"), w, h, &frame.labels)?;
     png::write_gray16(&p("instances.png"), w, h, &frame.instances)?;
     if previews {
@@ -312,8 +324,16 @@ pub fn read_view(views_dir: &Path, index: usize, intrinsics: &Intrinsics, pose: 
         }
     };
     let path = p("depth.exr");
-    let (w, h, depth) = exr::read_y(&path)?;
+    let (w, h, exact) = exr::read_y(&path)?;
     expect(&path, w, h)?;
+    let path = p("depth_sensor.exr");
+    let (depth, ideal_depth) = if path.exists() {
+        let (w, h, sensor) = exr::read_y(&path)?;
+        expect(&path, w, h)?;
+        (sensor, Some(exact))
+    } else {
+        (exact, None)
+    };
     let path = p("rgb.png");
     let (w, h, rgb) = png::read_rgb8(&path)?;
     expect(&path, w, h)?;
@@ -333,6 +353,7 @@ pub fn read_view(views_dir: &Path, index: usize, intrinsics: &Intrinsics, pose: 
         pose,
         rgb,
         depth,
+        ideal_depth,
         labels,
         instances,
     })

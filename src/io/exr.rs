@@ -1,6 +1,7 @@
 //! Single-channel 32-bit float OpenEXR (channel `Y`): exact depth and
 //! height. ZIP compression, scan lines in increasing order, written
-//! sequentially so bytes do not depend on thread scheduling.
+//! sequentially so bytes do not depend on thread scheduling. Also RGB
+//! images (channels `R`, `G`, `B`): environment maps.
 
 use std::io::Cursor;
 use std::path::Path;
@@ -85,6 +86,86 @@ pub fn decode_y(bytes: &[u8]) -> Result<(u32, u32, Vec<f32>), String> {
 /// Reads a float image written by [`write_y`] (or any EXR with a `Y` channel).
 pub fn read_y(path: &Path) -> Result<(u32, u32, Vec<f32>), IoError> {
     decode_y(&read_file(path)?).map_err(|e| IoError::new(path, e))
+}
+
+/// Encodes a `width` x `height` linear RGB image (row-major) as EXR bytes
+/// with float channels R, G, B.
+pub fn encode_rgb(width: u32, height: u32, values: &[[f32; 3]]) -> Result<Vec<u8>, String> {
+    if values.len() != width as usize * height as usize {
+        return Err(format!("{} values for a {width}x{height} image", values.len()));
+    }
+    let channels = ["R", "G", "B"]
+        .iter()
+        .enumerate()
+        .map(|(c, name)| AnyChannel::new(*name, FlatSamples::F32(values.iter().map(|v| v[c]).collect())))
+        .collect();
+    let layer = Layer::new(
+        (width as usize, height as usize),
+        LayerAttributes::default(),
+        Encoding {
+            compression: Compression::ZIP16,
+            blocks: Blocks::ScanLines,
+            line_order: LineOrder::Increasing,
+        },
+        AnyChannels::sort(SmallVec::from_vec(channels)),
+    );
+    let mut bytes = Cursor::new(Vec::new());
+    Image::from_layer(layer)
+        .write()
+        .non_parallel()
+        .to_buffered(&mut bytes)
+        .map_err(|e| e.to_string())?;
+    Ok(bytes.into_inner())
+}
+
+/// Writes an RGB float image atomically.
+pub fn write_rgb(path: &Path, width: u32, height: u32, values: &[[f32; 3]]) -> Result<(), IoError> {
+    let bytes = encode_rgb(width, height, values).map_err(|e| IoError::new(path, e))?;
+    write_atomic(path, &bytes)
+}
+
+/// Reads an RGB OpenEXR image (channels R, G, B; any sample type):
+/// (width, height, row-major linear RGB).
+pub fn read_rgb(path: &Path) -> Result<(u32, u32, Vec<[f32; 3]>), IoError> {
+    let bytes = read_file(path)?;
+    let fail = |e: String| IoError::new(path, e);
+    let meta = exr::meta::MetaData::read_from_buffered(Cursor::new(&bytes), false)
+        .map_err(|e| fail(format!("not a readable OpenEXR file: {e}")))?;
+    for header in &meta.headers {
+        let (w, h) = (header.layer_size.0 as u64, header.layer_size.1 as u64);
+        if w * h > MAX_PIXELS {
+            return Err(fail(format!(
+                "the file claims a {w}x{h} image, larger than {MAX_PIXELS} pixels"
+            )));
+        }
+    }
+    let image = read()
+        .no_deep_data()
+        .largest_resolution_level()
+        .all_channels()
+        .first_valid_layer()
+        .all_attributes()
+        .non_parallel()
+        .from_buffered(Cursor::new(&bytes))
+        .map_err(|e| fail(format!("not a readable OpenEXR file: {e}")))?;
+    let layer = &image.layer_data;
+    let find = |name: &str| {
+        layer.channel_data.list.iter().find(|c| c.name == *name).ok_or_else(|| {
+            let names: Vec<String> = layer.channel_data.list.iter().map(|c| c.name.to_string()).collect();
+            fail(format!(
+                "no channel named {name} (channels: {names:?}); an RGB image is needed"
+            ))
+        })
+    };
+    let (r, g, b) = (find("R")?, find("G")?, find("B")?);
+    let values: Vec<[f32; 3]> = r
+        .sample_data
+        .values_as_f32()
+        .zip(g.sample_data.values_as_f32())
+        .zip(b.sample_data.values_as_f32())
+        .map(|((r, g), b)| [r, g, b])
+        .collect();
+    Ok((layer.size.0 as u32, layer.size.1 as u32, values))
 }
 
 #[cfg(test)]

@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 use super::gpu::{GpuContext, GpuError, GpuScene};
 use super::{CpuTracer, Frame, HeightMapImage};
 use crate::geometry::{Grid, Intrinsics, Pose};
+use crate::scene::Integrator;
 
 /// Which renderer makes the images.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -71,6 +72,14 @@ impl Renderer {
     pub fn new(tracer: CpuTracer, backend: &ResolvedBackend) -> Result<Renderer, GpuError> {
         let gpu = match backend {
             ResolvedBackend::Cpu => None,
+            ResolvedBackend::Gpu(_)
+                if tracer.world.render.integrator == Integrator::Path
+                    || tracer.world.render.heightmap_integrator == Integrator::Path =>
+            {
+                return Err(GpuError::Unsupported(
+                    "the GPU tracer has no path integrator yet; render with --backend cpu".into(),
+                ));
+            }
             ResolvedBackend::Gpu(ctx) => {
                 let scene = GpuScene::new(ctx, &tracer)?;
                 Some((ctx.clone(), scene))
@@ -98,14 +107,19 @@ impl Renderer {
         seed: u32,
         first_view: u32,
     ) -> Result<Vec<Frame>, GpuError> {
-        match &self.gpu {
-            Some((ctx, scene)) => scene.render_views(ctx, k, poses, spp, seed, first_view),
-            None => Ok(poses
+        let mut frames = match &self.gpu {
+            Some((ctx, scene)) => scene.render_views(ctx, k, poses, spp, seed, first_view)?,
+            None => poses
                 .iter()
                 .enumerate()
                 .map(|(i, p)| self.tracer.render_view(k, p, spp, seed, first_view + i as u32))
-                .collect()),
+                .collect(),
+        };
+        // The depth sensor model runs on the CPU for either backend.
+        for (i, frame) in frames.iter_mut().enumerate() {
+            super::sensor::measure(&self.tracer, frame, seed, first_view + i as u32);
         }
+        Ok(frames)
     }
 
     /// Renders the height map on `grid` with `spp` RGB samples per vertex.

@@ -22,6 +22,7 @@ use crate::classes::SURFACE;
 use crate::colour::encode_rgb;
 use crate::geometry::{Grid, Intrinsics, Pose};
 use crate::random::{sample_hash, unit_f32};
+use crate::scene::Integrator;
 
 /// Height above the tallest object from which orthographic rays start.
 const ORTHO_CLEARANCE_M: f32 = 0.01;
@@ -186,6 +187,15 @@ impl CpuTracer {
         match self.traversal {
             Traversal::Wide4 | Traversal::Packet8 => self.wide.any_hit(&self.triangles, origin, dir, f32::INFINITY),
             Traversal::Binary => self.bvh.any_hit(&self.triangles, origin, dir, f32::INFINITY),
+        }
+    }
+
+    /// True if any object triangle lies on the ray before `t_max`.
+    #[inline(always)]
+    pub fn occluded_before(&self, origin: Vec3A, dir: Vec3A, t_max: f32) -> bool {
+        match self.traversal {
+            Traversal::Wide4 | Traversal::Packet8 => self.wide.any_hit(&self.triangles, origin, dir, t_max),
+            Traversal::Binary => self.bvh.any_hit(&self.triangles, origin, dir, t_max),
         }
     }
 
@@ -375,7 +385,18 @@ impl CpuTracer {
     /// Renders a perspective view: RGB from `spp` samples (sample 0 at the
     /// pixel centre, the rest jittered by the counter-based hash), depth,
     /// labels and instance ids from the pixel-centre ray.
+    /// Under the path integrator RGB is path traced (`integrator`), the rest as here.
     pub fn render_view(&self, k: &Intrinsics, pose: &Pose, spp: u32, seed: u32, view_index: u32) -> Frame {
+        if self.world.render.integrator == Integrator::Path {
+            let mut frame = self.render_view_direct(k, pose, 1, seed, view_index);
+            self.path_trace_view(&mut frame, spp, seed, view_index);
+            return frame;
+        }
+        self.render_view_direct(k, pose, spp, seed, view_index)
+    }
+
+    /// `render_view` with the direct integrator.
+    fn render_view_direct(&self, k: &Intrinsics, pose: &Pose, spp: u32, seed: u32, view_index: u32) -> Frame {
         let cam = PerspectiveCamera::new(k, pose);
         let (w, h) = (k.width as usize, k.height as usize);
         let mut frame = Frame::empty(*k, *pose);
@@ -479,16 +500,32 @@ impl CpuTracer {
     /// Renders a top-down orthographic height map sampled at the grid's
     /// vertices: height of the top-most surface, its label and instance, and
     /// RGB lit by the scene's lights seen from above.
+    /// Under `render.heightmap_integrator = "path"` RGB is path traced.
     pub fn render_heightmap(&self, grid: &Grid, spp: u32, seed: u32) -> HeightMapImage {
+        if self.world.render.heightmap_integrator == Integrator::Path {
+            let mut map = self.render_heightmap_direct(grid, 1, seed);
+            self.path_trace_heightmap(&mut map, &self.ortho_camera(grid), spp, seed);
+            return map;
+        }
+        self.render_heightmap_direct(grid, spp, seed)
+    }
+
+    /// The orthographic camera of a height map over `grid`.
+    pub fn ortho_camera(&self, grid: &Grid) -> OrthoCamera {
         let top = if self.world.bounds.is_empty() {
             0.0
         } else {
             self.world.bounds.max.z.max(0.0)
         };
-        let cam = OrthoCamera {
+        OrthoCamera {
             grid: *grid,
             z_top: top + ORTHO_CLEARANCE_M,
-        };
+        }
+    }
+
+    /// `render_heightmap` with the direct integrator.
+    fn render_heightmap_direct(&self, grid: &Grid, spp: u32, seed: u32) -> HeightMapImage {
+        let cam = self.ortho_camera(grid);
         let cols = grid.cols as usize;
         let mut map = HeightMapImage::empty(*grid);
         let avx2 = has_avx2();

@@ -18,12 +18,17 @@
 //! pixel-centre (vertex) ray, never blended; only RGB is supersampled.
 
 pub mod backend;
+pub mod bsdf;
 pub mod bvh;
 pub mod bvh4;
 pub mod camera;
 pub mod cpu;
+pub mod film;
 pub mod gpu;
+pub mod integrator;
+pub mod light;
 pub mod packet;
+pub mod sensor;
 pub mod shade;
 pub mod texture;
 pub mod visibility;

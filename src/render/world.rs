@@ -5,9 +5,10 @@
 
 use glam::{Affine3A, Vec2, Vec3, Vec3A};
 
-use crate::assets::{AssetMesh, Material};
+use super::light::{EnvironmentLight, RectLight};
+use crate::assets::{AssetMesh, Finish, Material};
 use crate::geometry::Aabb3;
-use crate::scene::{Scene, SceneError};
+use crate::scene::{RenderConfig, Scene, SceneError};
 
 /// Per-triangle attributes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -51,6 +52,8 @@ pub struct World {
     pub objects: Vec<WorldObject>,
     /// Material 0 is the table.
     pub materials: Vec<Material>,
+    /// The gloss of each material (path integrator; Lambertian if unset).
+    pub finishes: Vec<Finish>,
     /// Centre of the square table top (world x, y).
     pub table_center: Vec2,
     /// Half its side (metres).
@@ -63,6 +66,13 @@ pub struct World {
     pub background: Vec3,
     /// Bounds of the object triangles (empty if there are none).
     pub bounds: Aabb3,
+    /// Rectangular area lights (path integrator).
+    pub area_lights: Vec<RectLight>,
+    /// The environment (path integrator): the scene's, or a uniform one of
+    /// the ambient radiance.
+    pub environment: EnvironmentLight,
+    /// Integrators, film and depth sensor.
+    pub render: RenderConfig,
 }
 
 /// Material index of the table.
@@ -76,18 +86,24 @@ impl World {
             .iter()
             .map(|o| o.asset.build())
             .collect::<Result<Vec<_>, _>>()?;
-        Ok(World::from_meshes(scene, &meshes))
+        World::from_meshes(scene, &meshes)
     }
 
-    /// Places already built assets (one per scene object, same order).
-    pub fn from_meshes(scene: &Scene, meshes: &[AssetMesh]) -> World {
+    /// Places already built assets (one per scene object, same order);
+    /// fails only on an unreadable environment image.
+    pub fn from_meshes(scene: &Scene, meshes: &[AssetMesh]) -> Result<World, SceneError> {
         assert_eq!(meshes.len(), scene.objects.len(), "one mesh per object");
+        let environment = match &scene.environment {
+            Some(e) => EnvironmentLight::from_scene(e)?,
+            None => EnvironmentLight::uniform(Vec3::from(scene.ambient)),
+        };
         let mut world = World {
             positions: Vec::new(),
             normals: Vec::new(),
             info: Vec::new(),
             objects: Vec::with_capacity(meshes.len()),
             materials: vec![scene.table.material.clone()],
+            finishes: vec![scene.table.finish.unwrap_or(Finish::LAMBERTIAN)],
             table_center: scene.map.center().as_vec2(),
             table_half_size: (0.5 * scene.table.size_m) as f32,
             lights: scene
@@ -101,6 +117,9 @@ impl World {
             ambient: Vec3::from(scene.ambient),
             background: Vec3::from(scene.background_color),
             bounds: Aabb3::EMPTY,
+            area_lights: scene.area_lights.iter().map(RectLight::new).collect(),
+            environment,
+            render: scene.render.clone(),
         };
         for (index, (object, asset)) in scene.objects.iter().zip(meshes).enumerate() {
             let local_to_world = Affine3A::from_rotation_translation(
@@ -111,6 +130,9 @@ impl World {
             mesh.transform(&local_to_world);
             let material_base = world.materials.len() as u16;
             world.materials.extend(asset.materials.iter().cloned());
+            world.finishes.extend(
+                (0..asset.materials.len()).map(|m| object.finishes.get(m).copied().unwrap_or(Finish::LAMBERTIAN)),
+            );
             for (t, slot) in mesh.triangles.iter().zip(&mesh.slots) {
                 let p = t.map(|i| Vec3A::from(mesh.positions[i as usize]));
                 let n = t.map(|i| Vec3A::from(mesh.normals[i as usize]));
@@ -130,7 +152,7 @@ impl World {
                 world_to_local: local_to_world.inverse(),
             });
         }
-        world
+        Ok(world)
     }
 
     /// Triangles of the objects.

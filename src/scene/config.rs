@@ -7,8 +7,9 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::imaging::{DepthSensor, FilmConfig, Integrator, StructuredLightConfig, TofConfig};
 use crate::fusion::FusionConfig;
-use crate::settings::{Checker, ConfigError};
+use crate::settings::{Checker, ConfigError, is_default};
 
 /// A family of procedural table textures.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -72,6 +73,12 @@ pub struct LightsConfig {
     pub intensity: [f64; 2],
     /// Ambient term, [min, max].
     pub ambient: [f64; 2],
+    /// `[lights.area]`: rectangular area lights (path integrator).
+    #[serde(skip_serializing_if = "is_default")]
+    pub area: AreaLightsConfig,
+    /// `[lights.environment]`: the environment light (path integrator).
+    #[serde(skip_serializing_if = "is_default")]
+    pub environment: EnvironmentConfig,
 }
 
 impl Default for LightsConfig {
@@ -81,7 +88,82 @@ impl Default for LightsConfig {
             elevation_deg: [35.0, 80.0],
             intensity: [0.45, 0.85],
             ambient: [0.15, 0.35],
+            area: AreaLightsConfig::default(),
+            environment: EnvironmentConfig::default(),
         }
+    }
+}
+
+/// `[lights.area]`: horizontal rectangles above the table, emitting down.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AreaLightsConfig {
+    /// Area lights per scene, [min, max] (0 = none, the default).
+    pub count: [u32; 2],
+    /// Edge lengths (metres).
+    pub size_m: [f64; 2],
+    /// Height above the table (metres).
+    pub height_m: [f64; 2],
+    /// Largest horizontal distance of a light's centre from the map centre (metres).
+    pub offset_m: f64,
+    /// Emitted radiance (luminance, linear units).
+    pub radiance: [f64; 2],
+    /// Colour temperature (kelvin; 6500 is white).
+    pub temperature_k: [f64; 2],
+}
+
+impl Default for AreaLightsConfig {
+    fn default() -> Self {
+        AreaLightsConfig {
+            count: [0, 0],
+            size_m: [0.3, 0.8],
+            height_m: [0.8, 1.6],
+            offset_m: 0.8,
+            radiance: [2.0, 6.0],
+            temperature_k: [2700.0, 6500.0],
+        }
+    }
+}
+
+/// What lights a scene from far away.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EnvironmentKind {
+    /// A uniform environment of the scene's ambient radiance.
+    #[default]
+    None,
+    /// A procedural sky-and-room gradient.
+    Gradient,
+    /// An equirectangular HDR image (`image`, an RGB OpenEXR file).
+    Image,
+}
+
+/// `[lights.environment]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EnvironmentConfig {
+    /// none (the default), gradient or image.
+    pub kind: EnvironmentKind,
+    /// The equirectangular RGB OpenEXR file of `kind = "image"`.
+    pub image: Option<String>,
+    /// Radiance of the gradient's horizon, or the image's scale, [min, max].
+    pub intensity: [f64; 2],
+}
+
+impl Default for EnvironmentConfig {
+    fn default() -> Self {
+        EnvironmentConfig {
+            kind: EnvironmentKind::None,
+            image: None,
+            intensity: [0.15, 0.35],
+        }
+    }
+}
+
+impl LightsConfig {
+    /// Whether scenes carry lights only the path integrator sees.
+    pub fn needs_path_integrator(&self) -> bool {
+        self.area.count[1] > 0 || self.environment.kind != EnvironmentKind::None
     }
 }
 
@@ -147,6 +229,34 @@ pub struct RenderConfig {
     /// Fused crops are cut only where at least this fraction of the crop's
     /// vertices is observed.
     pub crop_min_observed: f64,
+    /// The integrator of view (and trajectory-frame) RGB: "direct" or "path".
+    #[serde(skip_serializing_if = "is_default")]
+    pub integrator: Integrator,
+    /// The integrator of the height map's RGB.
+    #[serde(skip_serializing_if = "is_default")]
+    pub heightmap_integrator: Integrator,
+    /// Path integrator: scattering events per path (1 = direct light only).
+    #[serde(skip_serializing_if = "is_default_max_bounces")]
+    pub max_bounces: u32,
+    /// `[render.film]`: exposure, tone curve, RGB sensor noise, vignetting.
+    #[serde(skip_serializing_if = "is_default")]
+    pub film: FilmConfig,
+    /// The depth a view measures: "ideal", "structured_light" or "tof".
+    #[serde(skip_serializing_if = "is_default")]
+    pub depth_sensor: DepthSensor,
+    /// `[render.structured_light]`: the structured-light sensor model.
+    #[serde(skip_serializing_if = "is_default")]
+    pub structured_light: StructuredLightConfig,
+    /// `[render.tof]`: the time-of-flight sensor model.
+    #[serde(skip_serializing_if = "is_default")]
+    pub tof: TofConfig,
+}
+
+/// The default of `render.max_bounces`.
+pub const DEFAULT_MAX_BOUNCES: u32 = 4;
+
+fn is_default_max_bounces(v: &u32) -> bool {
+    *v == DEFAULT_MAX_BOUNCES
 }
 
 impl Default for RenderConfig {
@@ -162,6 +272,13 @@ impl Default for RenderConfig {
             crop_fuse_coverage: 0.99,
             crop_fuse_frames: 600,
             crop_min_observed: 0.95,
+            integrator: Integrator::Direct,
+            heightmap_integrator: Integrator::Direct,
+            max_bounces: DEFAULT_MAX_BOUNCES,
+            film: FilmConfig::default(),
+            depth_sensor: DepthSensor::Ideal,
+            structured_light: StructuredLightConfig::default(),
+            tof: TofConfig::default(),
         }
     }
 }
@@ -302,6 +419,35 @@ impl LightsConfig {
         c.range("lights.elevation_deg", l.elevation_deg, 1.0, 90.0)?;
         c.range("lights.intensity", l.intensity, 0.0, 10.0)?;
         c.range("lights.ambient", l.ambient, 0.0, 10.0)?;
+        let a = &l.area;
+        if a.count[0] > a.count[1] || a.count[1] > 8 {
+            return Err(c.fail(
+                "lights.area.count",
+                format!("must be [min, max] with max <= 8, got {:?}", a.count),
+            ));
+        }
+        c.range("lights.area.size_m", a.size_m, 1e-3, 100.0)?;
+        c.range("lights.area.height_m", a.height_m, 0.05, 100.0)?;
+        c.range("lights.area.offset_m", [a.offset_m; 2], 0.0, 100.0)?;
+        c.range("lights.area.radiance", a.radiance, 0.0, 1e6)?;
+        c.range("lights.area.temperature_k", a.temperature_k, 1000.0, 40000.0)?;
+        let e = &l.environment;
+        c.range("lights.environment.intensity", e.intensity, 0.0, 1e6)?;
+        match (e.kind, &e.image) {
+            (EnvironmentKind::Image, None) => {
+                return Err(c.fail(
+                    "lights.environment.image",
+                    "kind = \"image\" needs an image (an RGB OpenEXR file)",
+                ));
+            }
+            (EnvironmentKind::Image, Some(path)) if !std::path::Path::new(path).is_file() => {
+                return Err(c.fail("lights.environment.image", format!("{path}: no such file")));
+            }
+            (EnvironmentKind::None | EnvironmentKind::Gradient, Some(_)) => {
+                return Err(c.fail("lights.environment.image", "is used only with kind = \"image\""));
+            }
+            _ => {}
+        }
         Ok(())
     }
 }
@@ -356,6 +502,21 @@ impl RenderConfig {
         c.range("render.crop_fuse_coverage", [r.crop_fuse_coverage; 2], 0.0, 1.0)?;
         c.at_least("render.crop_fuse_frames", r.crop_fuse_frames.into(), 1)?;
         c.range("render.crop_min_observed", [r.crop_min_observed; 2], 0.0, 1.0)?;
+        if !(1..=64).contains(&r.max_bounces) {
+            return Err(c.fail(
+                "render.max_bounces",
+                format!("must be in 1..=64, got {}", r.max_bounces),
+            ));
+        }
+        r.film.validate(c)?;
+        if !r.film.is_identity() && r.integrator == Integrator::Direct && r.heightmap_integrator == Integrator::Direct {
+            return Err(c.fail(
+                "render.film",
+                "the film develops path-traced images: set render.integrator = \"path\"",
+            ));
+        }
+        r.structured_light.validate(c)?;
+        r.tof.validate(c)?;
         Ok(())
     }
 }

@@ -20,20 +20,22 @@
 //! Nothing here knows how a scene is rendered.
 
 mod config;
+pub mod imaging;
 mod sampling;
 mod trajectory;
 
 use glam::DVec2;
 use serde::{Deserialize, Serialize};
 
-use crate::assets::{AssetError, AssetSource, Category, Material, Rgb, Split, SplitSelection};
+use crate::assets::{AssetError, AssetSource, Category, Finish, Material, Rgb, Split, SplitSelection};
 use crate::fusion::FusionConfig;
 use crate::geometry::Footprint;
 use crate::settings::{Checker, ConfigError};
 pub use config::{
-    Background, CameraConfig, CropSource, LightsConfig, RenderConfig, SceneLayoutConfig, SceneSettings,
-    TrajectoryConfig,
+    AreaLightsConfig, Background, CameraConfig, CropSource, DEFAULT_MAX_BOUNCES, EnvironmentConfig, EnvironmentKind,
+    LightsConfig, RenderConfig, SceneLayoutConfig, SceneSettings, TrajectoryConfig,
 };
+pub use imaging::{DepthSensor, FilmConfig, Integrator, StructuredLightConfig, TofConfig, ToneCurve};
 pub use sampling::{look_at_pose, sample_scene, view_pose, view_poses};
 pub use trajectory::Trajectory;
 
@@ -79,6 +81,51 @@ pub struct Table {
     pub size_m: f64,
     /// Its material.
     pub material: Material,
+    /// Its gloss under the path integrator (absent: Lambertian).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub finish: Option<Finish>,
+}
+
+/// A rectangular area light facing down at the table (path integrator):
+/// the rectangle `center + s * half_u + t * half_v`, s, t in [-1, 1],
+/// emitting from the side of `half_u x half_v`, which points down.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AreaLight {
+    /// Centre of the rectangle (world, metres).
+    pub center: [f64; 3],
+    /// Half of one edge (metres).
+    pub half_u: [f64; 3],
+    /// Half of the other edge, perpendicular to `half_u` (metres).
+    pub half_v: [f64; 3],
+    /// Emitted radiance (linear RGB; a Lambertian emitter).
+    pub radiance: Rgb,
+}
+
+/// Light arriving from far away in every direction (path integrator).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Environment {
+    /// A procedural sky-and-room gradient: `ground` below the horizon,
+    /// `horizon` blending into `zenith` above it (linear RGB radiance).
+    Gradient {
+        /// Radiance straight up.
+        zenith: Rgb,
+        /// Radiance at the horizon.
+        horizon: Rgb,
+        /// Radiance below the horizon.
+        ground: Rgb,
+    },
+    /// An equirectangular HDR image (RGB OpenEXR; +z up, the image's
+    /// centre column looking along +x), scaled and turned about +z.
+    Image {
+        /// The EXR file.
+        path: String,
+        /// Radiance scale.
+        scale: f32,
+        /// Rotation about +z (radians).
+        rotation_rad: f64,
+    },
 }
 
 /// A directional light.
@@ -111,6 +158,10 @@ pub struct SceneObject {
     pub yaw_rad: f64,
     /// Half extents of the footprint in the object frame (x, y), metres.
     pub footprint_half_m: [f64; 2],
+    /// The gloss of each of its materials under the path integrator, in
+    /// the asset's material order (absent: Lambertian).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub finishes: Vec<Finish>,
 }
 
 impl SceneObject {
@@ -144,6 +195,13 @@ pub struct Scene {
     pub ambient: Rgb,
     /// Directional lights.
     pub lights: Vec<Light>,
+    /// Rectangular area lights (path integrator).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub area_lights: Vec<AreaLight>,
+    /// The environment (path integrator; absent: a uniform environment of
+    /// the ambient radiance).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub environment: Option<Environment>,
     /// The objects on the table.
     pub objects: Vec<SceneObject>,
     /// Camera model and view-pose sampling ranges.
@@ -218,6 +276,45 @@ impl Scene {
                 return Err(bad(format!("lights[{i}].irradiance must be non-negative")));
             }
         }
+        if let Some(f) = &self.table.finish {
+            f.check().map_err(|m| bad(format!("table.{m}")))?;
+        }
+        for (i, a) in self.area_lights.iter().enumerate() {
+            let (u, v) = (glam::DVec3::from(a.half_u), glam::DVec3::from(a.half_v));
+            let n = u.cross(v);
+            if !(glam::DVec3::from(a.center).is_finite() && n.is_finite()) || n.length() <= 0.0 || n.z >= 0.0 {
+                return Err(bad(format!(
+                    "area_lights[{i}]: half_u x half_v must be a non-zero vector pointing down (z < 0)"
+                )));
+            }
+            if u.dot(v).abs() > 1e-9 * u.length() * v.length() {
+                return Err(bad(format!(
+                    "area_lights[{i}]: half_u and half_v must be perpendicular"
+                )));
+            }
+            if a.radiance.iter().any(|v| !v.is_finite() || *v < 0.0) {
+                return Err(bad(format!("area_lights[{i}].radiance must be non-negative")));
+            }
+        }
+        match &self.environment {
+            Some(Environment::Gradient {
+                zenith,
+                horizon,
+                ground,
+            }) => {
+                for (name, c) in [("zenith", zenith), ("horizon", horizon), ("ground", ground)] {
+                    if c.iter().any(|v| !v.is_finite() || *v < 0.0) {
+                        return Err(bad(format!("environment.{name} must be non-negative")));
+                    }
+                }
+            }
+            Some(Environment::Image {
+                scale, rotation_rad, ..
+            }) if !(scale.is_finite() && *scale >= 0.0 && rotation_rad.is_finite()) => {
+                return Err(bad("environment: scale must be >= 0 and rotation_rad finite".into()));
+            }
+            Some(Environment::Image { .. }) | None => {}
+        }
         if self.objects.len() > 64 {
             return Err(bad(format!("{} objects; at most 64 are supported", self.objects.len())));
         }
@@ -232,6 +329,9 @@ impl Scene {
             }
             if o.position.iter().any(|v| !v.is_finite()) || !o.yaw_rad.is_finite() {
                 return Err(bad(format!("objects[{i}]: position and yaw_rad must be finite")));
+            }
+            for f in &o.finishes {
+                f.check().map_err(|m| bad(format!("objects[{i}].{m}")))?;
             }
         }
         // The embedded settings pass the same checks as in a config file.

@@ -2,10 +2,15 @@
 
 use glam::{DVec2, DVec3, dvec3};
 
-use super::{Background, CameraConfig, LightsConfig, SceneSettings};
-use super::{Light, MapArea, SCENE_FORMAT_VERSION, Scene, SceneError, SceneObject, Table};
+use super::{
+    AreaLight, Environment, Integrator, Light, MapArea, SCENE_FORMAT_VERSION, Scene, SceneError, SceneObject, Table,
+};
+use super::{
+    AreaLightsConfig, Background, CameraConfig, EnvironmentConfig, EnvironmentKind, LightsConfig, SceneSettings,
+};
 use crate::assets::material::{Palette, Texture, mix, rgb8};
-use crate::assets::{AssetLibrary, Category, Material, SplitSelection};
+use crate::assets::{AssetLibrary, Category, Finish, Material, SplitSelection};
+use crate::colour::blackbody_rgb;
 use crate::geometry::{Footprint, Pose};
 use crate::random::Rng;
 
@@ -33,6 +38,7 @@ pub fn sample_scene(
     let table = Table {
         size_m: s.table_size_m,
         material: sample_table_material(&mut rng, family),
+        finish: None,
     };
     let background_color = Palette::DarkGrey.sample(&mut rng);
     let (ambient, lights) = sample_lights(&mut rng, settings.lights);
@@ -41,6 +47,7 @@ pub fn sample_scene(
     let count = rng.range_inclusive(s.objects[0].into(), s.objects[1].into()) as usize;
     let mut objects: Vec<SceneObject> = Vec::with_capacity(count);
     let mut footprints: Vec<Footprint> = Vec::with_capacity(count);
+    let mut object_materials: Vec<Vec<Material>> = Vec::with_capacity(count);
     for slot in 0..count {
         let mut placed = false;
         for _ in 0..INSTANCE_TRIES {
@@ -83,7 +90,9 @@ pub fn sample_scene(
                     position: [candidate.center.x, candidate.center.y, 0.0],
                     yaw_rad: candidate.yaw_rad,
                     footprint_half_m: [half_extent.x, half_extent.y],
+                    finishes: Vec::new(),
                 });
+                object_materials.push(built.materials.clone());
                 placed = true;
                 break;
             }
@@ -100,6 +109,28 @@ pub fn sample_scene(
             )));
         }
     }
+    // What only the path integrator sees comes from streams of its own, so
+    // the draws above (and every direct-lit scene) stay as they were.
+    let mut table = table;
+    let path_traced =
+        settings.render.integrator == Integrator::Path || settings.render.heightmap_integrator == Integrator::Path;
+    if path_traced {
+        let mut frng = Rng::derived(seed, "finish", 0);
+        table.finish = Some(Finish::sample_for(
+            &table.material.name,
+            &table.material.albedo,
+            &mut frng,
+        ));
+        for (i, (object, materials)) in objects.iter_mut().zip(&object_materials).enumerate() {
+            let mut frng = Rng::derived(seed, "finish", i as u64 + 1);
+            object.finishes = materials
+                .iter()
+                .map(|m| Finish::sample_for(&m.name, &m.albedo, &mut frng))
+                .collect();
+        }
+    }
+    let area_lights = sample_area_lights(seed, &map, &settings.lights.area);
+    let environment = sample_environment(seed, &settings.lights.environment);
     Ok(Scene {
         format_version: SCENE_FORMAT_VERSION,
         seed,
@@ -109,6 +140,8 @@ pub fn sample_scene(
         background_color,
         ambient,
         lights,
+        area_lights,
+        environment,
         objects,
         camera: settings.camera.clone(),
         render: settings.render.clone(),
@@ -140,6 +173,72 @@ fn sample_lights(rng: &mut Rng, l: &LightsConfig) -> ([f32; 3], Vec<Light>) {
         })
         .collect();
     (ambient, lights)
+}
+
+/// Area lights from their own stream: horizontal rectangles of random size,
+/// height, position around the map centre and heading, coloured by a
+/// colour temperature.
+fn sample_area_lights(seed: u64, map: &MapArea, a: &AreaLightsConfig) -> Vec<AreaLight> {
+    if a.count[1] == 0 {
+        return Vec::new();
+    }
+    let mut rng = Rng::derived(seed, "area_lights", 0);
+    let count = rng.range_inclusive(a.count[0].into(), a.count[1].into());
+    let center = map.center();
+    (0..count)
+        .map(|_| {
+            let (w, h) = (
+                rng.uniform(a.size_m[0], a.size_m[1]),
+                rng.uniform(a.size_m[0], a.size_m[1]),
+            );
+            let height = rng.uniform(a.height_m[0], a.height_m[1]);
+            // Uniform over a disc of radius offset_m.
+            let r = a.offset_m * rng.unit().sqrt();
+            let phi = rng.uniform(0.0, std::f64::consts::TAU);
+            let yaw = rng.uniform(0.0, std::f64::consts::PI);
+            let level = rng.uniform(a.radiance[0], a.radiance[1]) as f32;
+            let tint = blackbody_rgb(rng.uniform(a.temperature_k[0], a.temperature_k[1]));
+            let (c, s) = (yaw.cos(), yaw.sin());
+            AreaLight {
+                center: [center.x + r * phi.cos(), center.y + r * phi.sin(), height],
+                // half_u x half_v points down: the light faces the table.
+                half_u: [0.5 * w * c, 0.5 * w * s, 0.0],
+                half_v: [0.5 * h * s, -0.5 * h * c, 0.0],
+                radiance: tint.map(|t| t * level),
+            }
+        })
+        .collect()
+}
+
+/// The environment from its own stream: a sky-and-room gradient (a bright,
+/// slightly blue zenith over a warm horizon and a dim floor) or a user's
+/// image at a random heading.
+fn sample_environment(seed: u64, e: &EnvironmentConfig) -> Option<Environment> {
+    let mut rng = Rng::derived(seed, "environment", 0);
+    let level = rng.uniform(e.intensity[0], e.intensity[1]) as f32;
+    match e.kind {
+        EnvironmentKind::None => None,
+        EnvironmentKind::Gradient => {
+            let warmth = rng.uniform_f32(-1.0, 1.0);
+            let zenith_gain = rng.uniform_f32(1.2, 2.0);
+            let ground_gain = rng.uniform_f32(0.15, 0.4);
+            let horizon = [level * (1.0 + 0.08 * warmth), level, level * (1.0 - 0.1 * warmth)];
+            Some(Environment::Gradient {
+                zenith: [
+                    level * zenith_gain * 0.9,
+                    level * zenith_gain * 0.97,
+                    level * zenith_gain * 1.1,
+                ],
+                horizon,
+                ground: horizon.map(|v| v * ground_gain),
+            })
+        }
+        EnvironmentKind::Image => Some(Environment::Image {
+            path: e.image.clone().unwrap_or_default(),
+            scale: level,
+            rotation_rad: rng.uniform(0.0, std::f64::consts::TAU),
+        }),
+    }
 }
 
 /// A table texture of the given family; light and dark tables both occur.

@@ -95,5 +95,6 @@ pub fn box_object(size: [f32; 3], position: [f64; 3], yaw_rad: f64) -> viewmap::
         position,
         yaw_rad,
         footprint_half_m: [f64::from(size[0]) / 2.0, f64::from(size[1]) / 2.0],
+        finishes: Vec::new(),
     }
 }

@@ -31,6 +31,9 @@ pub enum GpuError {
     /// Reading results back failed.
     #[error("reading results back from the GPU failed: {0}")]
     Readback(String),
+    /// The scene needs something the GPU path does not do.
+    #[error("{0}")]
+    Unsupported(String),
     /// The scene has more lights than the shader holds.
     #[error("the scene has {0} lights; the GPU path supports at most {MAX_LIGHTS}")]
     TooManyLights(usize),

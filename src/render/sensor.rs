@@ -1,0 +1,235 @@
+//! Depth sensor models (`render.depth_sensor`): what a real camera would
+//! measure instead of the exact z-depth. The exact depth stays the ground
+//! truth (`Frame::ideal_depth`); the measurement becomes `Frame::depth`,
+//! which the fusion and the networks read (they already skip NaN).
+//!
+//! **Structured light / active stereo** (`structured_light`), after the
+//! ICL-NUIM model of Handa et al. (2014, the public `simkinect` code) with
+//! the surface-angle term of Nguyen, Izadi & Lovell (2012):
+//! - a projector at `baseline_m` along the camera's +x: a point it cannot
+//!   see (a second ray, from the point to the projector, is blocked) or
+//!   sees at more than `max_incidence_deg` is a hole;
+//! - depth is resampled at a position jittered by `lateral_noise_px`
+//!   (bilinear, so depth edges get flying pixels between the two surfaces);
+//! - disparity fx * b / z gets Gaussian noise of `disparity_noise_px` and is
+//!   quantised to `disparity_step_px`, so error grows with z^2;
+//! - Nguyen's angle term a / sqrt(z) * theta^2 / (pi/2 - theta)^2 adds
+//!   axial noise on slanted surfaces (theta from the viewing ray);
+//! - pixels on depth edges (3x3 span > `edge_threshold_m`) drop out with
+//!   probability `edge_dropout`; depth outside [min, max] range is invalid.
+//!
+//! **Time of flight** (`tof`): radial distance with noise
+//! sigma = base + k r^2 / (reflectance cos theta) (the inverse of the
+//! returned amplitude), invalid where the amplitude reflectance cos / r^2
+//! is below `min_amplitude` (dark or grazing surfaces) or out of range;
+//! bilinear lateral jitter mixes distances at edges (mixed pixels).
+//! Reflectance is the albedo's luminance at the hit.
+//!
+//! Every draw comes from a counter-based stream per (view, pixel), so the
+//! same seed gives the same bytes at any thread count.
+
+use std::f32::consts::FRAC_PI_2;
+
+use glam::Vec3A;
+use rayon::prelude::*;
+
+use super::Frame;
+use super::camera::PerspectiveCamera;
+use super::cpu::CpuTracer;
+use super::film::gaussian;
+use super::shade::{shadow_origin, texture_point};
+use super::texture;
+use crate::colour::luminance;
+use crate::random::{sample_hash, unit_f32};
+use crate::scene::{DepthSensor, StructuredLightConfig, TofConfig};
+
+/// Salt of the sensor's noise stream.
+const SENSOR_SALT: u32 = 0x7A3D_55E1;
+
+/// Replaces `frame.depth` by what the scene's depth sensor measures and
+/// keeps the exact depth in `frame.ideal_depth` (nothing happens for the
+/// ideal sensor). `view_index` keys the noise as it keys the RGB samples.
+pub fn measure(tracer: &CpuTracer, frame: &mut Frame, seed: u32, view_index: u32) {
+    let render = &tracer.world.render;
+    let measured = match render.depth_sensor {
+        DepthSensor::Ideal => return,
+        DepthSensor::StructuredLight => structured_light(tracer, frame, &render.structured_light, seed, view_index),
+        DepthSensor::Tof => time_of_flight(tracer, frame, &render.tof, seed, view_index),
+    };
+    frame.ideal_depth = Some(std::mem::replace(&mut frame.depth, measured));
+}
+
+/// The value of `image` at fractional pixel (x, y): bilinear where all four
+/// neighbours are valid, else the nearest pixel's value (NaN if invalid).
+fn resample(image: &[f32], w: usize, h: usize, x: f32, y: f32) -> f32 {
+    let (xc, yc) = (x.clamp(0.0, (w - 1) as f32), y.clamp(0.0, (h - 1) as f32));
+    let (x0, y0) = (xc.floor() as usize, yc.floor() as usize);
+    let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+    let (fx, fy) = (xc - x0 as f32, yc - y0 as f32);
+    let q = [
+        image[y0 * w + x0],
+        image[y0 * w + x1],
+        image[y1 * w + x0],
+        image[y1 * w + x1],
+    ];
+    if q.iter().all(|v| v.is_finite()) {
+        let top = q[0] + (q[1] - q[0]) * fx;
+        let bottom = q[2] + (q[3] - q[2]) * fx;
+        top + (bottom - top) * fy
+    } else {
+        image[(yc.round() as usize).min(h - 1) * w + (xc.round() as usize).min(w - 1)]
+    }
+}
+
+/// Whether pixel (x, y)'s 3x3 neighbourhood spans more than `threshold` of
+/// depth (an invalid neighbour counts as an edge).
+fn on_edge(depth: &[f32], w: usize, h: usize, x: usize, y: usize, threshold: f32) -> bool {
+    let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+    for yy in y.saturating_sub(1)..=(y + 1).min(h - 1) {
+        for xx in x.saturating_sub(1)..=(x + 1).min(w - 1) {
+            let d = depth[yy * w + xx];
+            if !d.is_finite() {
+                return true;
+            }
+            lo = lo.min(d);
+            hi = hi.max(d);
+        }
+    }
+    hi - lo > threshold
+}
+
+/// The structured-light measurement of a frame (see the module docs).
+fn structured_light(tracer: &CpuTracer, frame: &Frame, c: &StructuredLightConfig, seed: u32, view: u32) -> Vec<f32> {
+    let k = frame.intrinsics;
+    let cam = PerspectiveCamera::new(&k, &frame.pose);
+    let (w, h) = (k.width as usize, k.height as usize);
+    let projector = cam.origin + cam.rotation * Vec3A::new(c.baseline_m as f32, 0.0, 0.0);
+    let fb = (k.fx * c.baseline_m) as f32;
+    let step = c.disparity_step_px as f32;
+    let cos_max = (c.max_incidence_deg as f32).to_radians().cos();
+    let s = seed ^ SENSOR_SALT;
+    let ideal = &frame.depth;
+    let mut out = vec![f32::NAN; w * h];
+    out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        for (x, out) in row.iter_mut().enumerate() {
+            let pixel = (y * w + x) as u32;
+            let z = ideal[y * w + x];
+            if !z.is_finite() {
+                continue;
+            }
+            // The surface at the pixel centre, traced again for its normal.
+            let dir = cam.direction(x as f32, y as f32);
+            let hit = tracer.closest(cam.origin, dir, f32::INFINITY);
+            let Some(sh) = tracer.surface(cam.origin, dir, hit) else {
+                continue;
+            };
+            let surface = &sh.surface;
+            let point = surface.position;
+            let to_projector = projector - point;
+            let distance = to_projector.length();
+            let l = to_projector / distance;
+            let n = surface.geometric_normal;
+            if n.dot(l) < cos_max.max(1e-6) {
+                continue;
+            }
+            let origin = shadow_origin(surface);
+            if tracer.closest_table(origin, l).t < distance || tracer.occluded_before(origin, l, distance) {
+                continue;
+            }
+            if c.edge_dropout > 0.0
+                && on_edge(ideal, w, h, x, y, c.edge_threshold_m as f32)
+                && unit_f32(sample_hash(s, view, pixel, 0)) < c.edge_dropout as f32
+            {
+                continue;
+            }
+            let lateral = c.lateral_noise_px as f32;
+            let zl = if lateral > 0.0 {
+                let jx = x as f32 + lateral * gaussian(s, view, pixel, 1);
+                let jy = y as f32 + lateral * gaussian(s, view, pixel, 2);
+                resample(ideal, w, h, jx, jy)
+            } else {
+                z
+            };
+            if !zl.is_finite() {
+                continue;
+            }
+            let disparity = fb / zl + c.disparity_noise_px as f32 * gaussian(s, view, pixel, 3);
+            let quantised = (disparity / step).round() * step;
+            if quantised <= 0.0 {
+                continue;
+            }
+            let mut measured = fb / quantised;
+            if c.angle_noise_m > 0.0 {
+                let view_dir = -dir.normalize();
+                let theta = n.dot(view_dir).clamp(-1.0, 1.0).acos().min(FRAC_PI_2 - 1e-3);
+                let ratio = theta / (FRAC_PI_2 - theta);
+                let sigma = c.angle_noise_m as f32 / measured.sqrt() * ratio * ratio;
+                measured += sigma * gaussian(s, view, pixel, 4);
+            }
+            if measured >= c.min_range_m as f32 && measured <= c.max_range_m as f32 {
+                *out = measured;
+            }
+        }
+    });
+    out
+}
+
+/// The time-of-flight measurement of a frame (see the module docs).
+fn time_of_flight(tracer: &CpuTracer, frame: &Frame, c: &TofConfig, seed: u32, view: u32) -> Vec<f32> {
+    let k = frame.intrinsics;
+    let cam = PerspectiveCamera::new(&k, &frame.pose);
+    let (w, h) = (k.width as usize, k.height as usize);
+    let s = seed ^ SENSOR_SALT;
+    // Radial distance per pixel: z times the length of the pixel's ray
+    // (whose camera-frame z is 1).
+    let radial: Vec<f32> = frame
+        .depth
+        .iter()
+        .enumerate()
+        .map(|(i, &z)| z * cam.direction((i % w) as f32, (i / w) as f32).length())
+        .collect();
+    let mut out = vec![f32::NAN; w * h];
+    out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        for (x, out) in row.iter_mut().enumerate() {
+            let pixel = (y * w + x) as u32;
+            let r = radial[y * w + x];
+            if !r.is_finite() {
+                continue;
+            }
+            let dir = cam.direction(x as f32, y as f32);
+            let hit = tracer.closest(cam.origin, dir, f32::INFINITY);
+            let Some(sh) = tracer.surface(cam.origin, dir, hit) else {
+                continue;
+            };
+            let surface = &sh.surface;
+            let world = &tracer.world;
+            let albedo = texture::albedo(
+                &world.materials[surface.material as usize].albedo,
+                texture_point(world, surface),
+            );
+            let reflectance = luminance(albedo);
+            let cos = surface.geometric_normal.dot(-dir.normalize()).max(0.0);
+            let amplitude = reflectance * cos / (r * r);
+            if amplitude < c.min_amplitude as f32 || amplitude <= 0.0 {
+                continue;
+            }
+            let lateral = c.lateral_noise_px as f32;
+            let rl = if lateral > 0.0 {
+                let jx = x as f32 + lateral * gaussian(s, view, pixel, 1);
+                let jy = y as f32 + lateral * gaussian(s, view, pixel, 2);
+                resample(&radial, w, h, jx, jy)
+            } else {
+                r
+            };
+            if !rl.is_finite() {
+                continue;
+            }
+            let sigma = c.noise_base_m as f32 + c.noise_per_m2 as f32 * r * r / (reflectance * cos);
+            let measured = rl + sigma * gaussian(s, view, pixel, 3);
+            if measured >= c.min_range_m as f32 && measured <= c.max_range_m as f32 {
+                *out = measured * (frame.depth[y * w + x] / r);
+            }
+        }
+    });
+    out
+}

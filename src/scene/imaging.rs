@@ -1,0 +1,231 @@
+//! How a scene becomes an image, as settings: which light-transport
+//! integrator shades RGB, the film that turns radiance into sRGB, and the
+//! depth sensor model. They are part of `[render]` (and so of scene.json);
+//! `render::integrator`, `render::film` and `render::sensor` implement them.
+//!
+//! Every key here is left out of serialised files at its default, so the
+//! defaults ("direct", an identity film, the "ideal" sensor) keep every
+//! file written before the keys existed byte-identical.
+
+use serde::{Deserialize, Serialize};
+
+use crate::settings::{Checker, ConfigError};
+
+/// The light-transport integrator of RGB.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Integrator {
+    /// Lambertian albedo under the ambient term and the directional lights,
+    /// with one hard shadow ray each (fast; today's images).
+    #[default]
+    Direct,
+    /// Unidirectional path tracing with next-event estimation and multiple
+    /// importance sampling: area, environment and directional lights, GGX
+    /// gloss over the diffuse base, inter-reflection, soft shadows.
+    Path,
+}
+
+/// The tone curve from exposed linear radiance to display values.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ToneCurve {
+    /// Clamp to [0, 1] (today's images).
+    #[default]
+    Linear,
+    /// A filmic shoulder (Narkowicz's fit of the ACES reference curve):
+    /// highlights roll off instead of clipping.
+    Filmic,
+}
+
+/// `[render.film]`: exposure, tone curve and sensor noise of RGB.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FilmConfig {
+    /// Exposure in stops (radiance x 2^exposure_ev).
+    pub exposure_ev: f64,
+    /// The tone curve.
+    pub tone_curve: ToneCurve,
+    /// Photon (shot) noise: variance per unit of exposed linear signal.
+    pub shot_noise: f64,
+    /// Read noise: standard deviation in exposed linear units.
+    pub read_noise: f64,
+    /// Natural vignetting: 0 none, 1 the full cos^4 fall-off.
+    pub vignetting: f64,
+}
+
+impl Default for FilmConfig {
+    fn default() -> Self {
+        FilmConfig {
+            exposure_ev: 0.0,
+            tone_curve: ToneCurve::Linear,
+            shot_noise: 0.0,
+            read_noise: 0.0,
+            vignetting: 0.0,
+        }
+    }
+}
+
+impl FilmConfig {
+    /// Whether the film leaves linear values as they are (then RGB is
+    /// encoded exactly as before the film existed).
+    pub fn is_identity(&self) -> bool {
+        *self == FilmConfig::default()
+    }
+}
+
+/// Which depth a view's camera measures.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DepthSensor {
+    /// Exact z-depth of the pixel-centre ray.
+    #[default]
+    Ideal,
+    /// An active-stereo / structured-light sensor (`[render.structured_light]`).
+    StructuredLight,
+    /// A time-of-flight sensor (`[render.tof]`).
+    Tof,
+}
+
+/// `[render.structured_light]`: a projector beside the camera, disparity
+/// measured in sub-pixel steps. The defaults are a close-range active-stereo
+/// device of the RealSense D405 class (18 mm baseline, 7 cm minimum range),
+/// since our cameras are 0.18–0.40 m above the table.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StructuredLightConfig {
+    /// Projector offset along the camera's +x axis (metres).
+    pub baseline_m: f64,
+    /// Nearest measurable depth (metres).
+    pub min_range_m: f64,
+    /// Farthest measurable depth (metres).
+    pub max_range_m: f64,
+    /// Disparity quantisation step (pixels): depth comes in steps that
+    /// grow with z^2.
+    pub disparity_step_px: f64,
+    /// Standard deviation of the disparity (pixels), before quantisation.
+    pub disparity_noise_px: f64,
+    /// Standard deviation of the lateral shift with which depth is
+    /// resampled (pixels; bilinear, so edges get flying pixels).
+    pub lateral_noise_px: f64,
+    /// Coefficient of the surface-angle term of Nguyen et al. (2012),
+    /// sigma += a / sqrt(z) * theta^2 / (pi/2 - theta)^2 (metres).
+    pub angle_noise_m: f64,
+    /// Surfaces seen by the projector at more than this incidence return
+    /// no pattern (degrees).
+    pub max_incidence_deg: f64,
+    /// A pixel whose 3x3 neighbourhood spans more depth than this is an
+    /// edge (metres) ...
+    pub edge_threshold_m: f64,
+    /// ... and drops out with this probability.
+    pub edge_dropout: f64,
+}
+
+impl Default for StructuredLightConfig {
+    fn default() -> Self {
+        StructuredLightConfig {
+            baseline_m: 0.018,
+            min_range_m: 0.07,
+            max_range_m: 1.0,
+            disparity_step_px: 0.0625,
+            disparity_noise_px: 0.08,
+            lateral_noise_px: 0.5,
+            angle_noise_m: 0.0001,
+            max_incidence_deg: 80.0,
+            edge_threshold_m: 0.01,
+            edge_dropout: 0.5,
+        }
+    }
+}
+
+/// `[render.tof]`: a time-of-flight camera measuring radial distance with
+/// noise that grows with distance and falls with the returned amplitude
+/// (reflectance x cos(incidence) / distance^2).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TofConfig {
+    /// Nearest measurable distance (metres).
+    pub min_range_m: f64,
+    /// Farthest measurable distance (metres).
+    pub max_range_m: f64,
+    /// Range noise floor (metres).
+    pub noise_base_m: f64,
+    /// Range noise per unit of distance^2 / amplitude:
+    /// sigma = noise_base_m + noise_per_m2 * r^2 / (reflectance * cos).
+    pub noise_per_m2: f64,
+    /// Returns weaker than this (reflectance x cos / r^2, 1/m^2) are invalid:
+    /// dark and grazing surfaces.
+    pub min_amplitude: f64,
+    /// Lateral resampling noise (pixels, bilinear: mixed pixels at edges).
+    pub lateral_noise_px: f64,
+}
+
+impl Default for TofConfig {
+    fn default() -> Self {
+        TofConfig {
+            min_range_m: 0.1,
+            max_range_m: 2.0,
+            noise_base_m: 0.001,
+            noise_per_m2: 0.004,
+            min_amplitude: 0.05,
+            lateral_noise_px: 0.3,
+        }
+    }
+}
+
+impl FilmConfig {
+    pub(crate) fn validate(&self, c: &Checker) -> Result<(), ConfigError> {
+        c.range("render.film.exposure_ev", [self.exposure_ev; 2], -20.0, 20.0)?;
+        c.range("render.film.shot_noise", [self.shot_noise; 2], 0.0, 1.0)?;
+        c.range("render.film.read_noise", [self.read_noise; 2], 0.0, 1.0)?;
+        c.range("render.film.vignetting", [self.vignetting; 2], 0.0, 1.0)?;
+        Ok(())
+    }
+}
+
+impl StructuredLightConfig {
+    pub(crate) fn validate(&self, c: &Checker) -> Result<(), ConfigError> {
+        let k = "render.structured_light";
+        c.positive(&format!("{k}.baseline_m"), self.baseline_m)?;
+        c.range(
+            &format!("{k}.min_range_m"),
+            [self.min_range_m, self.max_range_m],
+            0.0,
+            100.0,
+        )?;
+        c.positive(&format!("{k}.disparity_step_px"), self.disparity_step_px)?;
+        c.range(
+            &format!("{k}.disparity_noise_px"),
+            [self.disparity_noise_px; 2],
+            0.0,
+            10.0,
+        )?;
+        c.range(&format!("{k}.lateral_noise_px"), [self.lateral_noise_px; 2], 0.0, 10.0)?;
+        c.range(&format!("{k}.angle_noise_m"), [self.angle_noise_m; 2], 0.0, 1.0)?;
+        c.range(
+            &format!("{k}.max_incidence_deg"),
+            [self.max_incidence_deg; 2],
+            0.0,
+            90.0,
+        )?;
+        c.positive(&format!("{k}.edge_threshold_m"), self.edge_threshold_m)?;
+        c.range(&format!("{k}.edge_dropout"), [self.edge_dropout; 2], 0.0, 1.0)?;
+        Ok(())
+    }
+}
+
+impl TofConfig {
+    pub(crate) fn validate(&self, c: &Checker) -> Result<(), ConfigError> {
+        let k = "render.tof";
+        c.range(
+            &format!("{k}.min_range_m"),
+            [self.min_range_m, self.max_range_m],
+            0.0,
+            100.0,
+        )?;
+        c.range(&format!("{k}.noise_base_m"), [self.noise_base_m; 2], 0.0, 1.0)?;
+        c.range(&format!("{k}.noise_per_m2"), [self.noise_per_m2; 2], 0.0, 1.0)?;
+        c.range(&format!("{k}.min_amplitude"), [self.min_amplitude; 2], 0.0, 1e6)?;
+        c.range(&format!("{k}.lateral_noise_px"), [self.lateral_noise_px; 2], 0.0, 10.0)?;
+        Ok(())
+    }
+}
