@@ -14,13 +14,13 @@
 //! | [`colour`] | sRGB and linear colour |
 //! | [`metrics`] | confusion matrices, IoU / mIoU, height errors |
 //! | [`geometry`] | meshes, shapes, poses, intrinsics, grids, footprints |
+//! | [`io`] | formats: EXR, PNG, JSON, .npy, PLY, TUM, previews, atomic writes |
 //! | [`frame`] | what a camera or a height map yields in memory |
 //! | [`fusion`] | height-map fusion of depth, Bayesian label fusion, noise models, `[fusion]` |
 //! | [`assets`] | procedural instances, mesh loaders, the split, `[assets]` |
 //! | [`scene`] | scene and view sampling, scene.json, `[scene]` `[lights]` `[camera]` `[render]` `[trajectory]` |
 //! | [`config`] | the configuration file: every section, plus `[dataset]` |
-//! | [`render`] | the world, cameras, the CPU and GPU tracers, shading, textures |
-//! | [`io`] | formats: EXR, PNG, JSON, .npy, PLY, TUM, previews, atomic writes |
+//! | [`render`] | the world, cameras, the CPU and GPU tracers, shading, textures, the path integrator, depth sensors |
 //! | [`error`] | the library's top-level error |
 //! | [`dataset`] | scene folders and their layout, fused maps, whole datasets, shards, manifests |
 //! | [`segnet`] | the FuseNet-style labelling networks: layers, training, inference |

@@ -18,7 +18,16 @@ pub fn encode_y(width: u32, height: u32, values: &[f32]) -> Result<Vec<u8>, Stri
     if values.len() != width as usize * height as usize {
         return Err(format!("{} values for a {width}x{height} image", values.len()));
     }
-    let channel = AnyChannel::new("Y", FlatSamples::F32(values.to_vec()));
+    encode_channels(
+        width,
+        height,
+        vec![AnyChannel::new("Y", FlatSamples::F32(values.to_vec()))],
+    )
+}
+
+/// EXR bytes of float channels: ZIP, increasing scan lines, written
+/// sequentially.
+fn encode_channels(width: u32, height: u32, channels: Vec<AnyChannel<FlatSamples>>) -> Result<Vec<u8>, String> {
     let layer = Layer::new(
         (width as usize, height as usize),
         LayerAttributes::default(),
@@ -27,11 +36,10 @@ pub fn encode_y(width: u32, height: u32, values: &[f32]) -> Result<Vec<u8>, Stri
             blocks: Blocks::ScanLines,
             line_order: LineOrder::Increasing,
         },
-        AnyChannels::sort(SmallVec::from_vec(vec![channel])),
+        AnyChannels::sort(SmallVec::from_vec(channels)),
     );
-    let image = Image::from_layer(layer);
     let mut bytes = Cursor::new(Vec::new());
-    image
+    Image::from_layer(layer)
         .write()
         .non_parallel()
         .to_buffered(&mut bytes)
@@ -99,23 +107,7 @@ pub fn encode_rgb(width: u32, height: u32, values: &[[f32; 3]]) -> Result<Vec<u8
         .enumerate()
         .map(|(c, name)| AnyChannel::new(*name, FlatSamples::F32(values.iter().map(|v| v[c]).collect())))
         .collect();
-    let layer = Layer::new(
-        (width as usize, height as usize),
-        LayerAttributes::default(),
-        Encoding {
-            compression: Compression::ZIP16,
-            blocks: Blocks::ScanLines,
-            line_order: LineOrder::Increasing,
-        },
-        AnyChannels::sort(SmallVec::from_vec(channels)),
-    );
-    let mut bytes = Cursor::new(Vec::new());
-    Image::from_layer(layer)
-        .write()
-        .non_parallel()
-        .to_buffered(&mut bytes)
-        .map_err(|e| e.to_string())?;
-    Ok(bytes.into_inner())
+    encode_channels(width, height, channels)
 }
 
 /// Writes an RGB float image atomically.

@@ -276,22 +276,39 @@ impl CpuTracer {
         geometry.rgb.par_chunks_mut(w).enumerate().for_each(|(row, rgb)| {
             for (col, out) in rgb.iter_mut().enumerate() {
                 let pixel = (row * w + col) as u32;
-                let mut sum = Vec3::ZERO;
-                for s in 0..spp {
-                    let (du, dv) = if s == 0 {
-                        (0.0, 0.0)
-                    } else {
-                        jitter(seed, view_index, pixel, s)
-                    };
-                    let dir = cam.direction(col as f32 + du, row as f32 + dv);
-                    let mut stream = SampleStream::new(seed, view_index, pixel, s);
-                    sum += self.path_radiance(cam.origin, dir, &mut stream, LightStrategy::Mis);
-                }
+                let mean = self.view_pixel_mean(&cam, (col, row), spp, (seed, view_index), LightStrategy::Mis);
                 let axis = cam.direction(col as f32, row as f32);
                 let cos_axis = 1.0 / axis.length();
-                *out = film.develop(sum / spp as f32, cos_axis, seed, view_index, pixel);
+                *out = film.develop(mean, cos_axis, seed, view_index, pixel);
             }
         });
+    }
+
+    /// The mean radiance of `spp` path samples of a view's pixel (col, row):
+    /// sample 0 through the centre, the rest jittered as the direct render
+    /// jitters them; `key` is (seed, view index).
+    #[inline(always)]
+    fn view_pixel_mean(
+        &self,
+        cam: &PerspectiveCamera,
+        (col, row): (usize, usize),
+        spp: u32,
+        (seed, view): (u32, u32),
+        strategy: LightStrategy,
+    ) -> Vec3 {
+        let pixel = (row * cam.width as usize + col) as u32;
+        let mut sum = Vec3::ZERO;
+        for s in 0..spp {
+            let (du, dv) = if s == 0 {
+                (0.0, 0.0)
+            } else {
+                jitter(seed, view, pixel, s)
+            };
+            let dir = cam.direction(col as f32 + du, row as f32 + dv);
+            let mut stream = SampleStream::new(seed, view, pixel, s);
+            sum += self.path_radiance(cam.origin, dir, &mut stream, strategy);
+        }
+        sum / spp as f32
     }
 
     /// A height map's RGB by path tracing straight down (see
@@ -333,19 +350,7 @@ impl CpuTracer {
         let mut out = vec![Vec3::ZERO; k.pixel_count()];
         out.par_chunks_mut(w).enumerate().for_each(|(row, line)| {
             for (col, v) in line.iter_mut().enumerate() {
-                let pixel = (row * w + col) as u32;
-                let mut sum = Vec3::ZERO;
-                for s in 0..spp {
-                    let (du, dv) = if s == 0 { (0.0, 0.0) } else { jitter(seed, 0, pixel, s) };
-                    let mut stream = SampleStream::new(seed, 0, pixel, s);
-                    sum += self.path_radiance(
-                        cam.origin,
-                        cam.direction(col as f32 + du, row as f32 + dv),
-                        &mut stream,
-                        strategy,
-                    );
-                }
-                *v = sum / spp as f32;
+                *v = self.view_pixel_mean(&cam, (col, row), spp, (seed, 0), strategy);
             }
         });
         out

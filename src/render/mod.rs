@@ -12,6 +12,10 @@
 //! - [`shade`] and [`texture`]: Lambertian shading with shadow rays and the
 //!   procedural textures.
 //! - [`visibility`]: which height-map vertices a camera sees (coverage).
+//! - [`integrator`]: the path tracer (`render.integrator = "path"`), with
+//!   [`bsdf`] (GGX over the Lambertian textures), [`light`] (area and
+//!   environment lights) and [`film`] (exposure, tone curve, sensor noise).
+//! - [`sensor`]: structured-light and time-of-flight depth models.
 //! - [`Frame`] and [`HeightMapImage`]: what a render produces, in memory.
 //!
 //! Labels, instance ids, depth and height always come from the single

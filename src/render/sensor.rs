@@ -37,7 +37,7 @@ use super::Frame;
 use super::camera::PerspectiveCamera;
 use super::cpu::CpuTracer;
 use super::film::gaussian;
-use super::shade::{shadow_origin, texture_point};
+use super::shade::{Surface, shadow_origin, texture_point};
 use super::texture;
 use crate::colour::luminance;
 use crate::random::{sample_hash, unit_f32};
@@ -81,6 +81,26 @@ fn resample(image: &[f32], w: usize, h: usize, x: f32, y: f32) -> f32 {
     }
 }
 
+/// Pixel (x, y) of `image` resampled at a position jittered by a Gaussian
+/// of `sigma_px` (draws 1 and 2 of the pixel's noise stream `key`).
+fn jittered(image: &[f32], w: usize, h: usize, x: usize, y: usize, sigma_px: f32, key: (u32, u32, u32)) -> f32 {
+    if sigma_px <= 0.0 {
+        return image[y * w + x];
+    }
+    let (s, view, pixel) = key;
+    let jx = x as f32 + sigma_px * gaussian(s, view, pixel, 1);
+    let jy = y as f32 + sigma_px * gaussian(s, view, pixel, 2);
+    resample(image, w, h, jx, jy)
+}
+
+/// The surface at pixel (x, y)'s centre, traced again (for its normal and
+/// albedo), with the pixel's ray direction.
+fn centre_surface(tracer: &CpuTracer, cam: &PerspectiveCamera, x: usize, y: usize) -> Option<(Vec3A, Surface)> {
+    let dir = cam.direction(x as f32, y as f32);
+    let hit = tracer.closest(cam.origin, dir, f32::INFINITY);
+    tracer.surface(cam.origin, dir, hit).map(|s| (dir, s.surface))
+}
+
 /// Whether pixel (x, y)'s 3x3 neighbourhood spans more than `threshold` of
 /// depth (an invalid neighbour counts as an edge).
 fn on_edge(depth: &[f32], w: usize, h: usize, x: usize, y: usize, threshold: f32) -> bool {
@@ -117,13 +137,10 @@ fn structured_light(tracer: &CpuTracer, frame: &Frame, c: &StructuredLightConfig
             if !z.is_finite() {
                 continue;
             }
-            // The surface at the pixel centre, traced again for its normal.
-            let dir = cam.direction(x as f32, y as f32);
-            let hit = tracer.closest(cam.origin, dir, f32::INFINITY);
-            let Some(sh) = tracer.surface(cam.origin, dir, hit) else {
+            let Some((dir, surface)) = centre_surface(tracer, &cam, x, y) else {
                 continue;
             };
-            let surface = &sh.surface;
+            let surface = &surface;
             let point = surface.position;
             let to_projector = projector - point;
             let distance = to_projector.length();
@@ -142,14 +159,7 @@ fn structured_light(tracer: &CpuTracer, frame: &Frame, c: &StructuredLightConfig
             {
                 continue;
             }
-            let lateral = c.lateral_noise_px as f32;
-            let zl = if lateral > 0.0 {
-                let jx = x as f32 + lateral * gaussian(s, view, pixel, 1);
-                let jy = y as f32 + lateral * gaussian(s, view, pixel, 2);
-                resample(ideal, w, h, jx, jy)
-            } else {
-                z
-            };
+            let zl = jittered(ideal, w, h, x, y, c.lateral_noise_px as f32, (s, view, pixel));
             if !zl.is_finite() {
                 continue;
             }
@@ -196,12 +206,10 @@ fn time_of_flight(tracer: &CpuTracer, frame: &Frame, c: &TofConfig, seed: u32, v
             if !r.is_finite() {
                 continue;
             }
-            let dir = cam.direction(x as f32, y as f32);
-            let hit = tracer.closest(cam.origin, dir, f32::INFINITY);
-            let Some(sh) = tracer.surface(cam.origin, dir, hit) else {
+            let Some((dir, surface)) = centre_surface(tracer, &cam, x, y) else {
                 continue;
             };
-            let surface = &sh.surface;
+            let surface = &surface;
             let world = &tracer.world;
             let albedo = texture::albedo(
                 &world.materials[surface.material as usize].albedo,
@@ -213,14 +221,7 @@ fn time_of_flight(tracer: &CpuTracer, frame: &Frame, c: &TofConfig, seed: u32, v
             if amplitude < c.min_amplitude as f32 || amplitude <= 0.0 {
                 continue;
             }
-            let lateral = c.lateral_noise_px as f32;
-            let rl = if lateral > 0.0 {
-                let jx = x as f32 + lateral * gaussian(s, view, pixel, 1);
-                let jy = y as f32 + lateral * gaussian(s, view, pixel, 2);
-                resample(&radial, w, h, jx, jy)
-            } else {
-                r
-            };
+            let rl = jittered(&radial, w, h, x, y, c.lateral_noise_px as f32, (s, view, pixel));
             if !rl.is_finite() {
                 continue;
             }
