@@ -126,10 +126,11 @@ impl Config {
         self.render.validate(&c)?;
         self.trajectory.validate(&c)?;
         self.fusion.validate(&c)?;
-        if self.lights.needs_path_integrator() && self.render.integrator != crate::scene::Integrator::Path {
+        if self.lights.needs_path_integrator() && !self.render.path_traced() {
             return Err(c.fail(
                 "lights",
-                "area lights and environments light only path-traced images: set render.integrator = \"path\"",
+                "area lights and environments light only path-traced images: set render.integrator \
+                 (or render.heightmap_integrator) = \"path\"",
             ));
         }
         let d = &self.dataset.scenes;

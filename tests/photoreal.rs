@@ -447,6 +447,12 @@ fn lights_for_the_path_integrator_need_it_and_images_must_exist() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("x.toml") && e.contains("integrator"), "{e}");
+    // A path-traced height map alone is enough for them.
+    viewmap::config::Config::from_toml(
+        "[render]\nheightmap_integrator = \"path\"\n[lights.area]\ncount = [1, 2]\n",
+        "x.toml",
+    )
+    .unwrap();
     let e = viewmap::config::Config::from_toml(
         "[render]\nintegrator = \"path\"\n[lights.environment]\nkind = \"image\"\nimage = \"/nonexistent/sky.exr\"\n",
         "y.toml",

@@ -56,10 +56,10 @@ pub fn write_y(path: &Path, width: u32, height: u32, values: &[f32]) -> Result<(
 /// Most pixels an EXR may claim (a 16385² height map is 268 M).
 const MAX_PIXELS: u64 = 16385 * 16385;
 
-/// Decodes EXR bytes: (width, height, values of channel `Y`).
-pub fn decode_y(bytes: &[u8]) -> Result<(u32, u32, Vec<f32>), String> {
-    // Refuse a header that claims an image larger than any viewmap writes
-    // (a 16385² height map) before the decoder allocates for it.
+/// Decodes EXR bytes into the first valid layer, all channels as flat
+/// samples; refuses a header that claims an image larger than any viewmap
+/// writes (a 16385² height map) before the decoder allocates for it.
+fn decode_layer(bytes: &[u8]) -> Result<Layer<AnyChannels<FlatSamples>>, String> {
     let meta = exr::meta::MetaData::read_from_buffered(Cursor::new(bytes), false)
         .map_err(|e| format!("not a readable OpenEXR file: {e}"))?;
     for header in &meta.headers {
@@ -81,14 +81,25 @@ pub fn decode_y(bytes: &[u8]) -> Result<(u32, u32, Vec<f32>), String> {
         .non_parallel()
         .from_buffered(Cursor::new(bytes))
         .map_err(|e| format!("not a readable OpenEXR file: {e}"))?;
-    let layer = &image.layer_data;
-    let size = layer.size;
-    let channel = layer.channel_data.list.iter().find(|c| c.name == *"Y").ok_or_else(|| {
-        let names: Vec<String> = layer.channel_data.list.iter().map(|c| c.name.to_string()).collect();
-        format!("no channel named Y (channels: {names:?})")
+    Ok(image.layer_data)
+}
+
+/// The samples of channel `name` as f32; `need` says what the reader needs
+/// when it is missing.
+fn channel_values(layer: &Layer<AnyChannels<FlatSamples>>, name: &str, need: &str) -> Result<Vec<f32>, String> {
+    let list = &layer.channel_data.list;
+    let channel = list.iter().find(|c| c.name == *name).ok_or_else(|| {
+        let names: Vec<String> = list.iter().map(|c| c.name.to_string()).collect();
+        format!("no channel named {name} (channels: {names:?}){need}")
     })?;
-    let values: Vec<f32> = channel.sample_data.values_as_f32().collect();
-    Ok((size.0 as u32, size.1 as u32, values))
+    Ok(channel.sample_data.values_as_f32().collect())
+}
+
+/// Decodes EXR bytes: (width, height, values of channel `Y`).
+pub fn decode_y(bytes: &[u8]) -> Result<(u32, u32, Vec<f32>), String> {
+    let layer = decode_layer(bytes)?;
+    let values = channel_values(&layer, "Y", "")?;
+    Ok((layer.size.0 as u32, layer.size.1 as u32, values))
 }
 
 /// Reads a float image written by [`write_y`] (or any EXR with a `Y` channel).
@@ -119,45 +130,18 @@ pub fn write_rgb(path: &Path, width: u32, height: u32, values: &[[f32; 3]]) -> R
 /// Reads an RGB OpenEXR image (channels R, G, B; any sample type):
 /// (width, height, row-major linear RGB).
 pub fn read_rgb(path: &Path) -> Result<(u32, u32, Vec<[f32; 3]>), IoError> {
-    let bytes = read_file(path)?;
-    let fail = |e: String| IoError::new(path, e);
-    let meta = exr::meta::MetaData::read_from_buffered(Cursor::new(&bytes), false)
-        .map_err(|e| fail(format!("not a readable OpenEXR file: {e}")))?;
-    for header in &meta.headers {
-        let (w, h) = (header.layer_size.0 as u64, header.layer_size.1 as u64);
-        if w * h > MAX_PIXELS {
-            return Err(fail(format!(
-                "the file claims a {w}x{h} image, larger than {MAX_PIXELS} pixels"
-            )));
-        }
-    }
-    let image = read()
-        .no_deep_data()
-        .largest_resolution_level()
-        .all_channels()
-        .first_valid_layer()
-        .all_attributes()
-        .non_parallel()
-        .from_buffered(Cursor::new(&bytes))
-        .map_err(|e| fail(format!("not a readable OpenEXR file: {e}")))?;
-    let layer = &image.layer_data;
-    let find = |name: &str| {
-        layer.channel_data.list.iter().find(|c| c.name == *name).ok_or_else(|| {
-            let names: Vec<String> = layer.channel_data.list.iter().map(|c| c.name.to_string()).collect();
-            fail(format!(
-                "no channel named {name} (channels: {names:?}); an RGB image is needed"
-            ))
-        })
+    let decode = |bytes: &[u8]| {
+        let layer = decode_layer(bytes)?;
+        let need = "; an RGB image is needed";
+        let (r, g, b) = (
+            channel_values(&layer, "R", need)?,
+            channel_values(&layer, "G", need)?,
+            channel_values(&layer, "B", need)?,
+        );
+        let values = r.iter().zip(&g).zip(&b).map(|((r, g), b)| [*r, *g, *b]).collect();
+        Ok::<_, String>((layer.size.0 as u32, layer.size.1 as u32, values))
     };
-    let (r, g, b) = (find("R")?, find("G")?, find("B")?);
-    let values: Vec<[f32; 3]> = r
-        .sample_data
-        .values_as_f32()
-        .zip(g.sample_data.values_as_f32())
-        .zip(b.sample_data.values_as_f32())
-        .map(|((r, g), b)| [r, g, b])
-        .collect();
-    Ok((layer.size.0 as u32, layer.size.1 as u32, values))
+    decode(&read_file(path)?).map_err(|e| IoError::new(path, e))
 }
 
 #[cfg(test)]

@@ -8,7 +8,6 @@ use serde::{Deserialize, Serialize};
 use super::gpu::{GpuContext, GpuError, GpuScene};
 use super::{CpuTracer, Frame, HeightMapImage};
 use crate::geometry::{Grid, Intrinsics, Pose};
-use crate::scene::Integrator;
 
 /// Which renderer makes the images.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -72,10 +71,7 @@ impl Renderer {
     pub fn new(tracer: CpuTracer, backend: &ResolvedBackend) -> Result<Renderer, GpuError> {
         let gpu = match backend {
             ResolvedBackend::Cpu => None,
-            ResolvedBackend::Gpu(_)
-                if tracer.world.render.integrator == Integrator::Path
-                    || tracer.world.render.heightmap_integrator == Integrator::Path =>
-            {
+            ResolvedBackend::Gpu(_) if tracer.world.render.path_traced() => {
                 return Err(GpuError::Unsupported(
                     "the GPU tracer has no path integrator yet; render with --backend cpu".into(),
                 ));

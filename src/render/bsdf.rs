@@ -278,6 +278,17 @@ mod tests {
         }
     }
 
+    /// A grey dielectric on a flat surface, seen at `theta` from the normal.
+    fn grey_plastic(roughness: f32, theta: f32) -> Bsdf {
+        Bsdf::new(
+            Vec3A::Z,
+            Vec3A::Z,
+            view(theta),
+            Vec3A::splat(0.5),
+            &finish(roughness, 0.0, 0.04),
+        )
+    }
+
     fn view(theta: f32) -> Vec3A {
         Vec3A::new(theta.sin(), 0.0, theta.cos())
     }
@@ -313,13 +324,7 @@ mod tests {
     fn specular_sampling_pdf_integrates_to_one_over_the_sphere() {
         for roughness in [0.2f32, 0.4, 0.7, 1.0] {
             for theta in [0.0f32, 0.5, 1.0, 1.4] {
-                let b = Bsdf::new(
-                    Vec3A::Z,
-                    Vec3A::Z,
-                    view(theta),
-                    Vec3A::splat(0.5),
-                    &finish(roughness, 0.0, 0.04),
-                );
+                let b = grey_plastic(roughness, theta);
                 let total = sphere_integral(mirror(view(theta)), |l| f64::from(b.specular_pdf_local(l)), 1500, 600);
                 assert!(
                     (total - 1.0).abs() < 5e-3,
@@ -335,13 +340,7 @@ mod tests {
         // the specular mass below the horizon added back it integrates to 1.
         for roughness in [0.3f32, 0.8] {
             for theta in [0.2f32, 1.2] {
-                let b = Bsdf::new(
-                    Vec3A::Z,
-                    Vec3A::Z,
-                    view(theta),
-                    Vec3A::splat(0.5),
-                    &finish(roughness, 0.0, 0.04),
-                );
+                let b = grey_plastic(roughness, theta);
                 let axis = mirror(view(theta));
                 let above = sphere_integral(axis, |l| f64::from(b.eval(l).1), 1500, 600);
                 let below = sphere_integral(

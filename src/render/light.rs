@@ -407,6 +407,27 @@ mod tests {
     use super::*;
     use crate::random::{sample_hash, unit_f32};
 
+    /// Midpoint quadrature of `f` over the sphere (800 x 1600 cells in
+    /// theta, phi).
+    fn sphere_quadrature(mut f: impl FnMut(Vec3A) -> f64) -> f64 {
+        let (nt, np) = (800, 1600);
+        let cell = (std::f64::consts::PI / nt as f64) * (std::f64::consts::TAU / np as f64);
+        let mut total = 0.0f64;
+        for i in 0..nt {
+            let theta = (i as f64 + 0.5) / nt as f64 * std::f64::consts::PI;
+            for j in 0..np {
+                let phi = (j as f64 + 0.5) / np as f64 * std::f64::consts::TAU;
+                let d = Vec3A::new(
+                    (theta.sin() * phi.cos()) as f32,
+                    (theta.sin() * phi.sin()) as f32,
+                    theta.cos() as f32,
+                );
+                total += f(d) * theta.sin() * cell;
+            }
+        }
+        total
+    }
+
     fn image_light() -> EnvironmentLight {
         // A dim sky with one bright patch: a hard case for the sampler.
         let (w, h) = (32usize, 16usize);
@@ -436,24 +457,7 @@ mod tests {
             ground: Vec3::splat(0.1),
         });
         for light in [image_light(), gradient, EnvironmentLight::uniform(Vec3::ONE)] {
-            // Quadrature over the sphere.
-            let (nt, np) = (800, 1600);
-            let mut total = 0.0f64;
-            for i in 0..nt {
-                let theta = (i as f64 + 0.5) / nt as f64 * std::f64::consts::PI;
-                for j in 0..np {
-                    let phi = (j as f64 + 0.5) / np as f64 * std::f64::consts::TAU;
-                    let d = Vec3A::new(
-                        (theta.sin() * phi.cos()) as f32,
-                        (theta.sin() * phi.sin()) as f32,
-                        theta.cos() as f32,
-                    );
-                    total += f64::from(light.pdf(d))
-                        * theta.sin()
-                        * (std::f64::consts::PI / nt as f64)
-                        * (std::f64::consts::TAU / np as f64);
-                }
-            }
+            let total = sphere_quadrature(|d| f64::from(light.pdf(d)));
             assert!((total - 1.0).abs() < 2e-3, "pdf integrates to {total}");
             // Samples carry the pdf that `pdf` reports, and estimate the
             // irradiance-free integral of the radiance (its mean x 4 pi).
@@ -476,22 +480,7 @@ mod tests {
             }
             assert!(off_cell * 1000 < n, "{off_cell} samples outside their cell");
             est /= f64::from(n);
-            let mut exact = 0.0f64;
-            for i in 0..nt {
-                let theta = (i as f64 + 0.5) / nt as f64 * std::f64::consts::PI;
-                for j in 0..np {
-                    let phi = (j as f64 + 0.5) / np as f64 * std::f64::consts::TAU;
-                    let d = Vec3A::new(
-                        (theta.sin() * phi.cos()) as f32,
-                        (theta.sin() * phi.sin()) as f32,
-                        theta.cos() as f32,
-                    );
-                    exact += f64::from(luminance(light.radiance(d)))
-                        * theta.sin()
-                        * (std::f64::consts::PI / nt as f64)
-                        * (std::f64::consts::TAU / np as f64);
-                }
-            }
+            let exact = sphere_quadrature(|d| f64::from(luminance(light.radiance(d))));
             assert!(
                 (est - exact).abs() < 0.01 * exact,
                 "sampled {est} vs quadrature {exact}"

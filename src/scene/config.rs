@@ -284,6 +284,12 @@ impl Default for RenderConfig {
 }
 
 impl RenderConfig {
+    /// Whether any RGB (views or the height map) is path traced: then the
+    /// scene carries finishes, and may carry area lights and an environment.
+    pub fn path_traced(&self) -> bool {
+        self.integrator == Integrator::Path || self.heightmap_integrator == Integrator::Path
+    }
+
     /// Number of crops per scene (defaults to the number of views).
     pub fn crop_count(&self) -> u32 {
         self.crops.unwrap_or(self.views)
@@ -509,7 +515,7 @@ impl RenderConfig {
             ));
         }
         r.film.validate(c)?;
-        if !r.film.is_identity() && r.integrator == Integrator::Direct && r.heightmap_integrator == Integrator::Direct {
+        if !r.film.is_identity() && !r.path_traced() {
             return Err(c.fail(
                 "render.film",
                 "the film develops path-traced images: set render.integrator = \"path\"",

@@ -2,9 +2,7 @@
 
 use glam::{DVec2, DVec3, dvec3};
 
-use super::{
-    AreaLight, Environment, Integrator, Light, MapArea, SCENE_FORMAT_VERSION, Scene, SceneError, SceneObject, Table,
-};
+use super::{AreaLight, Environment, Light, MapArea, SCENE_FORMAT_VERSION, Scene, SceneError, SceneObject, Table};
 use super::{
     AreaLightsConfig, Background, CameraConfig, EnvironmentConfig, EnvironmentKind, LightsConfig, SceneSettings,
 };
@@ -112,9 +110,7 @@ pub fn sample_scene(
     // What only the path integrator sees comes from streams of its own, so
     // the draws above (and every direct-lit scene) stay as they were.
     let mut table = table;
-    let path_traced =
-        settings.render.integrator == Integrator::Path || settings.render.heightmap_integrator == Integrator::Path;
-    if path_traced {
+    if settings.render.path_traced() {
         let mut frng = Rng::derived(seed, "finish", 0);
         table.finish = Some(Finish::sample_for(
             &table.material.name,
