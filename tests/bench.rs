@@ -35,6 +35,7 @@ alphas = [0.0, 1000.0]
 noise_scenes = [0]
 pose_noise_t_m = [0.0, 0.01]
 depth_noise_m = [0.0, 0.01]
+depth_sensors = ["structured_light"]
 figure_frames = [20, 60]
 bootstrap_resamples = 200
 "#;
@@ -160,6 +161,15 @@ fn tiny_run_writes_every_output() {
     assert_eq!(r["alpha"].as_array().unwrap().len(), 2);
     assert_eq!(r["noise"]["cells"].as_array().unwrap().len(), 4);
     assert!(r["noise"]["pose"]["map_minus_view_drop"]["mean"].is_number());
+    // The sensor study: one row, its mIoU a real score, its drop paired.
+    let sensors = r["noise"]["sensors"].as_array().unwrap();
+    assert_eq!(sensors.len(), 1);
+    assert_eq!(sensors[0]["sensor"], "structured_light");
+    for key in ["view", "map_window", "hybrid"] {
+        let v = sensors[0][key]["mean"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&v), "{key}: {v}");
+    }
+    assert!(sensors[0]["view_drop"]["mean"].is_number());
     assert!(r["findings"].as_array().unwrap().len() >= 4);
     let report = std::fs::read_to_string(out.join("report.md")).unwrap();
     for heading in [
@@ -169,6 +179,7 @@ fn tiny_run_writes_every_output() {
         "## Alpha",
         "## Noise",
         "## Hybrid",
+        "Depth sensor models",
     ] {
         assert!(report.contains(heading), "report lacks {heading}");
     }

@@ -383,9 +383,10 @@ fn time_of_flight_loses_dark_surfaces_and_keeps_bright_ones() {
         "{box_valid} of {box_all} dark pixels measured"
     );
     assert_eq!(table_valid, table_all, "every bright table pixel is measured");
-    // The white table at ~0.35-0.4 m: sigma = 1 mm + 4e-3 r^2 / 0.8 ~ 1.7 mm.
+    // The white table at 0.35-0.43 m: sigma_r = 1 mm + 1e-3 r^2 / (0.8 cos),
+    // 1.15 mm straight down to 1.28 mm in the corners, about 1.1 mm in z.
     let sd = (residuals.iter().map(|v| v * v).sum::<f64>() / residuals.len() as f64).sqrt();
-    assert!((0.0013..0.0022).contains(&sd), "ToF noise sd {sd}");
+    assert!((0.0009..0.0014).contains(&sd), "ToF noise sd {sd}");
 }
 
 #[test]

@@ -111,14 +111,18 @@ const EST_RENDER_MS_PER_SPP: f64 = 10.5;
 const EST_FORWARD_MS: f64 = 45.0;
 const EST_FUSION_MS: f64 = 3.0;
 const EST_MAP_LABEL_S: f64 = 0.9;
+/// A depth sensor model on one 320x240 frame (`cargo bench --bench path`).
+const EST_SENSOR_MS: f64 = 14.0;
 
 /// Estimated wall time (seconds) of `scenes` scenes of this setup.
 pub fn estimate_seconds(setup: &BenchSetup, scenes: usize) -> f64 {
     let b = &setup.bench;
     let frames = f64::from(b.frames);
     let keyframes = (frames / f64::from(b.keyframe_every)).ceil();
-    let cells = (b.pose_noise_t_m.len() * b.depth_noise_m.len()).saturating_sub(1) as f64 * f64::from(b.noise_seeds);
-    let depth_inputs = (b.depth_noise_m.len().saturating_sub(1) as u32 * b.noise_seeds) as f64;
+    let sensors = (b.depth_sensors.len() as u32 * b.noise_seeds) as f64;
+    let cells =
+        (b.pose_noise_t_m.len() * b.depth_noise_m.len()).saturating_sub(1) as f64 * f64::from(b.noise_seeds) + sensors;
+    let depth_inputs = (b.depth_noise_m.len().saturating_sub(1) as u32 * b.noise_seeds) as f64 + sensors;
     let noise_share = b.noise_scenes.len() as f64 / scenes.max(1) as f64;
     // Map labellings from about 55 % of the trajectory on (where coverage
     // usually reaches 99 %), plus the last frame.
@@ -132,6 +136,7 @@ pub fn estimate_seconds(setup: &BenchSetup, scenes: usize) -> f64 {
         + noise_share
             * (frames * EST_FUSION_MS * cells / 1e3
                 + keyframes * depth_inputs * EST_FORWARD_MS / 1e3
+                + frames * sensors * EST_SENSOR_MS / 1e3
                 + cells * EST_MAP_LABEL_S);
     per_scene * scenes as f64
 }

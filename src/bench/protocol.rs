@@ -8,6 +8,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::config::{Config, ConfigError};
+use crate::scene::DepthSensor;
 
 /// The dataset config whose test scenes the benchmark runs on by default.
 pub const DATASET_TOML: &str = include_str!("../../scenes/dataset.toml");
@@ -78,6 +79,12 @@ pub struct BenchConfig {
     pub pose_rotation_deg_per_m: f64,
     /// Depth-noise levels: per-pixel standard deviation (metres); first 0.
     pub depth_noise_m: Vec<f64>,
+    /// Depth sensor models of the sensor study (`structured_light`, `tof`;
+    /// see docs/rendering.md): on the noise scenes, per noise seed, each
+    /// one's depth replaces the exact depth for the view network and the
+    /// fusion, with exact poses. Empty: no sensor study.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub depth_sensors: Vec<DepthSensor>,
     /// Bootstrap resamples of every interval.
     pub bootstrap_resamples: u32,
     /// Seed of the noise streams and of the bootstrap.
@@ -111,6 +118,7 @@ impl BenchConfig {
                 pose_noise_t_m: vec![0.0, 0.005],
                 pose_rotation_deg_per_m: 100.0,
                 depth_noise_m: vec![0.0, 0.005],
+                depth_sensors: Vec::new(),
                 bootstrap_resamples: 2000,
                 seed: 0,
                 figure_frames: vec![100, 300, 650],
@@ -124,6 +132,7 @@ impl BenchConfig {
                 noise_seeds: 3,
                 pose_noise_t_m: vec![0.0, 0.00125, 0.0025, 0.005, 0.01],
                 depth_noise_m: vec![0.0, 0.00125, 0.0025, 0.005, 0.01],
+                depth_sensors: vec![DepthSensor::StructuredLight, DepthSensor::Tof],
                 figure_frames: vec![100, 300, 600, 1000],
                 ..BenchConfig::preset(Preset::Quick)
             },
@@ -193,6 +202,17 @@ impl BenchConfig {
                 return Err(fail(key, format!("levels must increase, got {levels:?}")));
             }
         }
+        for (i, sensor) in self.depth_sensors.iter().enumerate() {
+            if *sensor == DepthSensor::Ideal || self.depth_sensors[..i].contains(sensor) {
+                return Err(fail(
+                    "depth_sensors",
+                    format!(
+                        "models must be distinct and not \"ideal\" (the noise-free run), got {:?}",
+                        self.depth_sensors
+                    ),
+                ));
+            }
+        }
         let scenes = self.scene_list(config).len() as u32;
         for &p in &self.noise_scenes {
             if p >= scenes {
@@ -216,7 +236,8 @@ impl BenchConfig {
 
     /// Whether a noise grid is run at all (more than the zero cell).
     pub fn has_noise_grid(&self) -> bool {
-        !self.noise_scenes.is_empty() && (self.pose_noise_t_m.len() > 1 || self.depth_noise_m.len() > 1)
+        !self.noise_scenes.is_empty()
+            && (self.pose_noise_t_m.len() > 1 || self.depth_noise_m.len() > 1 || !self.depth_sensors.is_empty())
     }
 
     /// Frame counts n (1-based) at which view-based maps are scored.

@@ -7,6 +7,7 @@ use std::fmt::Write as _;
 use super::results::{Difference, MethodResult, Results, Robustness, SEED_FINAL, TimingRow};
 use super::stats::{Estimate, Sign};
 use crate::classes::CLASS_NAMES;
+use crate::scene::DepthSensor;
 
 fn f3(x: f64) -> String {
     format!("{x:.3}")
@@ -18,6 +19,14 @@ fn ci(c: [f64; 2]) -> String {
 
 fn est(e: &Estimate) -> String {
     format!("{:.3} {}", e.mean, ci(e.ci))
+}
+
+fn sensor_name(s: DepthSensor) -> &'static str {
+    match s {
+        DepthSensor::Ideal => "ideal",
+        DepthSensor::StructuredLight => "structured light",
+        DepthSensor::Tof => "time of flight",
+    }
 }
 
 fn method_est(m: &MethodResult) -> String {
@@ -106,6 +115,21 @@ pub fn findings(r: &Results) -> Vec<String> {
                 ));
             }
             None => out.push("Depth noise: not measured (one depth level).".into()),
+        }
+        for row in &noise.sensors {
+            let verdict = match row.map_minus_view_drop.as_ref().map(Estimate::sign) {
+                Some(Sign::Positive) => "view-based loses less than map-based",
+                Some(Sign::Negative) => "map-based loses less than view-based",
+                _ => "the two methods' losses cannot be told apart",
+            };
+            out.push(format!(
+                "Depth sensor {}: {verdict} — against exact depth, view-based drops {}, map-based {}; map drop − view drop {} (n = {}).",
+                sensor_name(row.sensor),
+                est(&row.view_drop),
+                est(&row.map_drop),
+                row.map_minus_view_drop.as_ref().map_or("–".to_string(), est),
+                row.view_drop.n
+            ));
         }
     } else {
         out.push("Noise: no noise study in this run.".into());
@@ -312,6 +336,26 @@ pub fn markdown(r: &Results) -> String {
                 est(&c.hybrid),
                 c.view.n
             );
+        }
+        if !n.sensors.is_empty() {
+            let _ = writeln!(
+                s,
+                "\nDepth sensor models (docs/rendering.md), exact poses; drops are paired with the scene's exact-depth run.\n\n| sensor | view-based | map-based | hybrid | view drop | map drop | map − view drop | n |\n|---|---|---|---|---|---|---|---|"
+            );
+            for r in &n.sensors {
+                let _ = writeln!(
+                    s,
+                    "| {} | {} | {} | {} | {} | {} | {} | {} |",
+                    sensor_name(r.sensor),
+                    est(&r.view),
+                    est(&r.map_window),
+                    est(&r.hybrid),
+                    est(&r.view_drop),
+                    est(&r.map_drop),
+                    r.map_minus_view_drop.as_ref().map_or("–".to_string(), est),
+                    r.view.n
+                );
+            }
         }
         let _ = writeln!(
             s,

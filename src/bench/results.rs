@@ -15,6 +15,7 @@ use crate::config::Config;
 use crate::error::Result;
 use crate::io::write_atomic;
 use crate::metrics::Confusion;
+use crate::scene::DepthSensor;
 
 /// The seed's Table I (test IoU: mean, surface, remote, keyboard, plane).
 pub const SEED_TABLE_I_VIEW: [f64; 5] = [0.95, 0.99, 0.89, 0.74, 0.51];
@@ -240,6 +241,31 @@ pub struct NoiseStudy {
     pub pose: Option<Robustness>,
     /// From no noise to the largest depth noise.
     pub depth: Option<Robustness>,
+    /// The sensor study, one row per model (empty: none ran).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub sensors: Vec<SensorRow>,
+}
+
+/// One depth sensor model of the sensor study: final mIoU per method and
+/// the paired drops from exact depth (same scenes, exact poses).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SensorRow {
+    /// The model.
+    pub sensor: DepthSensor,
+    /// View-based final mIoU.
+    pub view: Estimate,
+    /// Map-based (sliding window) final mIoU.
+    pub map_window: Estimate,
+    /// Hybrid final mIoU.
+    pub hybrid: Estimate,
+    /// View-based drop from exact depth.
+    pub view_drop: Estimate,
+    /// Map-based drop.
+    pub map_drop: Estimate,
+    /// Hybrid drop.
+    pub hybrid_drop: Estimate,
+    /// Map drop minus view drop: > 0 means view-based is more robust.
+    pub map_minus_view_drop: Option<Estimate>,
 }
 
 /// Per-scene final figures.
@@ -594,16 +620,26 @@ fn noise_study(scenes: &[SceneResult], bench: &BenchConfig) -> Option<NoiseStudy
     }
     type Pick = fn(&super::runner::NoiseResult) -> f64;
     let picks: [Pick; 3] = [|c| c.view.miou_all, |c| c.map_window.miou_all, |c| c.hybrid.miou_all];
-    // Samples of a cell: one per (scene, seed); the noise-free cell once per scene.
-    let samples = |p: f64, d: f64, pick: Pick| -> Vec<(u32, u32, f64)> {
+    // Samples of a cell (a grid cell, or a sensor with no pose or depth
+    // noise): one per (scene, seed); the noise-free cell once per scene.
+    let samples_of = |p: f64, d: f64, sensor: Option<DepthSensor>, pick: Pick| -> Vec<(u32, u32, f64)> {
         noisy
             .iter()
             .flat_map(|s| {
                 s.noise
                     .iter()
-                    .filter(move |c| c.pose_t_m == p && c.depth_m == d)
+                    .filter(move |c| c.pose_t_m == p && c.depth_m == d && c.sensor == sensor)
                     .map(move |c| (s.index, c.seed_index, pick(c)))
             })
+            .collect()
+    };
+    let samples = |p: f64, d: f64, pick: Pick| samples_of(p, d, None, pick);
+    // Paired drops: the scene's zero-noise score minus each (scene, seed) score.
+    let drops = |noisy_samples: Vec<(u32, u32, f64)>, pick: Pick| -> Vec<f64> {
+        let zero = samples(0.0, 0.0, pick);
+        noisy_samples
+            .iter()
+            .filter_map(|(scene, _, v)| zero.iter().find(|z| z.0 == *scene).map(|z| z.2 - v))
             .collect()
     };
     let mut cells = Vec::new();
@@ -629,13 +665,7 @@ fn noise_study(scenes: &[SceneResult], bench: &BenchConfig) -> Option<NoiseStudy
         if level == 0.0 {
             return None;
         }
-        let drops = |pick: Pick| -> Vec<f64> {
-            let zero = samples(0.0, 0.0, pick);
-            samples(p, d, pick)
-                .iter()
-                .filter_map(|(scene, _, v)| zero.iter().find(|z| z.0 == *scene).map(|z| z.2 - v))
-                .collect()
-        };
+        let drops = |pick: Pick| drops(samples(p, d, pick), pick);
         let (dv, dm, dh) = (drops(picks[0]), drops(picks[1]), drops(picks[2]));
         Some(Robustness {
             level_m: level,
@@ -645,6 +675,34 @@ fn noise_study(scenes: &[SceneResult], bench: &BenchConfig) -> Option<NoiseStudy
             map_minus_view_drop: paired_difference(&dm, &dv, bench.bootstrap_resamples, bench.seed ^ (tag + 3))?,
         })
     };
+    let sensors = bench
+        .depth_sensors
+        .iter()
+        .enumerate()
+        .map(|(i, &sensor)| {
+            let tag = 700 + 8 * i as u64;
+            let of = |pick: Pick| samples_of(0.0, 0.0, Some(sensor), pick);
+            let finals = |k: usize| {
+                let v: Vec<f64> = of(picks[k]).iter().map(|x| x.2).collect();
+                estimate(&v, bench, tag + k as u64)
+            };
+            let (dv, dm, dh) = (
+                drops(of(picks[0]), picks[0]),
+                drops(of(picks[1]), picks[1]),
+                drops(of(picks[2]), picks[2]),
+            );
+            SensorRow {
+                sensor,
+                view: finals(0),
+                map_window: finals(1),
+                hybrid: finals(2),
+                view_drop: estimate(&dv, bench, tag + 3),
+                map_drop: estimate(&dm, bench, tag + 4),
+                hybrid_drop: estimate(&dh, bench, tag + 5),
+                map_minus_view_drop: paired_difference(&dm, &dv, bench.bootstrap_resamples, bench.seed ^ (tag + 6)),
+            }
+        })
+        .collect();
     let pmax = *bench.pose_noise_t_m.last().expect("validated non-empty");
     let dmax = *bench.depth_noise_m.last().expect("validated non-empty");
     Some(NoiseStudy {
@@ -656,6 +714,7 @@ fn noise_study(scenes: &[SceneResult], bench: &BenchConfig) -> Option<NoiseStudy
         cells,
         pose: robustness(pmax, 0.0, pmax, 500),
         depth: robustness(0.0, dmax, dmax, 600),
+        sensors,
     })
 }
 
@@ -844,6 +903,7 @@ mod tests {
             pose_t_m: p,
             pose_r_deg: 0.0,
             depth_m: d,
+            sensor: None,
             seed_index: 0,
             view: score(view - dv),
             map_window: score(map - dm),
@@ -918,6 +978,54 @@ mod tests {
         let pose = r.noise.as_ref().unwrap().pose.as_ref().unwrap();
         assert!((pose.view_drop.mean - 0.05).abs() < 1e-12);
         assert!((pose.map_drop.mean - 0.25).abs() < 1e-12);
+    }
+
+    #[test]
+    fn sensor_rows_pair_each_model_with_exact_depth() {
+        // Structured light costs view-based 0.1 and map-based 0.02 on every
+        // scene; the grid's cells are left out of the sensor row and vice versa.
+        let scenes: Vec<SceneResult> = [(0, 0.80, 0.90), (1, 0.70, 0.82)]
+            .iter()
+            .map(|&(i, v, m)| {
+                let mut sc = scene(i, v, m, 0.9, 0.05, 0.3);
+                let mut cell = sc.noise[0].clone();
+                cell.sensor = Some(DepthSensor::StructuredLight);
+                cell.view = score(v - 0.1);
+                cell.map_window = score(m - 0.02);
+                sc.noise.push(cell);
+                sc
+            })
+            .collect();
+        let bench = BenchConfig {
+            frames: 100,
+            alphas: Vec::new(),
+            pose_noise_t_m: vec![0.0, 0.01],
+            depth_noise_m: vec![0.0, 0.01],
+            depth_sensors: vec![DepthSensor::StructuredLight],
+            ..BenchConfig::preset(Preset::Quick)
+        };
+        let models = ModelInfo {
+            view: "v".into(),
+            view_sha256: "0".repeat(64),
+            map: "m".into(),
+            map_sha256: "0".repeat(64),
+        };
+        let machine = Machine {
+            cpu_model: "test".into(),
+            threads: 1,
+            backend: "cpu".into(),
+        };
+        let r = combine(&scenes, &Config::default(), &bench, models, machine, None);
+        let noise = r.noise.as_ref().unwrap();
+        let row = &noise.sensors[0];
+        assert_eq!(row.sensor, DepthSensor::StructuredLight);
+        assert!((row.view.mean - 0.65).abs() < 1e-12);
+        assert!((row.view_drop.mean - 0.1).abs() < 1e-12);
+        assert!((row.map_drop.mean - 0.02).abs() < 1e-12);
+        assert!((row.map_minus_view_drop.as_ref().unwrap().mean + 0.08).abs() < 1e-12);
+        // The grid's depth cell still pairs only with grid cells.
+        assert!((noise.depth.as_ref().unwrap().view_drop.mean - 0.3).abs() < 1e-12);
+        assert_eq!(noise.cells.iter().map(|c| c.view.n).max(), Some(2));
     }
 
     #[test]

@@ -38,8 +38,9 @@ use crate::geometry::{Grid, Intrinsics, Pose};
 use crate::io::{preview, write_atomic};
 use crate::metrics::{Confusion, away_from_label_boundaries};
 use crate::random::derive_seed;
+use crate::render::sensor::{self, SensorView};
 use crate::render::{CpuTracer, Renderer, ResolvedBackend, World, sample_seed};
-use crate::scene::{Scene, Trajectory};
+use crate::scene::{DepthSensor, Scene, Trajectory};
 use crate::segnet::Model;
 use crate::segnet::infer::{Input, label_map_sliding_window, label_map_tiled, predict};
 use crate::segnet::label::labels_of;
@@ -127,6 +128,9 @@ pub struct NoiseResult {
     pub pose_r_deg: f64,
     /// Depth noise standard deviation (metres).
     pub depth_m: f64,
+    /// The depth sensor model of a sensor-study lane (None: the noise grid).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sensor: Option<DepthSensor>,
     /// Index of the noise seed (0 for the noise-free cell).
     pub seed_index: u32,
     /// View-based final scores.
@@ -337,6 +341,7 @@ fn fusion_error(e: crate::fusion::FusionError) -> Error {
 struct NoiseLane {
     pose_t_m: f64,
     depth_m: f64,
+    sensor: Option<DepthSensor>,
     seed_index: u32,
     noise: NoiseConfig,
     /// Index into the depth-noise inputs, None for clean depth.
@@ -344,9 +349,18 @@ struct NoiseLane {
     fusion: HeightMapFusion,
 }
 
-/// One (depth level, seed): its noise and this frame's noisy depth and network output.
+/// Where a noisy depth input comes from.
+enum DepthSource {
+    /// Gaussian noise on the frame's depth.
+    Gaussian(NoiseConfig),
+    /// A depth sensor model applied to the exact depth, with its noise seed.
+    Sensor(DepthSensor, u32),
+}
+
+/// One (depth level or sensor, seed): its source and this frame's noisy
+/// depth and network output.
 struct DepthInput {
-    noise: NoiseConfig,
+    source: DepthSource,
     depth: Vec<f32>,
     probs: Option<Vec<f32>>,
 }
@@ -441,11 +455,11 @@ pub fn run_scene(
             for &d in &bench.depth_noise_m {
                 let depth_input = (d > 0.0).then(|| {
                     depth_inputs.push(DepthInput {
-                        noise: NoiseConfig {
+                        source: DepthSource::Gaussian(NoiseConfig {
                             depth_sigma_m: d,
                             seed: nseed,
                             ..NoiseConfig::default()
-                        },
+                        }),
                         depth: Vec::new(),
                         probs: None,
                     });
@@ -468,12 +482,33 @@ pub fn run_scene(
                     noise_lanes.push(NoiseLane {
                         pose_t_m: p,
                         depth_m: d,
+                        sensor: None,
                         seed_index,
                         noise,
                         depth_input,
                         fusion: HeightMapFusion::new(grid, config),
                     });
                 }
+            }
+            // The sensor study: each model's depth, exact poses.
+            for &sensor in &bench.depth_sensors {
+                depth_inputs.push(DepthInput {
+                    source: DepthSource::Sensor(sensor, sample_seed(nseed)),
+                    depth: Vec::new(),
+                    probs: None,
+                });
+                noise_lanes.push(NoiseLane {
+                    pose_t_m: 0.0,
+                    depth_m: 0.0,
+                    sensor: Some(sensor),
+                    seed_index,
+                    noise: NoiseConfig {
+                        seed: nseed,
+                        ..NoiseConfig::default()
+                    },
+                    depth_input: Some(depth_inputs.len() - 1),
+                    fusion: HeightMapFusion::new(grid, fusion_config.clone()),
+                });
             }
         }
     }
@@ -552,8 +587,27 @@ pub fn run_scene(
                 lane.integrate(&input, probs.as_deref()).map_err(fusion_error)?;
             }
             for d in &mut depth_inputs {
-                d.depth.clone_from(&frame.depth);
-                d.noise.perturb_depth(f, &mut d.depth);
+                match d.source {
+                    DepthSource::Gaussian(noise) => {
+                        d.depth.clone_from(&frame.depth);
+                        noise.perturb_depth(f, &mut d.depth);
+                    }
+                    DepthSource::Sensor(sensor, sensor_seed) => {
+                        let view = SensorView {
+                            intrinsics: &k,
+                            pose,
+                            exact: frame.exact_depth(),
+                        };
+                        d.depth = sensor::measure_depth(
+                            &renderer.tracer,
+                            sensor,
+                            &view,
+                            sensor_seed,
+                            TRAJECTORY_VIEW_BASE + f,
+                        )
+                        .expect("the sensor study has no ideal sensor");
+                    }
+                }
                 d.probs = key.then(|| view_probs(ctx, w, h, &frame.rgb, &d.depth, &frame.labels));
             }
             for lane in &mut noise_lanes {
@@ -676,6 +730,7 @@ pub fn run_scene(
             pose_t_m: 0.0,
             pose_r_deg: 0.0,
             depth_m: 0.0,
+            sensor: None,
             seed_index: 0,
             view: last(&result.view),
             map_window: last(&result.map_window),
@@ -691,6 +746,7 @@ pub fn run_scene(
             pose_t_m: lane.pose_t_m,
             pose_r_deg: lane.noise.pose_sigma_r_deg,
             depth_m: lane.depth_m,
+            sensor: lane.sensor,
             seed_index: lane.seed_index,
             view: score(&truth.labels, &view_labels(f), &obs, &away),
             map_window: score(&truth.labels, &labels_of(&p, rows * cols), &obs, &away),

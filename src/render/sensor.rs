@@ -40,6 +40,7 @@ use super::film::gaussian;
 use super::shade::{Surface, shadow_origin, texture_point};
 use super::texture;
 use crate::colour::luminance;
+use crate::geometry::{Intrinsics, Pose};
 use crate::random::{sample_hash, unit_f32};
 use crate::scene::{DepthSensor, StructuredLightConfig, TofConfig};
 
@@ -50,13 +51,51 @@ const SENSOR_SALT: u32 = 0x7A3D_55E1;
 /// keeps the exact depth in `frame.ideal_depth` (nothing happens for the
 /// ideal sensor). `view_index` keys the noise as it keys the RGB samples.
 pub fn measure(tracer: &CpuTracer, frame: &mut Frame, seed: u32, view_index: u32) {
-    let render = &tracer.world.render;
-    let measured = match render.depth_sensor {
-        DepthSensor::Ideal => return,
-        DepthSensor::StructuredLight => structured_light(tracer, frame, &render.structured_light, seed, view_index),
-        DepthSensor::Tof => time_of_flight(tracer, frame, &render.tof, seed, view_index),
+    let sensor = tracer.world.render.depth_sensor;
+    let view = SensorView {
+        intrinsics: &frame.intrinsics,
+        pose: &frame.pose,
+        exact: &frame.depth,
     };
-    frame.ideal_depth = Some(std::mem::replace(&mut frame.depth, measured));
+    if let Some(measured) = measure_depth(tracer, sensor, &view, seed, view_index) {
+        frame.ideal_depth = Some(std::mem::replace(&mut frame.depth, measured));
+    }
+}
+
+/// What a sensor looks at: a view's camera and its exact z-depth.
+#[derive(Clone, Copy, Debug)]
+pub struct SensorView<'a> {
+    /// The camera.
+    pub intrinsics: &'a Intrinsics,
+    /// Camera-to-world.
+    pub pose: &'a Pose,
+    /// The exact z-depth (NaN where nothing was hit).
+    pub exact: &'a [f32],
+}
+
+/// The depth `sensor` measures of `view` (with the tracer's
+/// `[render.structured_light]` / `[render.tof]` parameters); None for the
+/// ideal sensor. The benchmark's sensor study calls it beside the scene's
+/// own sensor.
+pub fn measure_depth(
+    tracer: &CpuTracer,
+    sensor: DepthSensor,
+    view: &SensorView,
+    seed: u32,
+    view_index: u32,
+) -> Option<Vec<f32>> {
+    let render = &tracer.world.render;
+    match sensor {
+        DepthSensor::Ideal => None,
+        DepthSensor::StructuredLight => Some(structured_light(
+            tracer,
+            view,
+            &render.structured_light,
+            seed,
+            view_index,
+        )),
+        DepthSensor::Tof => Some(time_of_flight(tracer, view, &render.tof, seed, view_index)),
+    }
 }
 
 /// The value of `image` at fractional pixel (x, y): bilinear where all four
@@ -119,16 +158,16 @@ fn on_edge(depth: &[f32], w: usize, h: usize, x: usize, y: usize, threshold: f32
 }
 
 /// The structured-light measurement of a frame (see the module docs).
-fn structured_light(tracer: &CpuTracer, frame: &Frame, c: &StructuredLightConfig, seed: u32, view: u32) -> Vec<f32> {
-    let k = frame.intrinsics;
-    let cam = PerspectiveCamera::new(&k, &frame.pose);
+fn structured_light(tracer: &CpuTracer, sv: &SensorView, c: &StructuredLightConfig, seed: u32, view: u32) -> Vec<f32> {
+    let k = *sv.intrinsics;
+    let cam = PerspectiveCamera::new(&k, sv.pose);
     let (w, h) = (k.width as usize, k.height as usize);
     let projector = cam.origin + cam.rotation * Vec3A::new(c.baseline_m as f32, 0.0, 0.0);
     let fb = (k.fx * c.baseline_m) as f32;
     let step = c.disparity_step_px as f32;
     let cos_max = (c.max_incidence_deg as f32).to_radians().cos();
     let s = seed ^ SENSOR_SALT;
-    let ideal = &frame.depth;
+    let ideal = sv.exact;
     let mut out = vec![f32::NAN; w * h];
     out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
         for (x, out) in row.iter_mut().enumerate() {
@@ -185,15 +224,15 @@ fn structured_light(tracer: &CpuTracer, frame: &Frame, c: &StructuredLightConfig
 }
 
 /// The time-of-flight measurement of a frame (see the module docs).
-fn time_of_flight(tracer: &CpuTracer, frame: &Frame, c: &TofConfig, seed: u32, view: u32) -> Vec<f32> {
-    let k = frame.intrinsics;
-    let cam = PerspectiveCamera::new(&k, &frame.pose);
+fn time_of_flight(tracer: &CpuTracer, sv: &SensorView, c: &TofConfig, seed: u32, view: u32) -> Vec<f32> {
+    let k = *sv.intrinsics;
+    let cam = PerspectiveCamera::new(&k, sv.pose);
     let (w, h) = (k.width as usize, k.height as usize);
     let s = seed ^ SENSOR_SALT;
     // Radial distance per pixel: z times the length of the pixel's ray
     // (whose camera-frame z is 1).
-    let radial: Vec<f32> = frame
-        .depth
+    let radial: Vec<f32> = sv
+        .exact
         .iter()
         .enumerate()
         .map(|(i, &z)| z * cam.direction((i % w) as f32, (i / w) as f32).length())
@@ -228,7 +267,7 @@ fn time_of_flight(tracer: &CpuTracer, frame: &Frame, c: &TofConfig, seed: u32, v
             let sigma = c.noise_base_m as f32 + c.noise_per_m2 as f32 * r * r / (reflectance * cos);
             let measured = rl + sigma * gaussian(s, view, pixel, 3);
             if measured >= c.min_range_m as f32 && measured <= c.max_range_m as f32 {
-                *out = measured * (frame.depth[y * w + x] / r);
+                *out = measured * (sv.exact[y * w + x] / r);
             }
         }
     });

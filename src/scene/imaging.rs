@@ -150,7 +150,9 @@ pub struct TofConfig {
     /// Range noise floor (metres).
     pub noise_base_m: f64,
     /// Range noise per unit of distance^2 / amplitude:
-    /// sigma = noise_base_m + noise_per_m2 * r^2 / (reflectance * cos).
+    /// sigma = noise_base_m + noise_per_m2 * r^2 / (reflectance * cos);
+    /// the default gives a mid-grey (0.15) surface at 0.4 m about 2 mm and
+    /// a black one (0.02) about 9 mm.
     pub noise_per_m2: f64,
     /// Returns weaker than this (reflectance x cos / r^2, 1/m^2) are invalid:
     /// dark and grazing surfaces.
@@ -165,7 +167,7 @@ impl Default for TofConfig {
             min_range_m: 0.1,
             max_range_m: 2.0,
             noise_base_m: 0.001,
-            noise_per_m2: 0.004,
+            noise_per_m2: 0.001,
             min_amplitude: 0.05,
             lateral_noise_px: 0.3,
         }
