@@ -680,7 +680,8 @@ fn noise_study(scenes: &[SceneResult], bench: &BenchConfig) -> Option<NoiseStudy
         .iter()
         .enumerate()
         .map(|(i, &sensor)| {
-            let tag = 700 + 8 * i as u64;
+            // Bootstrap streams apart from the grid's (100 + 4 per cell).
+            let tag = 10_000 + 8 * i as u64;
             let of = |pick: Pick| samples_of(0.0, 0.0, Some(sensor), pick);
             let finals = |k: usize| {
                 let v: Vec<f64> = of(picks[k]).iter().map(|x| x.2).collect();
