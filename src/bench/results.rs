@@ -936,11 +936,18 @@ mod tests {
     }
 
     fn combine_scenes(scenes: &[SceneResult]) -> Results {
+        combine_with(scenes, Vec::new())
+    }
+
+    /// `combine` on a 100-frame protocol with one pose and one depth level
+    /// (and `depth_sensors`).
+    fn combine_with(scenes: &[SceneResult], depth_sensors: Vec<DepthSensor>) -> Results {
         let bench = BenchConfig {
             frames: 100,
             alphas: Vec::new(),
             pose_noise_t_m: vec![0.0, 0.01],
             depth_noise_m: vec![0.0, 0.01],
+            depth_sensors,
             ..BenchConfig::preset(Preset::Quick)
         };
         let models = ModelInfo {
@@ -997,26 +1004,7 @@ mod tests {
                 sc
             })
             .collect();
-        let bench = BenchConfig {
-            frames: 100,
-            alphas: Vec::new(),
-            pose_noise_t_m: vec![0.0, 0.01],
-            depth_noise_m: vec![0.0, 0.01],
-            depth_sensors: vec![DepthSensor::StructuredLight],
-            ..BenchConfig::preset(Preset::Quick)
-        };
-        let models = ModelInfo {
-            view: "v".into(),
-            view_sha256: "0".repeat(64),
-            map: "m".into(),
-            map_sha256: "0".repeat(64),
-        };
-        let machine = Machine {
-            cpu_model: "test".into(),
-            threads: 1,
-            backend: "cpu".into(),
-        };
-        let r = combine(&scenes, &Config::default(), &bench, models, machine, None);
+        let r = combine_with(&scenes, vec![DepthSensor::StructuredLight]);
         let noise = r.noise.as_ref().unwrap();
         let row = &noise.sensors[0];
         assert_eq!(row.sensor, DepthSensor::StructuredLight);
