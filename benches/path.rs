@@ -5,7 +5,10 @@
 //! milliseconds per view, rays per second (closest-hit and shadow rays,
 //! counted on the same sample streams), and the direct integrator's time
 //! on the same views for scale; then the structured-light and ToF models'
-//! cost per view.
+//! cost per view, and the active-stereo model's (two infrared renders and
+//! block matching). `-- --gpu` also renders the views with the WGSL path
+//! integrator on the preferred wgpu adapter (software ones included) and
+//! reports its time against the CPU's, rays counted on the CPU's streams.
 
 use std::time::Instant;
 
@@ -59,6 +62,7 @@ fn main() {
         "view", "path ms", "Mrays/s", "rays/px", "direct 4spp ms"
     );
     let (mut all_ms, mut all_rays) = (Vec::new(), 0u64);
+    let mut rays_per_view = Vec::new();
     for (v, pose) in poses.iter().enumerate() {
         // Rays of exactly these paths: the same streams, counted.
         let cam = PerspectiveCamera::new(&k, pose);
@@ -102,6 +106,7 @@ fn main() {
         );
         all_ms.push(ms);
         all_rays += rays;
+        rays_per_view.push(rays);
     }
     let total_ms: f64 = all_ms.iter().sum();
     println!(
@@ -111,7 +116,7 @@ fn main() {
         all_rays as f64 / total_ms / 1e3
     );
     // Depth sensor models on the direct render of the same views.
-    for sensor_kind in [DepthSensor::StructuredLight, DepthSensor::Tof] {
+    for sensor_kind in [DepthSensor::StructuredLight, DepthSensor::Tof, DepthSensor::Stereo] {
         let mut s = direct_scene.clone();
         s.render.depth_sensor = sensor_kind;
         let t = CpuTracer::new(World::build(&s).unwrap());
@@ -125,9 +130,66 @@ fn main() {
             sensor::measure(&t, &mut f, seed, v as u32);
             std::hint::black_box(&f);
         }
+        let ms = start.elapsed().as_secs_f64() * 1e3 / poses.len() as f64;
+        let valid: usize = frames_valid(&t, &poses, &k, seed);
         println!(
-            "depth sensor {sensor_kind:?}: {:.1} ms per view",
-            start.elapsed().as_secs_f64() * 1e3 / poses.len() as f64
+            "depth sensor {sensor_kind:?}: {ms:.1} ms per view, {:.1} % of pixels valid",
+            valid as f64 * 100.0 / (poses.len() * k.pixel_count()) as f64
         );
     }
+    if std::env::args().any(|a| a == "--gpu") {
+        gpu_views(&tracer, &k, &poses, spp, seed, &rays_per_view, reps);
+    }
+}
+
+/// Valid sensor pixels over the views (measured again, outside the timing).
+fn frames_valid(t: &CpuTracer, poses: &[viewmap::geometry::Pose], k: &Intrinsics, seed: u32) -> usize {
+    poses
+        .iter()
+        .enumerate()
+        .map(|(v, p)| {
+            let mut f = t.render_view(k, p, 1, seed, v as u32);
+            sensor::measure(t, &mut f, seed, v as u32);
+            f.depth.iter().filter(|d| d.is_finite()).count()
+        })
+        .sum()
+}
+
+/// The same views with the WGSL path integrator on the preferred adapter.
+fn gpu_views(
+    tracer: &CpuTracer,
+    k: &Intrinsics,
+    poses: &[viewmap::geometry::Pose],
+    spp: u32,
+    seed: u32,
+    rays: &[u64],
+    reps: usize,
+) {
+    let ctx = match viewmap::render::gpu::GpuContext::new(true) {
+        Ok(ctx) => ctx,
+        Err(e) => {
+            println!("gpu: {e}");
+            return;
+        }
+    };
+    let scene = viewmap::render::gpu::GpuScene::new(&ctx, tracer).expect("the scene uploads");
+    println!("gpu: {} ({})", ctx.adapter.name, ctx.adapter.device_type);
+    let mut total = (0.0, 0u64);
+    for (v, pose) in poses.iter().enumerate() {
+        let mut times = Vec::new();
+        for _ in 0..reps {
+            let t = Instant::now();
+            std::hint::black_box(scene.render_views(&ctx, k, &[*pose], spp, seed, v as u32).unwrap());
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        let ms = median(times);
+        println!("gpu view {v}: {ms:.0} ms, {:.1} M rays/s", rays[v] as f64 / ms / 1e3);
+        total.0 += ms;
+        total.1 += rays[v];
+    }
+    println!(
+        "gpu mean: {:.0} ms per view, {:.1} M rays/s",
+        total.0 / poses.len() as f64,
+        total.1 as f64 / total.0 / 1e3
+    );
 }

@@ -1,4 +1,5 @@
-// viewmap GPU ray tracer: the same BVH, intersection, shading, textures and
+// viewmap GPU ray tracer (shaders/path.wgsl, the path integrator, follows
+// this file in one module): the same BVH, intersection, shading, textures and
 // per-pixel sample hash as the CPU tracer (src/render/{bvh,cpu,shade,texture}.rs),
 // for perspective views (view_main) and orthographic height maps (ortho_main).
 // Keep the two in step: tests/gpu.rs compares them pixel by pixel.
@@ -46,7 +47,10 @@ struct Material {
     band_offset_m: f32,
     // wood distortion, speckle density or band half width
     amount: f32,
-    pad_b: array<f32, 3>,
+    // the finish (assets::Finish): only the path integrator reads it
+    roughness: f32,
+    metalness: f32,
+    specular: f32,
     // a TEXTURE_* kind, and noise octaves or wood seed
     kind: u32,
     kind_param: u32,
@@ -88,11 +92,13 @@ struct Params {
     rows: u32,
     cols: u32,
     spp: u32,
-    pad_a: u32,
+    // the path integrator's samples in this dispatch: [first, end)
+    first_sample: u32,
     // the per-pixel sample hash's seed, views in the batch
     sample_seed: u32,
     views: u32,
-    pad_b: vec2<u32>,
+    end_sample: u32,
+    pad_b: u32,
 };
 
 @group(0) @binding(0) var<storage, read> nodes: array<Node>;
@@ -273,11 +279,16 @@ fn bvh_closest(o: vec3<f32>, d: vec3<f32>, t_max_in: f32) -> Hit {
 }
 
 fn bvh_any(o: vec3<f32>, d: vec3<f32>) -> bool {
+    return bvh_any_before(o, d, INF);
+}
+
+// Whether o + t d (0 < t < t_max) meets an object triangle.
+fn bvh_any_before(o: vec3<f32>, d: vec3<f32>, t_max: f32) -> bool {
     if scene.counts.y == 0u {
         return false;
     }
     let inv = inverse_dir(d);
-    if slab(nodes[0], o, inv, INF) >= INF {
+    if slab(nodes[0], o, inv, t_max) >= INF {
         return false;
     }
     var stack: array<u32, 64>;
@@ -287,15 +298,15 @@ fn bvh_any(o: vec3<f32>, d: vec3<f32>) -> bool {
         var next = false;
         if node.count > 0u {
             for (var i = node.index; i < node.index + node.count; i++) {
-                if intersect_tri(i, o, d, INF) < INF {
+                if intersect_tri(i, o, d, t_max) < t_max {
                     return true;
                 }
             }
         } else {
             let ia = node.index;
             let ib = node.index + 1u;
-            let ha = slab(nodes[ia], o, inv, INF) < INF;
-            let hb = slab(nodes[ib], o, inv, INF) < INF;
+            let ha = slab(nodes[ia], o, inv, t_max) < INF;
+            let hb = slab(nodes[ib], o, inv, t_max) < INF;
             if ha && hb {
                 stack[sp] = ib;
                 sp += 1u;

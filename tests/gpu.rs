@@ -203,3 +203,197 @@ fn datasets_record_the_gpu_backend() {
     let info: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("dataset.json")).unwrap()).unwrap();
     assert_eq!(info["backend"], "mixed");
 }
+
+/// A scene of `scenes/dataset-photoreal.toml`: path traced, with area
+/// lights, the gradient environment and sampled finishes.
+fn photoreal_scene(seed: u64) -> Scene {
+    let path = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/dataset-photoreal.toml"));
+    let config = viewmap::config::Config::load(path).unwrap();
+    let library = viewmap::assets::AssetLibrary::from_config(&config.assets).unwrap();
+    viewmap::scene::sample_scene(&config.scene_settings(), &library, seed, SplitSelection::All).unwrap()
+}
+
+/// Per-pixel luminance of CPU path-traced means.
+fn luminance(v: glam::Vec3) -> f64 {
+    f64::from(viewmap::colour::luminance(v))
+}
+
+/// The CPU and GPU estimates of the same views with independent sample
+/// streams: (z scores per pixel, z of the summed image). The standard
+/// error comes from the GPU's per-pixel second moments, which estimate
+/// the same distribution as the CPU's under the hypothesis of agreement.
+fn path_z_scores(
+    cpu: &[Vec<glam::Vec3>],
+    gpu: &[Vec<viewmap::render::gpu::RadianceMoments>],
+    spp: u32,
+) -> (Vec<f64>, f64) {
+    let n = f64::from(spp);
+    let (mut z, mut diff_sum, mut var_sum) = (Vec::new(), 0.0, 0.0);
+    for (c_view, g_view) in cpu.iter().zip(gpu) {
+        for (c, g) in c_view.iter().zip(g_view) {
+            let mean = luminance(glam::Vec3::from(g.mean));
+            let var = (f64::from(g.luminance_sq) - mean * mean).max(0.0);
+            // Two independent means of n samples each.
+            let var_diff = 2.0 * var / n;
+            let diff = mean - luminance(*c);
+            diff_sum += diff;
+            var_sum += var_diff;
+            if var_diff > 0.0 {
+                z.push(diff / var_diff.sqrt());
+            } else {
+                assert!(diff.abs() < 1e-6, "zero variance but {diff}");
+            }
+        }
+    }
+    (z, diff_sum / var_sum.sqrt())
+}
+
+/// Test 4: the WGSL path integrator against the CPU's, within Monte Carlo
+/// error: per-pixel means of independent sample streams, a z test per pixel
+/// and on the whole image; a GPU scene with fewer bounces (missing part of
+/// the inter-reflected light) must fail the same test.
+#[test]
+fn gpu_path_integrator_matches_the_cpu_within_monte_carlo_error() {
+    let Some(ctx) = gpu() else { return };
+    let backend = ResolvedBackend::Gpu(ctx);
+    let s = photoreal_scene(11);
+    assert!(!s.area_lights.is_empty() && s.environment.is_some());
+    let renderer = Renderer::new(CpuTracer::new(World::build(&s).unwrap()), &backend).unwrap();
+    let (ctx, gpu_scene) = renderer.gpu().unwrap();
+    let cpu = &renderer.tracer;
+    let k = Intrinsics::from_fov(48, 36, 60.0, 45.0);
+    let poses: Vec<_> = view_poses(&s, 2);
+    let spp = 256;
+    let (cpu_seed, gpu_seed) = (101u32, 202u32);
+    let cpu_means: Vec<Vec<glam::Vec3>> = poses
+        .iter()
+        .map(|p| cpu.view_radiance(&k, p, spp, cpu_seed, viewmap::render::integrator::LightStrategy::Mis))
+        .collect();
+    // `view_radiance` on the CPU uses view index 0 for every pose.
+    let gpu_moments: Vec<_> = poses
+        .iter()
+        .map(|p| {
+            gpu_scene
+                .view_radiance(ctx, &k, &[*p], spp, gpu_seed, 0)
+                .unwrap()
+                .remove(0)
+        })
+        .collect();
+    let (z, z_image) = path_z_scores(&cpu_means, &gpu_moments, spp);
+    let outliers = z.iter().filter(|z| z.abs() > 4.0).count();
+    let mean_z2 = z.iter().map(|z| z * z).sum::<f64>() / z.len() as f64;
+    eprintln!(
+        "GPU vs CPU path radiance: {} pixels, {outliers} with |z| > 4, mean z^2 {mean_z2:.3}, image z {z_image:.2}",
+        z.len()
+    );
+    assert!(z.len() > 3000);
+    assert!(
+        outliers * 200 <= z.len(),
+        "{outliers} of {} pixels beyond 4 sigma",
+        z.len()
+    );
+    assert!(
+        z_image.abs() < 4.0,
+        "the image means differ by {z_image:.2} standard errors"
+    );
+    assert!((0.5..2.0).contains(&mean_z2), "mean z^2 {mean_z2}");
+
+    // The same sample streams on both: the estimates agree closely wherever
+    // rounding did not send a path another way.
+    let same: Vec<_> = poses
+        .iter()
+        .map(|p| {
+            gpu_scene
+                .view_radiance(ctx, &k, &[*p], spp, cpu_seed, 0)
+                .unwrap()
+                .remove(0)
+        })
+        .collect();
+    let (mut close, mut total) = (0usize, 0usize);
+    for (c_view, g_view) in cpu_means.iter().zip(&same) {
+        for (c, g) in c_view.iter().zip(g_view) {
+            total += 1;
+            let (c, g) = (luminance(*c), luminance(glam::Vec3::from(g.mean)));
+            if (c - g).abs() <= 1e-3 * c.max(0.05) {
+                close += 1;
+            }
+        }
+    }
+    eprintln!("same streams: {close} of {total} pixels within 0.1 %");
+    assert!(close * 10 >= total * 9, "only {close} of {total} pixels agree");
+
+    // Power: two bounces instead of four is darker by more than the noise.
+    let mut short = s.clone();
+    short.render.max_bounces = 2;
+    let short_renderer = Renderer::new(CpuTracer::new(World::build(&short).unwrap()), &backend).unwrap();
+    let (_, short_scene) = short_renderer.gpu().unwrap();
+    let short_moments: Vec<_> = poses
+        .iter()
+        .map(|p| {
+            short_scene
+                .view_radiance(ctx, &k, &[*p], spp, gpu_seed, 0)
+                .unwrap()
+                .remove(0)
+        })
+        .collect();
+    let (_, z_short) = path_z_scores(&cpu_means, &short_moments, spp);
+    eprintln!("two bounces on the GPU: image z {z_short:.2}");
+    assert!(z_short < -5.0, "the test cannot tell 2 bounces from 4 (z {z_short:.2})");
+}
+
+/// Test 5: path-traced renders through the Renderer on the GPU keep the
+/// ground truth of the CPU's (labels, instances, depth from the direct
+/// pixel-centre ray) and develop nearly the same sRGB, views and height map.
+#[test]
+fn gpu_path_traced_renders_keep_the_ground_truth() {
+    let Some(ctx) = gpu() else { return };
+    let mut s = photoreal_scene(12);
+    s.render.heightmap_integrator = viewmap::scene::Integrator::Path;
+    let renderer = Renderer::new(CpuTracer::new(World::build(&s).unwrap()), &ResolvedBackend::Gpu(ctx)).unwrap();
+    let cpu = &renderer.tracer;
+    let k = Intrinsics::from_fov(64, 48, 60.0, 45.0);
+    let poses = view_poses(&s, 2);
+    let sseed = sample_seed(s.seed);
+    let gpu_frames = renderer.render_views(&k, &poses, 16, sseed, 3).unwrap();
+    let (mut levels, mut values, mut same_truth, mut pixels) = (0u64, 0u64, 0usize, 0usize);
+    for (i, (pose, g)) in poses.iter().zip(&gpu_frames).enumerate() {
+        let mut c = cpu.render_view(&k, pose, 16, sseed, 3 + i as u32);
+        viewmap::render::sensor::measure(cpu, &mut c, sseed, 3 + i as u32);
+        for px in 0..k.pixel_count() {
+            pixels += 1;
+            let depth_same = c.exact_depth()[px].to_bits() == g.exact_depth()[px].to_bits()
+                || (c.exact_depth()[px] - g.exact_depth()[px]).abs() <= 1e-4;
+            if depth_same && (c.labels[px], c.instances[px]) == (g.labels[px], g.instances[px]) {
+                same_truth += 1;
+            }
+            for ch in 0..3 {
+                levels += u64::from(c.rgb[px][ch].abs_diff(g.rgb[px][ch]));
+                values += 1;
+            }
+        }
+    }
+    let mean_levels = levels as f64 / values as f64;
+    eprintln!(
+        "path-traced views: ground truth equal in {same_truth} of {pixels} pixels; RGB mean |diff| {mean_levels:.3} levels"
+    );
+    assert!(same_truth * 1000 >= pixels * 998);
+    assert!(mean_levels <= 1.0, "RGB differs by {mean_levels} levels on average");
+
+    let grid = Grid::square(s.map.x_min, s.map.y_min, s.map.size, 65);
+    let g = renderer.render_heightmap(&grid, 8, sseed).unwrap();
+    let c = cpu.render_heightmap(&grid, 8, sseed);
+    let levels: u64 = c
+        .rgb
+        .iter()
+        .zip(&g.rgb)
+        .map(|(a, b)| (0..3).map(|ch| u64::from(a[ch].abs_diff(b[ch]))).sum::<u64>())
+        .sum();
+    let mean_levels = levels as f64 / (3 * grid.len()) as f64;
+    let labels_same = c.labels.iter().zip(&g.labels).filter(|(a, b)| a == b).count();
+    eprintln!(
+        "path-traced height map: RGB mean |diff| {mean_levels:.3} levels, labels equal at {labels_same} of {}",
+        grid.len()
+    );
+    assert!(mean_levels <= 1.0);
+    assert!(labels_same * 1000 >= grid.len() * 998);
+}

@@ -9,7 +9,7 @@ use viewmap::assets::{AssetSource, Finish, Material, SplitSelection};
 use viewmap::geometry::{Intrinsics, Pose};
 use viewmap::render::integrator::LightStrategy;
 use viewmap::render::{CpuTracer, Frame, World, sensor};
-use viewmap::scene::{AreaLight, DepthSensor, Integrator, Scene, StructuredLightConfig, TofConfig};
+use viewmap::scene::{AreaLight, DepthSensor, Integrator, Scene, StereoConfig, StructuredLightConfig, TofConfig};
 
 mod common;
 use common::box_object;
@@ -497,4 +497,121 @@ fn an_environment_image_lights_the_scene_and_bad_images_are_named() {
     let e = World::build(&scene).unwrap_err().to_string();
     assert!(e.contains("sky.exr"), "{e}");
     std::fs::remove_dir_all(&dir).ok();
+}
+
+/// The box scene of the structured-light tests at 240x180, measured by the
+/// active-stereo sensor with `config`.
+fn stereo_frame(config: StereoConfig, objects: bool) -> (CpuTracer, Frame) {
+    let mut scene = base_scene(5);
+    scene.render.integrator = Integrator::Direct;
+    scene.objects = if objects {
+        vec![box_object([0.12, 0.1, 0.06], [0.0, 0.0, 0.0], 0.3)]
+    } else {
+        Vec::new()
+    };
+    if !objects {
+        scene.table.material = Material::plain("grey", [0.5, 0.5, 0.5]);
+    }
+    scene.render.depth_sensor = DepthSensor::Stereo;
+    scene.render.stereo = config;
+    let tracer = CpuTracer::new(World::build(&scene).unwrap());
+    let k = Intrinsics::from_fov(240, 180, 60.0, 45.0);
+    let pose = viewmap::scene::look_at_pose(dvec3(0.02, 0.0, 0.0), 0.3, 0.2, 0.0);
+    let mut frame = tracer.render_view(&k, &pose, 1, 1, 0);
+    sensor::measure(&tracer, &mut frame, 1, 0);
+    (tracer, frame)
+}
+
+#[test]
+fn stereo_matches_exact_depth_where_both_imagers_see_and_drops_what_the_right_one_cannot() {
+    let config = StereoConfig {
+        baseline_m: 0.05,
+        ..StereoConfig::default()
+    };
+    let (tracer, frame) = stereo_frame(config.clone(), true);
+    let exact = frame.ideal_depth.clone().unwrap();
+    let k = frame.intrinsics;
+    let cam = viewmap::render::camera::PerspectiveCamera::new(&k, &frame.pose);
+    let right = cam.origin + cam.rotation * Vec3A::new(0.05, 0.0, 0.0);
+    let w = k.width as usize;
+    let fb = (k.fx * 0.05) as f32;
+    let margin = (config.window_px / 2) as usize;
+    let (mut seen, mut seen_valid, mut hidden, mut hidden_holes) = (0, 0, 0, 0);
+    let mut errors = Vec::new();
+    for (i, &z) in exact.iter().enumerate() {
+        let (x, y) = (i % w, i / w);
+        if !z.is_finite() || y < margin || y + margin >= k.height as usize || x + margin >= w {
+            continue;
+        }
+        let point = cam.origin + cam.direction(x as f32, y as f32) * z;
+        // The independent check: does the right imager's ray reach the point?
+        let to = point - right;
+        let distance = to.length();
+        let gap = distance - tracer.closest(right, to / distance, f32::INFINITY).t;
+        // ... and is it inside the right image (x_r = x - fb / z)?
+        let inside = x as f32 - fb / z >= margin as f32;
+        let measured = frame.depth[i];
+        if gap > 2e-3 {
+            hidden += 1;
+            hidden_holes += usize::from(measured.is_nan());
+        } else if gap.abs() < 1e-3 && inside {
+            seen += 1;
+            if measured.is_finite() {
+                seen_valid += 1;
+                errors.push((measured - z).abs());
+                // Depth comes in disparity steps.
+                let steps = fb / measured / config.disparity_step_px as f32;
+                assert!((steps - steps.round()).abs() < 2e-2, "pixel {i}: {steps} steps");
+            }
+        }
+    }
+    errors.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    let median = errors[errors.len() / 2];
+    let p95 = errors[errors.len() * 95 / 100];
+    eprintln!(
+        "stereo: {seen_valid} of {seen} seen pixels valid, median error {:.2} mm, 95th percentile {:.2} mm; {hidden_holes} of {hidden} hidden pixels are holes",
+        median * 1e3,
+        p95 * 1e3
+    );
+    assert!(seen > 25_000 && hidden > 500, "{seen} seen, {hidden} hidden");
+    assert!(
+        seen_valid * 100 >= seen * 85,
+        "only {seen_valid} of {seen} seen pixels valid"
+    );
+    assert!(median < 2e-3 && p95 < 1e-2, "median {median} m, p95 {p95} m");
+    assert!(
+        hidden_holes * 100 >= hidden * 70,
+        "only {hidden_holes} of {hidden} hidden pixels are holes"
+    );
+}
+
+#[test]
+fn stereo_needs_the_projector_on_a_plain_table_and_is_the_same_on_one_thread() {
+    let valid = |power: f64| {
+        let config = StereoConfig {
+            projector_power: power,
+            ..StereoConfig::default()
+        };
+        let (_, frame) = stereo_frame(config, false);
+        frame.depth.iter().filter(|d| d.is_finite()).count() as f64 / frame.depth.len() as f64
+    };
+    let (lit, dark) = (valid(0.1), valid(0.0));
+    // The same bits on one thread as on the default pool.
+    let (_, many) = stereo_frame(StereoConfig::default(), true);
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+    let (_, one) = pool.install(|| stereo_frame(StereoConfig::default(), true));
+    assert!(
+        many.depth
+            .iter()
+            .zip(&one.depth)
+            .all(|(a, b)| a.to_bits() == b.to_bits())
+    );
+    assert!(many.depth.iter().filter(|d| d.is_finite()).count() > many.depth.len() / 2);
+    eprintln!(
+        "plain table: {:.1} % valid with the projector, {:.1} % without",
+        lit * 100.0,
+        dark * 100.0
+    );
+    assert!(lit > 0.8, "{lit}");
+    assert!(dark < 0.05, "{dark}");
 }

@@ -132,7 +132,7 @@ impl BenchConfig {
                 noise_seeds: 3,
                 pose_noise_t_m: vec![0.0, 0.00125, 0.0025, 0.005, 0.01],
                 depth_noise_m: vec![0.0, 0.00125, 0.0025, 0.005, 0.01],
-                depth_sensors: vec![DepthSensor::StructuredLight, DepthSensor::Tof],
+                depth_sensors: vec![DepthSensor::StructuredLight, DepthSensor::Tof, DepthSensor::Stereo],
                 figure_frames: vec![100, 300, 600, 1000],
                 ..BenchConfig::preset(Preset::Quick)
             },

@@ -26,6 +26,7 @@ fn sensor_name(s: DepthSensor) -> &'static str {
         DepthSensor::Ideal => "ideal",
         DepthSensor::StructuredLight => "structured light",
         DepthSensor::Tof => "time of flight",
+        DepthSensor::Stereo => "active stereo",
     }
 }
 

@@ -71,11 +71,6 @@ impl Renderer {
     pub fn new(tracer: CpuTracer, backend: &ResolvedBackend) -> Result<Renderer, GpuError> {
         let gpu = match backend {
             ResolvedBackend::Cpu => None,
-            ResolvedBackend::Gpu(_) if tracer.world.render.path_traced() => {
-                return Err(GpuError::Unsupported(
-                    "the GPU tracer has no path integrator yet; render with --backend cpu".into(),
-                ));
-            }
             ResolvedBackend::Gpu(ctx) => {
                 let scene = GpuScene::new(ctx, &tracer)?;
                 Some((ctx.clone(), scene))

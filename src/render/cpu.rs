@@ -654,7 +654,7 @@ struct ViewRays<'a> {
 
 /// Whether the row loops can run their AVX2 + SSE4.1 build (the same
 /// arithmetic; the portable build is the reference and runs elsewhere).
-fn has_avx2() -> bool {
+pub(crate) fn has_avx2() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
         std::env::var_os("VIEWMAP_PORTABLE").is_none()

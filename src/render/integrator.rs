@@ -22,7 +22,7 @@ use rayon::prelude::*;
 
 use super::bsdf::Bsdf;
 use super::camera::{OrthoCamera, PerspectiveCamera};
-use super::cpu::{CpuTracer, jitter};
+use super::cpu::{CpuTracer, has_avx2, jitter};
 use super::film::Film;
 use super::shade::{shadow_origin, texture_point};
 use super::texture;
@@ -31,16 +31,16 @@ use crate::geometry::{Intrinsics, Pose};
 use crate::random::{sample_hash, unit_f32};
 
 /// Salt of the path samples' stream (apart from the direct render's jitter).
-const PATH_SALT: u32 = 0x2C1B_3C6D;
+pub(crate) const PATH_SALT: u32 = 0x2C1B_3C6D;
 /// Stream dimensions reserved per pixel sample.
-const DIMS_PER_SAMPLE: u32 = 1024;
+pub(crate) const DIMS_PER_SAMPLE: u32 = 1024;
 /// Dimensions one bounce draws: light pick, light point (2), lobe and
 /// direction (3), roulette.
 const DIMS_PER_BOUNCE: u32 = 7;
 // The deepest path (render.max_bounces <= 64) fits a sample's dimensions.
 const _: () = assert!(2 + 64 * DIMS_PER_BOUNCE <= DIMS_PER_SAMPLE);
 /// Bounces after which Russian roulette may end a path.
-const ROULETTE_AFTER: u32 = 3;
+pub(crate) const ROULETTE_AFTER: u32 = 3;
 
 /// The counter-based random numbers of one pixel sample.
 #[derive(Clone, Copy, Debug)]
@@ -135,6 +135,7 @@ impl CpuTracer {
 
     /// Linear radiance arriving along the ray from `origin` in direction
     /// `dir` (any length), by path tracing with `stream`'s numbers.
+    #[inline(always)]
     pub fn path_radiance(&self, origin: Vec3A, dir: Vec3A, stream: &mut SampleStream, strategy: LightStrategy) -> Vec3 {
         let w = &self.world;
         let max_bounces = w.render.max_bounces;
@@ -273,15 +274,85 @@ impl CpuTracer {
         let cam = PerspectiveCamera::new(&k, &geometry.pose);
         let film = Film::new(&self.world.render.film);
         let w = k.width as usize;
+        let avx2 = has_avx2();
         geometry.rgb.par_chunks_mut(w).enumerate().for_each(|(row, rgb)| {
-            for (col, out) in rgb.iter_mut().enumerate() {
-                let pixel = (row * w + col) as u32;
-                let mean = self.view_pixel_mean(&cam, (col, row), spp, (seed, view_index), LightStrategy::Mis);
-                let axis = cam.direction(col as f32, row as f32);
-                let cos_axis = 1.0 / axis.length();
-                *out = film.develop(mean, cos_axis, seed, view_index, pixel);
+            let mut means = [Vec3::ZERO; ROW_CHUNK];
+            for start in (0..w).step_by(ROW_CHUNK) {
+                let n = (w - start).min(ROW_CHUNK);
+                let pixels = PixelRun { row, start, n };
+                self.view_means(
+                    avx2,
+                    &cam,
+                    pixels,
+                    spp,
+                    (seed, view_index),
+                    LightStrategy::Mis,
+                    &mut means,
+                );
+                for (i, out) in rgb[start..start + n].iter_mut().enumerate() {
+                    let col = start + i;
+                    let pixel = (row * w + col) as u32;
+                    let axis = cam.direction(col as f32, row as f32);
+                    let cos_axis = 1.0 / axis.length();
+                    *out = film.develop(means[i], cos_axis, seed, view_index, pixel);
+                }
             }
         });
+    }
+
+    /// The mean radiance of a run of pixels of a view row, on the widest
+    /// instruction set the CPU has (the same bits either way: no FMA).
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn view_means(
+        &self,
+        avx2: bool,
+        cam: &PerspectiveCamera,
+        pixels: PixelRun,
+        spp: u32,
+        key: (u32, u32),
+        strategy: LightStrategy,
+        out: &mut [Vec3; ROW_CHUNK],
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if avx2 {
+            // SAFETY: the CPU has AVX2 and SSE4.1 (`has_avx2`).
+            unsafe { self.view_means_avx2(cam, pixels, spp, key, strategy, out) };
+            return;
+        }
+        let _ = avx2;
+        self.view_means_portable(cam, pixels, spp, key, strategy, out);
+    }
+
+    #[inline(always)]
+    fn view_means_portable(
+        &self,
+        cam: &PerspectiveCamera,
+        pixels: PixelRun,
+        spp: u32,
+        key: (u32, u32),
+        strategy: LightStrategy,
+        out: &mut [Vec3; ROW_CHUNK],
+    ) {
+        for (i, mean) in out.iter_mut().enumerate().take(pixels.n) {
+            *mean = self.view_pixel_mean(cam, (pixels.start + i, pixels.row), spp, key, strategy);
+        }
+    }
+
+    /// `view_means_portable` compiled with AVX2 and SSE4.1 (`floor` as one
+    /// instruction, the texture hashes vectorised); FMA stays off.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,sse4.1")]
+    unsafe fn view_means_avx2(
+        &self,
+        cam: &PerspectiveCamera,
+        pixels: PixelRun,
+        spp: u32,
+        key: (u32, u32),
+        strategy: LightStrategy,
+        out: &mut [Vec3; ROW_CHUNK],
+    ) {
+        self.view_means_portable(cam, pixels, spp, key, strategy, out);
     }
 
     /// The mean radiance of `spp` path samples of a view's pixel (col, row):
@@ -347,15 +418,38 @@ impl CpuTracer {
     ) -> Vec<Vec3> {
         let cam = PerspectiveCamera::new(k, pose);
         let w = k.width as usize;
+        let avx2 = has_avx2();
         let mut out = vec![Vec3::ZERO; k.pixel_count()];
         out.par_chunks_mut(w).enumerate().for_each(|(row, line)| {
-            for (col, v) in line.iter_mut().enumerate() {
-                *v = self.view_pixel_mean(&cam, (col, row), spp, (seed, 0), strategy);
+            let mut means = [Vec3::ZERO; ROW_CHUNK];
+            for start in (0..w).step_by(ROW_CHUNK) {
+                let n = (w - start).min(ROW_CHUNK);
+                self.view_means(
+                    avx2,
+                    &cam,
+                    PixelRun { row, start, n },
+                    spp,
+                    (seed, 0),
+                    strategy,
+                    &mut means,
+                );
+                line[start..start + n].copy_from_slice(&means[..n]);
             }
         });
         out
     }
 }
+
+/// Pixels of a view row traced in one call: `n` from column `start`.
+#[derive(Clone, Copy, Debug)]
+struct PixelRun {
+    row: usize,
+    start: usize,
+    n: usize,
+}
+
+/// Pixels per `PixelRun` (amortises the instruction-set dispatch).
+const ROW_CHUNK: usize = 16;
 
 #[cfg(test)]
 mod tests {

@@ -169,17 +169,28 @@ impl Distribution1D {
 
 /// What the environment's radiance is.
 #[derive(Clone, Debug)]
-enum EnvironmentRadiance {
+pub enum EnvironmentRadiance {
     /// The same radiance everywhere.
     Uniform(Vec3),
     /// Above the horizon `horizon` blends into `zenith` (by sqrt(z)); below it `ground`.
-    Gradient { zenith: Vec3, horizon: Vec3, ground: Vec3 },
+    Gradient {
+        /// Straight up.
+        zenith: Vec3,
+        /// At the horizon.
+        horizon: Vec3,
+        /// Every direction below the horizon.
+        ground: Vec3,
+    },
     /// Equirectangular texels, row 0 at the zenith, column 0 looking along
     /// -x and the centre column along +x (after `rotation_rad` about +z).
     Image {
+        /// Texels per row.
         width: usize,
+        /// Rows.
         height: usize,
+        /// Linear RGB radiance, row-major.
         texels: Vec<Vec3>,
+        /// Rotation about +z (radians).
         rotation_rad: f32,
     },
 }
@@ -207,6 +218,25 @@ impl EnvironmentLight {
     /// Whether no light comes from it at all (then it is never sampled).
     pub fn is_black(&self) -> bool {
         self.black
+    }
+
+    /// Its radiance model (the GPU path uploads it).
+    pub fn radiance_model(&self) -> &EnvironmentRadiance {
+        &self.radiance
+    }
+
+    /// The sampling grid's rows and columns.
+    pub fn sampling_grid(&self) -> (usize, usize) {
+        (
+            self.marginal.len(),
+            self.conditional.first().map_or(0, Distribution1D::len),
+        )
+    }
+
+    /// The cumulative distributions sampling uses: over rows (rows + 1
+    /// entries), then each row's over columns (columns + 1 entries each).
+    pub fn sampling_cdfs(&self) -> (&[f32], impl Iterator<Item = &[f32]>) {
+        (&self.marginal.cdf, self.conditional.iter().map(|d| &d.cdf[..]))
     }
 
     fn radiance_is_black(radiance: &EnvironmentRadiance) -> bool {

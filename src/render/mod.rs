@@ -6,7 +6,8 @@
 //! - [`bvh4`]: the same tree collapsed 4-wide, the CPU tracer's default.
 //! - [`packet`]: eight rays at a time through the wide tree (views, maps, shadows).
 //! - [`CpuTracer`]: the reference tracer (BVH + analytic table + rayon).
-//! - [`gpu`]: the wgpu compute tracer (`shaders/trace.wgsl`), same outputs.
+//! - [`gpu`]: the wgpu compute tracer (`shaders/trace.wgsl`, and
+//!   `shaders/path.wgsl` for the path integrator), same outputs.
 //! - [`Backend`] / [`Renderer`]: choosing CPU or GPU, one interface for both.
 //! - [`camera`]: pinhole and top-down orthographic ray generation.
 //! - [`shade`] and [`texture`]: Lambertian shading with shadow rays and the
@@ -15,7 +16,8 @@
 //! - [`integrator`]: the path tracer (`render.integrator = "path"`), with
 //!   [`bsdf`] (GGX over the Lambertian textures), [`light`] (area and
 //!   environment lights) and [`film`] (exposure, tone curve, sensor noise).
-//! - [`sensor`]: structured-light and time-of-flight depth models.
+//! - [`sensor`]: structured-light and time-of-flight depth models, and
+//!   [`stereo`]: active stereo, block matching rendered infrared images.
 //! - [`Frame`] and [`HeightMapImage`]: what a render produces, in memory.
 //!
 //! Labels, instance ids, depth and height always come from the single
@@ -34,6 +36,7 @@ pub mod light;
 pub mod packet;
 pub mod sensor;
 pub mod shade;
+pub mod stereo;
 pub mod texture;
 pub mod visibility;
 pub mod world;

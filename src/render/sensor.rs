@@ -25,6 +25,9 @@
 //! bilinear lateral jitter mixes distances at edges (mixed pixels).
 //! Reflectance is the albedo's luminance at the hit.
 //!
+//! **Active stereo** (`stereo`, [`super::stereo`]): block matching of two
+//! rendered infrared images of a projected dot pattern.
+//!
 //! Every draw comes from a counter-based stream per (view, pixel), so the
 //! same seed gives the same bytes at any thread count.
 
@@ -74,7 +77,8 @@ pub struct SensorView<'a> {
 }
 
 /// The depth `sensor` measures of `view` (with the tracer's
-/// `[render.structured_light]` / `[render.tof]` parameters); None for the
+/// `[render.structured_light]` / `[render.tof]` / `[render.stereo]`
+/// parameters); None for the
 /// ideal sensor. The benchmark's sensor study calls it beside the scene's
 /// own sensor.
 pub fn measure_depth(
@@ -95,6 +99,7 @@ pub fn measure_depth(
             view_index,
         )),
         DepthSensor::Tof => Some(time_of_flight(tracer, view, &render.tof, seed, view_index)),
+        DepthSensor::Stereo => Some(super::stereo::measure(tracer, view, &render.stereo, seed, view_index)),
     }
 }
 

@@ -7,7 +7,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::imaging::{DepthSensor, FilmConfig, Integrator, StructuredLightConfig, TofConfig};
+use super::imaging::{DepthSensor, FilmConfig, Integrator, StereoConfig, StructuredLightConfig, TofConfig};
 use crate::fusion::FusionConfig;
 use crate::settings::{Checker, ConfigError, is_default};
 
@@ -241,7 +241,7 @@ pub struct RenderConfig {
     /// `[render.film]`: exposure, tone curve, RGB sensor noise, vignetting.
     #[serde(skip_serializing_if = "is_default")]
     pub film: FilmConfig,
-    /// The depth a view measures: "ideal", "structured_light" or "tof".
+    /// The depth a view measures: "ideal", "structured_light", "tof" or "stereo".
     #[serde(skip_serializing_if = "is_default")]
     pub depth_sensor: DepthSensor,
     /// `[render.structured_light]`: the structured-light sensor model.
@@ -250,6 +250,9 @@ pub struct RenderConfig {
     /// `[render.tof]`: the time-of-flight sensor model.
     #[serde(skip_serializing_if = "is_default")]
     pub tof: TofConfig,
+    /// `[render.stereo]`: the active-stereo sensor model.
+    #[serde(skip_serializing_if = "is_default")]
+    pub stereo: StereoConfig,
 }
 
 /// The default of `render.max_bounces`.
@@ -279,6 +282,7 @@ impl Default for RenderConfig {
             depth_sensor: DepthSensor::Ideal,
             structured_light: StructuredLightConfig::default(),
             tof: TofConfig::default(),
+            stereo: StereoConfig::default(),
         }
     }
 }
@@ -523,6 +527,7 @@ impl RenderConfig {
         }
         r.structured_light.validate(c)?;
         r.tof.validate(c)?;
+        r.stereo.validate(c)?;
         Ok(())
     }
 }

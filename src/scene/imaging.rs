@@ -84,6 +84,9 @@ pub enum DepthSensor {
     StructuredLight,
     /// A time-of-flight sensor (`[render.tof]`).
     Tof,
+    /// Active stereo: two rendered infrared images of a projected dot
+    /// pattern, block matched (`[render.stereo]`).
+    Stereo,
 }
 
 /// `[render.structured_light]`: a projector beside the camera, disparity
@@ -171,6 +174,97 @@ impl Default for TofConfig {
             min_amplitude: 0.05,
             lateral_noise_px: 0.3,
         }
+    }
+}
+
+/// `[render.stereo]`: an active-stereo camera of the RealSense D4xx kind.
+/// Two infrared imagers, the left one at the view's camera, the right one
+/// `baseline_m` along its +x axis, see a pseudo-random dot pattern that a
+/// projector between them casts; depth comes from block matching the two
+/// rendered images. The defaults are of the close-range D405 class (18 mm
+/// baseline), like `[render.structured_light]`'s.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StereoConfig {
+    /// Distance between the two imagers (metres).
+    pub baseline_m: f64,
+    /// Nearest depth searched (metres): sets the largest disparity.
+    pub min_range_m: f64,
+    /// Farthest depth searched (metres): sets the smallest disparity.
+    pub max_range_m: f64,
+    /// Side of the square matching window (pixels, odd).
+    pub window_px: u32,
+    /// Pattern cells per projector pixel (the projector has the view's
+    /// intrinsics): 1 gives dots about a camera pixel wide at the imagers.
+    pub pattern_cells_per_px: f64,
+    /// Fraction of pattern cells that are lit dots.
+    pub dot_density: f64,
+    /// Projector irradiance at 1 m (infrared image units: a white surface
+    /// facing the projector at distance r shows power / r^2 on a dot).
+    pub projector_power: f64,
+    /// Uniform infrared ambient light (the same units).
+    pub ambient: f64,
+    /// Standard deviation of the imagers' read noise (the same units).
+    pub read_noise: f64,
+    /// Disparity resolution of the sub-pixel fit (pixels).
+    pub disparity_step_px: f64,
+    /// A match whose cost exceeds this fraction of the next best (outside
+    /// one pixel of it) is ambiguous and dropped.
+    pub uniqueness: f64,
+    /// Windows whose standard deviation is below this (image units) are
+    /// textureless and dropped.
+    pub min_texture: f64,
+    /// Largest disagreement of the left-to-right and right-to-left matches
+    /// (pixels).
+    pub left_right_px: f64,
+}
+
+impl Default for StereoConfig {
+    fn default() -> Self {
+        StereoConfig {
+            baseline_m: 0.018,
+            min_range_m: 0.07,
+            max_range_m: 1.0,
+            window_px: 7,
+            pattern_cells_per_px: 1.0,
+            dot_density: 0.3,
+            projector_power: 0.1,
+            ambient: 0.05,
+            read_noise: 0.01,
+            disparity_step_px: 0.0625,
+            uniqueness: 0.95,
+            min_texture: 0.02,
+            left_right_px: 1.0,
+        }
+    }
+}
+
+impl StereoConfig {
+    pub(crate) fn validate(&self, c: &Checker) -> Result<(), ConfigError> {
+        let k = "render.stereo";
+        c.positive(&format!("{k}.baseline_m"), self.baseline_m)?;
+        c.range(
+            &format!("{k}.min_range_m"),
+            [self.min_range_m, self.max_range_m],
+            1e-3,
+            100.0,
+        )?;
+        if self.window_px % 2 == 0 || !(3..=31).contains(&self.window_px) {
+            return Err(c.fail(
+                &format!("{k}.window_px"),
+                format!("must be odd and within 3..=31, got {}", self.window_px),
+            ));
+        }
+        c.positive(&format!("{k}.pattern_cells_per_px"), self.pattern_cells_per_px)?;
+        c.range(&format!("{k}.dot_density"), [self.dot_density; 2], 0.0, 1.0)?;
+        c.range(&format!("{k}.projector_power"), [self.projector_power; 2], 0.0, 1e6)?;
+        c.range(&format!("{k}.ambient"), [self.ambient; 2], 0.0, 1e6)?;
+        c.range(&format!("{k}.read_noise"), [self.read_noise; 2], 0.0, 1e6)?;
+        c.positive(&format!("{k}.disparity_step_px"), self.disparity_step_px)?;
+        c.range(&format!("{k}.uniqueness"), [self.uniqueness; 2], 0.0, 1.0)?;
+        c.range(&format!("{k}.min_texture"), [self.min_texture; 2], 0.0, 1e6)?;
+        c.range(&format!("{k}.left_right_px"), [self.left_right_px; 2], 0.0, 100.0)?;
+        Ok(())
     }
 }
 

@@ -35,7 +35,7 @@ pub use config::{
     AreaLightsConfig, Background, CameraConfig, CropSource, DEFAULT_MAX_BOUNCES, EnvironmentConfig, EnvironmentKind,
     LightsConfig, RenderConfig, SceneLayoutConfig, SceneSettings, TrajectoryConfig,
 };
-pub use imaging::{DepthSensor, FilmConfig, Integrator, StructuredLightConfig, TofConfig, ToneCurve};
+pub use imaging::{DepthSensor, FilmConfig, Integrator, StereoConfig, StructuredLightConfig, TofConfig, ToneCurve};
 pub use sampling::{look_at_pose, sample_scene, view_pose, view_poses};
 pub use trajectory::Trajectory;
 

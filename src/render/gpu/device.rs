@@ -3,7 +3,10 @@
 
 use std::sync::{Arc, Mutex};
 
-use super::layout::{MAX_LIGHTS, shader_source};
+use super::layout::{MAX_AREA_LIGHTS, MAX_LIGHTS, shader_source};
+
+/// Storage buffers the path pipelines bind in one shader stage.
+const PATH_STORAGE_BUFFERS: u32 = 9;
 
 /// GPU problems, each with a clear message.
 #[derive(Debug, thiserror::Error)]
@@ -37,6 +40,9 @@ pub enum GpuError {
     /// The scene has more lights than the shader holds.
     #[error("the scene has {0} lights; the GPU path supports at most {MAX_LIGHTS}")]
     TooManyLights(usize),
+    /// The scene has more area lights than the shader holds.
+    #[error("the scene has {0} area lights; the GPU path integrator supports at most {MAX_AREA_LIGHTS}")]
+    TooManyAreaLights(usize),
 }
 
 /// A description of one adapter.
@@ -89,6 +95,12 @@ pub struct GpuContext {
     pub(super) layout: wgpu::BindGroupLayout,
     pub(super) view_pipeline: wgpu::ComputePipeline,
     pub(super) ortho_pipeline: wgpu::ComputePipeline,
+    /// The path integrator's own bind group (group 1): its uniform and the
+    /// environment's tables.
+    pub(super) path_layout: wgpu::BindGroupLayout,
+    /// The path integrator's view and height-map pipelines, or why the
+    /// adapter cannot run them.
+    pub(super) path_pipelines: Result<(wgpu::ComputePipeline, wgpu::ComputePipeline), String>,
     pub(super) lost: Arc<Mutex<Option<String>>>,
     pub(super) max_binding: u64,
 }
@@ -177,6 +189,35 @@ impl GpuContext {
         };
         let view_pipeline = pipeline("view_main");
         let ortho_pipeline = pipeline("ortho_main");
+        let path_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("path"),
+            entries: &[uniform(0), storage(1, true)],
+        });
+        // The path pipelines bind one storage buffer more than the tracer's
+        // eight (the environment's tables), which the smallest adapters lack.
+        let path_pipelines = if limits.max_storage_buffers_per_shader_stage >= PATH_STORAGE_BUFFERS {
+            let path_pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                label: Some("path"),
+                bind_group_layouts: &[Some(&layout), Some(&path_layout)],
+                immediate_size: 0,
+            });
+            let pipeline = |entry: &str| {
+                device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                    label: Some(entry),
+                    layout: Some(&path_pipeline_layout),
+                    module: &module,
+                    entry_point: Some(entry),
+                    compilation_options: Default::default(),
+                    cache: None,
+                })
+            };
+            Ok((pipeline("path_view_main"), pipeline("path_ortho_main")))
+        } else {
+            Err(format!(
+                "the GPU adapter {} binds {} storage buffers per shader, and the path integrator needs {PATH_STORAGE_BUFFERS}; render with --backend cpu",
+                summary.name, limits.max_storage_buffers_per_shader_stage
+            ))
+        };
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(GpuError::Validation(e.to_string()));
         }
@@ -187,6 +228,8 @@ impl GpuContext {
             layout,
             view_pipeline,
             ortho_pipeline,
+            path_layout,
+            path_pipelines,
             lost,
             max_binding: limits.max_storage_buffer_binding_size.min(limits.max_buffer_size),
         })

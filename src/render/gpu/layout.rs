@@ -4,16 +4,29 @@
 //! the shader's, and a test reads the sizes and offsets of the shader's
 //! structs from naga's parsed module and compares them with these.
 
-use crate::assets::Texture;
+use crate::assets::{Finish, Texture};
 use crate::classes::NO_LABEL;
 use crate::render::cpu::{HIT_NONE, HIT_TABLE};
+use crate::render::integrator::{DIMS_PER_SAMPLE, PATH_SALT, ROULETTE_AFTER};
 use crate::render::shade::SHADOW_EPSILON_M;
 
-/// The WGSL source as written (it uses the prelude's constants).
-const SHADER_FILE: &str = include_str!("../../../shaders/trace.wgsl");
+/// The WGSL sources as written (they use the prelude's constants): the
+/// tracer, then the path integrator, compiled as one module.
+const SHADER_FILES: [&str; 2] = [
+    include_str!("../../../shaders/trace.wgsl"),
+    include_str!("../../../shaders/path.wgsl"),
+];
 
 /// Most lights the shader's uniform holds.
 pub const MAX_LIGHTS: usize = 8;
+
+/// Most area lights the path integrator's uniform holds.
+pub const MAX_AREA_LIGHTS: usize = 8;
+
+/// `PathInfo.config.y` of each environment model (`ENV_*` in the shader).
+pub(super) const ENV_UNIFORM: u32 = 0;
+pub(super) const ENV_GRADIENT: u32 = 1;
+pub(super) const ENV_IMAGE: u32 = 2;
 
 /// Which procedural texture a material's parameters describe
 /// (`Material.kind` in the shader; `TEXTURE_*` there).
@@ -67,12 +80,20 @@ pub fn shader_prelude() -> String {
     for kind in TextureKind::ALL {
         s += &format!("const {}: u32 = {}u;\n", kind.constant_name(), kind as u32);
     }
+    s += &format!("const MAX_AREA_LIGHTS: u32 = {MAX_AREA_LIGHTS}u;\n");
+    s += &format!("const PATH_SALT: u32 = {PATH_SALT}u;\n");
+    s += &format!("const DIMS_PER_SAMPLE: u32 = {DIMS_PER_SAMPLE}u;\n");
+    s += &format!("const ROULETTE_AFTER: u32 = {ROULETTE_AFTER}u;\n");
+    s += &format!("const ENV_UNIFORM: u32 = {ENV_UNIFORM}u;\n");
+    s += &format!("const ENV_GRADIENT: u32 = {ENV_GRADIENT}u;\n");
+    s += &format!("const ENV_IMAGE: u32 = {ENV_IMAGE}u;\n");
     s
 }
 
-/// The shader as compiled: the prelude, then `shaders/trace.wgsl`.
+/// The shader as compiled: the prelude, then `shaders/trace.wgsl` and
+/// `shaders/path.wgsl`.
 pub fn shader_source() -> String {
-    shader_prelude() + SHADER_FILE
+    shader_prelude() + &SHADER_FILES.concat()
 }
 
 /// A triangle: v0 and its edges (w unused); also a triangle's three vertex
@@ -113,7 +134,10 @@ pub(super) struct GpuMaterial {
     pub band_offset_m: f32,
     /// Wood: ring distortion; speckle: fleck density; band: half width (m).
     pub amount: f32,
-    pub pad_b: [f32; 3],
+    /// The finish the path integrator shades with (see [`Finish`]).
+    pub roughness: f32,
+    pub metalness: f32,
+    pub specular: f32,
     /// A [`TextureKind`].
     pub kind: u32,
     /// Noise: octaves; wood: seed.
@@ -122,8 +146,13 @@ pub(super) struct GpuMaterial {
 }
 
 impl GpuMaterial {
-    pub(super) fn new(t: &Texture) -> GpuMaterial {
-        let mut m = GpuMaterial::default();
+    pub(super) fn new(t: &Texture, finish: &Finish) -> GpuMaterial {
+        let mut m = GpuMaterial {
+            roughness: finish.roughness,
+            metalness: finish.metalness,
+            specular: finish.specular,
+            ..GpuMaterial::default()
+        };
         match t {
             Texture::Plain { color } => {
                 m.color_a = *color;
@@ -230,6 +259,35 @@ pub(super) struct GpuCamera {
     pub dims: [u32; 4],
 }
 
+/// An area light (`AreaLight` in path.wgsl): centre, half edges, the
+/// emitting side's unit normal with the area in w, and radiance.
+#[repr(C)]
+#[derive(Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
+pub(super) struct GpuAreaLight {
+    pub center: [f32; 4],
+    pub half_u: [f32; 4],
+    pub half_v: [f32; 4],
+    pub normal_area: [f32; 4],
+    pub radiance: [f32; 4],
+}
+
+/// The path integrator's uniform (`PathInfo` in path.wgsl).
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+pub(super) struct GpuPathInfo {
+    /// Area lights, an `ENV_*` kind, max bounces, 1 if the environment is black.
+    pub config: [u32; 4],
+    /// The sampling grid's rows and columns, the image's width and height.
+    pub env_dims: [u32; 4],
+    /// Offsets into the environment table: marginal cdf, conditional cdfs, texels.
+    pub env_offsets: [u32; 4],
+    /// Uniform radiance or zenith; w: the image's rotation about +z (rad).
+    pub zenith: [f32; 4],
+    pub horizon: [f32; 4],
+    pub ground: [f32; 4],
+    pub area: [GpuAreaLight; MAX_AREA_LIGHTS],
+}
+
 /// A dispatch's parameters (uniform).
 #[repr(C)]
 #[derive(Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
@@ -244,11 +302,13 @@ pub(super) struct GpuParams {
     pub rows: u32,
     pub cols: u32,
     pub spp: u32,
-    pub pad_a: u32,
+    /// The path integrator's samples in this dispatch: [first, end).
+    pub first_sample: u32,
     /// The per-pixel sample hash's seed, and the views in this batch.
     pub sample_seed: u32,
     pub views: u32,
-    pub pad_b: [u32; 2],
+    pub end_sample: u32,
+    pub pad_b: u32,
 }
 
 pub(super) fn vec4(v: glam::Vec3A, w: f32) -> [f32; 4] {
@@ -305,7 +365,9 @@ mod tests {
                         band_axis,
                         band_offset_m,
                         amount,
-                        pad_b,
+                        roughness,
+                        metalness,
+                        specular,
                         kind,
                         kind_param,
                         pad_c
@@ -319,6 +381,17 @@ mod tests {
             ),
             ("Camera", rust_struct!(GpuCamera, [origin, c0, c1, c2, k, dims])),
             (
+                "AreaLight",
+                rust_struct!(GpuAreaLight, [center, half_u, half_v, normal_area, radiance]),
+            ),
+            (
+                "PathInfo",
+                rust_struct!(
+                    GpuPathInfo,
+                    [config, env_dims, env_offsets, zenith, horizon, ground, area]
+                ),
+            ),
+            (
                 "Params",
                 rust_struct!(
                     GpuParams,
@@ -330,9 +403,10 @@ mod tests {
                         rows,
                         cols,
                         spp,
-                        pad_a,
+                        first_sample,
                         sample_seed,
                         views,
+                        end_sample,
                         pad_b
                     ]
                 ),
@@ -364,9 +438,12 @@ mod tests {
         assert!(p.contains("const NO_LABEL: u32 = 255u;"), "{p}");
         assert!(p.contains("const SHADOW_EPSILON_M: f32 = 0.0001;"), "{p}");
         assert!(p.contains("const TEXTURE_BAND: u32 = 5u;"), "{p}");
-        assert!(
-            !SHADER_FILE.contains("const NO_LABEL"),
-            "trace.wgsl must not redefine the prelude's constants"
-        );
+        assert!(p.contains(&format!("const PATH_SALT: u32 = {PATH_SALT}u;")), "{p}");
+        for file in SHADER_FILES {
+            assert!(
+                !file.contains("const NO_LABEL") && !file.contains("const PATH_SALT"),
+                "the shaders must not redefine the prelude's constants"
+            );
+        }
     }
 }

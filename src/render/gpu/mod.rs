@@ -20,12 +20,19 @@ use std::sync::Mutex;
 use wgpu::util::DeviceExt;
 
 pub use device::{AdapterSummary, GpuContext, GpuError, list_adapters};
-use layout::{GpuCamera, GpuLight, GpuMaterial, GpuObject, GpuParams, GpuSceneInfo, GpuTri, vec4};
-pub use layout::{MAX_LIGHTS, TextureKind, shader_prelude, shader_source};
+use layout::{
+    ENV_GRADIENT, ENV_IMAGE, ENV_UNIFORM, GpuAreaLight, GpuCamera, GpuLight, GpuMaterial, GpuObject, GpuParams,
+    GpuPathInfo, GpuSceneInfo, GpuTri, vec4,
+};
+pub use layout::{MAX_AREA_LIGHTS, MAX_LIGHTS, TextureKind, shader_prelude, shader_source};
 
+use super::camera::PerspectiveCamera;
 use super::cpu::CpuTracer;
+use super::film::Film;
+use super::light::{EnvironmentLight, EnvironmentRadiance, RectLight};
 use super::{Frame, HeightMapImage};
 use crate::geometry::{Grid, Intrinsics, Pose};
+use crate::scene::{Integrator, RenderConfig};
 
 /// Output and readback buffers, reused while large enough.
 struct Scratch {
@@ -37,9 +44,109 @@ struct Scratch {
 /// A scene's buffers on the GPU.
 pub struct GpuScene {
     scene_buffers: [wgpu::Buffer; 7],
+    /// The path integrator's bind group (its uniform and the environment's
+    /// tables), when the world is path traced.
+    path_group: Option<wgpu::BindGroup>,
+    /// The integrators and film the world renders with.
+    render: RenderConfig,
     /// Height from which orthographic rays start.
     z_top: f32,
     scratch: Mutex<Option<Scratch>>,
+}
+
+/// A path-traced pixel: the mean linear radiance of its samples, and the
+/// mean of their squared luminance (for error estimates).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RadianceMoments {
+    /// Mean linear RGB radiance.
+    pub mean: [f32; 3],
+    /// Mean squared luminance of the samples.
+    pub luminance_sq: f32,
+}
+
+impl RadianceMoments {
+    /// The moments of `spp` samples from the shader's sums.
+    fn from_sums(p: &[u32; 4], spp: u32) -> RadianceMoments {
+        let n = spp.max(1) as f32;
+        RadianceMoments {
+            mean: [p[0], p[1], p[2]].map(|s| f32::from_bits(s) / n),
+            luminance_sq: f32::from_bits(p[3]) / n,
+        }
+    }
+}
+
+/// Path samples one invocation traces per dispatch: llvmpipe ends every
+/// loop of an invocation after 65,535 iterations in all, which a few dozen
+/// path samples through a BVH reach (see `accumulate` in path.wgsl).
+const PATH_SAMPLES_PER_DISPATCH: u32 = 4;
+
+/// `params` once per dispatch of a path pass of `spp` samples.
+fn sample_dispatches(params: GpuParams, spp: u32) -> Vec<GpuParams> {
+    let spp = spp.max(1);
+    (0..spp.div_ceil(PATH_SAMPLES_PER_DISPATCH))
+        .map(|i| GpuParams {
+            first_sample: i * PATH_SAMPLES_PER_DISPATCH,
+            end_sample: ((i + 1) * PATH_SAMPLES_PER_DISPATCH).min(spp),
+            ..params
+        })
+        .collect()
+}
+
+/// The path integrator's uniform and environment table for a world.
+fn path_tables(area_lights: &[RectLight], env: &EnvironmentLight, max_bounces: u32) -> (GpuPathInfo, Vec<f32>) {
+    let mut area = [GpuAreaLight::default(); MAX_AREA_LIGHTS];
+    for (slot, l) in area.iter_mut().zip(area_lights) {
+        *slot = GpuAreaLight {
+            center: vec4(l.center, 0.0),
+            half_u: vec4(l.half_u, 0.0),
+            half_v: vec4(l.half_v, 0.0),
+            normal_area: vec4(l.normal, l.area),
+            radiance: vec4(l.radiance.into(), 0.0),
+        };
+    }
+    let (rows, cols) = env.sampling_grid();
+    let (marginal, conditionals) = env.sampling_cdfs();
+    let mut table: Vec<f32> = marginal.to_vec();
+    let conditional_offset = table.len() as u32;
+    for cdf in conditionals {
+        table.extend_from_slice(cdf);
+    }
+    let texel_offset = table.len() as u32;
+    let zero = [0.0f32; 4];
+    let rgb = |v: glam::Vec3, w: f32| [v.x, v.y, v.z, w];
+    let (kind, zenith, horizon, ground, image) = match env.radiance_model() {
+        EnvironmentRadiance::Uniform(l) => (ENV_UNIFORM, rgb(*l, 0.0), zero, zero, (0, 0)),
+        EnvironmentRadiance::Gradient {
+            zenith,
+            horizon,
+            ground,
+        } => (
+            ENV_GRADIENT,
+            rgb(*zenith, 0.0),
+            rgb(*horizon, 0.0),
+            rgb(*ground, 0.0),
+            (0, 0),
+        ),
+        EnvironmentRadiance::Image {
+            width,
+            height,
+            texels,
+            rotation_rad,
+        } => {
+            table.extend(texels.iter().flat_map(|t| t.to_array()));
+            (ENV_IMAGE, [0.0, 0.0, 0.0, *rotation_rad], zero, zero, (*width, *height))
+        }
+    };
+    let info = GpuPathInfo {
+        config: [area_lights.len() as u32, kind, max_bounces, u32::from(env.is_black())],
+        env_dims: [rows as u32, cols as u32, image.0 as u32, image.1 as u32],
+        env_offsets: [0, conditional_offset, texel_offset, 0],
+        zenith,
+        horizon,
+        ground,
+        area,
+    };
+    (info, table)
 }
 
 impl GpuScene {
@@ -48,6 +155,14 @@ impl GpuScene {
         let world = &tracer.world;
         if world.lights.len() > MAX_LIGHTS {
             return Err(GpuError::TooManyLights(world.lights.len()));
+        }
+        if world.area_lights.len() > MAX_AREA_LIGHTS {
+            return Err(GpuError::TooManyAreaLights(world.area_lights.len()));
+        }
+        if world.render.path_traced()
+            && let Err(why) = &ctx.path_pipelines
+        {
+            return Err(GpuError::Unsupported(why.clone()));
         }
         let device = &ctx.device;
         let scope = device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
@@ -105,7 +220,12 @@ impl GpuScene {
                 }
             })
             .collect();
-        let materials: Vec<GpuMaterial> = world.materials.iter().map(|m| GpuMaterial::new(&m.albedo)).collect();
+        let materials: Vec<GpuMaterial> = world
+            .materials
+            .iter()
+            .zip(&world.finishes)
+            .map(|(m, f)| GpuMaterial::new(&m.albedo, f))
+            .collect();
         let mut lights = [GpuLight::default(); MAX_LIGHTS];
         for (slot, l) in lights.iter_mut().zip(&world.lights) {
             *slot = GpuLight {
@@ -129,6 +249,25 @@ impl GpuScene {
             mk("materials", bytemuck::cast_slice(&materials), storage),
             mk("scene", bytemuck::bytes_of(&info_uniform), wgpu::BufferUsages::UNIFORM),
         ];
+        let path_group = world.render.path_traced().then(|| {
+            let (info, table) = path_tables(&world.area_lights, &world.environment, world.render.max_bounces);
+            let uniform = mk("path", bytemuck::bytes_of(&info), wgpu::BufferUsages::UNIFORM);
+            let table = mk("environment", bytemuck::cast_slice(&table), storage);
+            device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("path"),
+                layout: &ctx.path_layout,
+                entries: &[
+                    wgpu::BindGroupEntry {
+                        binding: 0,
+                        resource: uniform.as_entire_binding(),
+                    },
+                    wgpu::BindGroupEntry {
+                        binding: 1,
+                        resource: table.as_entire_binding(),
+                    },
+                ],
+            })
+        });
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(GpuError::OutOfMemory(e.to_string()));
         }
@@ -139,18 +278,24 @@ impl GpuScene {
         };
         Ok(GpuScene {
             scene_buffers: buffers,
+            path_group,
+            render: world.render.clone(),
             z_top: top + 0.01,
             scratch: Mutex::new(None),
         })
     }
 
-    /// Runs one dispatch of `pipeline` and reads back `pixels` results.
+    /// Runs one dispatch of `pipeline` per entry of `params`, in order, in
+    /// one submission (a path pipeline binds the path group as group 1),
+    /// and reads back `pixels` results.
+    #[allow(clippy::too_many_arguments)]
     fn run(
         &self,
         ctx: &GpuContext,
         pipeline: &wgpu::ComputePipeline,
+        path_group: Option<&wgpu::BindGroup>,
         cameras: &[GpuCamera],
-        params: GpuParams,
+        params: &[GpuParams],
         groups: (u32, u32, u32),
         pixels: u64,
     ) -> Result<Vec<[u32; 4]>, GpuError> {
@@ -184,46 +329,57 @@ impl GpuScene {
             contents: bytemuck::cast_slice(camera_bytes),
             usage: wgpu::BufferUsages::STORAGE,
         });
-        let params_buffer = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some("params"),
-            contents: bytemuck::bytes_of(&params),
-            usage: wgpu::BufferUsages::UNIFORM,
-        });
+        let params_buffers: Vec<wgpu::Buffer> = params
+            .iter()
+            .map(|p| {
+                device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                    label: Some("params"),
+                    contents: bytemuck::bytes_of(p),
+                    usage: wgpu::BufferUsages::UNIFORM,
+                })
+            })
+            .collect();
         if let Some(e) = pollster::block_on(scope.pop()) {
             *scratch = None;
             return Err(GpuError::OutOfMemory(e.to_string()));
         }
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let mut entries: Vec<wgpu::BindGroupEntry> = self
-            .scene_buffers
+        let output = wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+            buffer: &s.output,
+            offset: 0,
+            size: std::num::NonZeroU64::new(bytes),
+        });
+        let bind_groups: Vec<wgpu::BindGroup> = params_buffers
             .iter()
-            .enumerate()
-            .map(|(i, b)| wgpu::BindGroupEntry {
-                binding: i as u32,
-                resource: b.as_entire_binding(),
+            .map(|params_buffer| {
+                let mut entries: Vec<wgpu::BindGroupEntry> = self
+                    .scene_buffers
+                    .iter()
+                    .enumerate()
+                    .map(|(i, b)| wgpu::BindGroupEntry {
+                        binding: i as u32,
+                        resource: b.as_entire_binding(),
+                    })
+                    .collect();
+                entries.push(wgpu::BindGroupEntry {
+                    binding: 7,
+                    resource: camera_buffer.as_entire_binding(),
+                });
+                entries.push(wgpu::BindGroupEntry {
+                    binding: 8,
+                    resource: params_buffer.as_entire_binding(),
+                });
+                entries.push(wgpu::BindGroupEntry {
+                    binding: 9,
+                    resource: output.clone(),
+                });
+                device.create_bind_group(&wgpu::BindGroupDescriptor {
+                    label: Some("trace"),
+                    layout: &ctx.layout,
+                    entries: &entries,
+                })
             })
             .collect();
-        entries.push(wgpu::BindGroupEntry {
-            binding: 7,
-            resource: camera_buffer.as_entire_binding(),
-        });
-        entries.push(wgpu::BindGroupEntry {
-            binding: 8,
-            resource: params_buffer.as_entire_binding(),
-        });
-        entries.push(wgpu::BindGroupEntry {
-            binding: 9,
-            resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
-                buffer: &s.output,
-                offset: 0,
-                size: std::num::NonZeroU64::new(bytes),
-            }),
-        });
-        let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("trace"),
-            layout: &ctx.layout,
-            entries: &entries,
-        });
         let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("trace") });
         {
             let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
@@ -231,8 +387,14 @@ impl GpuScene {
                 timestamp_writes: None,
             });
             pass.set_pipeline(pipeline);
-            pass.set_bind_group(0, &bind_group, &[]);
-            pass.dispatch_workgroups(groups.0, groups.1, groups.2);
+            if let Some(group) = path_group {
+                pass.set_bind_group(1, group, &[]);
+            }
+            // Each dispatch is its own usage scope: the next one sees its writes.
+            for bind_group in &bind_groups {
+                pass.set_bind_group(0, bind_group, &[]);
+                pass.dispatch_workgroups(groups.0, groups.1, groups.2);
+            }
         }
         encoder.copy_buffer_to_buffer(&s.output, 0, &s.readback, 0, bytes);
         ctx.queue.submit([encoder.finish()]);
@@ -290,24 +452,14 @@ impl GpuScene {
         mut triangles: Option<&mut Vec<Vec<u32>>>,
     ) -> Result<Vec<Frame>, GpuError> {
         let pixels = k.pixel_count() as u64;
-        let per_batch = (ctx.max_binding / (pixels * 16)).clamp(1, 256) as usize;
+        let per_batch = batch_views(ctx, k);
+        let path = self.render.integrator == Integrator::Path;
+        // Under the path integrator the direct render gives the ground truth
+        // (one sample, as on the CPU) and the path pass the colour.
+        let direct_spp = if path { 1 } else { spp };
         let mut frames = Vec::with_capacity(poses.len());
         for (b, chunk) in poses.chunks(per_batch).enumerate() {
-            let cameras: Vec<GpuCamera> = chunk
-                .iter()
-                .enumerate()
-                .map(|(i, p)| {
-                    let r = p.rotation.as_mat3();
-                    GpuCamera {
-                        origin: vec4(p.translation.as_vec3a(), 0.0),
-                        c0: vec4(r.x_axis.into(), 0.0),
-                        c1: vec4(r.y_axis.into(), 0.0),
-                        c2: vec4(r.z_axis.into(), 0.0),
-                        k: [k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32],
-                        dims: [k.width, k.height, spp, first_view + (b * per_batch + i) as u32],
-                    }
-                })
-                .collect();
+            let cameras = view_cameras(k, chunk, direct_spp, first_view + (b * per_batch) as u32);
             let params = GpuParams {
                 sample_seed: seed,
                 views: cameras.len() as u32,
@@ -317,8 +469,9 @@ impl GpuScene {
             let out = self.run(
                 ctx,
                 &ctx.view_pipeline,
+                None,
                 &cameras,
-                params,
+                &[params],
                 groups,
                 pixels * chunk.len() as u64,
             )?;
@@ -337,7 +490,70 @@ impl GpuScene {
                 }
             }
         }
+        if path {
+            let radiance = self.view_radiance(ctx, k, poses, spp, seed, first_view)?;
+            let film = Film::new(&self.render.film);
+            for (i, (frame, moments)) in frames.iter_mut().zip(&radiance).enumerate() {
+                develop_view(&film, frame, moments, seed, first_view + i as u32);
+            }
+        }
         Ok(frames)
+    }
+
+    /// The path integrator's pipelines and bind group, or why there are none.
+    fn path_pass<'a>(
+        &'a self,
+        ctx: &'a GpuContext,
+    ) -> Result<(&'a (wgpu::ComputePipeline, wgpu::ComputePipeline), &'a wgpu::BindGroup), GpuError> {
+        let pipelines = ctx
+            .path_pipelines
+            .as_ref()
+            .map_err(|why| GpuError::Unsupported(why.clone()))?;
+        let group = self.path_group.as_ref().ok_or_else(|| {
+            GpuError::Unsupported("the scene is not path traced (render.integrator = \"direct\")".into())
+        })?;
+        Ok((pipelines, group))
+    }
+
+    /// Path-traced radiance of views (view i uses sample-stream view index
+    /// `first_view + i`), per pixel before the film: what the CPU's
+    /// `CpuTracer::view_radiance` estimates.
+    pub fn view_radiance(
+        &self,
+        ctx: &GpuContext,
+        k: &Intrinsics,
+        poses: &[Pose],
+        spp: u32,
+        seed: u32,
+        first_view: u32,
+    ) -> Result<Vec<Vec<RadianceMoments>>, GpuError> {
+        let ((view_pipeline, _), group) = self.path_pass(ctx)?;
+        let pixels = k.pixel_count();
+        let per_batch = batch_views(ctx, k);
+        let mut views = Vec::with_capacity(poses.len());
+        for (b, chunk) in poses.chunks(per_batch).enumerate() {
+            let cameras = view_cameras(k, chunk, spp, first_view + (b * per_batch) as u32);
+            let params = GpuParams {
+                sample_seed: seed,
+                views: cameras.len() as u32,
+                ..GpuParams::default()
+            };
+            let groups = (k.width.div_ceil(8), k.height.div_ceil(8), cameras.len() as u32);
+            let out = self.run(
+                ctx,
+                view_pipeline,
+                Some(group),
+                &cameras,
+                &sample_dispatches(params, spp),
+                groups,
+                (pixels * chunk.len()) as u64,
+            )?;
+            views.extend(
+                out.chunks(pixels)
+                    .map(|px| px.iter().map(|p| RadianceMoments::from_sums(p, spp)).collect()),
+            );
+        }
+        Ok(views)
     }
 
     /// Renders the orthographic height map of a grid.
@@ -359,7 +575,62 @@ impl GpuScene {
         spp: u32,
         seed: u32,
     ) -> Result<(HeightMapImage, Vec<u32>), GpuError> {
-        let params = GpuParams {
+        let path = self.render.heightmap_integrator == Integrator::Path;
+        let params = self.ortho_params(grid, if path { 1 } else { spp }, seed);
+        let groups = (grid.cols.div_ceil(8), grid.rows.div_ceil(8), 1);
+        let out = self.run(
+            ctx,
+            &ctx.ortho_pipeline,
+            None,
+            &[],
+            &[params],
+            groups,
+            grid.len() as u64,
+        )?;
+        let mut map = HeightMapImage::empty(*grid);
+        for (j, p) in out.iter().enumerate() {
+            map.rgb[j] = [p[0] as u8, (p[0] >> 8) as u8, (p[0] >> 16) as u8];
+            map.height[j] = f32::from_bits(p[1]);
+            map.labels[j] = p[2] as u8;
+            map.instances[j] = (p[2] >> 8) as u16;
+        }
+        let triangles = out.iter().map(|p| p[3]).collect();
+        if path {
+            let film = Film::new(&self.render.film);
+            let radiance = self.heightmap_radiance(ctx, grid, spp, seed)?;
+            for (pixel, (rgb, m)) in map.rgb.iter_mut().zip(&radiance).enumerate() {
+                *rgb = film.develop(glam::Vec3::from(m.mean), 1.0, seed, u32::MAX, pixel as u32);
+            }
+        }
+        Ok((map, triangles))
+    }
+
+    /// A height map's path-traced radiance per vertex, before the film.
+    pub fn heightmap_radiance(
+        &self,
+        ctx: &GpuContext,
+        grid: &Grid,
+        spp: u32,
+        seed: u32,
+    ) -> Result<Vec<RadianceMoments>, GpuError> {
+        let ((_, ortho_pipeline), group) = self.path_pass(ctx)?;
+        let params = self.ortho_params(grid, spp, seed);
+        let groups = (grid.cols.div_ceil(8), grid.rows.div_ceil(8), 1);
+        let dispatches = sample_dispatches(params, spp);
+        let out = self.run(
+            ctx,
+            ortho_pipeline,
+            Some(group),
+            &[],
+            &dispatches,
+            groups,
+            grid.len() as u64,
+        )?;
+        Ok(out.iter().map(|p| RadianceMoments::from_sums(p, spp)).collect())
+    }
+
+    fn ortho_params(&self, grid: &Grid, spp: u32, seed: u32) -> GpuParams {
+        GpuParams {
             x_min: grid.x_min as f32,
             y_max: grid.y_max as f32,
             cell_m: grid.cell as f32,
@@ -369,18 +640,42 @@ impl GpuScene {
             spp,
             sample_seed: seed,
             ..GpuParams::default()
-        };
-        let groups = (grid.cols.div_ceil(8), grid.rows.div_ceil(8), 1);
-        let out = self.run(ctx, &ctx.ortho_pipeline, &[], params, groups, grid.len() as u64)?;
-        let mut map = HeightMapImage::empty(*grid);
-        for (j, p) in out.iter().enumerate() {
-            map.rgb[j] = [p[0] as u8, (p[0] >> 8) as u8, (p[0] >> 16) as u8];
-            map.height[j] = f32::from_bits(p[1]);
-            map.labels[j] = p[2] as u8;
-            map.instances[j] = (p[2] >> 8) as u16;
         }
-        let triangles = out.iter().map(|p| p[3]).collect();
-        Ok((map, triangles))
+    }
+}
+
+/// Views per dispatch: as many as one output binding holds (at most 256).
+fn batch_views(ctx: &GpuContext, k: &Intrinsics) -> usize {
+    (ctx.max_binding / (k.pixel_count() as u64 * 16)).clamp(1, 256) as usize
+}
+
+/// The cameras of `poses`; pose i gets sample-hash view index `first_view + i`.
+fn view_cameras(k: &Intrinsics, poses: &[Pose], spp: u32, first_view: u32) -> Vec<GpuCamera> {
+    poses
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let r = p.rotation.as_mat3();
+            GpuCamera {
+                origin: vec4(p.translation.as_vec3a(), 0.0),
+                c0: vec4(r.x_axis.into(), 0.0),
+                c1: vec4(r.y_axis.into(), 0.0),
+                c2: vec4(r.z_axis.into(), 0.0),
+                k: [k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32],
+                dims: [k.width, k.height, spp, first_view + i as u32],
+            }
+        })
+        .collect()
+}
+
+/// A view's RGB from its path-traced radiance, through the film, as
+/// `CpuTracer::path_trace_view` develops it.
+fn develop_view(film: &Film, frame: &mut Frame, moments: &[RadianceMoments], seed: u32, view: u32) {
+    let cam = PerspectiveCamera::new(&frame.intrinsics, &frame.pose);
+    let w = frame.intrinsics.width as usize;
+    for (pixel, (rgb, m)) in frame.rgb.iter_mut().zip(moments).enumerate() {
+        let axis = cam.direction((pixel % w) as f32, (pixel / w) as f32);
+        *rgb = film.develop(glam::Vec3::from(m.mean), 1.0 / axis.length(), seed, view, pixel as u32);
     }
 }
 
@@ -388,29 +683,29 @@ impl GpuScene {
 mod tests {
     use super::*;
 
-    /// Every shader parses and validates with naga, on any machine.
+    /// The shader module (prelude, trace.wgsl, path.wgsl) parses and
+    /// validates with naga on any machine, and holds every file in shaders/.
     #[test]
     fn shaders_validate_with_naga() {
+        let source = shader_source();
+        let module = naga::front::wgsl::parse_str(&source).unwrap_or_else(|e| panic!("{}", e.emit_to_string(&source)));
+        naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::empty())
+            .validate(&module)
+            .unwrap_or_else(|e| panic!("{e:?}"));
+        let entry_points: Vec<&str> = module.entry_points.iter().map(|e| e.name.as_str()).collect();
+        for entry in ["view_main", "ortho_main", "path_view_main", "path_ortho_main"] {
+            assert!(entry_points.contains(&entry), "{entry} missing: {entry_points:?}");
+        }
         let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/shaders");
-        let mut checked = 0;
+        let mut files = 0;
         for entry in std::fs::read_dir(dir).unwrap() {
             let path = entry.unwrap().path();
-            if path.extension().and_then(|e| e.to_str()) != Some("wgsl") {
-                continue;
+            if path.extension().and_then(|e| e.to_str()) == Some("wgsl") {
+                let text = std::fs::read_to_string(&path).unwrap();
+                assert!(source.contains(&text), "{} is not compiled", path.display());
+                files += 1;
             }
-            // Shaders are compiled behind the generated prelude.
-            let source = shader_prelude() + &std::fs::read_to_string(&path).unwrap();
-            let module = naga::front::wgsl::parse_str(&source)
-                .unwrap_or_else(|e| panic!("{}: {}", path.display(), e.emit_to_string(&source)));
-            naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::empty())
-                .validate(&module)
-                .unwrap_or_else(|e| panic!("{}: {:?}", path.display(), e));
-            let entry_points: Vec<&str> = module.entry_points.iter().map(|e| e.name.as_str()).collect();
-            if path.ends_with("trace.wgsl") {
-                assert!(entry_points.contains(&"view_main") && entry_points.contains(&"ortho_main"));
-            }
-            checked += 1;
         }
-        assert!(checked >= 1);
+        assert_eq!(files, 2);
     }
 }
