@@ -595,7 +595,7 @@ fn stereo_needs_the_projector_on_a_plain_table_and_is_the_same_on_one_thread() {
         let (_, frame) = stereo_frame(config, false);
         frame.depth.iter().filter(|d| d.is_finite()).count() as f64 / frame.depth.len() as f64
     };
-    let (lit, dark) = (valid(0.1), valid(0.0));
+    let (lit, dark) = (valid(StereoConfig::default().projector_power), valid(0.0));
     // The same bits on one thread as on the default pool.
     let (_, many) = stereo_frame(StereoConfig::default(), true);
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();

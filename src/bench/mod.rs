@@ -43,6 +43,7 @@ use crate::dataset::{Shard, sample_dataset_scene};
 use crate::error::{Error, Result};
 use crate::io::{IoError, StagedDir, json, write_atomic};
 use crate::render::ResolvedBackend;
+use crate::scene::DepthSensor;
 use crate::segnet::Task;
 use crate::segnet::evaluate::evaluate_split;
 use crate::segnet::label::{bundled_model_path, load_model};
@@ -112,7 +113,15 @@ const EST_FORWARD_MS: f64 = 45.0;
 const EST_FUSION_MS: f64 = 3.0;
 const EST_MAP_LABEL_S: f64 = 0.9;
 /// A depth sensor model on one 320x240 frame (`cargo bench --bench path`).
-const EST_SENSOR_MS: f64 = 14.0;
+fn est_sensor_ms(sensor: DepthSensor) -> f64 {
+    match sensor {
+        DepthSensor::Ideal => 0.0,
+        DepthSensor::StructuredLight => 12.0,
+        DepthSensor::Tof => 16.0,
+        // Two infrared renders and block matching.
+        DepthSensor::Stereo => 85.0,
+    }
+}
 
 /// Estimated wall time (seconds) of `scenes` scenes of this setup.
 pub fn estimate_seconds(setup: &BenchSetup, scenes: usize) -> f64 {
@@ -120,6 +129,7 @@ pub fn estimate_seconds(setup: &BenchSetup, scenes: usize) -> f64 {
     let frames = f64::from(b.frames);
     let keyframes = (frames / f64::from(b.keyframe_every)).ceil();
     let sensors = (b.depth_sensors.len() as u32 * b.noise_seeds) as f64;
+    let sensor_ms: f64 = b.depth_sensors.iter().map(|s| est_sensor_ms(*s)).sum::<f64>() * f64::from(b.noise_seeds);
     let cells =
         (b.pose_noise_t_m.len() * b.depth_noise_m.len()).saturating_sub(1) as f64 * f64::from(b.noise_seeds) + sensors;
     let depth_inputs = (b.depth_noise_m.len().saturating_sub(1) as u32 * b.noise_seeds) as f64 + sensors;
@@ -136,7 +146,7 @@ pub fn estimate_seconds(setup: &BenchSetup, scenes: usize) -> f64 {
         + noise_share
             * (frames * EST_FUSION_MS * cells / 1e3
                 + keyframes * depth_inputs * EST_FORWARD_MS / 1e3
-                + frames * sensors * EST_SENSOR_MS / 1e3
+                + frames * sensor_ms / 1e3
                 + cells * EST_MAP_LABEL_S);
     per_scene * scenes as f64
 }

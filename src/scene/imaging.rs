@@ -200,7 +200,10 @@ pub struct StereoConfig {
     /// Fraction of pattern cells that are lit dots.
     pub dot_density: f64,
     /// Projector irradiance at 1 m (infrared image units: a white surface
-    /// facing the projector at distance r shows power / r^2 on a dot).
+    /// facing the projector at distance r shows power / r^2 on a dot). The
+    /// default lets dark keyboards (albedo about 0.04) show the pattern
+    /// well above the read noise at 0.3 m; at 0.1 two thirds of their
+    /// pixels were holes.
     pub projector_power: f64,
     /// Uniform infrared ambient light (the same units).
     pub ambient: f64,
@@ -228,7 +231,7 @@ impl Default for StereoConfig {
             window_px: 7,
             pattern_cells_per_px: 1.0,
             dot_density: 0.3,
-            projector_power: 0.1,
+            projector_power: 1.0,
             ambient: 0.05,
             read_noise: 0.01,
             disparity_step_px: 0.0625,

@@ -285,9 +285,9 @@ impl GpuScene {
         })
     }
 
-    /// Runs one dispatch of `pipeline` per entry of `params`, in order, in
-    /// one submission (a path pipeline binds the path group as group 1),
-    /// and reads back `pixels` results.
+    /// Runs `pipeline` and reads back `pixels` results. A path pipeline
+    /// (given the path group, bound as group 1) runs `params.spp` samples
+    /// in several dispatches of one submission (see `sample_dispatches`).
     #[allow(clippy::too_many_arguments)]
     fn run(
         &self,
@@ -295,11 +295,15 @@ impl GpuScene {
         pipeline: &wgpu::ComputePipeline,
         path_group: Option<&wgpu::BindGroup>,
         cameras: &[GpuCamera],
-        params: &[GpuParams],
+        params: GpuParams,
         groups: (u32, u32, u32),
         pixels: u64,
     ) -> Result<Vec<[u32; 4]>, GpuError> {
         ctx.check_lost()?;
+        let params = match path_group {
+            Some(_) => sample_dispatches(params, params.spp),
+            None => vec![params],
+        };
         let device = &ctx.device;
         let bytes = pixels * 16;
         let scope = device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
@@ -459,22 +463,8 @@ impl GpuScene {
         let direct_spp = if path { 1 } else { spp };
         let mut frames = Vec::with_capacity(poses.len());
         for (b, chunk) in poses.chunks(per_batch).enumerate() {
-            let cameras = view_cameras(k, chunk, direct_spp, first_view + (b * per_batch) as u32);
-            let params = GpuParams {
-                sample_seed: seed,
-                views: cameras.len() as u32,
-                ..GpuParams::default()
-            };
-            let groups = (k.width.div_ceil(8), k.height.div_ceil(8), cameras.len() as u32);
-            let out = self.run(
-                ctx,
-                &ctx.view_pipeline,
-                None,
-                &cameras,
-                &[params],
-                groups,
-                pixels * chunk.len() as u64,
-            )?;
+            let batch = (chunk, first_view + (b * per_batch) as u32);
+            let out = self.view_batch(ctx, &ctx.view_pipeline, None, k, batch, direct_spp, seed)?;
             for (i, pose) in chunk.iter().enumerate() {
                 let mut frame = Frame::empty(*k, *pose);
                 let px = &out[i * pixels as usize..(i + 1) * pixels as usize];
@@ -498,6 +488,31 @@ impl GpuScene {
             }
         }
         Ok(frames)
+    }
+
+    /// One dispatch batch of views through `pipeline`: `batch` = (poses,
+    /// sample-hash view index of the first).
+    #[allow(clippy::too_many_arguments)]
+    fn view_batch(
+        &self,
+        ctx: &GpuContext,
+        pipeline: &wgpu::ComputePipeline,
+        path_group: Option<&wgpu::BindGroup>,
+        k: &Intrinsics,
+        (poses, first_view): (&[Pose], u32),
+        spp: u32,
+        seed: u32,
+    ) -> Result<Vec<[u32; 4]>, GpuError> {
+        let cameras = view_cameras(k, poses, spp, first_view);
+        let params = GpuParams {
+            spp,
+            sample_seed: seed,
+            views: cameras.len() as u32,
+            ..GpuParams::default()
+        };
+        let groups = (k.width.div_ceil(8), k.height.div_ceil(8), cameras.len() as u32);
+        let pixels = (k.pixel_count() * poses.len()) as u64;
+        self.run(ctx, pipeline, path_group, &cameras, params, groups, pixels)
     }
 
     /// The path integrator's pipelines and bind group, or why there are none.
@@ -532,22 +547,8 @@ impl GpuScene {
         let per_batch = batch_views(ctx, k);
         let mut views = Vec::with_capacity(poses.len());
         for (b, chunk) in poses.chunks(per_batch).enumerate() {
-            let cameras = view_cameras(k, chunk, spp, first_view + (b * per_batch) as u32);
-            let params = GpuParams {
-                sample_seed: seed,
-                views: cameras.len() as u32,
-                ..GpuParams::default()
-            };
-            let groups = (k.width.div_ceil(8), k.height.div_ceil(8), cameras.len() as u32);
-            let out = self.run(
-                ctx,
-                view_pipeline,
-                Some(group),
-                &cameras,
-                &sample_dispatches(params, spp),
-                groups,
-                (pixels * chunk.len()) as u64,
-            )?;
+            let batch = (chunk, first_view + (b * per_batch) as u32);
+            let out = self.view_batch(ctx, view_pipeline, Some(group), k, batch, spp, seed)?;
             views.extend(
                 out.chunks(pixels)
                     .map(|px| px.iter().map(|p| RadianceMoments::from_sums(p, spp)).collect()),
@@ -578,15 +579,7 @@ impl GpuScene {
         let path = self.render.heightmap_integrator == Integrator::Path;
         let params = self.ortho_params(grid, if path { 1 } else { spp }, seed);
         let groups = (grid.cols.div_ceil(8), grid.rows.div_ceil(8), 1);
-        let out = self.run(
-            ctx,
-            &ctx.ortho_pipeline,
-            None,
-            &[],
-            &[params],
-            groups,
-            grid.len() as u64,
-        )?;
+        let out = self.run(ctx, &ctx.ortho_pipeline, None, &[], params, groups, grid.len() as u64)?;
         let mut map = HeightMapImage::empty(*grid);
         for (j, p) in out.iter().enumerate() {
             map.rgb[j] = [p[0] as u8, (p[0] >> 8) as u8, (p[0] >> 16) as u8];
@@ -616,16 +609,7 @@ impl GpuScene {
         let ((_, ortho_pipeline), group) = self.path_pass(ctx)?;
         let params = self.ortho_params(grid, spp, seed);
         let groups = (grid.cols.div_ceil(8), grid.rows.div_ceil(8), 1);
-        let dispatches = sample_dispatches(params, spp);
-        let out = self.run(
-            ctx,
-            ortho_pipeline,
-            Some(group),
-            &[],
-            &dispatches,
-            groups,
-            grid.len() as u64,
-        )?;
+        let out = self.run(ctx, ortho_pipeline, Some(group), &[], params, groups, grid.len() as u64)?;
         Ok(out.iter().map(|p| RadianceMoments::from_sums(p, spp)).collect())
     }
 
