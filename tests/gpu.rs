@@ -397,3 +397,85 @@ fn gpu_path_traced_renders_keep_the_ground_truth() {
     assert!(mean_levels <= 1.0);
     assert!(labels_same * 1000 >= grid.len() * 998);
 }
+
+/// Test 6: an equirectangular environment image (importance sampled through
+/// its uploaded tables, rotated) gives the GPU the CPU's radiance on the
+/// same sample streams, and the test notices a rotation it was not given.
+#[test]
+fn gpu_path_integrator_samples_an_environment_image_as_the_cpu_does() {
+    let Some(ctx) = gpu() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("room.exr");
+    // A dim room with one bright window and a warm floor.
+    let (w, h) = (32u32, 16u32);
+    let texels: Vec<[f32; 3]> = (0..w * h)
+        .map(|i| {
+            let (x, y) = (i % w, i / w);
+            if (4..7).contains(&y) && (20..25).contains(&x) {
+                [6.0, 6.0, 5.5]
+            } else if y >= h / 2 {
+                [0.3, 0.2, 0.1]
+            } else {
+                [0.1, 0.12, 0.15 + 0.01 * x as f32]
+            }
+        })
+        .collect();
+    viewmap::io::exr::write_rgb(&path, w, h, &texels).unwrap();
+    let render = |rotation_rad: f64| {
+        let mut s = photoreal_scene(11);
+        s.environment = Some(viewmap::scene::Environment::Image {
+            path: path.display().to_string(),
+            scale: 1.0,
+            rotation_rad,
+        });
+        let renderer = Renderer::new(
+            CpuTracer::new(World::build(&s).unwrap()),
+            &ResolvedBackend::Gpu(ctx.clone()),
+        )
+        .unwrap();
+        let k = Intrinsics::from_fov(32, 24, 60.0, 45.0);
+        let pose = view_poses(&s, 1)[0];
+        let (gctx, scene) = renderer.gpu().unwrap();
+        let g = scene.view_radiance(gctx, &k, &[pose], 64, 7, 0).unwrap().remove(0);
+        let c = renderer
+            .tracer
+            .view_radiance(&k, &pose, 64, 7, viewmap::render::integrator::LightStrategy::Mis);
+        (c, g)
+    };
+    let (c, g) = render(0.3);
+    let close = c
+        .iter()
+        .zip(&g)
+        .filter(|(c, g)| {
+            let (c, g) = (luminance(**c), luminance(glam::Vec3::from(g.mean)));
+            (c - g).abs() <= 1e-3 * c.max(0.05)
+        })
+        .count();
+    eprintln!(
+        "environment image, same streams: {close} of {} pixels within 0.1 %",
+        c.len()
+    );
+    assert!(close * 10 >= c.len() * 9, "only {close} of {} pixels agree", c.len());
+    // A GPU that ignored the rotation would not agree.
+    let (_, unrotated) = render(0.0);
+    let mean = |v: &[glam::Vec3]| v.iter().map(|x| luminance(*x)).sum::<f64>() / v.len() as f64;
+    let g_mean: Vec<glam::Vec3> = g.iter().map(|m| glam::Vec3::from(m.mean)).collect();
+    let u_mean: Vec<glam::Vec3> = unrotated.iter().map(|m| glam::Vec3::from(m.mean)).collect();
+    eprintln!(
+        "image means: cpu {:.4}, gpu {:.4}, gpu unrotated {:.4}",
+        mean(&c),
+        mean(&g_mean),
+        mean(&u_mean)
+    );
+    let far = c
+        .iter()
+        .zip(&unrotated)
+        .filter(|(c, u)| (luminance(**c) - luminance(glam::Vec3::from(u.mean))).abs() > 1e-3 * luminance(**c).max(0.05))
+        .count();
+    assert!(
+        far * 2 > c.len(),
+        "an unrotated environment agrees on {} of {} pixels",
+        c.len() - far,
+        c.len()
+    );
+}
