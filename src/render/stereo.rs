@@ -110,12 +110,10 @@ pub fn measure(tracer: &CpuTracer, sv: &SensorView, c: &StereoConfig, seed: u32,
         power: c.projector_power as f32,
         seed: seed ^ STEREO_SALT,
     };
-    let images = [&left, &right].map(|cam| {
-        let imager = if cam.origin == left.origin { 0 } else { 1 };
-        infrared_image(tracer, cam, &projector, c, (seed ^ STEREO_SALT, view, imager))
-    });
+    let [left_ir, right_ir] = [(&left, 0), (&right, 1)]
+        .map(|(cam, imager)| infrared_image(tracer, cam, &projector, c, (seed ^ STEREO_SALT, view, imager)));
     let fb = (k.fx * c.baseline_m) as f32;
-    let disparities = match_rows(&images[0], &images[1], k.width as usize, k.height as usize, fb, c);
+    let disparities = match_rows(&left_ir, &right_ir, k.width as usize, k.height as usize, fb, c);
     disparities
         .into_iter()
         .map(|d| {
