@@ -135,6 +135,28 @@ fn tiny_run_writes_every_output() {
         "scenes/000000/result.json",
     ] {
         assert!(out.join(f).is_file(), "missing {f}");
+        // Every CSV row has its header's number of fields (quoted commas
+        // are inside a field, RFC 4180).
+        if f.ends_with(".csv") {
+            let text = std::fs::read_to_string(out.join(f)).unwrap();
+            let fields = |line: &str| {
+                let mut quoted = false;
+                1 + line
+                    .chars()
+                    .filter(|&c| {
+                        if c == '"' {
+                            quoted = !quoted;
+                        }
+                        c == ',' && !quoted
+                    })
+                    .count()
+            };
+            let mut lines = text.lines();
+            let header = fields(lines.next().unwrap());
+            for line in lines {
+                assert_eq!(fields(line), header, "{f}: {line}");
+            }
+        }
     }
     let r = json(&out.join("results.json"));
     assert_eq!(r["format_version"], 1);

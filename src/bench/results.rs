@@ -723,6 +723,17 @@ fn opt(v: Option<f64>) -> String {
     v.map_or(String::new(), |x| format!("{x}"))
 }
 
+/// A text field of a CSV row, quoted as RFC 4180 asks when it holds a
+/// comma, a quote or a line break (step names such as "map labelling,
+/// tiled" do).
+fn csv_text(s: &str) -> std::borrow::Cow<'_, str> {
+    if s.contains([',', '"', '\n', '\r']) {
+        format!("\"{}\"", s.replace('"', "\"\"")).into()
+    } else {
+        s.into()
+    }
+}
+
 fn write_csv(path: &Path, header: &str, rows: impl IntoIterator<Item = String>) -> Result<()> {
     let mut text = String::from(header);
     text.push('\n');
@@ -807,7 +818,7 @@ pub fn write_csvs(dir: &Path, r: &Results) -> Result<()> {
         r.table_i.iter().map(|t| {
             format!(
                 "{},{},{},{}",
-                t.network,
+                csv_text(&t.network),
                 t.miou,
                 t.iou.map(opt).join(","),
                 t.seed.map(|x| x.to_string()).join(",")
@@ -820,7 +831,7 @@ pub fn write_csvs(dir: &Path, r: &Results) -> Result<()> {
         r.table_ii.per_frame.iter().chain(&r.table_ii.map_labelling).map(|t| {
             format!(
                 "{},{},{},{},{}",
-                t.name,
+                csv_text(&t.name),
                 opt(t.median_ms),
                 opt(t.p90_ms),
                 t.samples,
@@ -874,6 +885,14 @@ pub fn write_csvs(dir: &Path, r: &Results) -> Result<()> {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn csv_text_quotes_as_rfc_4180_asks() {
+        assert_eq!(super::csv_text("rendering"), "rendering");
+        assert_eq!(super::csv_text("map labelling, tiled"), "\"map labelling, tiled\"");
+        assert_eq!(super::csv_text("a \"b\""), "\"a \"\"b\"\"\"");
+        assert_eq!(super::csv_text("two\nlines"), "\"two\nlines\"");
+    }
+
     use super::*;
     use crate::bench::protocol::Preset;
     use crate::bench::runner::{NoiseResult, SceneTimings};
