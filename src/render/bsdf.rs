@@ -18,6 +18,7 @@ use std::f32::consts::{FRAC_1_PI, PI};
 
 use glam::Vec3A;
 
+use super::math;
 use crate::assets::Finish;
 use crate::colour::luminance;
 
@@ -241,7 +242,8 @@ impl Bsdf {
 pub fn cosine_hemisphere(u1: f32, u2: f32) -> Vec3A {
     let r = u1.sqrt();
     let phi = 2.0 * PI * u2;
-    Vec3A::new(r * phi.cos(), r * phi.sin(), (1.0 - u1).max(0.0).sqrt())
+    let (sin, cos) = math::sin_cos(phi);
+    Vec3A::new(r * cos, r * sin, (1.0 - u1).max(0.0).sqrt())
 }
 
 /// A GGX visible normal for local view `wo` (Heitz 2018, "Sampling the
@@ -258,9 +260,10 @@ pub fn sample_ggx_vndf(wo: Vec3A, alpha: f32, u1: f32, u2: f32) -> Vec3A {
     let t2 = vh.cross(t1);
     let r = u1.sqrt();
     let phi = 2.0 * PI * u2;
-    let p1 = r * phi.cos();
+    let (sin_phi, cos_phi) = math::sin_cos(phi);
+    let p1 = r * cos_phi;
     let s = 0.5 * (1.0 + vh.z);
-    let p2 = (1.0 - s) * (1.0 - p1 * p1).max(0.0).sqrt() + s * r * phi.sin();
+    let p2 = (1.0 - s) * (1.0 - p1 * p1).max(0.0).sqrt() + s * r * sin_phi;
     let nh = t1 * p1 + t2 * p2 + vh * (1.0 - p1 * p1 - p2 * p2).max(0.0).sqrt();
     Vec3A::new(alpha * nh.x, alpha * nh.y, nh.z.max(0.0)).normalize()
 }

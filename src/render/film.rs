@@ -6,6 +6,7 @@
 
 use glam::Vec3;
 
+use super::math;
 use crate::colour::encode_rgb;
 use crate::random::{sample_hash, unit_f32};
 use crate::scene::{FilmConfig, ToneCurve};
@@ -27,7 +28,7 @@ impl Film {
     /// The film of `config`.
     pub fn new(config: &FilmConfig) -> Film {
         Film {
-            gain: 2f64.powf(config.exposure_ev) as f32,
+            gain: math::pow(2.0, config.exposure_ev) as f32,
             tone: config.tone_curve,
             shot: config.shot_noise as f32,
             read: config.read_noise as f32,
@@ -70,7 +71,7 @@ pub fn filmic(x: f32) -> f32 {
 pub fn gaussian(seed: u32, view: u32, pixel: u32, k: u32) -> f32 {
     let u1 = 1.0 - unit_f32(sample_hash(seed, view, pixel, 2 * k));
     let u2 = unit_f32(sample_hash(seed, view, pixel, 2 * k + 1));
-    (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
+    (-2.0 * math::ln(u1)).sqrt() * math::cos(std::f32::consts::TAU * u2)
 }
 
 #[cfg(test)]

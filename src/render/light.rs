@@ -9,6 +9,7 @@ use std::path::Path;
 
 use glam::{Vec3, Vec3A};
 
+use super::math;
 use crate::colour::luminance;
 use crate::scene::{AreaLight, Environment, SceneError};
 
@@ -311,7 +312,7 @@ impl EnvironmentLight {
                     let dir = direction_of((c as f32 + 0.5) / cols as f32, (r as f32 + 0.5) / rows as f32);
                     // A floor keeps every direction samplable (the pdf is then
                     // never zero where the radiance is not).
-                    (luminance(light.texel_radiance(r, c, dir)) + 1e-4) * theta.sin()
+                    (luminance(light.texel_radiance(r, c, dir)) + 1e-4) * math::sin(theta)
                 })
                 .collect();
             let d = Distribution1D::new(&row);
@@ -372,12 +373,12 @@ impl EnvironmentLight {
     pub fn sample(&self, u1: f32, u2: f32) -> Option<LightSample> {
         let (v, row, pv) = self.marginal.sample(u1);
         let (u, _, pu) = self.conditional[row].sample(u2);
-        let (sin, cos) = (v * PI).sin_cos();
+        let (sin, cos) = math::sin_cos(v * PI);
         if sin <= 0.0 {
             return None;
         }
         let phi = (u - 0.5) * 2.0 * PI + self.rotation();
-        let (sp, cp) = phi.sin_cos();
+        let (sp, cp) = math::sin_cos(phi);
         let wi = Vec3A::new(sin * cp, sin * sp, cos);
         let pdf = pu * pv / (2.0 * PI * PI * sin);
         Some(LightSample {
@@ -396,7 +397,7 @@ impl EnvironmentLight {
         let row = ((v * rows as f32) as usize).min(rows - 1);
         let cond = &self.conditional[row];
         let col = ((u * cond.len() as f32) as usize).min(cond.len() - 1);
-        let sin = (v * PI).sin();
+        let sin = math::sin(v * PI);
         if sin <= 0.0 {
             return 0.0;
         }
@@ -409,9 +410,9 @@ impl EnvironmentLight {
 #[inline(always)]
 fn equirect_of(d: Vec3A, rotation_rad: f32) -> (f32, f32) {
     let d = rotate_z(d, -rotation_rad);
-    let phi = d.y.atan2(d.x); // -pi..pi, 0 along +x
+    let phi = math::atan2(d.y, d.x); // -pi..pi, 0 along +x
     let u = (0.5 + phi / (2.0 * PI)).rem_euclid(1.0);
-    let v = d.z.clamp(-1.0, 1.0).acos() / PI;
+    let v = math::acos(d.z.clamp(-1.0, 1.0)) / PI;
     (u.min(1.0 - f32::EPSILON), v.min(1.0 - f32::EPSILON))
 }
 
@@ -420,7 +421,8 @@ fn equirect_of(d: Vec3A, rotation_rad: f32) -> (f32, f32) {
 fn direction_of(u: f32, v: f32) -> Vec3A {
     let phi = (u - 0.5) * 2.0 * PI;
     let theta = v * PI;
-    Vec3A::new(theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos())
+    let ((st, ct), (sp, cp)) = (math::sin_cos(theta), math::sin_cos(phi));
+    Vec3A::new(st * cp, st * sp, ct)
 }
 
 #[inline(always)]
@@ -428,7 +430,7 @@ fn rotate_z(d: Vec3A, angle: f32) -> Vec3A {
     if angle == 0.0 {
         return d;
     }
-    let (s, c) = angle.sin_cos();
+    let (s, c) = math::sin_cos(angle);
     Vec3A::new(c * d.x - s * d.y, s * d.x + c * d.y, d.z)
 }
 

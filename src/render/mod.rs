@@ -33,6 +33,7 @@ pub mod film;
 pub mod gpu;
 pub mod integrator;
 pub mod light;
+pub mod math;
 pub mod packet;
 pub mod sensor;
 pub mod shade;

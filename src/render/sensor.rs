@@ -40,6 +40,7 @@ use super::Frame;
 use super::camera::PerspectiveCamera;
 use super::cpu::CpuTracer;
 use super::film::gaussian;
+use super::math;
 use super::shade::{Surface, shadow_origin, texture_point};
 use super::texture;
 use crate::colour::luminance;
@@ -170,7 +171,7 @@ fn structured_light(tracer: &CpuTracer, sv: &SensorView, c: &StructuredLightConf
     let projector = cam.origin + cam.rotation * Vec3A::new(c.baseline_m as f32, 0.0, 0.0);
     let fb = (k.fx * c.baseline_m) as f32;
     let step = c.disparity_step_px as f32;
-    let cos_max = (c.max_incidence_deg as f32).to_radians().cos();
+    let cos_max = math::cos((c.max_incidence_deg as f32).to_radians());
     let s = seed ^ SENSOR_SALT;
     let ideal = sv.exact;
     let mut out = vec![f32::NAN; w * h];
@@ -215,7 +216,7 @@ fn structured_light(tracer: &CpuTracer, sv: &SensorView, c: &StructuredLightConf
             let mut measured = fb / quantised;
             if c.angle_noise_m > 0.0 {
                 let view_dir = -dir.normalize();
-                let theta = n.dot(view_dir).clamp(-1.0, 1.0).acos().min(FRAC_PI_2 - 1e-3);
+                let theta = math::acos(n.dot(view_dir).clamp(-1.0, 1.0)).min(FRAC_PI_2 - 1e-3);
                 let ratio = theta / (FRAC_PI_2 - theta);
                 let sigma = c.angle_noise_m as f32 / measured.sqrt() * ratio * ratio;
                 measured += sigma * gaussian(s, view, pixel, 4);
