@@ -199,6 +199,13 @@ impl CpuTracer {
         }
     }
 
+    /// True if the table or an object triangle lies on the ray before
+    /// `t_max` (shadow rays to a point light, a projector or an area light).
+    #[inline(always)]
+    pub fn segment_blocked(&self, origin: Vec3A, dir: Vec3A, t_max: f32) -> bool {
+        self.table_hit(origin, dir, t_max).is_hit() || self.occluded_before(origin, dir, t_max)
+    }
+
     /// Reference closest hit by testing every triangle, with the canonical
     /// rule of [`FlatBvh::closest`] (for tests).
     pub fn closest_brute_force(&self, origin: Vec3A, dir: Vec3A, t_max: f32) -> Hit {

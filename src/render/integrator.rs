@@ -122,15 +122,9 @@ impl CpuTracer {
     /// `except`) blocks the segment from `o` along unit `d` before `t_max`.
     #[inline(always)]
     fn blocked(&self, o: Vec3A, d: Vec3A, t_max: f32, except: Option<usize>) -> bool {
-        if self.closest_table(o, d).t < t_max {
-            return true;
-        }
-        for (i, light) in self.world.area_lights.iter().enumerate() {
-            if Some(i) != except && light.intersect(o, d, t_max).is_some() {
-                return true;
-            }
-        }
-        self.occluded_before(o, d, t_max)
+        let by_light = (self.world.area_lights.iter().enumerate())
+            .any(|(i, light)| Some(i) != except && light.intersect(o, d, t_max).is_some());
+        by_light || self.segment_blocked(o, d, t_max)
     }
 
     /// Linear radiance arriving along the ray from `origin` in direction

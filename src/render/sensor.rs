@@ -138,9 +138,23 @@ fn jittered(image: &[f32], w: usize, h: usize, x: usize, y: usize, sigma_px: f32
     resample(image, w, h, jx, jy)
 }
 
+/// A surface's reflectance to an active sensor's light: its albedo's luminance.
+pub(super) fn reflectance(tracer: &CpuTracer, surface: &Surface) -> f32 {
+    let world = &tracer.world;
+    luminance(texture::albedo(
+        &world.materials[surface.material as usize].albedo,
+        texture_point(world, surface),
+    ))
+}
+
 /// The surface at pixel (x, y)'s centre, traced again (for its normal and
 /// albedo), with the pixel's ray direction.
-fn centre_surface(tracer: &CpuTracer, cam: &PerspectiveCamera, x: usize, y: usize) -> Option<(Vec3A, Surface)> {
+pub(super) fn centre_surface(
+    tracer: &CpuTracer,
+    cam: &PerspectiveCamera,
+    x: usize,
+    y: usize,
+) -> Option<(Vec3A, Surface)> {
     let dir = cam.direction(x as f32, y as f32);
     let hit = tracer.closest(cam.origin, dir, f32::INFINITY);
     tracer.surface(cam.origin, dir, hit).map(|s| (dir, s.surface))
@@ -194,8 +208,7 @@ fn structured_light(tracer: &CpuTracer, sv: &SensorView, c: &StructuredLightConf
             if n.dot(l) < cos_max.max(1e-6) {
                 continue;
             }
-            let origin = shadow_origin(surface);
-            if tracer.closest_table(origin, l).t < distance || tracer.occluded_before(origin, l, distance) {
+            if tracer.segment_blocked(shadow_origin(surface), l, distance) {
                 continue;
             }
             if c.edge_dropout > 0.0
@@ -255,12 +268,7 @@ fn time_of_flight(tracer: &CpuTracer, sv: &SensorView, c: &TofConfig, seed: u32,
                 continue;
             };
             let surface = &surface;
-            let world = &tracer.world;
-            let albedo = texture::albedo(
-                &world.materials[surface.material as usize].albedo,
-                texture_point(world, surface),
-            );
-            let reflectance = luminance(albedo);
+            let reflectance = reflectance(tracer, surface);
             let cos = surface.geometric_normal.dot(-dir.normalize()).max(0.0);
             let amplitude = reflectance * cos / (r * r);
             if amplitude < c.min_amplitude as f32 || amplitude <= 0.0 {

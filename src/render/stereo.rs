@@ -36,10 +36,8 @@ use rayon::prelude::*;
 use super::camera::PerspectiveCamera;
 use super::cpu::CpuTracer;
 use super::film::gaussian;
-use super::sensor::SensorView;
-use super::shade::{shadow_origin, texture_point};
-use super::texture;
-use crate::colour::luminance;
+use super::sensor::{SensorView, centre_surface, reflectance};
+use super::shade::shadow_origin;
 use crate::random::{sample_hash, unit_f32};
 use crate::scene::StereoConfig;
 
@@ -137,36 +135,24 @@ pub fn infrared_image(
     (s, view, imager): (u32, u32, u32),
 ) -> Vec<f32> {
     let (w, h) = (cam.width as usize, cam.height as usize);
-    let world = &tracer.world;
     let ambient = c.ambient as f32;
     let noise = c.read_noise as f32;
     let mut out = vec![0.0f32; w * h];
     out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
         for (x, out) in row.iter_mut().enumerate() {
             let pixel = (y * w + x) as u32;
-            let dir = cam.direction(x as f32, y as f32);
-            let hit = tracer.closest(cam.origin, dir, f32::INFINITY);
             let mut value = 0.0;
-            if let Some(sh) = tracer.surface(cam.origin, dir, hit) {
-                let surface = &sh.surface;
-                let albedo = texture::albedo(
-                    &world.materials[surface.material as usize].albedo,
-                    texture_point(world, surface),
-                );
+            if let Some((_, surface)) = centre_surface(tracer, cam, x, y) {
+                let surface = &surface;
                 let mut light = ambient;
                 let to_projector = projector.origin - surface.position;
                 let distance = to_projector.length();
                 let l = to_projector / distance;
                 let cos = surface.geometric_normal.dot(l);
-                if cos > 0.0 && projector.power > 0.0 {
-                    let origin = shadow_origin(surface);
-                    let blocked =
-                        tracer.closest_table(origin, l).t < distance || tracer.occluded_before(origin, l, distance);
-                    if !blocked {
-                        light += projector.power * projector.pattern(surface.position) * cos / (distance * distance);
-                    }
+                if cos > 0.0 && projector.power > 0.0 && !tracer.segment_blocked(shadow_origin(surface), l, distance) {
+                    light += projector.power * projector.pattern(surface.position) * cos / (distance * distance);
                 }
-                value = luminance(albedo) * light;
+                value = reflectance(tracer, surface) * light;
             }
             *out = value + noise * gaussian(s, view, pixel, 8 + imager);
         }
