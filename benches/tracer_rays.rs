@@ -179,35 +179,37 @@ fn primary_packets<const AVX: bool>(
     tris: &[TriangleEdges],
     rays: &[[Vec3A; 2]],
 ) -> usize {
-    rays.chunks(LANES)
-        .map(|r| {
-            let mut limit = [f32::INFINITY; LANES];
-            let mut table = 0;
-            for (i, [o, d]) in r.iter().enumerate() {
-                let h = tracer.closest_table(*o, *d);
-                limit[i] = h.t;
-                table |= u32::from(h.is_hit()) << i;
-            }
-            let p = Packet::new((1 << r.len()) - 1, |i| (r[i][0], r[i][1]));
-            // SAFETY: `AVX` only from `primary_dispatch`'s AVX2 path.
-            let (_, tri) = unsafe { packet::closest::<AVX>(wide, tris, &p, limit) };
-            (0..r.len())
-                .filter(|&i| tri[i] != u32::MAX || table & (1 << i) != 0)
-                .count()
-        })
-        .sum()
+    // A plain loop, not an iterator chain: the chain's closures would not
+    // inherit the caller's AVX2 build.
+    let mut hits = 0;
+    for r in rays.chunks(LANES) {
+        let mut limit = [f32::INFINITY; LANES];
+        let mut table = 0;
+        for (i, [o, d]) in r.iter().enumerate() {
+            let h = tracer.closest_table(*o, *d);
+            limit[i] = h.t;
+            table |= u32::from(h.is_hit()) << i;
+        }
+        let p = Packet::new((1 << r.len()) - 1, |i| (r[i][0], r[i][1]));
+        // SAFETY: `AVX` only from `primary_dispatch`'s AVX2 path.
+        let (_, tri) = unsafe { packet::closest::<AVX>(wide, tris, &p, limit) };
+        hits += (0..r.len())
+            .filter(|&i| tri[i] != u32::MAX || table & (1 << i) != 0)
+            .count();
+    }
+    hits
 }
 
 /// Shadow rays as 8-ray packets; returns the rays blocked.
 #[inline(always)]
 fn shadow_packets<const AVX: bool>(wide: &Bvh4, tris: &[TriangleEdges], rays: &[[Vec3A; 2]]) -> usize {
-    rays.chunks(LANES)
-        .map(|r| {
-            let p = Packet::new((1 << r.len()) - 1, |i| (r[i][0], r[i][1]));
-            // SAFETY: `AVX` only from `shadow_dispatch`'s AVX2 path.
-            unsafe { packet::any_hit::<AVX>(wide, tris, &p, f32::INFINITY) }.count_ones() as usize
-        })
-        .sum()
+    let mut blocked = 0;
+    for r in rays.chunks(LANES) {
+        let p = Packet::new((1 << r.len()) - 1, |i| (r[i][0], r[i][1]));
+        // SAFETY: `AVX` only from `shadow_dispatch`'s AVX2 path.
+        blocked += unsafe { packet::any_hit::<AVX>(wide, tris, &p, f32::INFINITY) }.count_ones() as usize;
+    }
+    blocked
 }
 
 fn has_avx2() -> bool {

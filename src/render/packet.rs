@@ -96,13 +96,15 @@ fn slab8<const AVX: bool>(
     #[cfg(target_arch = "x86_64")]
     if AVX {
         // SAFETY: `AVX` is only set by callers compiled with AVX2 (see `closest`).
-        return unsafe { slab8_avx(min, max, p, t_max) };
+        let (mask, near, _) = unsafe { slab8_avx(min, max, p, t_max) };
+        return (mask, near);
     }
     #[cfg(target_arch = "x86_64")]
     {
         // SAFETY: SSE is part of the x86-64 baseline; unaligned loads of
         // four floats from [f32; 8] arrays.
-        unsafe { slab8_sse(min, max, p, t_max) }
+        let (mask, near, _) = unsafe { slab8_sse(min, max, p, t_max) };
+        (mask, near)
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
@@ -136,9 +138,15 @@ fn slab8_lanes(min: [f32; 3], max: [f32; 3], p: &Packet, t_max: &[f32; LANES]) -
 /// boxes, origins and clamped reciprocals).
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
-unsafe fn slab8_sse(min: [f32; 3], max: [f32; 3], p: &Packet, t_max: &[f32; LANES]) -> (u32, [f32; LANES]) {
+unsafe fn slab8_sse(
+    min: [f32; 3],
+    max: [f32; 3],
+    p: &Packet,
+    t_max: &[f32; LANES],
+) -> (u32, [f32; LANES], [f32; LANES]) {
     use std::arch::x86_64::*;
     let mut near = [0.0f32; LANES];
+    let mut far = [0.0f32; LANES];
     let mut mask = 0;
     // SAFETY: see `slab8`; every pointer is to four floats inside an [f32; 8].
     unsafe {
@@ -155,20 +163,31 @@ unsafe fn slab8_sse(min: [f32; 3], max: [f32; 3], p: &Packet, t_max: &[f32; LANE
                 f = _mm_min_ps(f, _mm_max_ps(t1, t2));
             }
             _mm_storeu_ps(near.as_mut_ptr().add(at), n);
+            _mm_storeu_ps(far.as_mut_ptr().add(at), f);
             mask |= (_mm_movemask_ps(_mm_cmple_ps(n, f)) as u32) << at;
         }
     }
-    (mask & p.active, near)
+    (mask & p.active, near, far)
 }
 
 /// [`slab8`] as one AVX operation per step over the eight rays (the same
-/// per-lane arithmetic as the SSE form).
+/// per-lane arithmetic as the SSE form). It inlines into the AVX2 row
+/// functions that call it; a caller compiled without AVX calls it.
+///
+/// # Safety
+/// The CPU must have AVX.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx")]
 #[inline]
-unsafe fn slab8_avx(min: [f32; 3], max: [f32; 3], p: &Packet, t_max: &[f32; LANES]) -> (u32, [f32; LANES]) {
+unsafe fn slab8_avx(
+    min: [f32; 3],
+    max: [f32; 3],
+    p: &Packet,
+    t_max: &[f32; LANES],
+) -> (u32, [f32; LANES], [f32; LANES]) {
     use std::arch::x86_64::*;
     let mut near = [0.0f32; LANES];
+    let mut far = [0.0f32; LANES];
     // SAFETY: every pointer is to eight floats of an [f32; 8].
     unsafe {
         let mut n = _mm256_setzero_ps();
@@ -182,8 +201,9 @@ unsafe fn slab8_avx(min: [f32; 3], max: [f32; 3], p: &Packet, t_max: &[f32; LANE
             f = _mm256_min_ps(f, _mm256_max_ps(t1, t2));
         }
         _mm256_storeu_ps(near.as_mut_ptr(), n);
+        _mm256_storeu_ps(far.as_mut_ptr(), f);
         let mask = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(n, f)) as u32;
-        (mask & p.active, near)
+        (mask & p.active, near, far)
     }
 }
 
@@ -291,10 +311,9 @@ pub unsafe fn closest<const AVX: bool>(
                 break;
             }
             let (min, max) = bvh.child_box(e.node as usize, e.lane as usize);
-            let mut lanes = live;
-            while lanes != 0 {
-                let r = lanes.trailing_zeros() as usize;
-                lanes &= lanes - 1;
+            if live.count_ones() == 1 {
+                // One ray: the scalar test, which stops at the first failed condition.
+                let r = live.trailing_zeros() as usize;
                 let (o, d) = (p.origin(r), p.dir(r));
                 let mut interval = None;
                 for i in child..child + count {
@@ -306,6 +325,28 @@ pub unsafe fn closest<const AVX: bool>(
                             best[r] = i;
                         }
                     }
+                }
+                continue;
+            }
+            // Several rays: each triangle against all eight lanes at once
+            // (per lane the scalar test's bits), and the hit rule per lane.
+            let (near, far) = leaf_intervals::<AVX>(min, max, p);
+            for i in child..child + count {
+                // SAFETY: `AVX` as the caller guarantees.
+                let t = unsafe { intersect8::<AVX>(&tris[i as usize], p, &best_t) };
+                let (closer, tied) = hit_lanes(&t, &best_t, &near, &far);
+                let mut take = closer & live;
+                let mut tied = tied & live;
+                while tied != 0 {
+                    let r = tied.trailing_zeros() as usize;
+                    tied &= tied - 1;
+                    take |= u32::from(i < best[r]) << r;
+                }
+                while take != 0 {
+                    let r = take.trailing_zeros() as usize;
+                    take &= take - 1;
+                    best_t[r] = t[r];
+                    best[r] = i;
                 }
             }
         }
@@ -324,6 +365,242 @@ fn leaf_interval(min: [f32; 3], max: [f32; 3], p: &Packet, r: usize) -> (f32, f3
         f = f.min(t1.max(t2));
     }
     (n, f)
+}
+
+/// [`leaf_interval`] for every lane: the rays' [near, far] in a box, far
+/// not clipped to their `t_max`. Both only feed comparisons, so the SSE
+/// form's `minps`/`maxps` (which may pick the other zero's sign) are exact.
+#[inline(always)]
+fn leaf_intervals<const AVX: bool>(min: [f32; 3], max: [f32; 3], p: &Packet) -> ([f32; LANES], [f32; LANES]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let far = [f32::INFINITY; LANES];
+        if AVX {
+            // SAFETY: `AVX` only in callers compiled with AVX2 (see `closest`).
+            let (_, near, far) = unsafe { slab8_avx(min, max, p, &far) };
+            return (near, far);
+        }
+        // SAFETY: SSE is part of the x86-64 baseline.
+        let (_, near, far) = unsafe { slab8_sse(min, max, p, &far) };
+        (near, far)
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let mut near = [0.0; LANES];
+        let mut far = [f32::INFINITY; LANES];
+        for r in 0..LANES {
+            (near[r], far[r]) = leaf_interval(min, max, p, r);
+        }
+        (near, far)
+    }
+}
+
+/// Lanes where triangle hit `t` beats the best so far inside the leaf's
+/// interval (`t < best_t`), and lanes where it ties a finite best (the
+/// caller breaks the tie by triangle index): the scalar rule of
+/// [`closest`] lane by lane.
+#[inline(always)]
+fn hit_lanes(t: &[f32; LANES], best_t: &[f32; LANES], near: &[f32; LANES], far: &[f32; LANES]) -> (u32, u32) {
+    let inside = lanes_le(near, t) & lanes_le(t, far);
+    let closer = lanes_lt(t, best_t);
+    let finite = lanes_lt(t, &[f32::INFINITY; LANES]);
+    let tied = lanes_le(t, best_t) & !closer & finite;
+    (closer & inside, tied & inside)
+}
+
+/// Lanes where `a[i] < b[i]`.
+#[inline(always)]
+fn lanes_lt(a: &[f32; LANES], b: &[f32; LANES]) -> u32 {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: SSE is part of the x86-64 baseline; loads of four floats.
+    unsafe {
+        use std::arch::x86_64::*;
+        let lo = _mm_movemask_ps(_mm_cmplt_ps(_mm_loadu_ps(a.as_ptr()), _mm_loadu_ps(b.as_ptr())));
+        let hi = _mm_movemask_ps(_mm_cmplt_ps(
+            _mm_loadu_ps(a.as_ptr().add(4)),
+            _mm_loadu_ps(b.as_ptr().add(4)),
+        ));
+        (lo | (hi << 4)) as u32
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let mut m = 0;
+        for i in 0..LANES {
+            m |= u32::from(a[i] < b[i]) << i;
+        }
+        m
+    }
+}
+
+/// [`TriangleEdges::intersect`] of one triangle against all eight rays,
+/// each lane with its own `t_max`: per lane the same bits (the same
+/// products, sums and division in the same order, never fused; the scalar
+/// test's early exits become masks with the same NaN behaviour).
+///
+/// # Safety
+/// With `AVX`, the CPU must have AVX (see [`closest`]).
+#[inline(always)]
+#[allow(clippy::needless_range_loop)] // lanes index several arrays
+unsafe fn intersect8<const AVX: bool>(tri: &TriangleEdges, p: &Packet, t_max: &[f32; LANES]) -> [f32; LANES] {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let mut t = [0.0; LANES];
+        if AVX {
+            // SAFETY: the caller guarantees AVX.
+            unsafe { intersect8_avx(tri, p, t_max, &mut t) };
+        } else {
+            // SAFETY: SSE2 is part of the x86-64 baseline.
+            unsafe {
+                intersect4_sse(tri, p, t_max, 0, &mut t);
+                intersect4_sse(tri, p, t_max, 4, &mut t);
+            }
+        }
+        t
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        std::array::from_fn(|r| tri.intersect(p.origin(r), p.dir(r), t_max[r]))
+    }
+}
+
+/// Möller–Trumbore over lanes, written once for SSE and AVX registers: `$v`
+/// is the register type's operations (`set1`, `load`, `add`, `sub`, `mul`,
+/// `div`, the compares and `select`).
+macro_rules! moller_trumbore {
+    ($tri:expr, $p:expr, $t_max:expr, $at:expr, $out:expr,
+     $set1:ident, $load:ident, $store:ident, $add:ident, $sub:ident, $mul:ident, $div:ident,
+     $and:ident, $andnot:ident, $or:ident,
+     $neq_uq:expr, $ge_oq:expr, $le_oq:expr, $nlt_uq:expr, $ngt_uq:expr, $gt_oq:expr) => {{
+        let tri = $tri;
+        let p = $p;
+        let at = $at;
+        // No closures here: a closure that is not inlined would compile
+        // without AVX and call every intrinsic out of line.
+        let (v0, e1, e2) = (
+            [$set1(tri.v0.x), $set1(tri.v0.y), $set1(tri.v0.z)],
+            [$set1(tri.e1.x), $set1(tri.e1.y), $set1(tri.e1.z)],
+            [$set1(tri.e2.x), $set1(tri.e2.y), $set1(tri.e2.z)],
+        );
+        let o = [
+            $load(p.o[0].as_ptr().add(at)),
+            $load(p.o[1].as_ptr().add(at)),
+            $load(p.o[2].as_ptr().add(at)),
+        ];
+        let d = [
+            $load(p.d[0].as_ptr().add(at)),
+            $load(p.d[1].as_ptr().add(at)),
+            $load(p.d[2].as_ptr().add(at)),
+        ];
+        // glam's cross and dot: x = a.y*b.z - a.z*b.y, ...; (x*x' + y*y') + z*z'.
+        macro_rules! cross {
+            ($a:expr, $b:expr) => {{
+                let (a, b) = ($a, $b);
+                [
+                    $sub($mul(a[1], b[2]), $mul(a[2], b[1])),
+                    $sub($mul(a[2], b[0]), $mul(a[0], b[2])),
+                    $sub($mul(a[0], b[1]), $mul(a[1], b[0])),
+                ]
+            }};
+        }
+        macro_rules! dot {
+            ($a:expr, $b:expr) => {{
+                let (a, b) = ($a, $b);
+                $add($add($mul(a[0], b[0]), $mul(a[1], b[1])), $mul(a[2], b[2]))
+            }};
+        }
+        let pv = cross!(d, e2);
+        let det = dot!(e1, pv);
+        let inv_det = $div($set1(1.0), det);
+        let s = [$sub(o[0], v0[0]), $sub(o[1], v0[1]), $sub(o[2], v0[2])];
+        let u = $mul(dot!(s, pv), inv_det);
+        let q = cross!(s, e1);
+        let v = $mul(dot!(d, q), inv_det);
+        let t = $mul(dot!(e2, q), inv_det);
+        let (zero, one) = ($set1(0.0), $set1(1.0));
+        let t_max = $load($t_max.as_ptr().add(at));
+        // The scalar test continues where: det != 0 (true on NaN), 0 <= u
+        // <= 1 (false on NaN), !(v < 0), !(u + v > 1) (true on NaN),
+        // 0 < t <= t_max.
+        let ok = $and(
+            $and(
+                $and($neq_uq(det, zero), $ge_oq(u, zero)),
+                $and($le_oq(u, one), $nlt_uq(v, zero)),
+            ),
+            $and($and($ngt_uq($add(u, v), one), $gt_oq(t, zero)), $le_oq(t, t_max)),
+        );
+        let result = $or($and(ok, t), $andnot(ok, $set1(f32::INFINITY)));
+        $store($out.as_mut_ptr().add(at), result);
+    }};
+}
+
+/// [`intersect8`] for lanes `at..at + 4` in SSE2.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn intersect4_sse(tri: &TriangleEdges, p: &Packet, t_max: &[f32; LANES], at: usize, out: &mut [f32; LANES]) {
+    use std::arch::x86_64::*;
+    // SAFETY: SSE2 is the x86-64 baseline; every pointer is to four floats
+    // inside an [f32; 8] (`at` is 0 or 4).
+    unsafe {
+        moller_trumbore!(
+            tri,
+            p,
+            t_max,
+            at,
+            out,
+            _mm_set1_ps,
+            _mm_loadu_ps,
+            _mm_storeu_ps,
+            _mm_add_ps,
+            _mm_sub_ps,
+            _mm_mul_ps,
+            _mm_div_ps,
+            _mm_and_ps,
+            _mm_andnot_ps,
+            _mm_or_ps,
+            _mm_cmpneq_ps,
+            _mm_cmpge_ps,
+            _mm_cmple_ps,
+            _mm_cmpnlt_ps,
+            _mm_cmpngt_ps,
+            _mm_cmpgt_ps
+        );
+    }
+}
+
+/// [`intersect8`] in one AVX register (inlined into the AVX2 row
+/// functions, as [`slab8_avx`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+#[inline]
+unsafe fn intersect8_avx(tri: &TriangleEdges, p: &Packet, t_max: &[f32; LANES], out: &mut [f32; LANES]) {
+    use std::arch::x86_64::*;
+    // SAFETY: the caller guarantees AVX; every pointer is to eight floats
+    // of an [f32; 8].
+    unsafe {
+        moller_trumbore!(
+            tri,
+            p,
+            t_max,
+            0,
+            out,
+            _mm256_set1_ps,
+            _mm256_loadu_ps,
+            _mm256_storeu_ps,
+            _mm256_add_ps,
+            _mm256_sub_ps,
+            _mm256_mul_ps,
+            _mm256_div_ps,
+            _mm256_and_ps,
+            _mm256_andnot_ps,
+            _mm256_or_ps,
+            _mm256_cmp_ps::<_CMP_NEQ_UQ>,
+            _mm256_cmp_ps::<_CMP_GE_OQ>,
+            _mm256_cmp_ps::<_CMP_LE_OQ>,
+            _mm256_cmp_ps::<_CMP_NLT_UQ>,
+            _mm256_cmp_ps::<_CMP_NGT_UQ>,
+            _mm256_cmp_ps::<_CMP_GT_OQ>
+        );
+    }
 }
 
 /// Which rays of a packet hit any triangle in (0, t_max): a bit per lane —
@@ -367,14 +644,21 @@ pub unsafe fn any_hit<const AVX: bool>(bvh: &Bvh4, tris: &[TriangleEdges], p: &P
                 sp += 1;
                 continue;
             }
-            let mut lanes = mask;
-            while lanes != 0 {
-                let r = lanes.trailing_zeros() as usize;
-                lanes &= lanes - 1;
+            if mask.count_ones() == 1 {
+                let r = mask.trailing_zeros() as usize;
                 let (o, d) = (p.origin(r), p.dir(r));
+                if (child..child + count).any(|i| tris[i as usize].intersect(o, d, t_max) < t_max) {
+                    blocked |= 1 << r;
+                }
+            } else {
+                let mut open = mask;
                 for i in child..child + count {
-                    if tris[i as usize].intersect(o, d, t_max) < t_max {
-                        blocked |= 1 << r;
+                    // SAFETY: `AVX` as the caller guarantees.
+                    let t = unsafe { intersect8::<AVX>(&tris[i as usize], p, &limit) };
+                    let hit = lanes_lt(&t, &limit) & open;
+                    blocked |= hit;
+                    open &= !hit;
+                    if open == 0 {
                         break;
                     }
                 }
@@ -486,12 +770,12 @@ mod tests {
                 }
             });
             // SAFETY: SSE is part of the x86-64 baseline.
-            let (ma, na) = unsafe { slab8_sse(min, max, &p, &t_max) };
+            let (ma, na, _) = unsafe { slab8_sse(min, max, &p, &t_max) };
             let (mb, nb) = slab8_lanes(min, max, &p, &t_max);
             assert_eq!(ma, mb, "box {k}");
             if is_x86_feature_detected!("avx") {
                 // SAFETY: the CPU has AVX.
-                let (mc, nc) = unsafe { slab8_avx(min, max, &p, &t_max) };
+                let (mc, nc, _) = unsafe { slab8_avx(min, max, &p, &t_max) };
                 assert_eq!(mc, mb, "box {k}");
                 for i in 0..LANES {
                     if mc & (1 << i) != 0 {
@@ -513,6 +797,57 @@ mod tests {
             assert_eq!(lanes_le(&x, &y), expected);
         }
         assert!(hits > 10_000, "{hits}");
+    }
+
+    /// Lane by lane the scalar test's bits, in both register forms: random
+    /// triangles and rays, rays in the triangle's plane (det 0), through
+    /// its vertices and edges, tiny and huge triangles, and per-lane t_max
+    /// at, below and above the hit.
+    #[test]
+    fn intersect8_matches_the_scalar_test_bit_for_bit() {
+        let mut rng = Rng::new(9);
+        let mut hits = 0;
+        for k in 0..40_000usize {
+            let scale = [1e-4f32, 1.0, 30.0][k % 3];
+            let mut v = || {
+                Vec3A::new(
+                    rng.uniform_f32(-1.0, 1.0),
+                    rng.uniform_f32(-1.0, 1.0),
+                    rng.uniform_f32(-1.0, 1.0),
+                )
+            };
+            let corners = [v() * scale, v() * scale, v() * scale];
+            let tri = TriangleEdges::new(&corners);
+            let target = [corners[0], (corners[0] + corners[1]) * 0.5, v() * 0.2 * scale];
+            let eye = v() * 2.0 * scale;
+            let p = Packet::new(0xff, |i| match i {
+                // In the triangle's plane: det is 0 or nearly.
+                0 => (corners[0] - tri.e1, tri.e1),
+                // Through a vertex, an edge's midpoint, the centroid.
+                1 | 2 => (eye, target[i - 1] - eye),
+                3 => (eye, (corners[0] + corners[1] + corners[2]) / 3.0 - eye),
+                _ => (eye, target[2] + v() * 0.3 * scale - eye),
+            });
+            let exact: [f32; LANES] = std::array::from_fn(|r| tri.intersect(p.origin(r), p.dir(r), f32::INFINITY));
+            let t_max: [f32; LANES] = std::array::from_fn(|r| match (k + r) % 4 {
+                0 => f32::INFINITY,
+                1 => exact[r],
+                2 => f32::from_bits(exact[r].to_bits().wrapping_sub(1)),
+                _ => rng.uniform_f32(0.0, 3.0) * scale,
+            });
+            let expected: [f32; LANES] = std::array::from_fn(|r| tri.intersect(p.origin(r), p.dir(r), t_max[r]));
+            // SAFETY: without AVX.
+            let sse = unsafe { intersect8::<false>(&tri, &p, &t_max) };
+            assert_eq!(sse.map(f32::to_bits), expected.map(f32::to_bits), "case {k}");
+            #[cfg(target_arch = "x86_64")]
+            if is_x86_feature_detected!("avx") {
+                // SAFETY: the CPU has AVX.
+                let avx = unsafe { intersect8::<true>(&tri, &p, &t_max) };
+                assert_eq!(avx.map(f32::to_bits), expected.map(f32::to_bits), "case {k}");
+            }
+            hits += expected.iter().filter(|t| t.is_finite()).count();
+        }
+        assert!(hits > 50_000, "{hits}");
     }
 
     /// A fixed pseudo-random value in [0, 1) per (packet, lane).
