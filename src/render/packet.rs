@@ -1,11 +1,14 @@
 //! Packets of eight rays traced together through the 4-wide BVH: each
 //! node's four boxes are tested against all eight rays (eight lanes per
 //! box, which the compiler turns into 256-bit operations in the tracer's
-//! AVX2 build), so neighbouring pixels share node fetches and box tests.
+//! AVX2 build), so neighbouring pixels share node fetches and box tests;
+//! in a leaf, each triangle is tested against all the live rays at once
+//! ([`intersect8`]).
 //!
 //! Every ray's answer is the one [`Bvh4::closest`] / [`Bvh4::any_hit`]
 //! gives it alone, bit for bit: per ray, the box tests are the same slab
-//! arithmetic, the triangle test is [`TriangleEdges::intersect`] and a hit
+//! arithmetic, the triangle test is [`TriangleEdges::intersect`]'s
+//! arithmetic (lane by lane in [`intersect8`]) and a hit
 //! counts by the same rule (inside its leaf box's interval, smallest t,
 //! then smallest index), which no culling order can change.
 
