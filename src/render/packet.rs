@@ -213,22 +213,37 @@ unsafe fn slab8_avx(
 /// Lanes where `a[i] <= b[i]`.
 #[inline(always)]
 fn lanes_le(a: &[f32; LANES], b: &[f32; LANES]) -> u32 {
+    lanes_below::<true>(a, b)
+}
+
+/// Lanes where `a[i] < b[i]`.
+#[inline(always)]
+fn lanes_lt(a: &[f32; LANES], b: &[f32; LANES]) -> u32 {
+    lanes_below::<false>(a, b)
+}
+
+/// Lanes where `a[i] <= b[i]` (`INCLUSIVE`) or `a[i] < b[i]`.
+#[inline(always)]
+fn lanes_below<const INCLUSIVE: bool>(a: &[f32; LANES], b: &[f32; LANES]) -> u32 {
     #[cfg(target_arch = "x86_64")]
     // SAFETY: SSE is part of the x86-64 baseline; loads of four floats.
     unsafe {
         use std::arch::x86_64::*;
-        let lo = _mm_movemask_ps(_mm_cmple_ps(_mm_loadu_ps(a.as_ptr()), _mm_loadu_ps(b.as_ptr())));
-        let hi = _mm_movemask_ps(_mm_cmple_ps(
-            _mm_loadu_ps(a.as_ptr().add(4)),
-            _mm_loadu_ps(b.as_ptr().add(4)),
-        ));
-        (lo | (hi << 4)) as u32
+        let half = |at: usize| {
+            let (x, y) = (_mm_loadu_ps(a.as_ptr().add(at)), _mm_loadu_ps(b.as_ptr().add(at)));
+            _mm_movemask_ps(if INCLUSIVE {
+                _mm_cmple_ps(x, y)
+            } else {
+                _mm_cmplt_ps(x, y)
+            }) as u32
+        };
+        half(0) | (half(4) << 4)
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
         let mut m = 0;
         for i in 0..LANES {
-            m |= u32::from(a[i] <= b[i]) << i;
+            m |= u32::from(if INCLUSIVE { a[i] <= b[i] } else { a[i] < b[i] }) << i;
         }
         m
     }
@@ -409,30 +424,6 @@ fn hit_lanes(t: &[f32; LANES], best_t: &[f32; LANES], near: &[f32; LANES], far: 
     let finite = lanes_lt(t, &[f32::INFINITY; LANES]);
     let tied = lanes_le(t, best_t) & !closer & finite;
     (closer & inside, tied & inside)
-}
-
-/// Lanes where `a[i] < b[i]`.
-#[inline(always)]
-fn lanes_lt(a: &[f32; LANES], b: &[f32; LANES]) -> u32 {
-    #[cfg(target_arch = "x86_64")]
-    // SAFETY: SSE is part of the x86-64 baseline; loads of four floats.
-    unsafe {
-        use std::arch::x86_64::*;
-        let lo = _mm_movemask_ps(_mm_cmplt_ps(_mm_loadu_ps(a.as_ptr()), _mm_loadu_ps(b.as_ptr())));
-        let hi = _mm_movemask_ps(_mm_cmplt_ps(
-            _mm_loadu_ps(a.as_ptr().add(4)),
-            _mm_loadu_ps(b.as_ptr().add(4)),
-        ));
-        (lo | (hi << 4)) as u32
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        let mut m = 0;
-        for i in 0..LANES {
-            m |= u32::from(a[i] < b[i]) << i;
-        }
-        m
-    }
 }
 
 /// [`TriangleEdges::intersect`] of one triangle against all eight rays,
@@ -798,6 +789,10 @@ mod tests {
             );
             let expected = (0..LANES).fold(0, |m, i| m | (u32::from(x[i] <= y[i]) << i));
             assert_eq!(lanes_le(&x, &y), expected);
+            let strict = (0..LANES).fold(0, |m, i| m | (u32::from(x[i] < y[i]) << i));
+            assert_eq!(lanes_lt(&x, &y), strict);
+            assert_eq!(lanes_lt(&x, &x), 0);
+            assert_eq!(lanes_le(&x, &x), 0xff);
         }
         assert!(hits > 10_000, "{hits}");
     }
