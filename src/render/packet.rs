@@ -63,11 +63,14 @@ impl Packet {
         p
     }
 
+    // Lane accessors for the portable triangle test and the tests.
+    #[cfg_attr(target_arch = "x86_64", allow(dead_code))]
     #[inline(always)]
     fn origin(&self, i: usize) -> Vec3A {
         Vec3A::new(self.o[0][i], self.o[1][i], self.o[2][i])
     }
 
+    #[cfg_attr(target_arch = "x86_64", allow(dead_code))]
     #[inline(always)]
     fn dir(&self, i: usize) -> Vec3A {
         Vec3A::new(self.d[0][i], self.d[1][i], self.d[2][i])
@@ -329,25 +332,9 @@ pub unsafe fn closest<const AVX: bool>(
                 break;
             }
             let (min, max) = bvh.child_box(e.node as usize, e.lane as usize);
-            if live.count_ones() == 1 {
-                // One ray: the scalar test, which stops at the first failed condition.
-                let r = live.trailing_zeros() as usize;
-                let (o, d) = (p.origin(r), p.dir(r));
-                let mut interval = None;
-                for i in child..child + count {
-                    let t = tris[i as usize].intersect(o, d, best_t[r]);
-                    if t < best_t[r] || (t == best_t[r] && i < best[r] && t != f32::INFINITY) {
-                        let (near, far) = *interval.get_or_insert_with(|| leaf_interval(min, max, p, r));
-                        if near <= t && t <= far {
-                            best_t[r] = t;
-                            best[r] = i;
-                        }
-                    }
-                }
-                continue;
-            }
-            // Several rays: each triangle against all eight lanes at once
-            // (per lane the scalar test's bits), and the hit rule per lane.
+            // Each triangle against all eight lanes at once (per lane the
+            // scalar test's bits; even for one live ray this measured
+            // faster than the scalar test), and the hit rule per lane.
             let (near, far) = leaf_intervals::<AVX>(min, max, p);
             for i in child..child + count {
                 // SAFETY: `AVX` as the caller guarantees.
@@ -371,7 +358,9 @@ pub unsafe fn closest<const AVX: bool>(
     }
 }
 
-/// The interval of ray `r` in a box: the arithmetic of `bvh::box_interval`.
+/// The interval of ray `r` in a box: the arithmetic of `bvh::box_interval`
+/// (the reference for [`leaf_intervals`]).
+#[cfg_attr(target_arch = "x86_64", allow(dead_code))]
 #[inline(always)]
 fn leaf_interval(min: [f32; 3], max: [f32; 3], p: &Packet, r: usize) -> (f32, f32) {
     let mut n = 0.0f32;
@@ -638,23 +627,15 @@ pub unsafe fn any_hit<const AVX: bool>(bvh: &Bvh4, tris: &[TriangleEdges], p: &P
                 sp += 1;
                 continue;
             }
-            if mask.count_ones() == 1 {
-                let r = mask.trailing_zeros() as usize;
-                let (o, d) = (p.origin(r), p.dir(r));
-                if (child..child + count).any(|i| tris[i as usize].intersect(o, d, t_max) < t_max) {
-                    blocked |= 1 << r;
-                }
-            } else {
-                let mut open = mask;
-                for i in child..child + count {
-                    // SAFETY: `AVX` as the caller guarantees.
-                    let t = unsafe { intersect8::<AVX>(&tris[i as usize], p, &limit) };
-                    let hit = lanes_lt(&t, &limit) & open;
-                    blocked |= hit;
-                    open &= !hit;
-                    if open == 0 {
-                        break;
-                    }
+            let mut open = mask;
+            for i in child..child + count {
+                // SAFETY: `AVX` as the caller guarantees.
+                let t = unsafe { intersect8::<AVX>(&tris[i as usize], p, &limit) };
+                let hit = lanes_lt(&t, &limit) & open;
+                blocked |= hit;
+                open &= !hit;
+                if open == 0 {
+                    break;
                 }
             }
             if blocked & p.active == p.active {
@@ -776,6 +757,15 @@ mod tests {
                         assert_eq!(nc[i].to_bits(), nb[i].to_bits());
                     }
                 }
+            }
+            // The leaf intervals (unclipped far) against the per-ray form;
+            // they feed only comparisons, so values, not zero signs.
+            let (near, far) = leaf_intervals::<false>(min, max, &p);
+            for i in 0..LANES {
+                assert_eq!((near[i], far[i]), leaf_interval(min, max, &p, i), "box {k} lane {i}");
+            }
+            if is_x86_feature_detected!("avx") {
+                assert_eq!(leaf_intervals::<true>(min, max, &p), (near, far), "box {k}");
             }
             hits += ma.count_ones();
             for i in 0..LANES {
