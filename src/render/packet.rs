@@ -423,7 +423,6 @@ fn hit_lanes(t: &[f32; LANES], best_t: &[f32; LANES], near: &[f32; LANES], far: 
 /// # Safety
 /// With `AVX`, the CPU must have AVX (see [`closest`]).
 #[inline(always)]
-#[allow(clippy::needless_range_loop)] // lanes index several arrays
 unsafe fn intersect8<const AVX: bool>(tri: &TriangleEdges, p: &Packet, t_max: &[f32; LANES]) -> [f32; LANES] {
     #[cfg(target_arch = "x86_64")]
     {
@@ -446,9 +445,10 @@ unsafe fn intersect8<const AVX: bool>(tri: &TriangleEdges, p: &Packet, t_max: &[
     }
 }
 
-/// Möller–Trumbore over lanes, written once for SSE and AVX registers: `$v`
-/// is the register type's operations (`set1`, `load`, `add`, `sub`, `mul`,
-/// `div`, the compares and `select`).
+/// Möller–Trumbore over lanes, written once for SSE and AVX registers: the
+/// register type's operations are passed in (broadcast, load, store,
+/// arithmetic, bitwise and/andnot/or, and the six compares with the
+/// scalar test's NaN behaviour); the result goes to `$out[$at..]`.
 macro_rules! moller_trumbore {
     ($tri:expr, $p:expr, $t_max:expr, $at:expr, $out:expr,
      $set1:ident, $load:ident, $store:ident, $add:ident, $sub:ident, $mul:ident, $div:ident,
