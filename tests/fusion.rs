@@ -436,6 +436,90 @@ fn separate_calls_equal_one_call_and_reuse_is_exact() {
     assert_ne!(moved, first);
 }
 
+/// A label layer over a map's geometry gives the bits of a separate map
+/// fused with the layer's alpha (the benchmark's alpha study relies on it),
+/// and refuses a map of another size.
+#[test]
+fn label_layers_equal_separate_maps_with_their_alpha() {
+    let s = scene(6);
+    let tracer = CpuTracer::new(World::build(&s).unwrap());
+    let k = Intrinsics::from_fov(160, 120, 60.0, 45.0);
+    let grid = Grid::square(s.map.x_min, s.map.y_min, s.map.size, 257);
+    let config = |alpha| FusionConfig {
+        alpha,
+        ..FusionConfig::default()
+    };
+    let alphas = [0.0, 100.0, 3000.0];
+    let mut main = HeightMapFusion::new(grid, config(1.0));
+    let mut layers: Vec<_> = alphas.iter().map(|&a| main.label_layer(a)).collect();
+    let mut separate: Vec<_> = alphas.iter().map(|&a| HeightMapFusion::new(grid, config(a))).collect();
+    for (i, pose) in view_poses(&s, 8).iter().enumerate() {
+        let frame = tracer.render_view(&k, pose, 1, 1, i as u32);
+        // Soft labels, so that the decay matters; every third frame is
+        // geometry only, as between the benchmark's keyframes.
+        let probs: Vec<f32> = one_hot(&frame.labels).iter().map(|p| 0.1 + 0.6 * p).collect();
+        let probs = (i % 3 != 2).then_some(&probs[..]);
+        let input = FrameInput {
+            intrinsics: &k,
+            pose,
+            depth: &frame.depth,
+            rgb: Some(&frame.rgb),
+        };
+        main.integrate_depth(&input).unwrap();
+        if let Some(p) = probs {
+            main.integrate_labels(&input, p).unwrap();
+            main.integrate_layer_labels(&mut layers, &input, p).unwrap();
+        }
+        for map in &mut separate {
+            map.integrate(&input, probs).unwrap();
+        }
+    }
+    let bits = |lp: &[f32; 4]| lp.map(f32::to_bits);
+    for (layer, map) in layers.iter().zip(&separate) {
+        assert_eq!(
+            map.heights().iter().map(|h| h.to_bits()).collect::<Vec<_>>(),
+            main.heights().iter().map(|h| h.to_bits()).collect::<Vec<_>>()
+        );
+        for v in 0..grid.len() {
+            assert_eq!(
+                bits(layer.log_posterior(v)),
+                bits(map.log_posterior(v)),
+                "alpha {} vertex {v}",
+                layer.alpha
+            );
+        }
+        assert_eq!(main.layer_labels(layer), map.labels());
+    }
+    // The alphas give different posteriors (the comparison above can fail).
+    let differ = (0..grid.len())
+        .filter(|&v| bits(layers[0].log_posterior(v)) != bits(layers[2].log_posterior(v)))
+        .count();
+    assert!(differ > 1000, "{differ} vertices differ between alpha 0 and 3000");
+
+    let other = HeightMapFusion::new(Grid::square(s.map.x_min, s.map.y_min, s.map.size, 129), config(1.0));
+    let mut foreign = [main.label_layer(1.0), other.label_layer(1.0)];
+    let frame = tracer.render_view(&k, &view_poses(&s, 1)[0], 1, 1, 0);
+    let input = FrameInput {
+        intrinsics: &k,
+        pose: &view_poses(&s, 1)[0],
+        depth: &frame.depth,
+        rgb: None,
+    };
+    let err = main
+        .integrate_layer_labels(&mut foreign[..], &input, &one_hot(&frame.labels))
+        .unwrap_err();
+    assert!(
+        matches!(
+            err,
+            FusionError::Size {
+                what: "label layer",
+                ..
+            }
+        ),
+        "{err}"
+    );
+}
+
 /// A TUM file read as plain text: (timestamp, translation) per line.
 fn tum_translations(path: &Path) -> Vec<(f64, [f64; 3])> {
     std::fs::read_to_string(path)

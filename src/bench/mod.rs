@@ -106,12 +106,19 @@ pub struct BenchInfo {
 
 const INFO_FILE: &str = "bench.json";
 
-/// Rough cost of each step on this project's 2-core reference machine at
-/// its normal speed (measured with `viewmap bench --preset quick`).
-const EST_RENDER_MS_PER_SPP: f64 = 10.5;
-const EST_FORWARD_MS: f64 = 45.0;
-const EST_FUSION_MS: f64 = 3.0;
-const EST_MAP_LABEL_S: f64 = 0.9;
+/// Rough cost of each step on this project's 2-core reference machine in
+/// one of its slow hours (2026-12-18, when the sgemm yardstick ran at 69
+/// GFLOP/s against 183-187 in quiet hours), from the per-step timings of
+/// `viewmap bench --preset paper` scenes; quiet hours run up to 2x faster.
+const EST_RENDER_MS_PER_SPP: f64 = 8.0;
+const EST_FORWARD_MS: f64 = 44.0;
+/// Correspondence and geometry update of one map, per frame.
+const EST_GEOMETRY_MS: f64 = 3.5;
+/// One label pass (a map's own posterior or an alpha layer), per keyframe.
+const EST_LABEL_MS: f64 = 7.0;
+const EST_MAP_LABEL_S: f64 = 1.0;
+/// A noise cell's final map labelling, admission and scores.
+const EST_CELL_SCORE_S: f64 = 1.3;
 /// A depth sensor model on one 320x240 frame (`cargo bench --bench path`).
 fn est_sensor_ms(sensor: DepthSensor) -> f64 {
     match sensor {
@@ -123,8 +130,9 @@ fn est_sensor_ms(sensor: DepthSensor) -> f64 {
     }
 }
 
-/// Estimated wall time (seconds) of `scenes` scenes of this setup.
-pub fn estimate_seconds(setup: &BenchSetup, scenes: usize) -> f64 {
+/// Estimated wall time (seconds) of `scenes` scenes of this setup, of
+/// which `noise_scenes` run the noise study.
+pub fn estimate_seconds(setup: &BenchSetup, scenes: usize, noise_scenes: usize) -> f64 {
     let b = &setup.bench;
     let frames = f64::from(b.frames);
     let keyframes = (frames / f64::from(b.keyframe_every)).ceil();
@@ -133,22 +141,22 @@ pub fn estimate_seconds(setup: &BenchSetup, scenes: usize) -> f64 {
     let cells =
         (b.pose_noise_t_m.len() * b.depth_noise_m.len()).saturating_sub(1) as f64 * f64::from(b.noise_seeds) + sensors;
     let depth_inputs = (b.depth_noise_m.len().saturating_sub(1) as u32 * b.noise_seeds) as f64 + sensors;
-    let noise_share = b.noise_scenes.len() as f64 / scenes.max(1) as f64;
     // Map labellings from about 55 % of the trajectory on (where coverage
     // usually reaches 99 %), plus the last frame.
     let map_labellings =
         ((frames * 0.45 / f64::from(b.map_eval_every)).ceil() + 1.0) * if b.map_tiled { 2.0 } else { 1.0 };
     let hybrid_passes = (frames / f64::from(b.hybrid_every)).ceil();
+    let map_frame_s = |label_passes: f64| (frames * EST_GEOMETRY_MS + keyframes * EST_LABEL_MS * label_passes) / 1e3;
+    // The alpha layers share the main map's geometry.
     let per_scene = frames * EST_RENDER_MS_PER_SPP * f64::from(b.view_spp) / 1e3
         + keyframes * EST_FORWARD_MS / 1e3
-        + frames * EST_FUSION_MS * (1.0 + b.alphas.len() as f64) / 1e3
-        + (map_labellings + hybrid_passes) * EST_MAP_LABEL_S
-        + noise_share
-            * (frames * EST_FUSION_MS * cells / 1e3
-                + keyframes * depth_inputs * EST_FORWARD_MS / 1e3
-                + frames * sensor_ms / 1e3
-                + cells * EST_MAP_LABEL_S);
-    per_scene * scenes as f64
+        + map_frame_s(1.0 + b.alphas.len() as f64)
+        + (map_labellings + hybrid_passes) * EST_MAP_LABEL_S;
+    let per_noise_scene = cells * map_frame_s(1.0)
+        + keyframes * depth_inputs * EST_FORWARD_MS / 1e3
+        + frames * sensor_ms / 1e3
+        + cells * EST_CELL_SCORE_S;
+    per_scene * scenes as f64 + per_noise_scene * noise_scenes.min(scenes) as f64
 }
 
 fn model_info(view: &Path, map: &Path) -> Result<results::ModelInfo> {
@@ -272,9 +280,10 @@ pub fn run(options: &BenchOptions, backend: &ResolvedBackend) -> Result<BenchOut
         .collect();
     let skipped = mine.len() - todo.len();
     if !options.quiet {
-        let est = estimate_seconds(&setup, todo.len());
+        let noise = todo.iter().filter(|(p, _)| bench.noise_scenes.contains(p)).count();
+        let est = estimate_seconds(&setup, todo.len(), noise);
         eprintln!(
-            "bench: {} of {} scenes to run ({} already complete), {} frames each; estimated {:.1} min on the 2-core reference machine at its normal speed",
+            "bench: {} of {} scenes to run ({} already complete), {} frames each; estimated {:.1} min on the 2-core reference machine in a slow hour (quiet hours run up to 2x faster)",
             todo.len(),
             list.len(),
             skipped,

@@ -25,6 +25,7 @@ use std::path::Path;
 use std::time::Instant;
 
 use indicatif::ProgressBar;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::protocol::{BenchConfig, ViewLabels};
@@ -33,7 +34,7 @@ use crate::config::Config;
 use crate::dataset::fused::{TRAJECTORY_VIEW_BASE, one_hot};
 use crate::error::{Error, Result};
 use crate::fusion::noise::NoiseConfig;
-use crate::fusion::{FrameInput, FusionConfig, HeightMapFusion};
+use crate::fusion::{FrameInput, FusionConfig, HeightMapFusion, LabelLayer};
 use crate::geometry::{Grid, Intrinsics, Pose};
 use crate::io::{preview, write_atomic};
 use crate::metrics::{Confusion, away_from_label_boundaries};
@@ -158,6 +159,19 @@ pub struct SceneTimings {
     pub map_tiled_ms: Vec<f64>,
     /// Hybrid pass (labelling and admission), per pass (ms).
     pub hybrid_pass_ms: Vec<f64>,
+    /// The alpha study's label layers, per keyframe (ms).
+    #[serde(default)]
+    pub alpha_layers_ms: Vec<f64>,
+    /// The noise study's inputs (noisy depth, the sensor models, and the
+    /// view network on each), per frame of a noise scene (ms).
+    #[serde(default)]
+    pub noise_inputs_ms: Vec<f64>,
+    /// The noise study's fusion lanes, per frame of a noise scene (ms).
+    #[serde(default)]
+    pub noise_lanes_ms: Vec<f64>,
+    /// The noise lanes' final labelling and scores, per noise scene (s).
+    #[serde(default)]
+    pub noise_scoring_s: f64,
     /// Wall time of the whole scene, noise and alpha lanes included.
     pub wall_s: f64,
 }
@@ -310,9 +324,13 @@ fn masked(probs: &[f32], mask: &[bool]) -> Vec<f32> {
 /// the network skipped, and an arg-max of a uniform posterior would label
 /// such vertices "surface" by accident).
 pub fn view_labels(fusion: &HeightMapFusion) -> Vec<u8> {
-    let mut labels = fusion.labels();
+    unlabelled_as_none(fusion.labels(), |v| fusion.log_posterior(v))
+}
+
+/// `labels` with `NO_LABEL` where the posterior is still uniform.
+fn unlabelled_as_none<'a>(mut labels: Vec<u8>, log_posterior: impl Fn(usize) -> &'a [f32; NUM_CLASSES]) -> Vec<u8> {
     for (v, l) in labels.iter_mut().enumerate() {
-        let lp = fusion.log_posterior(v);
+        let lp = log_posterior(v);
         if lp.iter().all(|x| *x == lp[0]) {
             *l = NO_LABEL;
         }
@@ -430,22 +448,9 @@ pub fn run_scene(
     let (w, h) = (k.width as usize, k.height as usize);
     let fusion_config = ctx.config.fusion.clone();
     let mut main = HeightMapFusion::new(grid, fusion_config.clone());
-    let mut alpha_lanes: Vec<(f64, HeightMapFusion)> = bench
-        .alphas
-        .iter()
-        .map(|&a| {
-            (
-                a,
-                HeightMapFusion::new(
-                    grid,
-                    FusionConfig {
-                        alpha: a,
-                        ..fusion_config.clone()
-                    },
-                ),
-            )
-        })
-        .collect();
+    // The alpha study: label layers over the main run's geometry, which
+    // does not depend on alpha (the bits of a separate map per alpha).
+    let mut alpha_layers: Vec<LabelLayer> = bench.alphas.iter().map(|&a| main.label_layer(a)).collect();
     // Noise lanes: every cell of the grid but the noise-free one, per seed.
     let mut depth_inputs: Vec<DepthInput> = Vec::new();
     let mut noise_lanes: Vec<NoiseLane> = Vec::new();
@@ -583,10 +588,19 @@ pub fn run_scene(
                 timings.semantic_fusion_ms.push(ms);
                 view_compute += ms + timings.segmentation_ms.last().copied().unwrap_or(0.0);
             }
-            for (_, lane) in &mut alpha_lanes {
-                lane.integrate(&input, probs.as_deref()).map_err(fusion_error)?;
+            if let Some(p) = &probs
+                && !alpha_layers.is_empty()
+            {
+                let t0 = Instant::now();
+                main.integrate_layer_labels(&mut alpha_layers, &input, p)
+                    .map_err(fusion_error)?;
+                timings.alpha_layers_ms.push(t0.elapsed().as_secs_f64() * 1e3);
             }
-            for d in &mut depth_inputs {
+            let t0 = Instant::now();
+            // The noise study's inputs and lanes are independent of each
+            // other: each is computed in parallel with the rest (its bits do
+            // not depend on the schedule).
+            depth_inputs.par_iter_mut().for_each(|d| {
                 match d.source {
                     DepthSource::Gaussian(noise) => {
                         d.depth.clone_from(&frame.depth);
@@ -609,8 +623,12 @@ pub fn run_scene(
                     }
                 }
                 d.probs = key.then(|| view_probs(ctx, w, h, &frame.rgb, &d.depth, &frame.labels));
+            });
+            if !depth_inputs.is_empty() {
+                timings.noise_inputs_ms.push(t0.elapsed().as_secs_f64() * 1e3);
             }
-            for lane in &mut noise_lanes {
+            let t0 = Instant::now();
+            noise_lanes.par_iter_mut().try_for_each(|lane| {
                 let lane_pose = lane.noise.perturb_pose(f, pose);
                 let (depth, lane_probs) = match lane.depth_input {
                     Some(i) => (&depth_inputs[i].depth[..], depth_inputs[i].probs.as_deref()),
@@ -622,7 +640,13 @@ pub fn run_scene(
                     depth,
                     rgb: Some(&frame.rgb),
                 };
-                lane.fusion.integrate(&input, lane_probs).map_err(fusion_error)?;
+                lane.fusion
+                    .integrate(&input, lane_probs)
+                    .map(|_| ())
+                    .map_err(fusion_error)
+            })?;
+            if !noise_lanes.is_empty() {
+                timings.noise_lanes_ms.push(t0.elapsed().as_secs_f64() * 1e3);
             }
 
             if result.start_frame.is_none() && main.observed_fraction() >= bench.start_coverage {
@@ -716,13 +740,15 @@ pub fn run_scene(
     }
 
     // Final scores of the alpha and noise lanes.
-    for (alpha, lane) in &alpha_lanes {
-        let obs: Vec<bool> = lane.states().iter().map(|s| s.observed()).collect();
+    let obs: Vec<bool> = main.states().iter().map(|s| s.observed()).collect();
+    for layer in &alpha_layers {
+        let labels = unlabelled_as_none(main.layer_labels(layer), |v| layer.log_posterior(v));
         result.alpha.push(AlphaResult {
-            alpha: *alpha,
-            score: score(&truth.labels, &view_labels(lane), &obs, &away),
+            alpha: layer.alpha,
+            score: score(&truth.labels, &labels, &obs, &away),
         });
     }
+    let t0 = Instant::now();
     if !noise_lanes.is_empty() {
         // The noise-free cell is the main run's final state.
         let last = |c: &[CurvePoint]| c.last().expect("scored at the last frame").score.clone();
@@ -752,6 +778,9 @@ pub fn run_scene(
             map_window: score(&truth.labels, &labels_of(&p, rows * cols), &obs, &away),
             hybrid: score(&truth.labels, &hybrid, &obs, &away),
         });
+    }
+    if !noise_lanes.is_empty() {
+        timings.noise_scoring_s = t0.elapsed().as_secs_f64();
     }
     if let Some(dir) = figure_dir {
         write_figure(dir, &truth.labels, rows, cols, &figure_rows)?;

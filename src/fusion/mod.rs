@@ -6,6 +6,9 @@
 //! - [`HeightMapFusion`]: the state — per vertex a height estimate and its
 //!   information, colour, an observed flag and a class log-posterior, on a
 //!   regular grid (two triangles per cell).
+//! - [`LabelLayer`]: one more class posterior over a map's geometry with a
+//!   decay of its own, fused from the same correspondence (the alpha
+//!   study).
 //! - Correspondence (`correspondence.rs`): each pixel's depth is
 //!   back-projected and forward-projected into the grid; the cell triangle
 //!   it lands in and the barycentric weights decide which three vertices it
@@ -116,65 +119,90 @@ pub struct HeightMapFusion {
     /// Number of observed vertices (kept up to date by the geometry pass,
     /// so coverage checks after every frame cost nothing).
     observed: usize,
-    /// Class log-posterior per vertex (and the slot of its frame product).
-    label_states: Vec<semantic::LabelState>,
-    frame_counter: u32,
+    /// The class posterior (its decay is `config.alpha`).
+    posterior: Posterior,
     /// Per-pixel scratch, reused across frames.
     scratch: correspondence::Scratch,
-    /// Per stripe: the vertices the frame touched and their likelihood products.
-    touched: Vec<Vec<semantic::FrameProduct>>,
 }
 
 impl HeightMapFusion {
     /// An empty map on `grid`.
     pub fn new(grid: Grid, config: FusionConfig) -> HeightMapFusion {
-        let n = grid.len();
-        let stripes = (grid.rows as usize).div_ceil(STRIPE_ROWS);
         // Every page is written now (zero-filled allocations are mapped
         // lazily), so per-frame cost stays independent of the map's size.
-        let states = map_sized(n, VertexState::default());
-        let label_states = map_sized(n, semantic::LabelState::default());
+        let states = map_sized(grid.len(), VertexState::default());
         HeightMapFusion {
             grid,
             config,
             states,
             observed: 0,
-            label_states,
-            frame_counter: 0,
+            posterior: Posterior::new(&grid),
             scratch: correspondence::Scratch::default(),
-            touched: vec![Vec::new(); stripes],
+        }
+    }
+
+    /// A second class posterior over this map's geometry, with distance
+    /// decay `alpha`, that no frame has reached yet (fuse into it with
+    /// [`integrate_layer_labels`](HeightMapFusion::integrate_layer_labels)).
+    pub fn label_layer(&self, alpha: f64) -> LabelLayer {
+        LabelLayer {
+            alpha,
+            posterior: Posterior::new(&self.grid),
         }
     }
 
     /// Fuses a frame's depth (and colour) into the geometry.
     pub fn integrate_depth(&mut self, frame: &FrameInput) -> Result<FrameStats, FusionError> {
-        self.integrate_pass(frame, None, Pass::Geometry)
+        self.fuse(frame, None, Pass::Geometry, None)
     }
 
     /// Fuses per-pixel class probabilities (C, H, W) onto the current mesh,
     /// without changing the geometry.
     pub fn integrate_labels(&mut self, frame: &FrameInput, probabilities: &[f32]) -> Result<FrameStats, FusionError> {
-        self.integrate_pass(frame, Some(probabilities), Pass::Labels)
+        self.fuse(frame, Some(probabilities), Pass::Labels, None)
     }
 
     /// Geometry, then labels onto the updated mesh, from one correspondence pass.
     pub fn integrate(&mut self, frame: &FrameInput, probabilities: Option<&[f32]>) -> Result<FrameStats, FusionError> {
-        self.integrate_pass(
-            frame,
-            probabilities,
-            if probabilities.is_some() {
-                Pass::Both
-            } else {
-                Pass::Geometry
-            },
-        )
+        let pass = if probabilities.is_some() {
+            Pass::Both
+        } else {
+            Pass::Geometry
+        };
+        self.fuse(frame, probabilities, pass, None)
     }
 
-    fn integrate_pass(
+    /// Fuses per-pixel class probabilities (C, H, W) into each of `layers`
+    /// on the current mesh, as [`integrate_labels`](HeightMapFusion::integrate_labels)
+    /// does into the map's own posterior but with each layer's alpha; the
+    /// geometry is unchanged. Right after `integrate_depth` or
+    /// `integrate_labels` of the same frame it reuses their correspondence,
+    /// so each layer gets the bits of a second map fused with its alpha, at
+    /// the cost of its label update alone (the layers in parallel).
+    pub fn integrate_layer_labels(
+        &mut self,
+        layers: &mut [LabelLayer],
+        frame: &FrameInput,
+        probabilities: &[f32],
+    ) -> Result<FrameStats, FusionError> {
+        if let Some(layer) = layers.iter().find(|l| l.posterior.states.len() != self.grid.len()) {
+            return Err(FusionError::Size {
+                what: "label layer",
+                expected: self.grid.len(),
+                found: layer.posterior.states.len(),
+            });
+        }
+        self.fuse(frame, Some(probabilities), Pass::Labels, Some(layers))
+    }
+
+    /// One frame's pass: labels go into `layers` (each with its alpha), or
+    /// into the map's own posterior where it is None.
+    fn fuse(
         &mut self,
         frame: &FrameInput,
         probs: Option<&[f32]>,
         pass: Pass,
+        layers: Option<&mut [LabelLayer]>,
     ) -> Result<FrameStats, FusionError> {
         frame.pose.check()?;
         let n = frame.intrinsics.pixel_count();
@@ -203,7 +231,6 @@ impl HeightMapFusion {
                 found: p.len(),
             });
         }
-        self.frame_counter = self.frame_counter.wrapping_add(1).max(1);
         let mut stats = self.scratch.measure(frame, &self.grid, &self.config);
         let cols = self.grid.cols;
         let chunk = STRIPE_ROWS * cols as usize;
@@ -225,21 +252,22 @@ impl HeightMapFusion {
         if let (Some(probs), true) = (probs, pass != Pass::Geometry) {
             let label = LabelPass {
                 states: &self.states,
+                buckets,
                 probs,
                 pixels: n,
                 cols,
                 cell_m: self.grid.cell as f32,
-                alpha: self.config.alpha as f32,
-                stamp: self.frame_counter,
             };
-            self.label_states
-                .par_chunks_mut(chunk)
-                .zip(self.touched.par_iter_mut())
-                .enumerate()
-                .for_each(|(s, (labels, touched))| {
-                    label.update_stripe(labels, touched, s * chunk, buckets.iter().map(|b| &b[s][..]))
-                });
-            stats.label_vertices = self.touched.iter().map(Vec::len).sum();
+            stats.label_vertices = match layers {
+                None => label.update(&mut self.posterior, self.config.alpha as f32),
+                // Every layer updates the same vertices (which ones a frame
+                // reaches does not depend on alpha).
+                Some(layers) => layers
+                    .par_iter_mut()
+                    .map(|l| label.update(&mut l.posterior, l.alpha as f32))
+                    .max()
+                    .unwrap_or(0),
+            };
         }
         Ok(stats)
     }
@@ -254,7 +282,8 @@ impl HeightMapFusion {
         }
         let alpha = self.config.alpha as f32;
         let count = self
-            .label_states
+            .posterior
+            .states
             .par_iter_mut()
             .enumerate()
             .map(|(v, label)| {
@@ -289,7 +318,7 @@ impl HeightMapFusion {
         Ok(self
             .states
             .par_iter()
-            .zip(self.label_states.par_iter())
+            .zip(self.posterior.states.par_iter())
             .enumerate()
             .map(|(v, (s, label))| {
                 if !s.observed() {
@@ -332,14 +361,23 @@ impl HeightMapFusion {
 
     /// The normalised log-posterior of a vertex.
     pub fn log_posterior(&self, vertex: usize) -> &[f32; NUM_CLASSES] {
-        &self.label_states[vertex].log_post
+        &self.posterior.states[vertex].log_post
     }
 
     /// Arg-max labels, `NO_LABEL` where unobserved.
     pub fn labels(&self) -> Vec<u8> {
+        self.labels_of(&self.posterior)
+    }
+
+    /// Arg-max labels of a layer over this map, `NO_LABEL` where unobserved.
+    pub fn layer_labels(&self, layer: &LabelLayer) -> Vec<u8> {
+        self.labels_of(&layer.posterior)
+    }
+
+    fn labels_of(&self, posterior: &Posterior) -> Vec<u8> {
         self.states
             .iter()
-            .zip(&self.label_states)
+            .zip(&posterior.states)
             .map(|(s, l)| {
                 if s.observed() {
                     semantic::argmax(&l.log_post)
@@ -354,7 +392,7 @@ impl HeightMapFusion {
     pub fn probabilities(&self) -> Vec<f32> {
         let n = self.states.len();
         let mut out = vec![f32::NAN; n * NUM_CLASSES];
-        for (v, (s, l)) in self.states.iter().zip(&self.label_states).enumerate() {
+        for (v, (s, l)) in self.states.iter().zip(&self.posterior.states).enumerate() {
             if s.observed() {
                 for (c, p) in semantic::probabilities(&l.log_post).iter().enumerate() {
                     out[c * n + v] = *p;
@@ -383,6 +421,43 @@ impl HeightMapFusion {
             labels: self.labels(),
             instances: vec![0; self.states.len()],
         }
+    }
+}
+
+/// Class log-posteriors of every vertex (and the slot of each one's frame
+/// product), with the per-stripe lists of the vertices a frame touched.
+struct Posterior {
+    states: Vec<semantic::LabelState>,
+    /// Per stripe: the vertices the frame touched and their likelihood products.
+    touched: Vec<Vec<semantic::FrameProduct>>,
+    /// The latest label pass (0: none yet).
+    stamp: u32,
+}
+
+impl Posterior {
+    fn new(grid: &Grid) -> Posterior {
+        Posterior {
+            states: map_sized(grid.len(), semantic::LabelState::default()),
+            touched: vec![Vec::new(); (grid.rows as usize).div_ceil(STRIPE_ROWS)],
+            stamp: 0,
+        }
+    }
+}
+
+/// A second class posterior over a [`HeightMapFusion`]'s geometry, with a
+/// distance decay (alpha) of its own: the benchmark's alpha study fuses
+/// every frame's labels with several alphas, and the correspondence and
+/// geometry, which do not depend on alpha, are computed once.
+pub struct LabelLayer {
+    /// The distance decay of the likelihood (1/m).
+    pub alpha: f64,
+    posterior: Posterior,
+}
+
+impl LabelLayer {
+    /// The normalised log-posterior of a vertex.
+    pub fn log_posterior(&self, vertex: usize) -> &[f32; NUM_CLASSES] {
+        &self.posterior.states[vertex].log_post
     }
 }
 
@@ -426,19 +501,39 @@ fn update_geometry_stripe<'a>(
     newly
 }
 
-/// What the label update of every stripe shares.
+/// What the label update of every stripe shares: one frame's measurements
+/// on the current mesh.
 struct LabelPass<'a> {
     states: &'a [VertexState],
+    /// Per pixel chunk, per stripe: the frame's measurements.
+    buckets: &'a [Vec<Vec<Measurement>>],
     /// Class probabilities (C, H, W).
     probs: &'a [f32],
     pixels: usize,
     cols: u32,
     cell_m: f32,
-    alpha: f32,
-    stamp: u32,
 }
 
 impl LabelPass<'_> {
+    /// Fuses the frame into `posterior` with decay `alpha`, stripes in
+    /// parallel; returns how many vertices it updated.
+    fn update(&self, posterior: &mut Posterior, alpha: f32) -> usize {
+        // A new stamp per label pass marks which vertices it has touched.
+        posterior.stamp = posterior.stamp.wrapping_add(1).max(1);
+        let stamp = posterior.stamp;
+        let chunk = STRIPE_ROWS * self.cols as usize;
+        posterior
+            .states
+            .par_chunks_mut(chunk)
+            .zip(posterior.touched.par_iter_mut())
+            .enumerate()
+            .for_each(|(s, (labels, touched))| {
+                let measurements = self.buckets.iter().map(|b| &b[s][..]);
+                self.update_stripe(labels, touched, s * chunk, measurements, alpha, stamp)
+            });
+        posterior.touched.iter().map(Vec::len).sum()
+    }
+
     /// Label update of one stripe (global indices from `first`): every
     /// pixel's likelihood multiplies into the frame product of the vertices
     /// of its face; then the touched vertices fold and normalise.
@@ -449,6 +544,8 @@ impl LabelPass<'_> {
         touched: &mut Vec<semantic::FrameProduct>,
         first: usize,
         measurements: impl Iterator<Item = &'a [Measurement]>,
+        alpha: f32,
+        stamp: u32,
     ) {
         touched.clear();
         let (lo, hi) = (first as u32, (first + labels.len()) as u32);
@@ -481,7 +578,7 @@ impl LabelPass<'_> {
                     let (dr, dc) = (offsets[k].0 - m.a, offsets[k].1 - m.b);
                     d[k] = ((dr * dr + dc * dc) * cell * cell + dz * dz).sqrt();
                 }
-                let decay = semantic::exp4_f32(d.map(|d| -self.alpha * d));
+                let decay = semantic::exp4_f32(d.map(|d| -alpha * d));
                 for k in 0..3 {
                     let v = vertices[k];
                     if v < lo || v >= hi {
@@ -490,7 +587,7 @@ impl LabelPass<'_> {
                     let local = v - lo;
                     let g = semantic::likelihood_from_decay(&dist, decay[k]);
                     let label = &mut labels[local as usize];
-                    match label.slot(self.stamp, touched.len()) {
+                    match label.slot(stamp, touched.len()) {
                         Some(slot) => touched[slot].multiply(&mut label.log_post, g),
                         None => touched.push(semantic::FrameProduct::new(local, g)),
                     }

@@ -263,33 +263,94 @@ fn best_disparity(cost: impl Fn(usize) -> f32, nd: usize) -> Option<usize> {
 }
 
 /// Fills `scratch.costs` for row `y`: column sums of |L - R| over the
-/// window's rows, then running sums along the row.
+/// window's rows, then window sums of the columns. Each sum adds its terms
+/// in one fixed order (top row first, then left column first; no running
+/// sum), so a pixel's cost does not depend on where its row starts; the
+/// loops run along the row so that they vectorise, which leaves every
+/// sum's order, and so its bits, as [`window_cost`] gives them.
 fn row_costs(left: &[f32], right: &[f32], w: usize, y: usize, r: usize, d_min: usize, scratch: &mut RowCosts) {
     let nd = scratch.costs.len() / w;
     for di in 0..nd {
         let d = d_min + di;
         let column = &mut scratch.column;
-        for (x, col) in column.iter_mut().enumerate() {
-            if x < d {
-                *col = f32::INFINITY;
-                continue;
-            }
-            let mut s = 0.0f32;
+        column[..d.min(w)].fill(f32::INFINITY);
+        if d < w {
+            let sums = &mut column[d..];
+            sums.fill(0.0);
             for yy in y - r..=y + r {
-                s += (left[yy * w + x] - right[yy * w + x - d]).abs();
+                let l = &left[yy * w + d..(yy + 1) * w];
+                let rr = &right[yy * w..(yy + 1) * w - d];
+                for ((s, &a), &b) in sums.iter_mut().zip(l).zip(rr) {
+                    *s += (a - b).abs();
+                }
             }
-            *col = s;
         }
         let costs = &mut scratch.costs[di * w..(di + 1) * w];
         costs.fill(f32::INFINITY);
-        // Each window summed in one fixed order (no running sum), so a
-        // pixel's cost does not depend on where its row starts.
-        for x in (d + r).max(r)..w.saturating_sub(r) {
-            let mut s = 0.0f32;
-            for &v in &column[x - r..=x + r] {
-                s += v;
+        let (start, end) = (d + r, w.saturating_sub(r));
+        if start < end {
+            let sums = &mut costs[start..end];
+            sums.fill(0.0);
+            for o in 0..=2 * r {
+                for (s, &v) in sums.iter_mut().zip(&column[start - r + o..end - r + o]) {
+                    *s += v;
+                }
             }
-            costs[x] = s;
         }
+    }
+}
+
+/// The window SAD of left pixel (x, y) at disparity d by its definition
+/// (infinite where the window leaves the right image): the column sums
+/// top row first, then the columns left first.
+#[cfg(test)]
+fn window_cost(left: &[f32], right: &[f32], w: usize, (x, y): (usize, usize), r: usize, d: usize) -> f32 {
+    if x < d + r || x + r >= w {
+        return f32::INFINITY;
+    }
+    let mut total = 0.0f32;
+    for xx in x - r..=x + r {
+        let mut column = 0.0f32;
+        for yy in y - r..=y + r {
+            column += (left[yy * w + xx] - right[yy * w + xx - d]).abs();
+        }
+        total += column;
+    }
+    total
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every cost of a row is its window's SAD by the definition, bit for
+    /// bit, at every disparity (windows cut by either image's edge
+    /// included).
+    #[test]
+    fn row_costs_are_the_window_sums_by_definition() {
+        let (w, h, r, d_min, nd) = (53, 9, 3, 2, 40);
+        let image = |salt: u32| -> Vec<f32> {
+            (0..w * h)
+                .map(|i| unit_f32(sample_hash(salt, i as u32, 0, 0)) * 3.0)
+                .collect()
+        };
+        let (left, right) = (image(1), image(2));
+        let mut scratch = RowCosts {
+            costs: vec![0.0; nd * w],
+            column: vec![0.0; w],
+        };
+        let mut finite = 0;
+        for y in r..h - r {
+            row_costs(&left, &right, w, y, r, d_min, &mut scratch);
+            for di in 0..nd {
+                for x in 0..w {
+                    let want = window_cost(&left, &right, w, (x, y), r, d_min + di);
+                    let got = scratch.costs[di * w + x];
+                    assert_eq!(got.to_bits(), want.to_bits(), "x {x} y {y} d {}", d_min + di);
+                    finite += usize::from(want.is_finite());
+                }
+            }
+        }
+        assert!(finite > 1000, "{finite} finite costs");
     }
 }
