@@ -748,8 +748,8 @@ pub fn run_scene(
             score: score(&truth.labels, &labels, &obs, &away),
         });
     }
-    let t0 = Instant::now();
     if !noise_lanes.is_empty() {
+        let t0 = Instant::now();
         // The noise-free cell is the main run's final state.
         let last = |c: &[CurvePoint]| c.last().expect("scored at the last frame").score.clone();
         result.noise.push(NoiseResult {
@@ -762,24 +762,22 @@ pub fn run_scene(
             map_window: last(&result.map_window),
             hybrid: last(&result.hybrid),
         });
-    }
-    for lane in &noise_lanes {
-        let f = &lane.fusion;
-        let obs: Vec<bool> = f.states().iter().map(|s| s.observed()).collect();
-        let (p, _) = label_map(ctx, f, MapMethod::Window);
-        let hybrid = hybrid_labels(f, &masked(&p, &admitted_vertices(f, bench)))?;
-        result.noise.push(NoiseResult {
-            pose_t_m: lane.pose_t_m,
-            pose_r_deg: lane.noise.pose_sigma_r_deg,
-            depth_m: lane.depth_m,
-            sensor: lane.sensor,
-            seed_index: lane.seed_index,
-            view: score(&truth.labels, &view_labels(f), &obs, &away),
-            map_window: score(&truth.labels, &labels_of(&p, rows * cols), &obs, &away),
-            hybrid: score(&truth.labels, &hybrid, &obs, &away),
-        });
-    }
-    if !noise_lanes.is_empty() {
+        for lane in &noise_lanes {
+            let f = &lane.fusion;
+            let obs: Vec<bool> = f.states().iter().map(|s| s.observed()).collect();
+            let (p, _) = label_map(ctx, f, MapMethod::Window);
+            let hybrid = hybrid_labels(f, &masked(&p, &admitted_vertices(f, bench)))?;
+            result.noise.push(NoiseResult {
+                pose_t_m: lane.pose_t_m,
+                pose_r_deg: lane.noise.pose_sigma_r_deg,
+                depth_m: lane.depth_m,
+                sensor: lane.sensor,
+                seed_index: lane.seed_index,
+                view: score(&truth.labels, &view_labels(f), &obs, &away),
+                map_window: score(&truth.labels, &labels_of(&p, rows * cols), &obs, &away),
+                hybrid: score(&truth.labels, &hybrid, &obs, &away),
+            });
+        }
         timings.noise_scoring_s = t0.elapsed().as_secs_f64();
     }
     if let Some(dir) = figure_dir {
