@@ -10,7 +10,7 @@ use super::simd::Scalar;
 #[cfg(target_arch = "x86_64")]
 use super::simd::{Avx, Sse};
 use super::simd::{Epilogue, Isa, Op, Store, Taps, run_tiles, run_tiles_two_rows};
-use super::{Activations, LANES, has_avx2};
+use super::{Activations, LANES, has_avx2, upsample};
 
 /// A convolution's weights packed for the kernel, with its per-channel
 /// scale and shift (padded channels: zero).
@@ -102,16 +102,48 @@ impl PackedConv {
         self.apply_isa(x, Some(residual), has_avx2())
     }
 
+    /// The convolution of the nearest 2x upsampling of `x`, with `residual`
+    /// (of the output's shape) added after batch norm and ReLU: the same
+    /// bits as [`apply_add`](Self::apply_add) of
+    /// [`upsample`](super::upsample)`(x)`. A 3x3 convolution with one
+    /// vector of outputs reads the upsampling in place (each input pixel
+    /// stands for two columns and two rows of it); others convolve a copy.
+    pub fn apply_upsampled_add(&self, x: &Activations, residual: &Activations) -> Activations {
+        self.apply_upsampled_isa(x, residual, has_avx2())
+    }
+
+    /// [`apply_upsampled_add`](Self::apply_upsampled_add) by the AVX2
+    /// build (`avx2`, which the CPU must have) or the portable one.
+    pub(super) fn apply_upsampled_isa(&self, x: &Activations, residual: &Activations, avx2: bool) -> Activations {
+        if self.k == 3 && self.group == 1 {
+            self.apply_from(x, true, Some(residual), avx2)
+        } else {
+            self.apply_isa(&upsample(x), Some(residual), avx2)
+        }
+    }
+
     /// [`apply`](Self::apply) or [`apply_add`](Self::apply_add) by the AVX2
     /// build (`avx2`, which the CPU must have) or the portable one.
     pub(super) fn apply_isa(&self, x: &Activations, residual: Option<&Activations>, avx2: bool) -> Activations {
+        self.apply_from(x, false, residual, avx2)
+    }
+
+    /// The convolution of `x`, or of its upsampling (`upsampled`: 3x3,
+    /// one vector of outputs).
+    fn apply_from(&self, x: &Activations, upsampled: bool, residual: Option<&Activations>, avx2: bool) -> Activations {
         assert_eq!(x.c, self.cin, "conv input channels");
-        check_residual(residual, self.cout, (x.n, x.h, x.w), self.store);
-        let mut out = Activations::bordered(x.n, self.cout, x.h, x.w);
+        let scale = if upsampled { 2 } else { 1 };
+        let (h, w) = (x.h * scale, x.w * scale);
+        check_residual(residual, self.cout, (x.n, h, w), self.store);
+        let mut out = Activations::bordered(x.n, self.cout, h, w);
         let out_stride = out.stride;
         // One vector of outputs per pixel: two rows per task, sharing loads.
         let pairs = self.k == 3 && self.group == 1;
-        let (h, rows, row_len) = (x.h, out.rows(), out.row_len());
+        assert!(
+            pairs || !upsampled,
+            "the upsampling is read in place by the two-row kernel only"
+        );
+        let (rows, row_len) = (out.rows(), out.row_len());
         let tasks: Vec<(usize, usize, &mut [f32])> = out
             .data
             .chunks_mut(rows * row_len)
@@ -127,6 +159,8 @@ impl PackedConv {
             let job = RowJob {
                 conv: self,
                 x,
+                upsampled,
+                w,
                 b,
                 y,
                 out_stride,
@@ -163,6 +197,10 @@ pub(super) fn check_residual(
 struct RowJob<'a> {
     conv: &'a PackedConv,
     x: &'a Activations,
+    /// Whether the input is the nearest 2x upsampling of `x`.
+    upsampled: bool,
+    /// The output's width.
+    w: usize,
     b: usize,
     y: usize,
     /// Floats per output pixel.
@@ -175,13 +213,14 @@ impl RowJob<'_> {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     unsafe fn run_avx2(&self, dst: &mut [f32]) {
-        let two = dst.len() > (self.x.w + 2 + self.x.w % 2) * self.out_stride;
+        let two = dst.len() > (self.w + 2 + self.w % 2) * self.out_stride;
         // SAFETY: as `run`'s; AVX is enabled here.
         unsafe {
-            match (self.conv.group, two) {
-                (2, _) => self.groups::<Avx, 2, 6, false>(dst),
-                (_, true) => self.groups::<Avx, 1, 5, true>(dst),
-                _ => self.groups::<Avx, 1, 8, false>(dst),
+            match (self.conv.group, two, self.upsampled) {
+                (_, true, true) => self.groups::<Avx, 1, 6, true, true>(dst),
+                (2, _, _) => self.groups::<Avx, 2, 6, false, false>(dst),
+                (_, true, _) => self.groups::<Avx, 1, 5, true, false>(dst),
+                _ => self.groups::<Avx, 1, 8, false, false>(dst),
             }
         }
     }
@@ -189,37 +228,45 @@ impl RowJob<'_> {
     /// Fills the row's pixels (`dst`: the output's padded row, or two
     /// padded rows where the conv has one vector of outputs, 3x3).
     fn run(&self, dst: &mut [f32]) {
-        let two = dst.len() > (self.x.w + 2 + self.x.w % 2) * self.out_stride;
+        let two = dst.len() > (self.w + 2 + self.w % 2) * self.out_stride;
         // SAFETY: SSE is part of the x86-64 baseline; `groups` stays in bounds.
         #[cfg(target_arch = "x86_64")]
         unsafe {
-            match (self.conv.group, two) {
-                (2, _) => self.groups::<Sse, 4, 3, false>(dst),
-                (_, true) => self.groups::<Sse, 2, 3, true>(dst),
-                _ => self.groups::<Sse, 2, 6, false>(dst),
+            match (self.conv.group, two, self.upsampled) {
+                (_, true, true) => self.groups::<Sse, 2, 2, true, true>(dst),
+                (2, _, _) => self.groups::<Sse, 4, 3, false, false>(dst),
+                (_, true, _) => self.groups::<Sse, 2, 3, true, false>(dst),
+                _ => self.groups::<Sse, 2, 6, false, false>(dst),
             }
         }
         // SAFETY: `groups` stays in bounds.
         #[cfg(not(target_arch = "x86_64"))]
         unsafe {
-            match (self.conv.group, two) {
-                (2, _) => self.groups::<Scalar, 16, 1, false>(dst),
-                (_, true) => self.groups::<Scalar, 8, 1, true>(dst),
-                _ => self.groups::<Scalar, 8, 1, false>(dst),
+            match (self.conv.group, two, self.upsampled) {
+                (_, true, true) => self.groups::<Scalar, 8, 2, true, true>(dst),
+                (2, _, _) => self.groups::<Scalar, 16, 1, false, false>(dst),
+                (_, true, _) => self.groups::<Scalar, 8, 1, true, false>(dst),
+                _ => self.groups::<Scalar, 8, 1, false, false>(dst),
             }
         }
     }
 
     /// Every group of output channels of the row (of rows y and y + 1:
-    /// TWO), V vectors (of I::WIDTH lanes) per pixel, P pixels at a time.
+    /// TWO), V vectors (of I::WIDTH lanes) per pixel, P pixels at a time
+    /// (UP: of the upsampled input, TWO and P even).
     ///
     /// # Safety
     /// The instruction set must be available; `dst` is the output's padded
     /// row (two rows: TWO).
     #[inline(always)]
-    unsafe fn groups<I: Isa, const V: usize, const P: usize, const TWO: bool>(&self, dst: &mut [f32]) {
+    unsafe fn groups<I: Isa, const V: usize, const P: usize, const TWO: bool, const UP: bool>(&self, dst: &mut [f32]) {
         let (conv, x) = (self.conv, self.x);
-        let w = x.w;
+        let w = self.w;
+        assert_eq!(UP, self.upsampled, "kernel for the input");
+        assert!(
+            !UP || (TWO && P % 2 == 0 && self.y % 2 == 0),
+            "upsampled: rows 2j, 2j + 1, even tiles"
+        );
         let out_stride = self.out_stride;
         let lanes = conv.group * LANES;
         let out_row = (w + 2 + w % 2) * out_stride;
@@ -227,17 +274,27 @@ impl RowJob<'_> {
         assert!(out_stride >= lanes && x.stride >= conv.cin);
         assert_eq!(dst.len(), if TWO { 2 * out_row } else { out_row }, "output rows");
         assert!(
-            !TWO || (conv.k == 3 && self.y + 1 < x.h),
+            !TWO || (conv.k == 3 && self.y + 1 < if UP { 2 * x.h } else { x.h }),
             "two rows of a 3x3 convolution"
         );
         let per_group = conv.k * conv.k * conv.cin * lanes;
         let groups = conv.weights.len() / per_group;
-        // The tap of output pixel 0 that is top-left (3x3) or centre (1x1).
-        let (dy, dx) = if conv.k == 3 { (-1, -1) } else { (0, 0) };
-        let src0 = x.offset(self.b, self.y as isize + dy, dx);
-        // The taps reach `k` rows (one more: TWO) of `w + k - 1` pixels from src0.
-        let reach = conv.k - 1 + usize::from(TWO);
-        assert!(src0 + reach * x.row_len() + (w + conv.k - 2) * x.stride + x.stride <= x.data.len());
+        // The tap of output pixel 0 that is top-left (3x3) or centre (1x1);
+        // upsampled: pixel 0 of the input row above the output rows'.
+        let src0 = if UP {
+            x.offset(self.b, (self.y / 2) as isize - 1, 0)
+        } else {
+            let (dy, dx) = if conv.k == 3 { (-1, -1) } else { (0, 0) };
+            x.offset(self.b, self.y as isize + dy, dx)
+        };
+        if UP {
+            // Three rows of pixels -1..=w / 2 from src0.
+            assert!(src0 >= x.stride && src0 + 2 * x.row_len() + (x.w + 1) * x.stride <= x.data.len());
+        } else {
+            // The taps reach `k` rows (one more: TWO) of `w + k - 1` pixels from src0.
+            let reach = conv.k - 1 + usize::from(TWO);
+            assert!(src0 + reach * x.row_len() + (w + conv.k - 2) * x.stride + x.stride <= x.data.len());
+        }
         let taps = Taps {
             k: conv.k,
             cin: conv.cin,
@@ -260,7 +317,7 @@ impl RowJob<'_> {
                 let (src, weights) = (x.data.as_ptr().add(src0), conv.weights.as_ptr().add(g * per_group));
                 let out = dst.as_mut_ptr().add(out_stride + c0);
                 if TWO {
-                    run_tiles_two_rows::<I, V, P>(
+                    run_tiles_two_rows::<I, V, P, UP>(
                         taps,
                         src,
                         w,

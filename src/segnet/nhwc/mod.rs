@@ -383,10 +383,10 @@ impl Conv3x3 {
     }
 
     /// [`apply_add`](Self::apply_add) of [`upsample`]`(x)`, bit for bit
-    /// (Winograd reads the upsampling from `x` without writing it).
+    /// (both kernels read the upsampling from `x` without writing it).
     pub fn apply_upsampled_add(&self, x: &Activations, residual: &Activations) -> Activations {
         match self {
-            Conv3x3::Direct(c) => c.apply_add(&upsample(x), residual),
+            Conv3x3::Direct(c) => c.apply_upsampled_add(x, residual),
             Conv3x3::Winograd(c) => c.apply_upsampled_add(x, residual),
         }
     }
@@ -554,7 +554,17 @@ mod tests {
     fn fused_residuals_are_the_separate_sum_bit_for_bit() {
         let mut rng = Rng::new(21);
         let bits = |a: &Activations| a.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
-        for &(cin, cout, h, w) in &[(8, 8, 5, 11), (16, 32, 6, 9), (4, 16, 3, 4)] {
+        // One output vector (the direct kernel reads the upsampling in
+        // place) with every tail of its 6-pixel tiles, and two (a copy).
+        for &(cin, cout, h, w) in &[
+            (8, 8, 5, 11),
+            (16, 8, 7, 14),
+            (12, 5, 4, 2),
+            (3, 8, 9, 26),
+            (16, 8, 4, 18),
+            (16, 32, 6, 9),
+            (4, 16, 3, 4),
+        ] {
             let x = Activations::from_nchw(&random_tensor(&mut rng, 2, cin, h, w));
             let residual = Activations::from_nchw(&random_tensor(&mut rng, 2, cout, h, w));
             let weight: Vec<f32> = (0..cout * cin * 9).map(|_| rng.normal() as f32).collect();
@@ -596,7 +606,13 @@ mod tests {
         }
         let mut rng = Rng::new(12);
         let bits = |a: &Activations| a.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
-        for &(cin, cout, h, w) in &[(16, 32, 6, 22), (3, 8, 4, 13), (8, 24, 2, 10), (64, 16, 4, 6)] {
+        for &(cin, cout, h, w) in &[
+            (16, 32, 6, 22),
+            (3, 8, 4, 13),
+            (8, 24, 2, 10),
+            (64, 16, 4, 6),
+            (16, 8, 6, 30),
+        ] {
             let x = Activations::from_nchw(&random_tensor(&mut rng, 2, cin, h, w));
             let weight: Vec<f32> = (0..cout * cin * 9).map(|_| rng.normal() as f32).collect();
             let scale: Vec<f32> = (0..cout).map(|_| rng.normal() as f32).collect();
@@ -619,6 +635,14 @@ mod tests {
                     "winograd {cin}->{cout}"
                 );
             }
+            // The upsampling read in place (one output vector) or copied.
+            let half = Activations::from_nchw(&random_tensor(&mut rng, 2, cin, h.div_ceil(2), w.div_ceil(2)));
+            let big = Activations::from_nchw(&random_tensor(&mut rng, 2, cout, 2 * half.h, 2 * half.w));
+            assert_eq!(
+                bits(&direct.apply_upsampled_isa(&half, &big, false)),
+                bits(&direct.apply_upsampled_isa(&half, &big, true)),
+                "upsampled direct {cin}->{cout}"
+            );
         }
     }
 }

@@ -245,6 +245,19 @@ macro_rules! by_rest {
             _ => $f::<I, V, 7>($($arg),*),
         }
     };
+    // With one more const parameter after the pixel count.
+    ($rest:expr, $f:ident::<$extra:ident>($($arg:expr),*)) => {
+        match $rest {
+            0 => {}
+            1 => $f::<I, V, 1, $extra>($($arg),*),
+            2 => $f::<I, V, 2, $extra>($($arg),*),
+            3 => $f::<I, V, 3, $extra>($($arg),*),
+            4 => $f::<I, V, 4, $extra>($($arg),*),
+            5 => $f::<I, V, 5, $extra>($($arg),*),
+            6 => $f::<I, V, 6, $extra>($($arg),*),
+            _ => $f::<I, V, 7, $extra>($($arg),*),
+        }
+    };
 }
 
 /// The sums over (ky, kx, ci) of P pixels x V vectors; `src` is the first
@@ -290,22 +303,32 @@ pub(super) unsafe fn sums<I: Isa, const V: usize, const P: usize>(
 /// Each sum still runs over (ky, kx, ci) in order: the same bits as
 /// [`sums`] of each row.
 ///
+/// UP: the input is the nearest 2x upsampling of the activations at
+/// `src`, read in place. The output rows are 2j and 2j + 1 and `src` is
+/// pixel (x0 / 2, j - 1) of the activations (x0, the first output pixel,
+/// even): upsampled rows 2j - 1 ..= 2j + 2 are rows j - 1, j, j, j + 1 of
+/// them, and upsampled column x0 + p + kx - 1 is column x0 / 2 +
+/// ⌊(p + kx - 1) / 2⌋. The values are the upsampled copy's, so the bits
+/// are those of the convolution of that copy.
+///
 /// # Safety
-/// As [`sums`], with four input rows from `src` (the upper row's first tap).
+/// As [`sums`], with four input rows from `src` (the upper row's first
+/// tap; UP: three rows, one column either side).
 #[inline(always)]
-pub(super) unsafe fn sums_two_rows<I: Isa, const V: usize, const P: usize>(
+pub(super) unsafe fn sums_two_rows<I: Isa, const V: usize, const P: usize, const UP: bool>(
     taps: Taps,
     src: *const f32,
     weights: *const f32,
 ) -> [[[I::V; V]; P]; 2] {
     debug_assert_eq!(taps.k, 3);
+    debug_assert!(!UP || P % 2 == 0, "upsampled tiles start at even pixels");
     unsafe {
         let mut acc = [[[I::zero(); V]; P]; 2];
         // Input row r: tap row r of the upper row (r < 3), r - 1 of the lower (r > 0).
-        input_row::<I, V, P, true, false>(&mut acc, taps, src, weights, 0);
-        input_row::<I, V, P, true, true>(&mut acc, taps, src, weights, 1);
-        input_row::<I, V, P, true, true>(&mut acc, taps, src, weights, 2);
-        input_row::<I, V, P, false, true>(&mut acc, taps, src, weights, 3);
+        input_row::<I, V, P, true, false, UP>(&mut acc, taps, src, weights, 0);
+        input_row::<I, V, P, true, true, UP>(&mut acc, taps, src, weights, 1);
+        input_row::<I, V, P, true, true, UP>(&mut acc, taps, src, weights, 2);
+        input_row::<I, V, P, false, true, UP>(&mut acc, taps, src, weights, 3);
         acc
     }
 }
@@ -317,7 +340,7 @@ pub(super) unsafe fn sums_two_rows<I: Isa, const V: usize, const P: usize>(
 /// As [`sums_two_rows`].
 #[inline(always)]
 #[allow(clippy::needless_range_loop)] // acc[0][p] and acc[1][p] side by side
-unsafe fn input_row<I: Isa, const V: usize, const P: usize, const UPPER: bool, const LOWER: bool>(
+unsafe fn input_row<I: Isa, const V: usize, const P: usize, const UPPER: bool, const LOWER: bool, const UP: bool>(
     acc: &mut [[[I::V; V]; P]; 2],
     taps: Taps,
     src: *const f32,
@@ -326,8 +349,9 @@ unsafe fn input_row<I: Isa, const V: usize, const P: usize, const UPPER: bool, c
 ) {
     unsafe {
         let tap_len = taps.cin * V * I::WIDTH;
+        let row = if UP { [0, 1, 1, 2][r] } else { r };
         for kx in 0..3 {
-            let base = src.add(r * taps.row_len + kx * taps.pixel_stride);
+            let base = src.wrapping_add(row * taps.row_len);
             let w_upper = weights.wrapping_add((r * 3 + kx) * tap_len);
             let w_lower = weights.wrapping_add(((r + 2) % 3 * 3 + kx) * tap_len);
             for ci in 0..taps.cin {
@@ -342,7 +366,13 @@ unsafe fn input_row<I: Isa, const V: usize, const P: usize, const UPPER: bool, c
                     }
                 }
                 for p in 0..P {
-                    let s = I::splat(base.add(p * taps.pixel_stride + ci));
+                    // The pixel's column, from `src`'s.
+                    let col = if UP {
+                        (p + kx + 1) as isize / 2 - 1
+                    } else {
+                        (p + kx) as isize
+                    };
+                    let s = I::splat(base.offset(col * taps.pixel_stride as isize).add(ci));
                     if UPPER {
                         for v in 0..V {
                             acc[0][p][v] = I::mul_add(acc[0][p][v], s, wu[v]);
@@ -360,13 +390,14 @@ unsafe fn input_row<I: Isa, const V: usize, const P: usize, const UPPER: bool, c
 }
 
 /// As [`run_tiles`] for two neighbouring output rows (`out[0]`, `out[1]`,
-/// with their epilogues) from [`sums_two_rows`].
+/// with their epilogues) from [`sums_two_rows`] (UP: of the upsampled
+/// input, `n` and P even).
 ///
 /// # Safety
 /// As [`sums_two_rows`] and [`store`] for every pixel of both rows.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-pub(super) unsafe fn run_tiles_two_rows<I: Isa, const V: usize, const P: usize>(
+pub(super) unsafe fn run_tiles_two_rows<I: Isa, const V: usize, const P: usize, const UP: bool>(
     taps: Taps,
     src: *const f32,
     n: usize,
@@ -376,13 +407,14 @@ pub(super) unsafe fn run_tiles_two_rows<I: Isa, const V: usize, const P: usize>(
     e: [Epilogue; 2],
 ) {
     debug_assert!(P <= 8);
+    debug_assert!(!UP || (P % 2 == 0 && n % 2 == 0));
     unsafe {
         let mut px = 0;
         while px + P <= n {
-            two_row_tile::<I, V, P>(taps, src, px, weights, out, out_stride, e);
+            two_row_tile::<I, V, P, UP>(taps, src, px, weights, out, out_stride, e);
             px += P;
         }
-        by_rest!(n - px, two_row_tile(taps, src, px, weights, out, out_stride, e));
+        by_rest!(n - px, two_row_tile::<UP>(taps, src, px, weights, out, out_stride, e));
     }
 }
 
@@ -391,7 +423,7 @@ pub(super) unsafe fn run_tiles_two_rows<I: Isa, const V: usize, const P: usize>(
 /// # Safety
 /// As [`run_tiles_two_rows`].
 #[inline(always)]
-unsafe fn two_row_tile<I: Isa, const V: usize, const P: usize>(
+unsafe fn two_row_tile<I: Isa, const V: usize, const P: usize, const UP: bool>(
     taps: Taps,
     src: *const f32,
     px: usize,
@@ -401,7 +433,9 @@ unsafe fn two_row_tile<I: Isa, const V: usize, const P: usize>(
     e: [Epilogue; 2],
 ) {
     unsafe {
-        let acc = sums_two_rows::<I, V, P>(taps, src.add(px * taps.pixel_stride), weights);
+        // An upsampled tile's first pixel px reads column px / 2 of the input.
+        let first = if UP { px / 2 } else { px };
+        let acc = sums_two_rows::<I, V, P, UP>(taps, src.add(first * taps.pixel_stride), weights);
         for row in 0..2 {
             let k = px * out_stride;
             store::<I, V, P>(&acc[row], out[row].add(k), out_stride, e[row].advanced(k));
