@@ -10,7 +10,7 @@ use super::simd::Scalar;
 #[cfg(target_arch = "x86_64")]
 use super::simd::{Avx, Sse};
 use super::simd::{Epilogue, Isa, Op, Store, Taps, run_tiles, run_tiles_two_rows};
-use super::{Activations, LANES, has_avx2, upsample};
+use super::{Activations, LANES, has_avx2_fma, upsample};
 
 /// A convolution's weights packed for the kernel, with its per-channel
 /// scale and shift (padded channels: zero).
@@ -93,13 +93,13 @@ impl PackedConv {
 
     /// The convolution (stride 1, "same" zero padding) of `x`.
     pub fn apply(&self, x: &Activations) -> Activations {
-        self.apply_isa(x, None, has_avx2())
+        self.apply_isa(x, None, has_avx2_fma())
     }
 
     /// The convolution of `x` with `residual` (of the output's shape) added
     /// after batch norm and ReLU.
     pub fn apply_add(&self, x: &Activations, residual: &Activations) -> Activations {
-        self.apply_isa(x, Some(residual), has_avx2())
+        self.apply_isa(x, Some(residual), has_avx2_fma())
     }
 
     /// The convolution of the nearest 2x upsampling of `x`, with `residual`
@@ -109,11 +109,11 @@ impl PackedConv {
     /// vector of outputs reads the upsampling in place (each input pixel
     /// stands for two columns and two rows of it); others convolve a copy.
     pub fn apply_upsampled_add(&self, x: &Activations, residual: &Activations) -> Activations {
-        self.apply_upsampled_isa(x, residual, has_avx2())
+        self.apply_upsampled_isa(x, residual, has_avx2_fma())
     }
 
     /// [`apply_upsampled_add`](Self::apply_upsampled_add) by the AVX2
-    /// build (`avx2`, which the CPU must have) or the portable one.
+    /// build (`avx2`: AVX2 and FMA, which the CPU must have) or the portable one.
     pub(super) fn apply_upsampled_isa(&self, x: &Activations, residual: &Activations, avx2: bool) -> Activations {
         if self.k == 3 && self.group == 1 {
             self.apply_from(x, true, Some(residual), avx2)
@@ -123,7 +123,7 @@ impl PackedConv {
     }
 
     /// [`apply`](Self::apply) or [`apply_add`](Self::apply_add) by the AVX2
-    /// build (`avx2`, which the CPU must have) or the portable one.
+    /// build (`avx2`: AVX2 and FMA, which the CPU must have) or the portable one.
     pub(super) fn apply_isa(&self, x: &Activations, residual: Option<&Activations>, avx2: bool) -> Activations {
         self.apply_from(x, false, residual, avx2)
     }
@@ -168,7 +168,7 @@ impl PackedConv {
             };
             #[cfg(target_arch = "x86_64")]
             if avx2 {
-                // SAFETY: the CPU has AVX2 (checked at run time).
+                // SAFETY: the CPU has AVX2 and FMA (checked at run time).
                 unsafe { job.run_avx2(dst) };
                 return;
             }
@@ -211,10 +211,10 @@ struct RowJob<'a> {
 
 impl RowJob<'_> {
     #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
+    #[target_feature(enable = "avx2,fma")]
     unsafe fn run_avx2(&self, dst: &mut [f32]) {
         let two = dst.len() > (self.w + 2 + self.w % 2) * self.out_stride;
-        // SAFETY: as `run`'s; AVX is enabled here.
+        // SAFETY: as `run`'s; AVX and FMA are enabled here.
         unsafe {
             match (self.conv.group, two, self.upsampled) {
                 (_, true, true) => self.groups::<Avx, 1, 6, true, true>(dst),

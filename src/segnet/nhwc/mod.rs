@@ -13,9 +13,10 @@
 //! packed once per pass. The kernel keeps P pixels x Q vectors of sums in
 //! registers and streams the weights past them.
 //!
-//! Every sum runs over (ky, kx, ci) in that order, as separate multiplies
-//! and adds (never fused): the portable build and the AVX2 build (chosen
-//! at run time) give the same bits, on every CPU and at any thread count.
+//! Every sum runs over (ky, kx, ci) in that order, as fused multiply-adds
+//! (one rounding each): the portable build and the AVX2 + FMA build
+//! (chosen at run time) give the same bits, on every CPU and at any thread
+//! count.
 
 use rayon::prelude::*;
 
@@ -392,12 +393,14 @@ impl Conv3x3 {
     }
 }
 
-/// Whether the kernels can run their AVX2 build (the same arithmetic;
-/// `VIEWMAP_PORTABLE=1` forces the portable one).
-fn has_avx2() -> bool {
+/// Whether the kernels can run their AVX2 + FMA build (the same
+/// arithmetic; `VIEWMAP_PORTABLE=1` forces the portable one).
+fn has_avx2_fma() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
-        std::env::var_os("VIEWMAP_PORTABLE").is_none() && is_x86_feature_detected!("avx2")
+        std::env::var_os("VIEWMAP_PORTABLE").is_none()
+            && is_x86_feature_detected!("avx2")
+            && is_x86_feature_detected!("fma")
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
@@ -601,7 +604,7 @@ mod tests {
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn portable_and_avx2_builds_give_the_same_bits() {
-        if !is_x86_feature_detected!("avx2") {
+        if !has_avx2_fma() {
             return;
         }
         let mut rng = Rng::new(12);

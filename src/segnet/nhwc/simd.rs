@@ -3,9 +3,12 @@
 //! ([`sums`], [`store`], [`run_tiles`]): P neighbouring pixels x V output
 //! vectors of sums kept in registers while the weights stream past.
 //!
-//! Every lane does the same IEEE single-precision multiply, then add
-//! (never fused), in the same order in every implementation, so the
-//! AVX2 build and the portable build give the same bits.
+//! Every lane does the same fused multiply-add (the product and the sum
+//! rounded once, IEEE `fusedMultiplyAdd`), in the same order in every
+//! implementation, so the AVX2 + FMA build and the portable build give
+//! the same bits: the AVX2 build by the FMA instruction, the portable
+//! SSE2 build by [`fused_mul_add_sse2`] (exact, about 20 instructions per
+//! four lanes), other architectures by `f32::mul_add`.
 
 /// What the kernels do to each sum before storing it.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -56,7 +59,7 @@ pub(super) trait Isa {
     unsafe fn load(p: *const f32) -> Self::V;
     /// WIDTH floats to `p`.
     unsafe fn store(p: *mut f32, v: Self::V);
-    /// `acc + a * b`, rounded twice (not fused).
+    /// `acc + a * b`, rounded once (fused).
     unsafe fn mul_add(acc: Self::V, a: Self::V, b: Self::V) -> Self::V;
     /// `max(v * scale + shift, 0)` (0 where v * scale + shift is NaN).
     unsafe fn affine_relu(v: Self::V, scale: Self::V, shift: Self::V) -> Self::V;
@@ -66,7 +69,8 @@ pub(super) trait Isa {
     unsafe fn sub(a: Self::V, b: Self::V) -> Self::V;
 }
 
-/// 256-bit AVX vectors (in the AVX2 build only).
+/// 256-bit AVX vectors (in the AVX2 + FMA build only: its functions
+/// must enable both).
 #[cfg(target_arch = "x86_64")]
 pub(super) struct Avx;
 
@@ -92,8 +96,7 @@ impl Isa for Avx {
     }
     #[inline(always)]
     unsafe fn mul_add(acc: Self::V, a: Self::V, b: Self::V) -> Self::V {
-        use std::arch::x86_64::*;
-        unsafe { _mm256_add_ps(acc, _mm256_mul_ps(a, b)) }
+        unsafe { std::arch::x86_64::_mm256_fmadd_ps(a, b, acc) }
     }
     #[inline(always)]
     unsafe fn affine_relu(v: Self::V, scale: Self::V, shift: Self::V) -> Self::V {
@@ -137,8 +140,7 @@ impl Isa for Sse {
     }
     #[inline(always)]
     unsafe fn mul_add(acc: Self::V, a: Self::V, b: Self::V) -> Self::V {
-        use std::arch::x86_64::*;
-        unsafe { _mm_add_ps(acc, _mm_mul_ps(a, b)) }
+        unsafe { fused_mul_add_sse2(a, b, acc) }
     }
     #[inline(always)]
     unsafe fn affine_relu(v: Self::V, scale: Self::V, shift: Self::V) -> Self::V {
@@ -152,6 +154,64 @@ impl Isa for Sse {
     #[inline(always)]
     unsafe fn sub(a: Self::V, b: Self::V) -> Self::V {
         unsafe { std::arch::x86_64::_mm_sub_ps(a, b) }
+    }
+}
+
+/// `a * b + c` in each of four lanes, rounded once (what the FMA
+/// instruction computes), by SSE2 alone, for the portable build.
+///
+/// The product of two f32 is exact in f64 (48 of 53 bits). Their sum with
+/// `c` is rounded to odd in f64: rounded to nearest, then, where that was
+/// inexact and the last bit is even, moved one unit toward the exact sum
+/// (Knuth's TwoSum gives the rounding error, so the side). Rounding that
+/// to f32 (to nearest) is the exact sum rounded once, because f64 holds
+/// more than two bits beyond f32's (Boldo & Melquiond, "Emulation of FMA
+/// and correctly rounded sums: proved algorithms using rounding to odd",
+/// IEEE TC 2008). Rounding the f64 sum to f32 without the odd step would
+/// round twice, which differs where the f64 sum lands on an f32 tie.
+/// Finite results have the FMA instruction's bits; a NaN's payload may
+/// differ (the kernels' stores turn NaN into 0 after batch norm).
+///
+/// # Safety
+/// None beyond SSE2, which every x86-64 CPU has.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+pub(super) unsafe fn fused_mul_add_sse2(
+    a: std::arch::x86_64::__m128,
+    b: std::arch::x86_64::__m128,
+    c: std::arch::x86_64::__m128,
+) -> std::arch::x86_64::__m128 {
+    use std::arch::x86_64::*;
+    // Two lanes in f64.
+    #[inline(always)]
+    unsafe fn pair(a: __m128d, b: __m128d, c: __m128d) -> __m128 {
+        unsafe {
+            let p = _mm_mul_pd(a, b);
+            let s = _mm_add_pd(p, c);
+            // TwoSum: s + e = p + c exactly.
+            let bv = _mm_sub_pd(s, p);
+            let av = _mm_sub_pd(s, bv);
+            let e = _mm_add_pd(_mm_sub_pd(p, av), _mm_sub_pd(c, bv));
+            let inexact = _mm_castpd_si128(_mm_cmpneq_pd(e, _mm_setzero_pd()));
+            let magnitude = _mm_and_pd(s, _mm_castsi128_pd(_mm_set1_epi64x(i64::MAX)));
+            let finite = _mm_castpd_si128(_mm_cmplt_pd(magnitude, _mm_set1_pd(f64::INFINITY)));
+            let bits = _mm_castpd_si128(s);
+            let one = _mm_set1_epi64x(1);
+            // All ones where the last bit is 0.
+            let even = _mm_sub_epi64(_mm_setzero_si128(), _mm_andnot_si128(bits, one));
+            // One unit of magnitude up where e has s's sign (the exact sum
+            // lies further from zero), else down.
+            let differ = _mm_srli_epi64::<63>(_mm_castpd_si128(_mm_xor_pd(e, s)));
+            let step = _mm_sub_epi64(one, _mm_slli_epi64::<1>(differ));
+            let odd = _mm_and_si128(_mm_and_si128(step, even), _mm_and_si128(inexact, finite));
+            _mm_cvtpd_ps(_mm_castsi128_pd(_mm_add_epi64(bits, odd)))
+        }
+    }
+    unsafe {
+        let high = |v: __m128| _mm_cvtps_pd(_mm_movehl_ps(v, v));
+        let lo = pair(_mm_cvtps_pd(a), _mm_cvtps_pd(b), _mm_cvtps_pd(c));
+        let hi = pair(high(a), high(b), high(c));
+        _mm_movelh_ps(lo, hi)
     }
 }
 
@@ -181,7 +241,7 @@ impl Isa for Scalar {
     }
     #[inline(always)]
     unsafe fn mul_add(acc: f32, a: f32, b: f32) -> f32 {
-        acc + a * b
+        a.mul_add(b, acc)
     }
     #[inline(always)]
     unsafe fn affine_relu(v: f32, scale: f32, shift: f32) -> f32 {
@@ -532,5 +592,101 @@ unsafe fn one_tile<I: Isa, const V: usize, const P: usize>(
     unsafe {
         let acc = sums::<I, V, P>(taps, src.add(px * taps.pixel_stride), weights);
         store::<I, V, P>(&acc, out.add(px * out_stride), out_stride, e.advanced(px * out_stride));
+    }
+}
+
+#[cfg(all(test, target_arch = "x86_64"))]
+mod tests {
+    use super::fused_mul_add_sse2;
+    use crate::random::Rng;
+    use std::arch::x86_64::*;
+
+    /// Lane-wise `fused_mul_add_sse2` of four triples.
+    fn emulated(t: [(f32, f32, f32); 4]) -> [f32; 4] {
+        let lanes = |k: fn(&(f32, f32, f32)) -> f32| {
+            let v = t.map(|x| k(&x));
+            // SAFETY: SSE2 is part of x86-64.
+            unsafe { _mm_loadu_ps(v.as_ptr()) }
+        };
+        let mut out = [0.0f32; 4];
+        // SAFETY: as above; `out` holds four floats.
+        unsafe {
+            let r = fused_mul_add_sse2(lanes(|x| x.0), lanes(|x| x.1), lanes(|x| x.2));
+            _mm_storeu_ps(out.as_mut_ptr(), r);
+        }
+        out
+    }
+
+    /// Checks triples against `f32::mul_add` (IEEE fusedMultiplyAdd,
+    /// correctly rounded), bit for bit.
+    fn check(triples: &[(f32, f32, f32)]) {
+        for chunk in triples.chunks(4) {
+            let mut t = [(0.0f32, 0.0f32, 0.0f32); 4];
+            t[..chunk.len()].copy_from_slice(chunk);
+            let got = emulated(t);
+            for (&(a, b, c), g) in t.iter().zip(got) {
+                let want = a.mul_add(b, c);
+                assert_eq!(
+                    g.to_bits(),
+                    want.to_bits(),
+                    "fma({a:e}, {b:e}, {c:e}): {g:e} vs {want:e}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn sse2_emulation_is_the_fused_multiply_add_bit_for_bit() {
+        // Ties: (1 + 2^-12)^2 = 1 + 2^-11 + 2^-24 is halfway between two
+        // f32; a tiny addend decides the side. Rounding the f64 sum
+        // straight to f32 gets these wrong (checked below).
+        let a = 1.0 + 2f32.powi(-12);
+        let ties = [
+            (a, a, 2f32.powi(-70)),
+            (a, a, -(2f32.powi(-70))),
+            (-a, a, 2f32.powi(-70)),
+            (a, -a, -(2f32.powi(-70))),
+            (a, a, 2f32.powi(-60)),
+            (a, a, 0.0),
+        ];
+        check(&ties);
+        let twice = |(a, b, c): (f32, f32, f32)| ((f64::from(a) * f64::from(b)) + f64::from(c)) as f32;
+        assert!(
+            ties.iter()
+                .any(|&t| twice(t).to_bits() != t.0.mul_add(t.1, t.2).to_bits()),
+            "the ties must tell rounding once from rounding twice"
+        );
+        // Cancellation, signed zeros, subnormals, overflow, infinities.
+        let m = f32::MAX;
+        let tiny = f32::from_bits(1);
+        let mut special = vec![
+            (1.5, 2.0, -3.0),
+            (-1.5, 2.0, 3.0),
+            (0.0, 1.0, -0.0),
+            (-0.0, 1.0, -0.0),
+            (0.0, -1.0, 0.0),
+            (tiny, 0.5, 0.0),
+            (tiny, 0.5, tiny),
+            (f32::MIN_POSITIVE, 0.5, -tiny),
+            (1e-30, 1e-15, 0.0),
+            (m, 2.0, -m),
+            (m, 1.0, m),
+            (f32::INFINITY, 1.0, 1.0),
+            (f32::INFINITY, -1.0, 2.0),
+            (3.0, 1.0 / 3.0, -1.0),
+        ];
+        let mut rng = Rng::new(77);
+        for _ in 0..200_000 {
+            let a = (rng.normal() * 10f64.powi(rng.below(7) as i32 - 3)) as f32;
+            let b = (rng.normal() * 10f64.powi(rng.below(7) as i32 - 3)) as f32;
+            // An addend near -a * b (cancellation) half of the time.
+            let c = if rng.below(2) == 0 {
+                -(a * b) * (1.0 + (rng.normal() * 1e-6) as f32)
+            } else {
+                (rng.normal() * 10f64.powi(rng.below(9) as i32 - 4)) as f32
+            };
+            special.push((a, b, c));
+        }
+        check(&special);
     }
 }

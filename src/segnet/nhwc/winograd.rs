@@ -23,7 +23,7 @@ use super::simd::Scalar;
 #[cfg(target_arch = "x86_64")]
 use super::simd::{Avx, Sse};
 use super::simd::{Epilogue, Isa, Op, Store, Taps, finish, run_tiles};
-use super::{Activations, LANES, has_avx2};
+use super::{Activations, LANES, has_avx2_fma};
 
 /// A 3x3 convolution's weights transformed and packed for F(2x2, 3x3),
 /// with its per-channel scale and shift.
@@ -88,13 +88,13 @@ impl WinogradConv {
 
     /// The convolution (stride 1, "same" zero padding) of `x`.
     pub fn apply(&self, x: &Activations) -> Activations {
-        self.apply_isa(x, None, has_avx2())
+        self.apply_isa(x, None, has_avx2_fma())
     }
 
     /// The convolution of `x` with `residual` (of the output's shape) added
     /// after batch norm and ReLU.
     pub fn apply_add(&self, x: &Activations, residual: &Activations) -> Activations {
-        self.apply_isa(x, Some(residual), has_avx2())
+        self.apply_isa(x, Some(residual), has_avx2_fma())
     }
 
     /// The convolution of the nearest 2x upsampling of `x`, with `residual`
@@ -104,11 +104,11 @@ impl WinogradConv {
     /// copy (each 4x4 patch of it is a 3x3 patch of `x` with its middle row
     /// and column repeated).
     pub fn apply_upsampled_add(&self, x: &Activations, residual: &Activations) -> Activations {
-        self.apply_from(x, true, Some(residual), has_avx2())
+        self.apply_from(x, true, Some(residual), has_avx2_fma())
     }
 
     /// [`apply`](Self::apply) or [`apply_add`](Self::apply_add) by the AVX2
-    /// build (`avx2`, which the CPU must have) or the portable one.
+    /// build (`avx2`: AVX2 and FMA, which the CPU must have) or the portable one.
     pub(super) fn apply_isa(&self, x: &Activations, residual: Option<&Activations>, avx2: bool) -> Activations {
         self.apply_from(x, false, residual, avx2)
     }
@@ -160,7 +160,7 @@ impl WinogradConv {
                 };
                 #[cfg(target_arch = "x86_64")]
                 if avx2 {
-                    // SAFETY: the CPU has AVX2 (checked at run time).
+                    // SAFETY: the CPU has AVX2 and FMA (checked at run time).
                     unsafe { job.run_avx2(rows, v, m) };
                     return;
                 }
@@ -187,9 +187,9 @@ struct TileRow<'a> {
 
 impl TileRow<'_> {
     #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
+    #[target_feature(enable = "avx2,fma")]
     unsafe fn run_avx2(&self, rows: &mut [f32], v: &mut [f32], m: &mut [f32]) {
-        // SAFETY: as `run`'s; AVX is enabled here.
+        // SAFETY: as `run`'s; AVX and FMA are enabled here.
         unsafe {
             match self.conv.group {
                 2 => self.steps::<Avx, 2, 6>(rows, v, m),
