@@ -7,7 +7,9 @@ use std::process::Command;
 use viewmap::metrics::Confusion;
 use viewmap::random::Rng;
 use viewmap::segnet::file::{InputSpec, Metrics, Model, Task, TrainingRecord};
-use viewmap::segnet::infer::{Input, label_map_single, label_map_sliding_window, label_map_tiled, predict};
+use viewmap::segnet::infer::{
+    Input, label_map_single, label_map_sliding_window, label_map_tiled, predict, predict_with_stem, rgb_stem,
+};
 use viewmap::segnet::loss::cross_entropy;
 use viewmap::segnet::ops::Tensor;
 use viewmap::segnet::optim::{Adam, AdamConfig};
@@ -304,6 +306,42 @@ fn inference_agrees_across_thread_counts() {
         .install(|| predict(&m, &img));
     let worst = one.iter().zip(&two).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
     assert!(worst <= 1e-5, "{worst}");
+}
+
+/// A colour image's RGB stem, shared by views that differ only in depth,
+/// gives the bits of a whole pass: on the bundled view network (two conv
+/// modules per stage, global context) and on a one-module architecture,
+/// at a size that is not a multiple of the stride.
+#[test]
+fn shared_rgb_stem_gives_the_bits_of_a_whole_pass() {
+    let bundled = Model::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("models/view.vmnet")).unwrap();
+    let mut rng = Rng::new(31);
+    for (m, w, h) in [(bundled, 100, 52), (model(small_arch(), Task::View, 3), 37, 22)] {
+        let (rgb, geo) = random_input(&mut rng, w, h);
+        let stem = rgb_stem(&m, w, h, &rgb);
+        let mut differ = 0;
+        for k in 0..3 {
+            // Another depth image each time, over the same colours.
+            let depth: Vec<f32> = geo.iter().map(|&g| g * (1.0 + 0.5 * k as f32) + 0.2).collect();
+            let img = Input {
+                width: w,
+                height: h,
+                rgb: &rgb,
+                geometry: &depth,
+            };
+            let whole = predict(&m, &img);
+            let shared = predict_with_stem(&m, &stem, &depth);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&shared), bits(&whole), "{w}x{h}, depth {k}");
+            if k > 0 {
+                differ += usize::from(whole != predict(&m, &Input { geometry: &geo, ..img }));
+            }
+        }
+        assert_eq!(
+            differ, 2,
+            "depth must change the output, or the comparison proves nothing"
+        );
+    }
 }
 
 /// The bundled weights are real: `viewmap label` without model flags labels

@@ -43,7 +43,7 @@ use crate::render::sensor::{self, SensorView};
 use crate::render::{CpuTracer, Renderer, ResolvedBackend, World, sample_seed};
 use crate::scene::{DepthSensor, Scene, Trajectory};
 use crate::segnet::Model;
-use crate::segnet::infer::{Input, label_map_sliding_window, label_map_tiled, predict};
+use crate::segnet::infer::{Input, label_map_sliding_window, label_map_tiled, predict, predict_with_stem, rgb_stem};
 use crate::segnet::label::labels_of;
 
 /// Label-boundary margin of the interior score (cells), as `viewmap fuse`.
@@ -597,6 +597,10 @@ pub fn run_scene(
                 timings.alpha_layers_ms.push(t0.elapsed().as_secs_f64() * 1e3);
             }
             let t0 = Instant::now();
+            // The noise study's inputs share the frame's colours, so the view
+            // network's RGB stem runs once for all of them (the same bits).
+            let stem = (key && !depth_inputs.is_empty() && ctx.bench.view_labels == ViewLabels::Network)
+                .then(|| rgb_stem(ctx.view_model, w, h, &frame.rgb));
             // The noise study's inputs and lanes are independent of each
             // other: each is computed in parallel with the rest (its bits do
             // not depend on the schedule).
@@ -622,7 +626,10 @@ pub fn run_scene(
                         .expect("the sensor study has no ideal sensor");
                     }
                 }
-                d.probs = key.then(|| view_probs(ctx, w, h, &frame.rgb, &d.depth, &frame.labels));
+                d.probs = key.then(|| match &stem {
+                    Some(stem) => predict_with_stem(ctx.view_model, stem, &d.depth),
+                    None => view_probs(ctx, w, h, &frame.rgb, &d.depth, &frame.labels),
+                });
             });
             if !depth_inputs.is_empty() {
                 timings.noise_inputs_ms.push(t0.elapsed().as_secs_f64() * 1e3);

@@ -12,6 +12,10 @@
 //!   centre (and the outer band at the map border). Its offsets are not
 //!   multiples of the stride, so pooling phase shifts and it differs
 //!   slightly from one pass.
+//!
+//! Views that share a colour image and differ only in depth (the bench's
+//! noise study) compute the RGB branch's first stage once: [`rgb_stem`],
+//! then [`predict_with_stem`] per depth image, with [`predict`]'s bits.
 
 use rayon::prelude::*;
 
@@ -45,49 +49,66 @@ struct Window {
 /// One tile of the tiled method: its core origin, probabilities, window origin.
 type TileResult = ((usize, usize), Tensor, (usize, usize));
 
-/// Normalised network input of the same window of each image, image b
-/// into batch slot b; pixels outside the image are zero (invalid).
-fn encode_windows(model: &Model, imgs: &[Input], win: Window, rgb: &mut Activations, geo: &mut Activations) {
+/// Encodes window `win` of every image into NHWC inputs (zero beyond the
+/// image): `rgb` (three channels; None: skipped) and `geo` (the geometry
+/// and its validity mask; None: skipped).
+fn encode_windows(
+    model: &Model,
+    imgs: &[Input],
+    win: Window,
+    rgb: Option<&mut Activations>,
+    geo: Option<&mut Activations>,
+) {
     let Window { x0, y0, w, h } = win;
-    assert_eq!((rgb.w, rgb.h, geo.w, geo.h), (w, h, w, h), "window size");
-    assert_eq!((rgb.n, geo.n), (imgs.len(), imgs.len()), "one batch slot per image");
     let spec = &model.input;
     let depth = spec.geometry == "z_depth_m";
-    let (rgb_stride, geo_stride) = (rgb.stride, geo.stride);
-    // One task per row of the window in each image.
-    let rows: Vec<_> = rgb
-        .interior_rows_mut()
-        .into_iter()
-        .zip(geo.interior_rows_mut())
-        .collect();
-    rows.into_par_iter().for_each(|((b, y, rgb_row), (_, _, geo_row))| {
-        let img = &imgs[b];
-        let sy = y0 + y;
-        for x in 0..w {
-            let sx = x0 + x;
-            let (px_rgb, px_geo) = (
-                &mut rgb_row[(x + 1) * rgb_stride..(x + 1) * rgb_stride + 3],
-                &mut geo_row[(x + 1) * geo_stride..(x + 1) * geo_stride + 2],
-            );
-            if sx >= img.width || sy >= img.height {
-                px_rgb.fill(0.0);
-                px_geo.fill(0.0);
-                continue;
+    if let Some(rgb) = rgb {
+        assert_eq!(
+            (rgb.w, rgb.h, rgb.n),
+            (w, h, imgs.len()),
+            "window size, one batch slot per image"
+        );
+        let stride = rgb.stride;
+        rgb.interior_rows_mut().into_par_iter().for_each(|(b, y, row)| {
+            let (img, sy) = (&imgs[b], y0 + y);
+            for x in 0..w {
+                let (sx, px) = (x0 + x, &mut row[(x + 1) * stride..(x + 1) * stride + 3]);
+                if sx >= img.width || sy >= img.height {
+                    px.fill(0.0);
+                    continue;
+                }
+                for (c, v) in px.iter_mut().enumerate() {
+                    *v = (f32::from(img.rgb[sy * img.width + sx][c]) / 255.0 - spec.rgb_mean) / spec.rgb_std;
+                }
             }
-            let i = sy * img.width + sx;
-            for (c, v) in px_rgb.iter_mut().enumerate() {
-                *v = (f32::from(img.rgb[i][c]) / 255.0 - spec.rgb_mean) / spec.rgb_std;
+        });
+    }
+    if let Some(geo) = geo {
+        assert_eq!(
+            (geo.w, geo.h, geo.n),
+            (w, h, imgs.len()),
+            "window size, one batch slot per image"
+        );
+        let stride = geo.stride;
+        geo.interior_rows_mut().into_par_iter().for_each(|(b, y, row)| {
+            let (img, sy) = (&imgs[b], y0 + y);
+            for x in 0..w {
+                let (sx, px) = (x0 + x, &mut row[(x + 1) * stride..(x + 1) * stride + 2]);
+                if sx >= img.width || sy >= img.height {
+                    px.fill(0.0);
+                    continue;
+                }
+                let g = img.geometry[sy * img.width + sx];
+                let valid = g.is_finite() && (!depth || g > 0.0);
+                px[0] = if valid {
+                    (g - spec.geometry_offset_m) / spec.geometry_scale_m
+                } else {
+                    0.0
+                };
+                px[1] = if valid { 1.0 } else { 0.0 };
             }
-            let g = img.geometry[i];
-            let valid = g.is_finite() && (!depth || g > 0.0);
-            px_geo[0] = if valid {
-                (g - spec.geometry_offset_m) / spec.geometry_scale_m
-            } else {
-                0.0
-            };
-            px_geo[1] = if valid { 1.0 } else { 0.0 };
-        }
-    });
+        });
+    }
 }
 
 fn round_up(v: usize, m: usize) -> usize {
@@ -103,8 +124,8 @@ fn window_probs(model: &Model, img: &Input, x0: usize, y0: usize, w: usize, h: u
         model,
         std::slice::from_ref(img),
         Window { x0, y0, w, h },
-        &mut rgb,
-        &mut geo,
+        Some(&mut rgb),
+        Some(&mut geo),
     );
     model.network.probabilities(&rgb, &geo)
 }
@@ -124,20 +145,34 @@ pub fn predict_batch(model: &Model, imgs: &[Input]) -> Vec<Vec<f32>> {
         imgs.iter().all(|i| i.width == w && i.height == h),
         "batch images must share a size"
     );
-    let s = model.network.arch.stride();
-    let (pw, ph) = (round_up(w, s), round_up(h, s));
+    let (pw, ph) = padded_size(model, w, h);
     let n = imgs.len();
     let mut rgb = Activations::zeros(n, 3, ph, pw);
     let mut geo = Activations::zeros(n, 2, ph, pw);
-    let whole = Window {
+    encode_windows(model, imgs, whole(pw, ph), Some(&mut rgb), Some(&mut geo));
+    crop(&model.network.probabilities(&rgb, &geo), w, h)
+}
+
+/// A view's size padded to a multiple of the network's stride.
+fn padded_size(model: &Model, w: usize, h: usize) -> (usize, usize) {
+    let s = model.network.arch.stride();
+    (round_up(w, s), round_up(h, s))
+}
+
+/// The window of a whole padded input.
+fn whole(pw: usize, ph: usize) -> Window {
+    Window {
         x0: 0,
         y0: 0,
         w: pw,
         h: ph,
-    };
-    encode_windows(model, imgs, whole, &mut rgb, &mut geo);
-    let probs = model.network.probabilities(&rgb, &geo);
-    (0..n)
+    }
+}
+
+/// Each image's probabilities `(C, h, w)` from padded `(N, C, ph, pw)` ones.
+fn crop(probs: &Tensor, w: usize, h: usize) -> Vec<Vec<f32>> {
+    let (ph, pw) = (probs.h, probs.w);
+    (0..probs.n)
         .map(|b| {
             let mut out = vec![0.0f32; NUM_CLASSES * w * h];
             for c in 0..NUM_CLASSES {
@@ -149,6 +184,51 @@ pub fn predict_batch(model: &Model, imgs: &[Input]) -> Vec<Vec<f32>> {
             out
         })
         .collect()
+}
+
+/// The view network's RGB branch up to the depth branch's first sum, for
+/// one colour image: views that share it and differ only in depth (the
+/// bench's noise study) compute it once ([`predict_with_stem`]).
+pub struct RgbStem {
+    width: usize,
+    height: usize,
+    features: Activations,
+}
+
+/// The [`RgbStem`] of a `width` x `height` colour image.
+pub fn rgb_stem(model: &Model, width: usize, height: usize, rgb: &[[u8; 3]]) -> RgbStem {
+    let (pw, ph) = padded_size(model, width, height);
+    let mut encoded = Activations::zeros(1, 3, ph, pw);
+    let img = Input {
+        width,
+        height,
+        rgb,
+        geometry: &[],
+    };
+    encode_windows(model, &[img], whole(pw, ph), Some(&mut encoded), None);
+    RgbStem {
+        width,
+        height,
+        features: model.network.rgb_stem_nhwc(&encoded),
+    }
+}
+
+/// [`predict`] of the stem's colour image with `geometry`: the same bits,
+/// without recomputing the stem.
+pub fn predict_with_stem(model: &Model, stem: &RgbStem, geometry: &[f32]) -> Vec<f32> {
+    let (w, h) = (stem.width, stem.height);
+    assert_eq!(geometry.len(), w * h, "geometry size");
+    let (pw, ph) = padded_size(model, w, h);
+    let mut geo = Activations::zeros(1, 2, ph, pw);
+    let img = Input {
+        width: w,
+        height: h,
+        rgb: &[],
+        geometry,
+    };
+    encode_windows(model, &[img], whole(pw, ph), None, Some(&mut geo));
+    let logits = model.network.infer_nhwc_with_stem(&stem.features, &geo);
+    crop(&logits.softmax_nchw(), w, h).pop().expect("one image")
 }
 
 /// One pass over the whole map.

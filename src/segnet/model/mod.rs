@@ -340,7 +340,35 @@ impl Network {
     pub fn infer_nhwc(&self, rgb: &Activations, geo: &Activations) -> Activations {
         self.check_input_size(rgb.h, rgb.w);
         let packed = self.packed_modules();
-        let modules = &packed.modules;
+        self.decode_nhwc(&packed.modules, RgbBranch::Image(rgb), geo)
+    }
+
+    /// The RGB branch's first stage, before the depth branch is added to
+    /// it: a function of the colour image alone, so views that differ only
+    /// in depth (the bench's noise study) can share it
+    /// ([`infer_nhwc_with_stem`](Self::infer_nhwc_with_stem)).
+    pub fn rgb_stem_nhwc(&self, rgb: &Activations) -> Activations {
+        self.check_input_size(rgb.h, rgb.w);
+        let packed = self.packed_modules();
+        let mut x = packed.modules[self.encoder_index(0, 0, 0)].apply(rgb);
+        for j in 1..self.arch.convs_per_stage {
+            x = packed.modules[self.encoder_index(0, 0, j)].apply(&x);
+        }
+        x
+    }
+
+    /// [`infer_nhwc`](Self::infer_nhwc) from the RGB branch's first stage
+    /// ([`rgb_stem_nhwc`](Self::rgb_stem_nhwc)) instead of the image: the
+    /// same bits (the stage's last convolution adds the depth branch as it
+    /// stores, which is the same sum as adding it afterwards).
+    pub fn infer_nhwc_with_stem(&self, stem: &Activations, geo: &Activations) -> Activations {
+        self.check_input_size(geo.h, geo.w);
+        let packed = self.packed_modules();
+        self.decode_nhwc(&packed.modules, RgbBranch::Stem(stem), geo)
+    }
+
+    /// The encoder, the global context and the decoder, to logits.
+    fn decode_nhwc(&self, modules: &[Conv3x3], rgb: RgbBranch, geo: &Activations) -> Activations {
         let (mut y, skips) = self.encode_nhwc(modules, rgb, geo);
         if let Some(g) = &self.context {
             let shift = g.shifts(&y.channel_means(), y.n);
@@ -391,24 +419,39 @@ impl Network {
     }
 
     /// [`encode`](Self::encode) on NHWC activations.
-    fn encode_nhwc(
-        &self,
-        modules: &[Conv3x3],
-        rgb: &Activations,
-        geo: &Activations,
-    ) -> (Activations, Vec<Activations>) {
+    fn encode_nhwc(&self, modules: &[Conv3x3], rgb: RgbBranch, geo: &Activations) -> (Activations, Vec<Activations>) {
         let module = |branch, s, j| &modules[self.encoder_index(branch, s, j)];
         let mut skips = Vec::new();
         let last = self.arch.convs_per_stage - 1;
         // Stage 0's first modules read the inputs.
         let mut x_geo = module(1, 0, 0).apply(geo);
-        let mut x_rgb = if last == 0 {
-            module(0, 0, 0).apply_add(rgb, &x_geo)
-        } else {
-            module(0, 0, 0).apply(rgb)
+        let mut x_rgb = match rgb {
+            RgbBranch::Image(rgb) if last == 0 => module(0, 0, 0).apply_add(rgb, &x_geo),
+            RgbBranch::Image(rgb) => module(0, 0, 0).apply(rgb),
+            RgbBranch::Stem(stem) => {
+                // The rest of stage 0's depth branch, then its sum.
+                for j in 1..=last {
+                    x_geo = module(1, 0, j).apply(&x_geo);
+                }
+                assert_eq!(
+                    (stem.n, stem.c, stem.h, stem.w),
+                    (x_geo.n, x_geo.c, x_geo.h, x_geo.w),
+                    "RGB stem shape"
+                );
+                let mut x = stem.clone();
+                x.add_assign(&x_geo);
+                x
+            }
         };
+        let stem = matches!(rgb, RgbBranch::Stem(_));
         for s in 0..self.arch.stages() {
-            for j in (if s == 0 { 1 } else { 0 })..=last {
+            // Stage 0 starts at its second modules, or after it, from a stem.
+            let first = match (s, stem) {
+                (0, true) => last + 1,
+                (0, false) => 1,
+                _ => 0,
+            };
+            for j in first..=last {
                 x_geo = module(1, s, j).apply(&x_geo);
                 // The stage's last RGB module adds the depth branch as it stores.
                 x_rgb = if j == last {
@@ -484,4 +527,13 @@ fn push_module(out: &mut Vec<(String, Vec<f32>)>, p: &str, m: &ConvModule) {
     out.push((format!("{p}.beta"), m.bn.beta.clone()));
     out.push((format!("{p}.running_mean"), m.bn.running_mean.clone()));
     out.push((format!("{p}.running_var"), m.bn.running_var.clone()));
+}
+
+/// Where the NHWC encoder's RGB branch starts.
+#[derive(Clone, Copy)]
+enum RgbBranch<'a> {
+    /// The encoded colour image.
+    Image(&'a Activations),
+    /// The branch's first stage, computed already ([`Network::rgb_stem_nhwc`]).
+    Stem(&'a Activations),
 }
