@@ -107,18 +107,23 @@ pub struct BenchInfo {
 const INFO_FILE: &str = "bench.json";
 
 /// Rough cost of each step on this project's 2-core reference machine in
-/// one of its slow hours (2026-12-18, when the sgemm yardstick ran at 69
-/// GFLOP/s against 183-187 in quiet hours), from the per-step timings of
-/// `viewmap bench --preset paper` scenes; quiet hours run up to 2x faster.
+/// one of its slow hours (2026-12-18, when the sgemm yardstick ran at
+/// 69-78 GFLOP/s against 183-187 in quiet hours), from the per-step
+/// timings of `viewmap bench --preset paper` scenes; quiet hours run up to
+/// 2x faster.
 const EST_RENDER_MS_PER_SPP: f64 = 8.0;
-const EST_FORWARD_MS: f64 = 44.0;
+/// The view network on one frame.
+const EST_FORWARD_MS: f64 = 34.0;
+/// The view network on a noise-study input, from the frame's RGB stem.
+const EST_STEM_FORWARD_MS: f64 = 31.0;
 /// Correspondence and geometry update of one map, per frame.
 const EST_GEOMETRY_MS: f64 = 3.5;
 /// One label pass (a map's own posterior or an alpha layer), per keyframe.
 const EST_LABEL_MS: f64 = 7.0;
-const EST_MAP_LABEL_S: f64 = 1.0;
+/// One map labelling (sliding window or tiled) or hybrid pass.
+const EST_MAP_LABEL_S: f64 = 0.8;
 /// A noise cell's final map labelling, admission and scores.
-const EST_CELL_SCORE_S: f64 = 1.3;
+const EST_CELL_SCORE_S: f64 = 1.0;
 /// A depth sensor model on one 320x240 frame (`cargo bench --bench path`).
 fn est_sensor_ms(sensor: DepthSensor) -> f64 {
     match sensor {
@@ -153,7 +158,7 @@ pub fn estimate_seconds(setup: &BenchSetup, scenes: usize, noise_scenes: usize) 
         + map_frame_s(1.0 + b.alphas.len() as f64)
         + (map_labellings + hybrid_passes) * EST_MAP_LABEL_S;
     let per_noise_scene = cells * map_frame_s(1.0)
-        + keyframes * depth_inputs * EST_FORWARD_MS / 1e3
+        + keyframes * depth_inputs * EST_STEM_FORWARD_MS / 1e3
         + frames * sensor_ms / 1e3
         + cells * EST_CELL_SCORE_S;
     per_scene * scenes as f64 + per_noise_scene * noise_scenes.min(scenes) as f64
