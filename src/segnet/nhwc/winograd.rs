@@ -139,16 +139,18 @@ impl WinogradConv {
             })
             .collect();
         let tiles = w.div_ceil(2);
-        let scratch = || {
-            (
-                vec![0.0f32; 16 * tiles * x.stride],
-                vec![0.0f32; 16 * tiles * self.cout.div_ceil(LANES) * LANES],
-            )
-        };
-        pairs
-            .into_par_iter()
-            .enumerate()
-            .for_each_init(scratch, |(v, m), (i, (b, rows))| {
+        let (v_len, m_len) = (16 * tiles * x.stride, 16 * tiles * self.cout.div_ceil(LANES) * LANES);
+        pairs.into_par_iter().enumerate().for_each(|(i, (b, rows))| {
+            SCRATCH.with_borrow_mut(|(v, m)| {
+                // Grown once per thread; every float of V and M is written
+                // before it is read, so old values never reach an output.
+                if v.len() < v_len {
+                    v.resize(v_len, 0.0);
+                }
+                if m.len() < m_len {
+                    m.resize(m_len, 0.0);
+                }
+                let (v, m) = (&mut v[..v_len], &mut m[..m_len]);
                 let job = TileRow {
                     conv: self,
                     x,
@@ -166,9 +168,17 @@ impl WinogradConv {
                 }
                 let _ = avx2;
                 job.run(rows, v, m);
-            });
+            })
+        });
         out
     }
+}
+
+thread_local! {
+    /// Each thread's V and M (a task's transformed inputs and products),
+    /// kept between tasks and calls: fresh ones were zeroed for every
+    /// task split, 4 % of a view's time.
+    static SCRATCH: std::cell::RefCell<(Vec<f32>, Vec<f32>)> = const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
 }
 
 /// One row of 2x2 output tiles of one image.
