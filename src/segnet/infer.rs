@@ -59,56 +59,57 @@ fn encode_windows(
     rgb: Option<&mut Activations>,
     geo: Option<&mut Activations>,
 ) {
-    let Window { x0, y0, w, h } = win;
     let spec = &model.input;
     let depth = spec.geometry == "z_depth_m";
     if let Some(rgb) = rgb {
-        assert_eq!(
-            (rgb.w, rgb.h, rgb.n),
-            (w, h, imgs.len()),
-            "window size, one batch slot per image"
-        );
-        let stride = rgb.stride;
-        rgb.interior_rows_mut().into_par_iter().for_each(|(b, y, row)| {
-            let (img, sy) = (&imgs[b], y0 + y);
-            for x in 0..w {
-                let (sx, px) = (x0 + x, &mut row[(x + 1) * stride..(x + 1) * stride + 3]);
-                if sx >= img.width || sy >= img.height {
-                    px.fill(0.0);
-                    continue;
-                }
-                for (c, v) in px.iter_mut().enumerate() {
-                    *v = (f32::from(img.rgb[sy * img.width + sx][c]) / 255.0 - spec.rgb_mean) / spec.rgb_std;
-                }
+        encode_pixels(rgb, imgs, win, 3, |img, i, px| {
+            for (c, v) in px.iter_mut().enumerate() {
+                *v = (f32::from(img.rgb[i][c]) / 255.0 - spec.rgb_mean) / spec.rgb_std;
             }
         });
     }
     if let Some(geo) = geo {
-        assert_eq!(
-            (geo.w, geo.h, geo.n),
-            (w, h, imgs.len()),
-            "window size, one batch slot per image"
-        );
-        let stride = geo.stride;
-        geo.interior_rows_mut().into_par_iter().for_each(|(b, y, row)| {
-            let (img, sy) = (&imgs[b], y0 + y);
-            for x in 0..w {
-                let (sx, px) = (x0 + x, &mut row[(x + 1) * stride..(x + 1) * stride + 2]);
-                if sx >= img.width || sy >= img.height {
-                    px.fill(0.0);
-                    continue;
-                }
-                let g = img.geometry[sy * img.width + sx];
-                let valid = g.is_finite() && (!depth || g > 0.0);
-                px[0] = if valid {
-                    (g - spec.geometry_offset_m) / spec.geometry_scale_m
-                } else {
-                    0.0
-                };
-                px[1] = if valid { 1.0 } else { 0.0 };
-            }
+        encode_pixels(geo, imgs, win, 2, |img, i, px| {
+            let g = img.geometry[i];
+            let valid = g.is_finite() && (!depth || g > 0.0);
+            px[0] = if valid {
+                (g - spec.geometry_offset_m) / spec.geometry_scale_m
+            } else {
+                0.0
+            };
+            px[1] = if valid { 1.0 } else { 0.0 };
         });
     }
+}
+
+/// The first `channels` floats of each interior pixel (x, y) of `out`
+/// (batch slot b) from pixel (x0 + x, y0 + y) of image b, by
+/// `encode(image, pixel index, floats)`; zeros outside the image.
+fn encode_pixels(
+    out: &mut Activations,
+    imgs: &[Input],
+    win: Window,
+    channels: usize,
+    encode: impl Fn(&Input, usize, &mut [f32]) + Sync,
+) {
+    let Window { x0, y0, w, h } = win;
+    assert_eq!(
+        (out.w, out.h, out.n),
+        (w, h, imgs.len()),
+        "window size, one batch slot per image"
+    );
+    let stride = out.stride;
+    out.interior_rows_mut().into_par_iter().for_each(|(b, y, row)| {
+        let (img, sy) = (&imgs[b], y0 + y);
+        for x in 0..w {
+            let (sx, px) = (x0 + x, &mut row[(x + 1) * stride..(x + 1) * stride + channels]);
+            if sx >= img.width || sy >= img.height {
+                px.fill(0.0);
+            } else {
+                encode(img, sy * img.width + sx, px);
+            }
+        }
+    });
 }
 
 fn round_up(v: usize, m: usize) -> usize {
