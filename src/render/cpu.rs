@@ -328,9 +328,14 @@ impl CpuTracer {
             // SAFETY: passed on from the caller.
             occluded[l] = unsafe { packet::any_hit::<AVX>(&self.wide, &self.triangles, &shadow, f32::INFINITY) };
         }
-        for i in 0..LANES {
+        let albedo = shade::albedo_lanes::<AVX, LANES>(
+            &self.world,
+            out.surface.each_ref().map(|s| s.as_ref().map(|s| &s.surface)),
+        );
+        for (i, albedo) in albedo.into_iter().enumerate() {
             if let Some(s) = &out.surface[i] {
-                out.color[i] = shade::shade(&self.world, &s.surface, |l, _, _| occluded[l] & (1 << i) != 0);
+                out.color[i] =
+                    shade::shade_albedo(&self.world, &s.surface, albedo, |l, _, _| occluded[l] & (1 << i) != 0);
             }
         }
         out

@@ -71,10 +71,69 @@ pub fn light_cosine(s: &Surface, l: Vec3A) -> Option<f32> {
 /// Outgoing linear radiance of a Lambertian surface; `occluded(light,
 /// origin, dir)` answers the shadow ray toward light number `light`.
 #[inline(always)]
-pub fn shade(world: &World, s: &Surface, mut occluded: impl FnMut(usize, Vec3A, Vec3A) -> bool) -> Vec3 {
+pub fn shade(world: &World, s: &Surface, occluded: impl FnMut(usize, Vec3A, Vec3A) -> bool) -> Vec3 {
     let material = &world.materials[s.material as usize];
     debug_assert!(s.object.is_some() || s.material == TABLE_MATERIAL);
-    let albedo = texture::albedo(&material.albedo, texture_point(world, s));
+    shade_albedo(
+        world,
+        s,
+        texture::albedo(&material.albedo, texture_point(world, s)),
+        occluded,
+    )
+}
+
+/// The albedos of a packet's surfaces: lanes that share a noise texture are
+/// evaluated together (`texture::albedo_lanes`, the same bits as one by one;
+/// `AVX`: the caller is compiled for AVX2).
+#[inline(always)]
+pub fn albedo_lanes<const AVX: bool, const N: usize>(world: &World, surfaces: [Option<&Surface>; N]) -> [Vec3; N] {
+    const { assert!(N == texture::LANES) };
+    let mut out = [Vec3::ZERO; N];
+    let mut todo = surfaces
+        .iter()
+        .enumerate()
+        .fold(0u32, |m, (i, s)| m | (u32::from(s.is_some()) << i));
+    while todo != 0 {
+        let first = surfaces[todo.trailing_zeros() as usize].expect("a lane to do has a surface");
+        let same = surfaces.iter().enumerate().fold(0u32, |m, (i, s)| {
+            m | (u32::from(todo & (1 << i) != 0 && s.is_some_and(|s| s.material == first.material)) << i)
+        });
+        let texture = &world.materials[first.material as usize].albedo;
+        if same.count_ones() > 1 && texture::has_noise(texture) {
+            // Lanes of other materials look up the first lane's point.
+            let first_point = texture_point(world, first);
+            let points: [Vec3; texture::LANES] = std::array::from_fn(|i| match surfaces[i] {
+                Some(s) if same & (1 << i) != 0 => texture_point(world, s),
+                _ => first_point,
+            });
+            let albedo = texture::albedo_lanes::<AVX>(texture, &points);
+            for (i, a) in out.iter_mut().enumerate() {
+                if same & (1 << i) != 0 {
+                    *a = albedo[i];
+                }
+            }
+        } else {
+            for (i, a) in out.iter_mut().enumerate() {
+                if let Some(s) = surfaces[i]
+                    && same & (1 << i) != 0
+                {
+                    *a = texture::albedo(texture, texture_point(world, s));
+                }
+            }
+        }
+        todo &= !same;
+    }
+    out
+}
+
+/// [`shade`] with the surface's albedo given.
+#[inline(always)]
+pub fn shade_albedo(
+    world: &World,
+    s: &Surface,
+    albedo: Vec3,
+    mut occluded: impl FnMut(usize, Vec3A, Vec3A) -> bool,
+) -> Vec3 {
     let mut irradiance = world.ambient;
     let origin = shadow_origin(s);
     for (i, light) in world.lights.iter().enumerate() {
