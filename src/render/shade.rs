@@ -102,10 +102,14 @@ pub fn albedo_lanes<const AVX: bool, const N: usize>(world: &World, surfaces: [O
         if same.count_ones() > 1 && texture::has_noise(texture) {
             // Lanes of other materials look up the first lane's point.
             let first_point = texture_point(world, first);
-            let points: [Vec3; texture::LANES] = std::array::from_fn(|i| match surfaces[i] {
-                Some(s) if same & (1 << i) != 0 => texture_point(world, s),
-                _ => first_point,
-            });
+            let mut points = [first_point; texture::LANES];
+            for (i, p) in points.iter_mut().enumerate() {
+                if let Some(s) = surfaces[i]
+                    && same & (1 << i) != 0
+                {
+                    *p = texture_point(world, s);
+                }
+            }
             let albedo = texture::albedo_lanes::<AVX>(texture, &points);
             for (i, a) in out.iter_mut().enumerate() {
                 if same & (1 << i) != 0 {

@@ -138,23 +138,26 @@ pub fn has_noise(texture: &Texture) -> bool {
     matches!(texture, Texture::Noise { .. } | Texture::Wood { .. })
 }
 
+/// The points `f(p)` of eight points, one array per coordinate.
+#[inline(always)]
+fn points_of(p: &[Vec3; LANES], f: impl Fn(Vec3) -> Vec3) -> Points {
+    let mut q = Points {
+        x: [0.0; LANES],
+        y: [0.0; LANES],
+        z: [0.0; LANES],
+    };
+    for (i, &point) in p.iter().enumerate() {
+        let v = f(point);
+        (q.x[i], q.y[i], q.z[i]) = (v.x, v.y, v.z);
+    }
+    q
+}
+
 /// [`albedo`] of eight points at once, bit for bit (the noise in vector
 /// lanes; wood's `sin` and every colour mix per point, as `albedo` does them).
 /// `AVX`: the caller is compiled for AVX2 (see `value_noise_lanes`).
 #[inline(always)]
 pub fn albedo_lanes<const AVX: bool>(texture: &Texture, p: &[Vec3; LANES]) -> [Vec3; LANES] {
-    let coords = |f: &dyn Fn(Vec3) -> Vec3| {
-        let mut q = Points {
-            x: [0.0; LANES],
-            y: [0.0; LANES],
-            z: [0.0; LANES],
-        };
-        for (i, &point) in p.iter().enumerate() {
-            let v = f(point);
-            (q.x[i], q.y[i], q.z[i]) = (v.x, v.y, v.z);
-        }
-        q
-    };
     match texture {
         Texture::Noise {
             color_a,
@@ -162,7 +165,7 @@ pub fn albedo_lanes<const AVX: bool>(texture: &Texture, p: &[Vec3; LANES]) -> [V
             scale_m,
             octaves,
         } => {
-            let n = fbm_lanes::<AVX>(&coords(&|p| p / *scale_m), *octaves, 17);
+            let n = fbm_lanes::<AVX>(&points_of(p, |p| p / *scale_m), *octaves, 17);
             n.map(|t| mix(*color_a, *color_b, t))
         }
         Texture::Wood {
@@ -174,23 +177,25 @@ pub fn albedo_lanes<const AVX: bool>(texture: &Texture, p: &[Vec3; LANES]) -> [V
         } => {
             let s = *ring_spacing_m;
             let warp = fbm_lanes::<AVX>(
-                &coords(&|p| Vec3::new(p.x / (40.0 * s), p.y / (6.0 * s), 0.0)),
+                &points_of(p, |p| Vec3::new(p.x / (40.0 * s), p.y / (6.0 * s), 0.0)),
                 3,
                 *seed,
             );
             let fine = value_noise_lanes::<AVX>(
-                &coords(&|p| Vec3::new(p.x / (4.0 * s), p.y / (0.3 * s), 0.0)),
+                &points_of(p, |p| Vec3::new(p.x / (4.0 * s), p.y / (0.3 * s), 0.0)),
                 seed.wrapping_add(7),
             );
-            std::array::from_fn(|i| {
+            let mut out = [Vec3::ZERO; LANES];
+            for (i, o) in out.iter_mut().enumerate() {
                 let f = p[i].y / s + distortion * 6.0 * warp[i];
                 let ring = 0.5 + 0.5 * (std::f32::consts::TAU * f).sin();
-                mix(
+                *o = mix(
                     *color_light,
                     *color_dark,
                     (ring * ring * ring * 0.8 + 0.2 * fine[i]).min(1.0),
-                )
-            })
+                );
+            }
+            out
         }
         _ => p.map(|q| albedo(texture, q)),
     }
