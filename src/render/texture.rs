@@ -176,24 +176,11 @@ pub fn albedo_lanes<const AVX: bool>(texture: &Texture, p: &[Vec3; LANES]) -> [V
             seed,
         } => {
             let s = *ring_spacing_m;
-            let warp = fbm_lanes::<AVX>(
-                &points_of(p, |p| Vec3::new(p.x / (40.0 * s), p.y / (6.0 * s), 0.0)),
-                3,
-                *seed,
-            );
-            let fine = value_noise_lanes::<AVX>(
-                &points_of(p, |p| Vec3::new(p.x / (4.0 * s), p.y / (0.3 * s), 0.0)),
-                seed.wrapping_add(7),
-            );
+            let warp = fbm_lanes::<AVX>(&points_of(p, |p| wood_warp_point(p, s)), 3, *seed);
+            let fine = value_noise_lanes::<AVX>(&points_of(p, |p| wood_fine_point(p, s)), seed.wrapping_add(7));
             let mut out = [Vec3::ZERO; LANES];
             for (i, o) in out.iter_mut().enumerate() {
-                let f = p[i].y / s + distortion * 6.0 * warp[i];
-                let ring = 0.5 + 0.5 * (std::f32::consts::TAU * f).sin();
-                *o = mix(
-                    *color_light,
-                    *color_dark,
-                    (ring * ring * ring * 0.8 + 0.2 * fine[i]).min(1.0),
-                );
+                *o = wood_colour(p[i], s, *distortion, warp[i], fine[i], color_light, color_dark);
             }
             out
         }
@@ -313,6 +300,35 @@ mod avx2 {
     }
 }
 
+/// Where wood's warp noise is looked up: long streaks along x, bent by
+/// low-frequency noise (2-D, so the lattice's far plane is skipped).
+#[inline(always)]
+fn wood_warp_point(p: Vec3, ring_spacing_m: f32) -> Vec3 {
+    Vec3::new(p.x / (40.0 * ring_spacing_m), p.y / (6.0 * ring_spacing_m), 0.0)
+}
+
+/// Where wood's fine grain noise is looked up.
+#[inline(always)]
+fn wood_fine_point(p: Vec3, ring_spacing_m: f32) -> Vec3 {
+    Vec3::new(p.x / (4.0 * ring_spacing_m), p.y / (0.3 * ring_spacing_m), 0.0)
+}
+
+/// Wood's colour from its two noises: rings along y, displaced by the warp.
+#[inline(always)]
+fn wood_colour(
+    p: Vec3,
+    ring_spacing_m: f32,
+    distortion: f32,
+    warp: f32,
+    fine: f32,
+    light: &[f32; 3],
+    dark: &[f32; 3],
+) -> Vec3 {
+    let f = p.y / ring_spacing_m + distortion * 6.0 * warp;
+    let ring = 0.5 + 0.5 * (std::f32::consts::TAU * f).sin();
+    mix(*light, *dark, (ring * ring * ring * 0.8 + 0.2 * fine).min(1.0))
+}
+
 #[inline]
 fn mix(a: [f32; 3], b: [f32; 3], t: f32) -> Vec3 {
     Vec3::from(a).lerp(Vec3::from(b), t)
@@ -345,17 +361,10 @@ pub fn albedo(texture: &Texture, p: Vec3) -> Vec3 {
             distortion,
             seed,
         } => {
-            // Long streaks along x, bent by low-frequency noise.
             let s = *ring_spacing_m;
-            let warp = fbm(Vec3::new(p.x / (40.0 * s), p.y / (6.0 * s), 0.0), 3, *seed);
-            let f = p.y / s + distortion * 6.0 * warp;
-            let ring = 0.5 + 0.5 * (std::f32::consts::TAU * f).sin();
-            let fine = value_noise(Vec3::new(p.x / (4.0 * s), p.y / (0.3 * s), 0.0), seed.wrapping_add(7));
-            mix(
-                *color_light,
-                *color_dark,
-                (ring * ring * ring * 0.8 + 0.2 * fine).min(1.0),
-            )
+            let warp = fbm(wood_warp_point(p, s), 3, *seed);
+            let fine = value_noise(wood_fine_point(p, s), seed.wrapping_add(7));
+            wood_colour(p, s, *distortion, warp, fine, color_light, color_dark)
         }
         Texture::Speckle {
             base,
