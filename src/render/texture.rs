@@ -75,7 +75,7 @@ struct Points {
 
 /// [`value_noise`] of eight points, lane by lane the same arithmetic, so
 /// the same bits: in AVX2 registers when `AVX` (the callers' row loops are
-/// compiled for AVX2), else in plain loops.
+/// compiled for AVX2), else one point at a time.
 #[inline(always)]
 fn value_noise_lanes<const AVX: bool>(p: &Points, seed: u32) -> [f32; LANES] {
     #[cfg(target_arch = "x86_64")]
@@ -83,31 +83,9 @@ fn value_noise_lanes<const AVX: bool>(p: &Points, seed: u32) -> [f32; LANES] {
         // SAFETY: `AVX` is only set by callers compiled with AVX2 (`render::cpu`).
         return unsafe { avx2::value_noise(p, seed) };
     }
-    let (mut ix, mut iy, mut iz) = ([0i32; LANES], [0i32; LANES], [0i32; LANES]);
-    let (mut u, mut v, mut w) = ([0f32; LANES], [0f32; LANES], [0f32; LANES]);
-    for i in 0..LANES {
-        let (fx, fy, fz) = (p.x[i].floor(), p.y[i].floor(), p.z[i].floor());
-        (ix[i], iy[i], iz[i]) = (fx as i32, fy as i32, fz as i32);
-        (u[i], v[i], w[i]) = (smooth(p.x[i] - fx), smooth(p.y[i] - fy), smooth(p.z[i] - fz));
-    }
-    let lerp = |a: f32, b: f32, t: f32| a + (b - a) * t;
-    let plane = |dz: i32, i: usize| {
-        let (x, y, z) = (ix[i], iy[i], iz[i].wrapping_add(dz));
-        let x0 = lerp(lattice(x, y, z, seed), lattice(x.wrapping_add(1), y, z, seed), u[i]);
-        let y1 = y.wrapping_add(1);
-        let x1 = lerp(lattice(x, y1, z, seed), lattice(x.wrapping_add(1), y1, z, seed), u[i]);
-        lerp(x0, x1, v[i])
-    };
     let mut out = [0f32; LANES];
     for (i, o) in out.iter_mut().enumerate() {
-        *o = plane(0, i);
-    }
-    // `near + (far - near) * 0` is `near` (see `value_noise`), so lanes on
-    // a lattice plane may take the blend too; when all are, it is skipped.
-    if w.iter().any(|&w| w != 0.0) {
-        for (i, o) in out.iter_mut().enumerate() {
-            *o = lerp(*o, plane(1, i), w[i]);
-        }
+        *o = value_noise(Vec3::new(p.x[i], p.y[i], p.z[i]), seed);
     }
     out
 }
