@@ -71,8 +71,9 @@ pub fn encode_rgb(c: Vec3) -> [u8; 3] {
 /// of each output byte (found by bisection over the floats' bit patterns,
 /// which are ordered like the positive floats) and, per block of 2^16
 /// consecutive bit patterns, the byte at the block's start. An input is
-/// encoded as its block's byte, stepped up past the thresholds it reaches
-/// (at most a few per block). Exact because `linear_to_srgb8` is
+/// encoded as its block's byte, stepped up past the thresholds it reaches:
+/// a fixed number of conditional steps (the most any block needs, at most
+/// a few), so no branch depends on the value. Exact because `linear_to_srgb8` is
 /// non-decreasing over the floats, which a test checks on every float in
 /// [0, 1] (`cargo test --release colour -- --ignored`).
 pub struct Srgb8Table {
@@ -81,6 +82,8 @@ pub struct Srgb8Table {
     threshold: [f32; 257],
     /// The byte at the first float of each block of 2^16 bit patterns in [0, 1).
     block_start: Vec<u8>,
+    /// The most thresholds inside one block (steps `encode` takes).
+    steps: usize,
 }
 
 /// Bit pattern of 1.0.
@@ -109,10 +112,21 @@ impl Srgb8Table {
             }
             *t = f32::from_bits(lo);
         }
-        let block_start = (0..=(ONE_BITS >> 16))
+        let block_start: Vec<u8> = (0..=(ONE_BITS >> 16))
             .map(|b| linear_to_srgb8(f32::from_bits(b << 16)))
             .collect();
-        Srgb8Table { threshold, block_start }
+        // Block b's inputs lie between its start and the next block's, so
+        // they cross at most the difference of the two starts' bytes.
+        let steps = block_start
+            .windows(2)
+            .map(|w| usize::from(w[1] - w[0]))
+            .max()
+            .unwrap_or(0);
+        Srgb8Table {
+            threshold,
+            block_start,
+            steps,
+        }
     }
 
     /// `linear_to_srgb8(v)`, bit for bit.
@@ -126,8 +140,10 @@ impl Srgb8Table {
             return 255;
         }
         let mut k = self.block_start[(v.to_bits() >> 16) as usize] as usize;
-        while v >= self.threshold[k + 1] {
-            k += 1;
+        // Without a data-dependent branch (the loop count is the table's):
+        // past 255 the threshold is infinite, so k stays at 255.
+        for _ in 0..self.steps {
+            k += usize::from(v >= self.threshold[k + 1]);
         }
         k as u8
     }

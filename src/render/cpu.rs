@@ -101,6 +101,9 @@ pub struct CpuTracer {
     wide: Bvh4,
     traversal: Traversal,
     triangles: Vec<TriangleEdges>,
+    /// Unit geometric normal of each triangle (zero for a degenerate one),
+    /// computed once rather than at every hit.
+    geometric_normals: Vec<Vec3A>,
     /// Time taken to build the BVH (binary build and collapse).
     pub build_time: Duration,
 }
@@ -114,6 +117,11 @@ impl CpuTracer {
             world.permute(&bvh.order);
         }
         let triangles = world.positions.iter().map(TriangleEdges::new).collect();
+        let geometric_normals = world
+            .positions
+            .iter()
+            .map(|&[a, b, c]| (b - a).cross(c - a).normalize_or_zero())
+            .collect();
         let wide = Bvh4::from_binary(&bvh);
         CpuTracer {
             world,
@@ -121,6 +129,7 @@ impl CpuTracer {
             wide,
             traversal: Traversal::Packet8,
             triangles,
+            geometric_normals,
             build_time: start.elapsed(),
         }
     }
@@ -243,7 +252,7 @@ impl CpuTracer {
                 let [a, b, c] = self.world.positions[i];
                 let w = barycentric(a, b, c, origin, dir);
                 let [na, nb, nc] = self.world.normals[i];
-                let geometric = (b - a).cross(c - a).normalize_or_zero();
+                let geometric = self.geometric_normals[i];
                 let shading = (na * w.x + nb * w.y + nc * w.z).normalize_or(geometric);
                 let (g, s) = shade::orient_normals(geometric, shading, dir);
                 let info = self.world.info[i];
@@ -311,31 +320,36 @@ impl CpuTracer {
         // One packet of shadow rays per light (parallel rays), for the
         // lanes whose surface faces it, as `shade` casts them.
         let mut occluded = [0u32; MAX_PACKET_LIGHTS];
+        let mut cosine = [[0f32; LANES]; MAX_PACKET_LIGHTS];
+        let mut faces = [0u32; MAX_PACKET_LIGHTS];
         for (l, light) in self.world.lights.iter().enumerate() {
             let dir = Vec3A::from(light.direction);
-            let mut cast = 0u32;
+            let mut origins = [Vec3A::ZERO; LANES];
             for i in 0..LANES {
                 if let Some(s) = &out.surface[i]
-                    && shade::light_cosine(&s.surface, dir).is_some()
+                    && let Some(c) = shade::light_cosine(&s.surface, dir)
                 {
-                    cast |= 1 << i;
+                    faces[l] |= 1 << i;
+                    cosine[l][i] = c;
+                    origins[i] = shade::shadow_origin(&s.surface);
                 }
             }
-            let shadow = Packet::new(cast, |i| {
-                let s = out.surface[i].as_ref().expect("cast lanes have a surface");
-                (shade::shadow_origin(&s.surface), dir)
-            });
-            // SAFETY: passed on from the caller.
-            occluded[l] = unsafe { packet::any_hit::<AVX>(&self.wide, &self.triangles, &shadow, f32::INFINITY) };
+            if faces[l] != 0 {
+                let shadow = Packet::parallel(faces[l], dir, |i| origins[i]);
+                // SAFETY: passed on from the caller.
+                occluded[l] = unsafe { packet::any_hit::<AVX>(&self.wide, &self.triangles, &shadow, f32::INFINITY) };
+            }
         }
         let albedo = shade::albedo_lanes::<AVX, LANES>(
             &self.world,
             out.surface.each_ref().map(|s| s.as_ref().map(|s| &s.surface)),
         );
         for (i, albedo) in albedo.into_iter().enumerate() {
-            if let Some(s) = &out.surface[i] {
-                out.color[i] =
-                    shade::shade_albedo(&self.world, &s.surface, albedo, |l, _, _| occluded[l] & (1 << i) != 0);
+            if out.surface[i].is_some() {
+                // `shade_albedo` with the cosines and shadow rays above.
+                out.color[i] = shade::lit(&self.world, albedo, |l| {
+                    (faces[l] & !occluded[l] & (1 << i) != 0).then_some(cosine[l][i])
+                });
             }
         }
         out

@@ -53,10 +53,44 @@ impl Packet {
                 continue;
             }
             let (o, d) = ray(i);
-            let inv = super::bvh::inverse(d);
             for a in 0..3 {
                 p.o[a][i] = o[a];
                 p.d[a][i] = d[a];
+            }
+        }
+        // The reciprocals of all lanes at once (a branch-free form of
+        // `bvh::inverse` that vectorises); lanes not in use keep 1.
+        for a in 0..3 {
+            let inv = p.d[a].map(inverse_lane);
+            for (i, inv) in inv.into_iter().enumerate() {
+                if active & (1 << i) != 0 {
+                    p.inv[a][i] = inv;
+                }
+            }
+        }
+        p
+    }
+
+    /// A packet of parallel rays `(origin(i), dir)` (shadow rays toward a
+    /// directional light): [`Packet::new`] with one direction, whose
+    /// reciprocal is computed once.
+    #[inline(always)]
+    pub fn parallel(active: u32, dir: Vec3A, mut origin: impl FnMut(usize) -> Vec3A) -> Packet {
+        let mut p = Packet {
+            o: [[0.0; LANES]; 3],
+            d: [[0.0; LANES]; 3],
+            inv: [[1.0; LANES]; 3],
+            active,
+        };
+        let inv = super::bvh::inverse(dir);
+        for i in 0..LANES {
+            if active & (1 << i) == 0 {
+                continue;
+            }
+            let o = origin(i);
+            for a in 0..3 {
+                p.o[a][i] = o[a];
+                p.d[a][i] = dir[a];
                 p.inv[a][i] = inv[a];
             }
         }
@@ -75,6 +109,16 @@ impl Packet {
     fn dir(&self, i: usize) -> Vec3A {
         Vec3A::new(self.d[0][i], self.d[1][i], self.d[2][i])
     }
+}
+
+/// One component of [`super::bvh::inverse`], bit for bit, without a branch:
+/// a tiny or zero component's `signum(x) / EPSILON` is exactly
+/// `±(1 / EPSILON)` (a power of two), and NaN takes the `1 / x` side in both.
+#[inline(always)]
+fn inverse_lane(x: f32) -> f32 {
+    let tiny = (1.0 / f32::EPSILON).copysign(x);
+    let reciprocal = 1.0 / x;
+    if x.abs() <= f32::EPSILON { tiny } else { reciprocal }
 }
 
 /// A stack entry: child `lane` of wide node `node`, the rays that entered
@@ -836,6 +880,58 @@ mod tests {
             hits += expected.iter().filter(|t| t.is_finite()).count();
         }
         assert!(hits > 50_000, "{hits}");
+    }
+
+    /// The branch-free reciprocal has the bits of `bvh::inverse` on every
+    /// kind of component, and a packet of parallel rays is the packet of
+    /// the same rays built one by one.
+    #[test]
+    fn packet_reciprocals_have_the_bits_of_one_ray_at_a_time() {
+        let eps = f32::EPSILON;
+        let mut special = vec![
+            0.0,
+            -0.0,
+            eps,
+            -eps,
+            f32::from_bits(eps.to_bits() + 1),
+            f32::from_bits(eps.to_bits() - 1),
+            -f32::from_bits(eps.to_bits() + 1),
+            1e-30,
+            -1e-30,
+            f32::from_bits(1),
+            f32::MIN_POSITIVE,
+            1.0,
+            -3.5,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+            f32::MAX,
+        ];
+        let mut rng = Rng::new(5);
+        special.extend((0..10_000).map(|k| rng.uniform_f32(-1.0, 1.0) * [1.0, 1e-6, 1e-7][k % 3]));
+        for (k, x) in special.chunks(3).enumerate() {
+            let d = Vec3A::new(x[0], x[1 % x.len()], x[2 % x.len()]);
+            let expected = crate::render::bvh::inverse(d);
+            for a in 0..3 {
+                assert_eq!(inverse_lane(d[a]).to_bits(), expected[a].to_bits(), "{:e}", d[a]);
+            }
+            let active = [0xff, 0x5a, 0x01, 0x80][k % 4];
+            let origin = |i: usize| Vec3A::new(i as f32 * 0.1, x[0], 2.0);
+            let (one, many) = (
+                Packet::parallel(active, d, origin),
+                Packet::new(active, |i| (origin(i), d)),
+            );
+            let bits = |p: &Packet| {
+                [p.o, p.d, p.inv]
+                    .iter()
+                    .flatten()
+                    .flatten()
+                    .map(|x| x.to_bits())
+                    .collect::<Vec<_>>()
+            };
+            assert_eq!(bits(&one), bits(&many), "{d:?}");
+            assert_eq!(one.active, many.active);
+        }
     }
 
     /// A fixed pseudo-random value in [0, 1) per (packet, lane).

@@ -138,14 +138,21 @@ pub fn shade_albedo(
     albedo: Vec3,
     mut occluded: impl FnMut(usize, Vec3A, Vec3A) -> bool,
 ) -> Vec3 {
-    let mut irradiance = world.ambient;
     let origin = shadow_origin(s);
+    lit(world, albedo, |i| {
+        let l = Vec3A::from(world.lights[i].direction);
+        light_cosine(s, l).filter(|_| !occluded(i, origin, l))
+    })
+}
+
+/// Ambient plus the lights that reach a surface, times its albedo:
+/// `lit_cosine(i)` is the cosine of light `i` where it faces the surface
+/// and is not occluded (lights in order, as [`shade_albedo`] adds them).
+#[inline(always)]
+pub fn lit(world: &World, albedo: Vec3, mut lit_cosine: impl FnMut(usize) -> Option<f32>) -> Vec3 {
+    let mut irradiance = world.ambient;
     for (i, light) in world.lights.iter().enumerate() {
-        let l = Vec3A::from(light.direction);
-        let Some(cos_s) = light_cosine(s, l) else {
-            continue;
-        };
-        if !occluded(i, origin, l) {
+        if let Some(cos_s) = lit_cosine(i) {
             irradiance += light.irradiance * cos_s;
         }
     }
