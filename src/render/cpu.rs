@@ -14,7 +14,7 @@ use rayon::prelude::*;
 use super::bvh::{FlatBvh, TriangleEdges};
 use super::bvh4::Bvh4;
 use super::camera::{OrthoCamera, PerspectiveCamera};
-use super::packet::{self, LANES, Packet};
+use super::packet::{self, LANES, Packet, RayLanes};
 use super::shade::{self, Surface};
 use super::world::{TABLE_MATERIAL, World};
 use super::{Frame, HeightMapImage};
@@ -167,6 +167,83 @@ impl CpuTracer {
         Hit::NONE
     }
 
+    /// [`CpuTracer::table_hit`] (with no t_max) of a packet's lanes: the
+    /// lanes that hit the table, and their distances (INFINITY elsewhere).
+    /// `AVX`: in 256-bit operations, the same bits.
+    ///
+    /// # Safety
+    /// With `AVX`, the CPU must have AVX2.
+    #[inline(always)]
+    unsafe fn table_hits<const AVX: bool>(&self, p: &Packet) -> (u32, [f32; LANES]) {
+        #[cfg(target_arch = "x86_64")]
+        if AVX {
+            // SAFETY: the caller guarantees AVX2.
+            return unsafe { self.table_hits_avx(p) };
+        }
+        let mut t = [f32::INFINITY; LANES];
+        let mut hits = 0;
+        for (i, t) in t.iter_mut().enumerate() {
+            if p.active & (1 << i) != 0 {
+                let hit = self.table_hit(p.origin(i), p.dir(i), f32::INFINITY);
+                if hit.is_hit() {
+                    hits |= 1 << i;
+                    *t = hit.t;
+                }
+            }
+        }
+        (hits, t)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    unsafe fn table_hits_avx(&self, p: &Packet) -> (u32, [f32; LANES]) {
+        use std::arch::x86_64::*;
+        let mut t_out = [f32::INFINITY; LANES];
+        // SAFETY: the caller guarantees AVX2; every pointer is to eight floats.
+        unsafe {
+            let (zero, sign) = (_mm256_setzero_ps(), _mm256_set1_ps(-0.0));
+            let (ox, oy, oz) = (
+                _mm256_loadu_ps(p.o[0].as_ptr()),
+                _mm256_loadu_ps(p.o[1].as_ptr()),
+                _mm256_loadu_ps(p.o[2].as_ptr()),
+            );
+            let (dx, dy, dz) = (
+                _mm256_loadu_ps(p.d[0].as_ptr()),
+                _mm256_loadu_ps(p.d[1].as_ptr()),
+                _mm256_loadu_ps(p.d[2].as_ptr()),
+            );
+            // `table_hit`: t = -o.z / d.z, p = o + d t, on the table's square.
+            let t = _mm256_div_ps(_mm256_xor_ps(oz, sign), dz);
+            let px = _mm256_add_ps(ox, _mm256_mul_ps(dx, t));
+            let py = _mm256_add_ps(oy, _mm256_mul_ps(dy, t));
+            let half = _mm256_set1_ps(self.world.table_half_size);
+            let center = self.world.table_center;
+            let in_x = _mm256_cmp_ps::<_CMP_LE_OQ>(
+                _mm256_andnot_ps(sign, _mm256_sub_ps(px, _mm256_set1_ps(center.x))),
+                half,
+            );
+            let in_y = _mm256_cmp_ps::<_CMP_LE_OQ>(
+                _mm256_andnot_ps(sign, _mm256_sub_ps(py, _mm256_set1_ps(center.y))),
+                half,
+            );
+            let downward = _mm256_and_ps(
+                _mm256_cmp_ps::<_CMP_LT_OQ>(dz, zero),
+                _mm256_cmp_ps::<_CMP_GT_OQ>(oz, zero),
+            );
+            let before = _mm256_cmp_ps::<_CMP_LT_OQ>(t, _mm256_set1_ps(f32::INFINITY));
+            let hit = _mm256_and_ps(
+                _mm256_and_ps(_mm256_and_ps(downward, before), _mm256_and_ps(in_x, in_y)),
+                packet::lane_mask_avx(p.active),
+            );
+            _mm256_storeu_ps(
+                t_out.as_mut_ptr(),
+                _mm256_blendv_ps(_mm256_set1_ps(f32::INFINITY), t, hit),
+            );
+            (_mm256_movemask_ps(hit) as u32, t_out)
+        }
+    }
+
     /// The table's hit alone (the first step of [`CpuTracer::closest`]).
     pub fn closest_table(&self, origin: Vec3A, dir: Vec3A) -> Hit {
         self.table_hit(origin, dir, f32::INFINITY)
@@ -288,23 +365,32 @@ impl CpuTracer {
     /// (lanes outside `p.active` are left as misses).
     ///
     /// # Safety
-    /// With `AVX`, the CPU must have AVX (see `packet::closest`).
+    /// With `AVX`, the CPU must have AVX2 (see `packet::closest`).
     #[inline(always)]
-    unsafe fn radiance_packet<const AVX: bool>(&self, p: &Packet, rays: &[(Vec3A, Vec3A); LANES]) -> PacketRadiance {
+    #[allow(clippy::needless_range_loop)] // lanes index several arrays
+    unsafe fn radiance_packet<const AVX: bool>(&self, p: &Packet) -> PacketRadiance {
         let mut out = PacketRadiance {
             hit: [Hit::NONE; LANES],
             surface: [None; LANES],
             color: [self.world.background; LANES],
         };
-        let mut t_limit = [f32::INFINITY; LANES];
+        // SAFETY: passed on from the caller.
+        let (table, t_limit) = unsafe { self.table_hits::<AVX>(p) };
         for i in 0..LANES {
-            if p.active & (1 << i) != 0 {
-                out.hit[i] = self.table_hit(rays[i].0, rays[i].1, f32::INFINITY);
-                t_limit[i] = out.hit[i].t;
+            if table & (1 << i) != 0 {
+                out.hit[i] = Hit {
+                    t: t_limit[i],
+                    triangle: HIT_TABLE,
+                };
             }
         }
         // SAFETY: passed on from the caller.
         let (t, tri) = unsafe { packet::closest::<AVX>(&self.wide, &self.triangles, p, t_limit) };
+        // The surfaces' points and normals as lanes, for the shadow rays.
+        let mut position = [[0f32; LANES]; 3];
+        let mut geometric = [[0f32; LANES]; 3];
+        let mut shading = [[0f32; LANES]; 3];
+        let mut surfaced = 0u32;
         for i in 0..LANES {
             if p.active & (1 << i) == 0 {
                 continue;
@@ -315,27 +401,33 @@ impl CpuTracer {
                     triangle: tri[i],
                 };
             }
-            out.surface[i] = self.surface(rays[i].0, rays[i].1, out.hit[i]);
+            out.surface[i] = self.surface(p.origin(i), p.dir(i), out.hit[i]);
+            if let Some(s) = &out.surface[i] {
+                surfaced |= 1 << i;
+                for a in 0..3 {
+                    position[a][i] = s.surface.position[a];
+                    geometric[a][i] = s.surface.geometric_normal[a];
+                    shading[a][i] = s.surface.shading_normal[a];
+                }
+            }
         }
         // One packet of shadow rays per light (parallel rays), for the
-        // lanes whose surface faces it, as `shade` casts them.
+        // lanes whose surface faces it, as `shade` casts them (the lane
+        // forms of `shade::shadow_origin` and `shade::light_cosine`).
+        // SAFETY: passed on from the caller.
+        let origins = unsafe { shade::shadow_origins::<AVX>(&position, &geometric) };
         let mut occluded = [0u32; MAX_PACKET_LIGHTS];
         let mut cosine = [[0f32; LANES]; MAX_PACKET_LIGHTS];
         let mut faces = [0u32; MAX_PACKET_LIGHTS];
         for (l, light) in self.world.lights.iter().enumerate() {
             let dir = Vec3A::from(light.direction);
-            let mut origins = [Vec3A::ZERO; LANES];
-            for i in 0..LANES {
-                if let Some(s) = &out.surface[i]
-                    && let Some(c) = shade::light_cosine(&s.surface, dir)
-                {
-                    faces[l] |= 1 << i;
-                    cosine[l][i] = c;
-                    origins[i] = shade::shadow_origin(&s.surface);
-                }
-            }
+            // SAFETY: passed on from the caller.
+            let (cos_s, facing) = unsafe { shade::light_cosines::<AVX>(&geometric, &shading, dir) };
+            faces[l] = facing & surfaced;
+            cosine[l] = cos_s;
             if faces[l] != 0 {
-                let shadow = Packet::parallel(faces[l], dir, |i| origins[i]);
+                // SAFETY: passed on from the caller.
+                let shadow = unsafe { Packet::parallel_lanes::<AVX>(faces[l], dir, &origins) };
                 // SAFETY: passed on from the caller.
                 occluded[l] = unsafe { packet::any_hit::<AVX>(&self.wide, &self.triangles, &shadow, f32::INFINITY) };
             }
@@ -361,49 +453,60 @@ impl CpuTracer {
         self.traversal == Traversal::Packet8 && self.world.lights.len() <= MAX_PACKET_LIGHTS
     }
 
-    /// One image row traced eight pixels at a time: `ray(col, sample)` is
-    /// the ray of a pixel's sample (sample 0 the pixel centre, which gives
-    /// the label, instance and `depth_of` its hit), RGB the mean of `spp`
-    /// samples — the single-ray rows' arithmetic, pixel by pixel.
+    /// A band of image rows traced eight pixels at a time, in tiles of 4x2
+    /// pixels where the band has two rows (8x1 where it has one):
+    /// `rays(rows, cols, sample)` gives the rays of sample `sample` of the
+    /// pixels (rows[i], cols[i]) as lanes (lanes past the row's end are
+    /// ignored; sample 0 is the pixel centre, which gives the label,
+    /// instance and `depth_of` its hit), RGB the mean of `spp` samples —
+    /// the single-ray rows' arithmetic, pixel by pixel.
     ///
     /// # Safety
-    /// With `AVX`, the CPU must have AVX (see `packet::closest`).
+    /// With `AVX`, the CPU must have AVX2 (see `packet::closest`).
     #[inline(always)]
     #[allow(clippy::needless_range_loop)] // lanes index several arrays
-    unsafe fn packet_row<const AVX: bool>(
+    unsafe fn packet_rows<const AVX: bool>(
         &self,
-        out: RowOut,
+        out: BandOut,
         spp: u32,
-        ray: impl Fn(usize, u32) -> (Vec3A, Vec3A),
+        rays: impl Fn(&[usize; LANES], &[usize; LANES], u32) -> RayLanes,
         depth_of: impl Fn(&Hit, &SurfaceHit) -> f32,
     ) {
-        let w = out.rgb.len();
-        for start in (0..w).step_by(LANES) {
-            let n = (w - start).min(LANES);
-            let active = (1u32 << n) - 1;
-            let mut rays = [(Vec3A::ZERO, Vec3A::ZERO); LANES];
+        let w = out.width;
+        let tile_w = LANES / out.rows();
+        let rows: [usize; LANES] = std::array::from_fn(|i| out.first_row + i / tile_w);
+        for start in (0..w).step_by(tile_w) {
+            let n = (w - start).min(tile_w);
+            let cols: [usize; LANES] = std::array::from_fn(|i| start + i % tile_w);
+            // Where each lane's pixel lies in the band's outputs.
+            let at: [usize; LANES] = std::array::from_fn(|i| (i / tile_w) * w + cols[i]);
+            let active = (0..LANES).fold(0u32, |m, i| m | (u32::from(i % tile_w < n) << i));
             let mut color = [Vec3::ZERO; LANES];
             for sample in 0..spp.max(1) {
-                for (i, r) in rays.iter_mut().enumerate().take(n) {
-                    *r = ray(start + i, sample);
-                }
                 // SAFETY: passed on from the caller.
-                let traced = unsafe { self.radiance_packet::<AVX>(&Packet::new(active, |i| rays[i]), &rays) };
-                for i in 0..n {
+                let packet = unsafe { Packet::from_lanes::<AVX>(active, &rays(&rows, &cols, sample)) };
+                // SAFETY: passed on from the caller.
+                let traced = unsafe { self.radiance_packet::<AVX>(&packet) };
+                for i in 0..LANES {
+                    if active & (1 << i) == 0 {
+                        continue;
+                    }
                     if sample == 0 {
                         color[i] = traced.color[i];
                         if let Some(s) = &traced.surface[i] {
-                            out.depth[start + i] = depth_of(&traced.hit[i], s);
-                            out.labels[start + i] = s.class_id;
-                            out.instances[start + i] = s.instance_id;
+                            out.depth[at[i]] = depth_of(&traced.hit[i], s);
+                            out.labels[at[i]] = s.class_id;
+                            out.instances[at[i]] = s.instance_id;
                         }
                     } else {
                         color[i] += traced.color[i];
                     }
                 }
             }
-            for i in 0..n {
-                out.rgb[start + i] = encode_rgb(color[i] / spp as f32);
+            for i in 0..LANES {
+                if active & (1 << i) != 0 {
+                    out.rgb[at[i]] = encode_rgb(color[i] / spp as f32);
+                }
             }
         }
     }
@@ -427,19 +530,22 @@ impl CpuTracer {
         let (w, h) = (k.width as usize, k.height as usize);
         let mut frame = Frame::empty(*k, *pose);
         let avx2 = has_avx2();
+        let band = BAND_ROWS * w;
         frame
             .rgb
-            .par_chunks_mut(w)
-            .zip(frame.depth.par_chunks_mut(w))
-            .zip(frame.labels.par_chunks_mut(w))
-            .zip(frame.instances.par_chunks_mut(w))
+            .par_chunks_mut(band)
+            .zip(frame.depth.par_chunks_mut(band))
+            .zip(frame.labels.par_chunks_mut(band))
+            .zip(frame.instances.par_chunks_mut(band))
             .enumerate()
-            .for_each(|(row, (((rgb, depth), labels), instances))| {
-                let out = RowOut {
+            .for_each(|(b, (((rgb, depth), labels), instances))| {
+                let out = BandOut {
                     rgb,
                     depth,
                     labels,
                     instances,
+                    width: w,
+                    first_row: b * BAND_ROWS,
                 };
                 let ray = ViewRays {
                     cam: &cam,
@@ -450,57 +556,55 @@ impl CpuTracer {
                 #[cfg(target_arch = "x86_64")]
                 if avx2 {
                     // SAFETY: the CPU has AVX2 and SSE4.1 (checked above).
-                    unsafe { self.view_row_avx2(&ray, row, out) };
+                    unsafe { self.view_rows_avx2(&ray, out) };
                     return;
                 }
                 let _ = avx2;
                 // SAFETY: without AVX.
-                unsafe { self.view_row::<false>(&ray, row, out) };
+                unsafe { self.view_rows::<false>(&ray, out) };
             });
         debug_assert_eq!(frame.rgb.len(), w * h);
         frame
     }
 
-    /// One row of a view (see `render_view`).
+    /// One band of rows of a view (see `render_view`).
     #[inline(always)]
     #[allow(clippy::needless_range_loop)] // lanes index several arrays
     ///
     /// # Safety
-    /// With `AVX`, the CPU must have AVX (see `packet::closest`).
-    unsafe fn view_row<const AVX: bool>(&self, ray: &ViewRays, row: usize, out: RowOut) {
-        let RowOut {
-            rgb,
-            depth,
-            labels,
-            instances,
-        } = out;
+    /// With `AVX`, the CPU must have AVX2 (see `packet::closest`).
+    unsafe fn view_rows<const AVX: bool>(&self, ray: &ViewRays, out: BandOut) {
         let (cam, spp) = (ray.cam, ray.spp);
-        let w = rgb.len();
+        let w = out.width;
         if self.packets() {
-            let out = RowOut {
-                rgb,
-                depth,
-                labels,
-                instances,
-            };
-            let ray = |col: usize, sample: u32| {
-                if sample == 0 {
-                    return (cam.origin, cam.direction(col as f32, row as f32));
+            let rays = |rows: &[usize; LANES], cols: &[usize; LANES], sample: u32| {
+                let mut u: [f32; LANES] = std::array::from_fn(|i| cols[i] as f32);
+                let mut v: [f32; LANES] = std::array::from_fn(|i| rows[i] as f32);
+                if sample > 0 {
+                    for i in 0..LANES {
+                        let (du, dv) = jitter(ray.seed, ray.view_index, (rows[i] * w + cols[i]) as u32, sample);
+                        u[i] += du;
+                        v[i] += dv;
+                    }
                 }
-                let (du, dv) = jitter(ray.seed, ray.view_index, (row * w + col) as u32, sample);
-                (cam.origin, cam.direction(col as f32 + du, row as f32 + dv))
+                RayLanes {
+                    o: std::array::from_fn(|a| [cam.origin[a]; LANES]),
+                    // SAFETY: passed on from the caller.
+                    d: unsafe { cam.directions::<AVX>(&u, &v) },
+                }
             };
             // SAFETY: passed on from the caller.
-            unsafe { self.packet_row::<AVX>(out, spp, ray, |hit, _| hit.t) };
+            unsafe { self.packet_rows::<AVX>(out, spp, rays, |hit, _| hit.t) };
             return;
         }
-        for col in 0..w {
+        for (i, rgb) in out.rgb.iter_mut().enumerate() {
+            let (row, col) = (out.first_row + i / w, i % w);
             let dir = cam.direction(col as f32, row as f32);
             let (hit, surface, mut color) = self.radiance(cam.origin, dir);
             if let Some(s) = surface {
-                depth[col] = hit.t;
-                labels[col] = s.class_id;
-                instances[col] = s.instance_id;
+                out.depth[i] = hit.t;
+                out.labels[i] = s.class_id;
+                out.instances[i] = s.instance_id;
             }
             let pixel = (row * w + col) as u32;
             for s in 1..spp {
@@ -508,19 +612,19 @@ impl CpuTracer {
                 let dir = cam.direction(col as f32 + du, row as f32 + dv);
                 color += self.radiance(cam.origin, dir).2;
             }
-            rgb[col] = encode_rgb(color / spp as f32);
+            *rgb = encode_rgb(color / spp as f32);
         }
     }
 
-    /// `view_row` compiled with AVX2 and SSE4.1 (the texture hashes in
+    /// `view_rows` compiled with AVX2 and SSE4.1 (the texture hashes in
     /// 256-bit integer lanes, `floor` as one instruction). The same bytes:
     /// Rust never contracts a multiply and an add into an FMA, and FMA is
     /// not enabled here.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,sse4.1")]
-    unsafe fn view_row_avx2(&self, ray: &ViewRays, row: usize, out: RowOut) {
+    unsafe fn view_rows_avx2(&self, ray: &ViewRays, out: BandOut) {
         // SAFETY: this function runs only where the CPU has AVX2.
-        unsafe { self.view_row::<true>(ray, row, out) }
+        unsafe { self.view_rows::<true>(ray, out) }
     }
 
     /// Renders a top-down orthographic height map sampled at the grid's
@@ -555,83 +659,83 @@ impl CpuTracer {
         let cols = grid.cols as usize;
         let mut map = HeightMapImage::empty(*grid);
         let avx2 = has_avx2();
+        let band = BAND_ROWS * cols;
         map.rgb
-            .par_chunks_mut(cols)
-            .zip(map.height.par_chunks_mut(cols))
-            .zip(map.labels.par_chunks_mut(cols))
-            .zip(map.instances.par_chunks_mut(cols))
+            .par_chunks_mut(band)
+            .zip(map.height.par_chunks_mut(band))
+            .zip(map.labels.par_chunks_mut(band))
+            .zip(map.instances.par_chunks_mut(band))
             .enumerate()
-            .for_each(|(row, (((rgb, height), labels), instances))| {
-                let out = RowOut {
+            .for_each(|(b, (((rgb, height), labels), instances))| {
+                let out = BandOut {
                     rgb,
                     depth: height,
                     labels,
                     instances,
+                    width: cols,
+                    first_row: b * BAND_ROWS,
                 };
                 #[cfg(target_arch = "x86_64")]
                 if avx2 {
                     // SAFETY: the CPU has AVX2 and SSE4.1 (checked above).
-                    unsafe { self.heightmap_row_avx2(&cam, spp, seed, row, out) };
+                    unsafe { self.heightmap_rows_avx2(&cam, spp, seed, out) };
                     return;
                 }
                 let _ = avx2;
                 // SAFETY: without AVX.
-                unsafe { self.heightmap_row::<false>(&cam, spp, seed, row, out) };
+                unsafe { self.heightmap_rows::<false>(&cam, spp, seed, out) };
             });
         map
     }
 
-    /// One row of a height map (see `render_heightmap`).
+    /// One band of rows of a height map (see `render_heightmap`).
     #[inline(always)]
     #[allow(clippy::needless_range_loop)] // lanes index several arrays
     ///
     /// # Safety
-    /// With `AVX`, the CPU must have AVX (see `packet::closest`).
-    unsafe fn heightmap_row<const AVX: bool>(&self, cam: &OrthoCamera, spp: u32, seed: u32, row: usize, out: RowOut) {
-        let RowOut {
-            rgb,
-            depth: height,
-            labels,
-            instances,
-        } = out;
-        let cols = rgb.len();
+    /// With `AVX`, the CPU must have AVX2 (see `packet::closest`).
+    unsafe fn heightmap_rows<const AVX: bool>(&self, cam: &OrthoCamera, spp: u32, seed: u32, out: BandOut) {
+        let cols = out.width;
         let dir = OrthoCamera::DIRECTION;
+        let height_of = |hit: &Hit, s: &SurfaceHit| {
+            if hit.triangle == HIT_TABLE {
+                0.0
+            } else {
+                s.surface.position.z.max(0.0)
+            }
+        };
         if self.packets() {
-            let out = RowOut {
-                rgb,
-                depth: height,
-                labels,
-                instances,
-            };
-            let ray = |col: usize, sample: u32| {
-                if sample == 0 {
-                    return (cam.origin(row as f64, col as f64), dir);
+            let rays = |rows: &[usize; LANES], lane_cols: &[usize; LANES], sample: u32| {
+                let mut o = [[0f32; LANES]; 3];
+                for i in 0..LANES {
+                    let (row, col) = (rows[i], lane_cols[i]);
+                    let origin = if sample == 0 {
+                        cam.origin(row as f64, col as f64)
+                    } else {
+                        let (dr, dc) = jitter(seed, u32::MAX, (row * cols + col) as u32, sample);
+                        cam.origin(row as f64 + f64::from(dr), col as f64 + f64::from(dc))
+                    };
+                    for a in 0..3 {
+                        o[a][i] = origin[a];
+                    }
                 }
-                let (dr, dc) = jitter(seed, u32::MAX, (row * cols + col) as u32, sample);
-                (cam.origin(row as f64 + f64::from(dr), col as f64 + f64::from(dc)), dir)
-            };
-            let height_of = |hit: &Hit, s: &SurfaceHit| {
-                if hit.triangle == HIT_TABLE {
-                    0.0
-                } else {
-                    s.surface.position.z.max(0.0)
+                RayLanes {
+                    o,
+                    d: std::array::from_fn(|a| [dir[a]; LANES]),
                 }
             };
             // SAFETY: passed on from the caller.
-            unsafe { self.packet_row::<AVX>(out, spp, ray, height_of) };
+            unsafe { self.packet_rows::<AVX>(out, spp, rays, height_of) };
             return;
         }
-        for col in 0..cols {
+        for (i, rgb) in out.rgb.iter_mut().enumerate() {
+            let (row, col) = (out.first_row + i / cols, i % cols);
             let origin = cam.origin(row as f64, col as f64);
             let (hit, surface, mut color) = self.radiance(origin, dir);
             if let Some(s) = surface {
-                height[col] = if hit.triangle == HIT_TABLE {
-                    0.0
-                } else {
-                    s.surface.position.z.max(0.0)
-                };
-                labels[col] = s.class_id;
-                instances[col] = s.instance_id;
+                out.depth[i] = height_of(&hit, &s);
+                out.labels[i] = s.class_id;
+                out.instances[i] = s.instance_id;
             }
             let pixel = (row * cols + col) as u32;
             for s in 1..spp {
@@ -639,16 +743,16 @@ impl CpuTracer {
                 let o = cam.origin(row as f64 + f64::from(dr), col as f64 + f64::from(dc));
                 color += self.radiance(o, dir).2;
             }
-            rgb[col] = encode_rgb(color / spp as f32);
+            *rgb = encode_rgb(color / spp as f32);
         }
     }
 
-    /// `heightmap_row` compiled with AVX2 and SSE4.1 (see `view_row_avx2`).
+    /// `heightmap_rows` compiled with AVX2 and SSE4.1 (see `view_rows_avx2`).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,sse4.1")]
-    unsafe fn heightmap_row_avx2(&self, cam: &OrthoCamera, spp: u32, seed: u32, row: usize, out: RowOut) {
+    unsafe fn heightmap_rows_avx2(&self, cam: &OrthoCamera, spp: u32, seed: u32, out: BandOut) {
         // SAFETY: this function runs only where the CPU has AVX2.
-        unsafe { self.heightmap_row::<true>(cam, spp, seed, row, out) }
+        unsafe { self.heightmap_rows::<true>(cam, spp, seed, out) }
     }
 }
 
@@ -662,12 +766,27 @@ struct PacketRadiance {
     color: [Vec3; LANES],
 }
 
-/// One image row's outputs (depth for views, height for height maps).
-struct RowOut<'a> {
+/// Image rows a task renders together: two, so packets are 4x2 tiles,
+/// whose rays stay closer together than a row's eight (the last band of an
+/// odd-sized image has one row, traced 8x1).
+const BAND_ROWS: usize = 2;
+
+/// A band of image rows' outputs (depth for views, height for height
+/// maps), row-major, `width` pixels a row, starting at image row `first_row`.
+struct BandOut<'a> {
     rgb: &'a mut [[u8; 3]],
     depth: &'a mut [f32],
     labels: &'a mut [u8],
     instances: &'a mut [u16],
+    width: usize,
+    first_row: usize,
+}
+
+impl BandOut<'_> {
+    /// Rows in the band.
+    fn rows(&self) -> usize {
+        self.rgb.len() / self.width
+    }
 }
 
 /// What generates a view's rays.
@@ -705,6 +824,71 @@ pub fn jitter(seed: u32, view: u32, pixel: u32, s: u32) -> (f32, f32) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::random::Rng;
+
+    /// The table test of a packet's lanes, portable and AVX2, has the bits
+    /// and decisions of `table_hit` ray by ray: rays down onto the table
+    /// and past its edges, up, horizontal, grazing, from below, NaN.
+    #[test]
+    #[allow(clippy::needless_range_loop)] // lanes index several arrays
+    fn table_hits_of_a_packet_match_one_ray_at_a_time() {
+        let config = crate::config::Config::default();
+        let library = crate::assets::AssetLibrary::from_config(&config.assets).unwrap();
+        let scene = crate::scene::sample_scene(
+            &config.scene_settings(),
+            &library,
+            3,
+            crate::assets::SplitSelection::All,
+        )
+        .unwrap();
+        let tracer = CpuTracer::new(World::build(&scene).unwrap());
+        let mut rng = Rng::new(12);
+        let odd = [0.0, -0.0, 1e-30, -1e-30, f32::NAN, -1.0, 1.0];
+        let (mut on, mut off) = (0, 0);
+        for k in 0..20_000 {
+            let active = if k % 3 == 0 { rng.next_u64() as u32 & 0xff } else { 0xff };
+            let ray = |i: usize| {
+                let mut rng = Rng::new((k * 8 + i) as u64);
+                let o = Vec3A::new(
+                    rng.uniform_f32(-1.0, 1.0),
+                    rng.uniform_f32(-1.0, 1.0),
+                    rng.uniform_f32(-0.1, 0.6),
+                );
+                let mut d = Vec3A::new(
+                    rng.uniform_f32(-1.0, 1.0),
+                    rng.uniform_f32(-1.0, 1.0),
+                    rng.uniform_f32(-1.0, 0.3),
+                );
+                if (k + i) % 13 == 0 {
+                    d.z = odd[(k + i) % odd.len()];
+                }
+                (o, d)
+            };
+            let p = Packet::new(active, ray);
+            // SAFETY: without AVX.
+            let mut forms = vec![unsafe { tracer.table_hits::<false>(&p) }];
+            #[cfg(target_arch = "x86_64")]
+            if is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU has AVX2.
+                forms.push(unsafe { tracer.table_hits::<true>(&p) });
+            }
+            for (hits, t) in forms {
+                for i in 0..LANES {
+                    let expected = if active & (1 << i) != 0 {
+                        let (o, d) = ray(i);
+                        tracer.table_hit(o, d, f32::INFINITY)
+                    } else {
+                        Hit::NONE
+                    };
+                    assert_eq!(hits & (1 << i) != 0, expected.is_hit(), "packet {k} lane {i}");
+                    assert_eq!(t[i].to_bits(), expected.t.to_bits(), "packet {k} lane {i}");
+                    on += usize::from(expected.is_hit());
+                    off += usize::from(!expected.is_hit());
+                }
+            }
+        }
+        assert!(on > 10_000 && off > 10_000, "{on} on the table, {off} off");
+    }
 
     #[test]
     fn barycentric_weights_reconstruct_the_hit() {

@@ -38,15 +38,23 @@ pub struct Packet {
     pub active: u32,
 }
 
+/// Up to eight rays as lanes (structure of arrays), before their
+/// reciprocals: what [`Packet::from_lanes`] takes.
+#[derive(Clone, Copy, Debug)]
+pub struct RayLanes {
+    /// Origins, per axis.
+    pub o: [[f32; LANES]; 3],
+    /// Directions, per axis.
+    pub d: [[f32; LANES]; 3],
+}
+
 impl Packet {
     /// A packet of the rays `(origin(i), dir(i))` for the lanes in `active`.
     #[inline(always)]
     pub fn new(active: u32, mut ray: impl FnMut(usize) -> (Vec3A, Vec3A)) -> Packet {
-        let mut p = Packet {
+        let mut lanes = RayLanes {
             o: [[0.0; LANES]; 3],
             d: [[0.0; LANES]; 3],
-            inv: [[1.0; LANES]; 3],
-            active,
         };
         for i in 0..LANES {
             if active & (1 << i) == 0 {
@@ -54,17 +62,42 @@ impl Packet {
             }
             let (o, d) = ray(i);
             for a in 0..3 {
-                p.o[a][i] = o[a];
-                p.d[a][i] = d[a];
+                lanes.o[a][i] = o[a];
+                lanes.d[a][i] = d[a];
             }
         }
-        // The reciprocals of all lanes at once (a branch-free form of
-        // `bvh::inverse` that vectorises); lanes not in use keep 1.
+        // SAFETY: without AVX.
+        unsafe { Packet::from_lanes::<false>(active, &lanes) }
+    }
+
+    /// A packet of the rays in `rays`' lanes that `active` marks (the rest
+    /// are ignored): [`Packet::new`] without a ray at a time. `AVX`: in
+    /// 256-bit operations (the caller is compiled for AVX2, see [`closest`]).
+    ///
+    /// # Safety
+    /// With `AVX`, the CPU must have AVX2.
+    #[inline(always)]
+    #[allow(clippy::needless_range_loop)] // lanes index several arrays
+    pub unsafe fn from_lanes<const AVX: bool>(active: u32, rays: &RayLanes) -> Packet {
+        #[cfg(target_arch = "x86_64")]
+        if AVX {
+            // SAFETY: the caller guarantees AVX2.
+            return unsafe { from_lanes_avx(active, rays) };
+        }
+        let on: [bool; LANES] = std::array::from_fn(|i| active & (1 << i) != 0);
+        let mut p = Packet {
+            o: [[0.0; LANES]; 3],
+            d: [[0.0; LANES]; 3],
+            inv: [[1.0; LANES]; 3],
+            active,
+        };
+        // Lanes not in use get origin 0, direction 0 and reciprocal 1.
         for a in 0..3 {
-            let inv = p.d[a].map(inverse_lane);
-            for (i, inv) in inv.into_iter().enumerate() {
-                if active & (1 << i) != 0 {
-                    p.inv[a][i] = inv;
+            for i in 0..LANES {
+                if on[i] {
+                    p.o[a][i] = rays.o[a][i];
+                    p.d[a][i] = rays.d[a][i];
+                    p.inv[a][i] = inverse_lane(rays.d[a][i]);
                 }
             }
         }
@@ -76,39 +109,137 @@ impl Packet {
     /// reciprocal is computed once.
     #[inline(always)]
     pub fn parallel(active: u32, dir: Vec3A, mut origin: impl FnMut(usize) -> Vec3A) -> Packet {
+        let mut origins = [[0.0; LANES]; 3];
+        for i in 0..LANES {
+            if active & (1 << i) == 0 {
+                continue;
+            }
+            let o = origin(i);
+            for (axis, x) in origins.iter_mut().zip(o.to_array()) {
+                axis[i] = x;
+            }
+        }
+        // SAFETY: without AVX.
+        unsafe { Packet::parallel_lanes::<false>(active, dir, &origins) }
+    }
+
+    /// [`Packet::parallel`] with the origins given as lanes (per axis);
+    /// `AVX` as in [`Packet::from_lanes`].
+    ///
+    /// # Safety
+    /// With `AVX`, the CPU must have AVX2.
+    #[inline(always)]
+    #[allow(clippy::needless_range_loop)] // lanes index several arrays
+    pub unsafe fn parallel_lanes<const AVX: bool>(active: u32, dir: Vec3A, origins: &[[f32; LANES]; 3]) -> Packet {
+        let inv = super::bvh::inverse(dir);
+        #[cfg(target_arch = "x86_64")]
+        if AVX {
+            // SAFETY: the caller guarantees AVX2.
+            return unsafe { parallel_lanes_avx(active, dir, inv, origins) };
+        }
         let mut p = Packet {
             o: [[0.0; LANES]; 3],
             d: [[0.0; LANES]; 3],
             inv: [[1.0; LANES]; 3],
             active,
         };
-        let inv = super::bvh::inverse(dir);
-        for i in 0..LANES {
-            if active & (1 << i) == 0 {
-                continue;
-            }
-            let o = origin(i);
-            for a in 0..3 {
-                p.o[a][i] = o[a];
-                p.d[a][i] = dir[a];
-                p.inv[a][i] = inv[a];
+        for a in 0..3 {
+            for i in 0..LANES {
+                if active & (1 << i) != 0 {
+                    p.o[a][i] = origins[a][i];
+                    p.d[a][i] = dir[a];
+                    p.inv[a][i] = inv[a];
+                }
             }
         }
         p
     }
 
-    // Lane accessors for the portable triangle test and the tests.
-    #[cfg_attr(target_arch = "x86_64", allow(dead_code))]
+    /// Ray `i`'s origin.
     #[inline(always)]
-    fn origin(&self, i: usize) -> Vec3A {
+    pub fn origin(&self, i: usize) -> Vec3A {
         Vec3A::new(self.o[0][i], self.o[1][i], self.o[2][i])
     }
 
-    #[cfg_attr(target_arch = "x86_64", allow(dead_code))]
+    /// Ray `i`'s direction.
     #[inline(always)]
-    fn dir(&self, i: usize) -> Vec3A {
+    pub fn dir(&self, i: usize) -> Vec3A {
         Vec3A::new(self.d[0][i], self.d[1][i], self.d[2][i])
     }
+}
+
+/// All-ones in the lanes whose bit is set in `active`, zeros elsewhere.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+pub(crate) unsafe fn lane_mask_avx(active: u32) -> std::arch::x86_64::__m256 {
+    use std::arch::x86_64::*;
+    let bits = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
+    let set = _mm256_and_si256(_mm256_set1_epi32(active as i32), bits);
+    _mm256_castsi256_ps(_mm256_cmpeq_epi32(set, bits))
+}
+
+/// [`Packet::from_lanes`] in 256-bit operations: [`inverse_lane`] as a
+/// blend of `1 / x` and `±1 / EPSILON`, then the unused lanes blended out.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn from_lanes_avx(active: u32, rays: &RayLanes) -> Packet {
+    use std::arch::x86_64::*;
+    let mut p = Packet {
+        o: [[0.0; LANES]; 3],
+        d: [[0.0; LANES]; 3],
+        inv: [[1.0; LANES]; 3],
+        active,
+    };
+    // SAFETY: the caller guarantees AVX2; every pointer is to eight floats.
+    unsafe {
+        let on = lane_mask_avx(active);
+        let sign = _mm256_set1_ps(-0.0);
+        let (one, eps, tiny) = (
+            _mm256_set1_ps(1.0),
+            _mm256_set1_ps(f32::EPSILON),
+            _mm256_set1_ps(1.0 / f32::EPSILON),
+        );
+        for a in 0..3 {
+            let o = _mm256_loadu_ps(rays.o[a].as_ptr());
+            let d = _mm256_loadu_ps(rays.d[a].as_ptr());
+            let small = _mm256_cmp_ps::<_CMP_LE_OQ>(_mm256_andnot_ps(sign, d), eps);
+            let signed_tiny = _mm256_or_ps(_mm256_and_ps(sign, d), tiny);
+            let inv = _mm256_blendv_ps(_mm256_div_ps(one, d), signed_tiny, small);
+            _mm256_storeu_ps(p.o[a].as_mut_ptr(), _mm256_and_ps(o, on));
+            _mm256_storeu_ps(p.d[a].as_mut_ptr(), _mm256_and_ps(d, on));
+            _mm256_storeu_ps(p.inv[a].as_mut_ptr(), _mm256_blendv_ps(one, inv, on));
+        }
+    }
+    p
+}
+
+/// [`Packet::parallel_lanes`] in 256-bit operations (`inv`: the
+/// direction's reciprocal).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn parallel_lanes_avx(active: u32, dir: Vec3A, inv: Vec3A, origins: &[[f32; LANES]; 3]) -> Packet {
+    use std::arch::x86_64::*;
+    let mut p = Packet {
+        o: [[0.0; LANES]; 3],
+        d: [[0.0; LANES]; 3],
+        inv: [[1.0; LANES]; 3],
+        active,
+    };
+    // SAFETY: the caller guarantees AVX2; every pointer is to eight floats.
+    unsafe {
+        let on = lane_mask_avx(active);
+        for a in 0..3 {
+            let o = _mm256_loadu_ps(origins[a].as_ptr());
+            _mm256_storeu_ps(p.o[a].as_mut_ptr(), _mm256_and_ps(o, on));
+            _mm256_storeu_ps(p.d[a].as_mut_ptr(), _mm256_and_ps(_mm256_set1_ps(dir[a]), on));
+            let inv = _mm256_blendv_ps(_mm256_set1_ps(1.0), _mm256_set1_ps(inv[a]), on);
+            _mm256_storeu_ps(p.inv[a].as_mut_ptr(), inv);
+        }
+    }
+    p
 }
 
 /// One component of [`super::bvh::inverse`], bit for bit, without a branch:
@@ -931,6 +1062,41 @@ mod tests {
             };
             assert_eq!(bits(&one), bits(&many), "{d:?}");
             assert_eq!(one.active, many.active);
+            // The 256-bit forms, with lanes of different directions and
+            // garbage (NaN) in the unused lanes.
+            #[cfg(target_arch = "x86_64")]
+            if is_x86_feature_detected!("avx2") {
+                let mut lanes = RayLanes {
+                    o: [[f32::NAN; LANES]; 3],
+                    d: [[f32::NAN; LANES]; 3],
+                };
+                for i in (0..LANES).filter(|i| active & (1 << i) != 0) {
+                    for a in 0..3 {
+                        lanes.o[a][i] = origin(i)[a];
+                        lanes.d[a][i] = x[(a + i) % x.len()];
+                    }
+                }
+                let dir = |i: usize| Vec3A::from_array(std::array::from_fn(|a| lanes.d[a][i]));
+                let reference = Packet::new(active, |i| (origin(i), dir(i)));
+                // SAFETY: the CPU has AVX2.
+                let (portable, wide) = unsafe {
+                    (
+                        Packet::from_lanes::<false>(active, &lanes),
+                        Packet::from_lanes::<true>(active, &lanes),
+                    )
+                };
+                assert_eq!(bits(&portable), bits(&reference), "{d:?}");
+                assert_eq!(bits(&wide), bits(&reference), "{d:?}");
+                let mut origins = [[f32::NAN; LANES]; 3];
+                for i in (0..LANES).filter(|i| active & (1 << i) != 0) {
+                    for (axis, x) in origins.iter_mut().zip(origin(i).to_array()) {
+                        axis[i] = x;
+                    }
+                }
+                // SAFETY: the CPU has AVX2.
+                let wide = unsafe { Packet::parallel_lanes::<true>(active, d, &origins) };
+                assert_eq!(bits(&wide), bits(&one), "{d:?}");
+            }
         }
     }
 

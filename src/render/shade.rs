@@ -68,6 +68,105 @@ pub fn light_cosine(s: &Surface, l: Vec3A) -> Option<f32> {
     }
 }
 
+/// [`shadow_origin`] of eight surfaces given as lanes (per axis): the same
+/// bits. `AVX`: in 256-bit operations (the caller is compiled for AVX2).
+///
+/// # Safety
+/// With `AVX`, the CPU must have AVX.
+#[inline(always)]
+pub unsafe fn shadow_origins<const AVX: bool>(position: &[[f32; 8]; 3], geometric: &[[f32; 8]; 3]) -> [[f32; 8]; 3] {
+    let mut out = [[0.0; 8]; 3];
+    #[cfg(target_arch = "x86_64")]
+    if AVX {
+        // SAFETY: the caller guarantees AVX.
+        unsafe { shadow_origins_avx(position, geometric, &mut out) };
+        return out;
+    }
+    for a in 0..3 {
+        for i in 0..8 {
+            out[a][i] = position[a][i] + geometric[a][i] * SHADOW_EPSILON_M;
+        }
+    }
+    out
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+#[inline]
+unsafe fn shadow_origins_avx(position: &[[f32; 8]; 3], geometric: &[[f32; 8]; 3], out: &mut [[f32; 8]; 3]) {
+    use std::arch::x86_64::*;
+    // SAFETY: the caller guarantees AVX; every pointer is to eight floats.
+    unsafe {
+        let eps = _mm256_set1_ps(SHADOW_EPSILON_M);
+        for a in 0..3 {
+            let p = _mm256_loadu_ps(position[a].as_ptr());
+            let g = _mm256_loadu_ps(geometric[a].as_ptr());
+            _mm256_storeu_ps(out[a].as_mut_ptr(), _mm256_add_ps(p, _mm256_mul_ps(g, eps)));
+        }
+    }
+}
+
+/// [`light_cosine`] of eight surfaces given as lanes: the shading cosines
+/// and the lanes whose surface faces the light `l` (bit i), the same bits
+/// and the same NaN behaviour (glam's dot, `(x x' + y y') + z z'`).
+///
+/// # Safety
+/// With `AVX`, the CPU must have AVX.
+#[inline(always)]
+pub unsafe fn light_cosines<const AVX: bool>(
+    geometric: &[[f32; 8]; 3],
+    shading: &[[f32; 8]; 3],
+    l: Vec3A,
+) -> ([f32; 8], u32) {
+    #[cfg(target_arch = "x86_64")]
+    if AVX {
+        // SAFETY: the caller guarantees AVX.
+        return unsafe { light_cosines_avx(geometric, shading, l) };
+    }
+    let dot = |v: &[[f32; 8]; 3], i: usize| (v[0][i] * l.x + v[1][i] * l.y) + v[2][i] * l.z;
+    let cos_s: [f32; 8] = std::array::from_fn(|i| dot(shading, i));
+    let faces = (0..8).fold(0u32, |m, i| {
+        // Written as `light_cosine`'s skip test.
+        m | (u32::from(!(cos_s[i] <= 0.0 || dot(geometric, i) <= 0.0)) << i)
+    });
+    (cos_s, faces)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+#[inline]
+unsafe fn light_cosines_avx(geometric: &[[f32; 8]; 3], shading: &[[f32; 8]; 3], l: Vec3A) -> ([f32; 8], u32) {
+    use std::arch::x86_64::*;
+    let mut cos_s = [0.0; 8];
+    // SAFETY: the caller guarantees AVX; every pointer is to eight floats.
+    unsafe {
+        let (lx, ly, lz) = (_mm256_set1_ps(l.x), _mm256_set1_ps(l.y), _mm256_set1_ps(l.z));
+        // (No closure: one that is not inlined would compile without AVX.)
+        macro_rules! dot {
+            ($v:expr) => {{
+                let (x, y, z) = (
+                    _mm256_loadu_ps($v[0].as_ptr()),
+                    _mm256_loadu_ps($v[1].as_ptr()),
+                    _mm256_loadu_ps($v[2].as_ptr()),
+                );
+                _mm256_add_ps(
+                    _mm256_add_ps(_mm256_mul_ps(x, lx), _mm256_mul_ps(y, ly)),
+                    _mm256_mul_ps(z, lz),
+                )
+            }};
+        }
+        let (s, g) = (dot!(shading), dot!(geometric));
+        _mm256_storeu_ps(cos_s.as_mut_ptr(), s);
+        let zero = _mm256_setzero_ps();
+        // Skipped where cos <= 0 (ordered: NaN casts a ray).
+        let skip = _mm256_or_ps(
+            _mm256_cmp_ps::<_CMP_LE_OQ>(s, zero),
+            _mm256_cmp_ps::<_CMP_LE_OQ>(g, zero),
+        );
+        (cos_s, !(_mm256_movemask_ps(skip) as u32) & 0xff)
+    }
+}
+
 /// Outgoing linear radiance of a Lambertian surface; `occluded(light,
 /// origin, dir)` answers the shadow ray toward light number `light`.
 #[inline(always)]
@@ -157,4 +256,90 @@ pub fn lit(world: &World, albedo: Vec3, mut lit_cosine: impl FnMut(usize) -> Opt
         }
     }
     albedo * irradiance
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::random::Rng;
+
+    /// The lane forms of `shadow_origin` and `light_cosine` give the bits
+    /// and the decisions of one surface at a time, on normals facing
+    /// toward, away from and across the light, zeros and NaNs.
+    #[test]
+    fn shadow_lanes_match_one_surface_at_a_time() {
+        let mut rng = Rng::new(9);
+        let unit = |rng: &mut Rng| {
+            Vec3A::new(
+                rng.uniform_f32(-1.0, 1.0),
+                rng.uniform_f32(-1.0, 1.0),
+                rng.uniform_f32(-1.0, 1.0),
+            )
+            .normalize_or_zero()
+        };
+        let odd = [Vec3A::ZERO, Vec3A::NAN, Vec3A::Z, -Vec3A::Z, Vec3A::X];
+        for k in 0..2000 {
+            let l = if k % 7 == 0 { Vec3A::Z } else { unit(&mut rng) };
+            let surfaces: Vec<Surface> = (0..8)
+                .map(|i| {
+                    let pick = |rng: &mut Rng, j: usize| {
+                        if (k + i + j) % 11 == 0 {
+                            odd[(k + i + j) % odd.len()]
+                        } else {
+                            unit(rng)
+                        }
+                    };
+                    Surface {
+                        position: Vec3A::new(
+                            rng.uniform_f32(-0.5, 0.5),
+                            rng.uniform_f32(-0.5, 0.5),
+                            rng.uniform_f32(0.0, 0.2),
+                        ),
+                        geometric_normal: pick(&mut rng, 0),
+                        shading_normal: pick(&mut rng, 1),
+                        material: 0,
+                        object: None,
+                    }
+                })
+                .collect();
+            let lanes = |f: fn(&Surface) -> Vec3A| -> [[f32; 8]; 3] {
+                std::array::from_fn(|a| std::array::from_fn(|i| f(&surfaces[i])[a]))
+            };
+            let (position, geometric, shading) = (
+                lanes(|s| s.position),
+                lanes(|s| s.geometric_normal),
+                lanes(|s| s.shading_normal),
+            );
+            // SAFETY: without AVX.
+            let mut forms = vec![unsafe {
+                (
+                    shadow_origins::<false>(&position, &geometric),
+                    light_cosines::<false>(&geometric, &shading, l),
+                )
+            }];
+            #[cfg(target_arch = "x86_64")]
+            if is_x86_feature_detected!("avx") {
+                // SAFETY: the CPU has AVX.
+                forms.push(unsafe {
+                    (
+                        shadow_origins::<true>(&position, &geometric),
+                        light_cosines::<true>(&geometric, &shading, l),
+                    )
+                });
+            }
+            for (origins, (cosines, faces)) in forms {
+                for (i, s) in surfaces.iter().enumerate() {
+                    let origin = shadow_origin(s);
+                    for a in 0..3 {
+                        assert_eq!(origins[a][i].to_bits(), origin[a].to_bits());
+                    }
+                    let expected = light_cosine(s, l);
+                    assert_eq!(faces & (1 << i) != 0, expected.is_some(), "{s:?} {l:?}");
+                    if let Some(c) = expected {
+                        assert_eq!(cosines[i].to_bits(), c.to_bits());
+                    }
+                }
+            }
+        }
+    }
 }
