@@ -49,6 +49,18 @@ pub struct RayLanes {
 }
 
 impl Packet {
+    /// A packet of `active` lanes that all still hold what unused lanes
+    /// hold: origin 0, direction 0, reciprocal 1.
+    #[inline(always)]
+    fn unused(active: u32) -> Packet {
+        Packet {
+            o: [[0.0; LANES]; 3],
+            d: [[0.0; LANES]; 3],
+            inv: [[1.0; LANES]; 3],
+            active,
+        }
+    }
+
     /// A packet of the rays `(origin(i), dir(i))` for the lanes in `active`.
     #[inline(always)]
     pub fn new(active: u32, mut ray: impl FnMut(usize) -> (Vec3A, Vec3A)) -> Packet {
@@ -85,12 +97,7 @@ impl Packet {
             return unsafe { from_lanes_avx(active, rays) };
         }
         let on: [bool; LANES] = std::array::from_fn(|i| active & (1 << i) != 0);
-        let mut p = Packet {
-            o: [[0.0; LANES]; 3],
-            d: [[0.0; LANES]; 3],
-            inv: [[1.0; LANES]; 3],
-            active,
-        };
+        let mut p = Packet::unused(active);
         // Lanes not in use get origin 0, direction 0 and reciprocal 1.
         for a in 0..3 {
             for i in 0..LANES {
@@ -137,12 +144,7 @@ impl Packet {
             // SAFETY: the caller guarantees AVX2.
             return unsafe { parallel_lanes_avx(active, dir, inv, origins) };
         }
-        let mut p = Packet {
-            o: [[0.0; LANES]; 3],
-            d: [[0.0; LANES]; 3],
-            inv: [[1.0; LANES]; 3],
-            active,
-        };
+        let mut p = Packet::unused(active);
         for a in 0..3 {
             for i in 0..LANES {
                 if active & (1 << i) != 0 {
@@ -186,12 +188,7 @@ pub(crate) unsafe fn lane_mask_avx(active: u32) -> std::arch::x86_64::__m256 {
 #[inline]
 unsafe fn from_lanes_avx(active: u32, rays: &RayLanes) -> Packet {
     use std::arch::x86_64::*;
-    let mut p = Packet {
-        o: [[0.0; LANES]; 3],
-        d: [[0.0; LANES]; 3],
-        inv: [[1.0; LANES]; 3],
-        active,
-    };
+    let mut p = Packet::unused(active);
     // SAFETY: the caller guarantees AVX2; every pointer is to eight floats.
     unsafe {
         let on = lane_mask_avx(active);
@@ -222,12 +219,7 @@ unsafe fn from_lanes_avx(active: u32, rays: &RayLanes) -> Packet {
 #[inline]
 unsafe fn parallel_lanes_avx(active: u32, dir: Vec3A, inv: Vec3A, origins: &[[f32; LANES]; 3]) -> Packet {
     use std::arch::x86_64::*;
-    let mut p = Packet {
-        o: [[0.0; LANES]; 3],
-        d: [[0.0; LANES]; 3],
-        inv: [[1.0; LANES]; 3],
-        active,
-    };
+    let mut p = Packet::unused(active);
     // SAFETY: the caller guarantees AVX2; every pointer is to eight floats.
     unsafe {
         let on = lane_mask_avx(active);
