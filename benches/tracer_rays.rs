@@ -28,7 +28,7 @@ use viewmap::geometry::{Grid, Intrinsics};
 use viewmap::render::bvh::TriangleEdges;
 use viewmap::render::bvh4::Bvh4;
 use viewmap::render::camera::{OrthoCamera, PerspectiveCamera};
-use viewmap::render::packet::{self, LANES, Packet};
+use viewmap::render::packet::{self, LANES, Packet, RayLanes};
 use viewmap::render::shade::SHADOW_EPSILON_M;
 use viewmap::render::{CpuTracer, Traversal, World};
 use viewmap::scene::{sample_scene, view_poses};
@@ -190,8 +190,9 @@ fn primary_packets<const AVX: bool>(
             limit[i] = h.t;
             table |= u32::from(h.is_hit()) << i;
         }
-        let p = Packet::new((1 << r.len()) - 1, |i| (r[i][0], r[i][1]));
         // SAFETY: `AVX` only from `primary_dispatch`'s AVX2 path.
+        let p = unsafe { packet_of::<AVX>(r) };
+        // SAFETY: as above.
         let (_, tri) = unsafe { packet::closest::<AVX>(wide, tris, &p, limit) };
         hits += (0..r.len())
             .filter(|&i| tri[i] != u32::MAX || table & (1 << i) != 0)
@@ -200,13 +201,35 @@ fn primary_packets<const AVX: bool>(
     hits
 }
 
+/// A packet of up to eight rays, built as the renderer builds its packets
+/// (`Packet::from_lanes`).
+///
+/// # Safety
+/// With `AVX`, the CPU must have AVX2.
+#[inline(always)]
+unsafe fn packet_of<const AVX: bool>(r: &[[Vec3A; 2]]) -> Packet {
+    let mut lanes = RayLanes {
+        o: [[0.0; LANES]; 3],
+        d: [[0.0; LANES]; 3],
+    };
+    for (i, [o, d]) in r.iter().enumerate() {
+        for a in 0..3 {
+            lanes.o[a][i] = o[a];
+            lanes.d[a][i] = d[a];
+        }
+    }
+    // SAFETY: passed on from the caller.
+    unsafe { Packet::from_lanes::<AVX>((1 << r.len()) - 1, &lanes) }
+}
+
 /// Shadow rays as 8-ray packets; returns the rays blocked.
 #[inline(always)]
 fn shadow_packets<const AVX: bool>(wide: &Bvh4, tris: &[TriangleEdges], rays: &[[Vec3A; 2]]) -> usize {
     let mut blocked = 0;
     for r in rays.chunks(LANES) {
-        let p = Packet::new((1 << r.len()) - 1, |i| (r[i][0], r[i][1]));
         // SAFETY: `AVX` only from `shadow_dispatch`'s AVX2 path.
+        let p = unsafe { packet_of::<AVX>(r) };
+        // SAFETY: as above.
         blocked += unsafe { packet::any_hit::<AVX>(wide, tris, &p, f32::INFINITY) }.count_ones() as usize;
     }
     blocked
