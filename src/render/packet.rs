@@ -111,27 +111,10 @@ impl Packet {
         p
     }
 
-    /// A packet of parallel rays `(origin(i), dir)` (shadow rays toward a
-    /// directional light): [`Packet::new`] with one direction, whose
-    /// reciprocal is computed once.
-    #[inline(always)]
-    pub fn parallel(active: u32, dir: Vec3A, mut origin: impl FnMut(usize) -> Vec3A) -> Packet {
-        let mut origins = [[0.0; LANES]; 3];
-        for i in 0..LANES {
-            if active & (1 << i) == 0 {
-                continue;
-            }
-            let o = origin(i);
-            for (axis, x) in origins.iter_mut().zip(o.to_array()) {
-                axis[i] = x;
-            }
-        }
-        // SAFETY: without AVX.
-        unsafe { Packet::parallel_lanes::<false>(active, dir, &origins) }
-    }
-
-    /// [`Packet::parallel`] with the origins given as lanes (per axis);
-    /// `AVX` as in [`Packet::from_lanes`].
+    /// A packet of parallel rays `(origins[..][i], dir)` for the lanes in
+    /// `active` (shadow rays toward a directional light): [`Packet::new`]
+    /// with one direction, whose reciprocal is computed once. `AVX` as in
+    /// [`Packet::from_lanes`].
     ///
     /// # Safety
     /// With `AVX`, the CPU must have AVX2.
@@ -1040,8 +1023,16 @@ mod tests {
             }
             let active = [0xff, 0x5a, 0x01, 0x80][k % 4];
             let origin = |i: usize| Vec3A::new(i as f32 * 0.1, x[0], 2.0);
+            // Garbage (NaN) in the unused lanes.
+            let mut origins = [[f32::NAN; LANES]; 3];
+            for i in (0..LANES).filter(|i| active & (1 << i) != 0) {
+                for (axis, x) in origins.iter_mut().zip(origin(i).to_array()) {
+                    axis[i] = x;
+                }
+            }
             let (one, many) = (
-                Packet::parallel(active, d, origin),
+                // SAFETY: without AVX.
+                unsafe { Packet::parallel_lanes::<false>(active, d, &origins) },
                 Packet::new(active, |i| (origin(i), d)),
             );
             let bits = |p: &Packet| {
@@ -1054,8 +1045,7 @@ mod tests {
             };
             assert_eq!(bits(&one), bits(&many), "{d:?}");
             assert_eq!(one.active, many.active);
-            // The 256-bit forms, with lanes of different directions and
-            // garbage (NaN) in the unused lanes.
+            // The 256-bit forms, with lanes of different directions.
             #[cfg(target_arch = "x86_64")]
             if is_x86_feature_detected!("avx2") {
                 let mut lanes = RayLanes {
@@ -1079,12 +1069,6 @@ mod tests {
                 };
                 assert_eq!(bits(&portable), bits(&reference), "{d:?}");
                 assert_eq!(bits(&wide), bits(&reference), "{d:?}");
-                let mut origins = [[f32::NAN; LANES]; 3];
-                for i in (0..LANES).filter(|i| active & (1 << i) != 0) {
-                    for (axis, x) in origins.iter_mut().zip(origin(i).to_array()) {
-                        axis[i] = x;
-                    }
-                }
                 // SAFETY: the CPU has AVX2.
                 let wide = unsafe { Packet::parallel_lanes::<true>(active, d, &origins) };
                 assert_eq!(bits(&wide), bits(&one), "{d:?}");

@@ -59,9 +59,15 @@ pub fn shadow_origin(s: &Surface) -> Vec3A {
 /// the cosine of the shading normal with it: only then is a shadow ray cast.
 #[inline(always)]
 pub fn light_cosine(s: &Surface, l: Vec3A) -> Option<f32> {
-    let cos_s = s.shading_normal.dot(l);
+    facing_cosine(s.shading_normal, s.geometric_normal, l)
+}
+
+/// [`light_cosine`] of a shading and a geometric normal.
+#[inline(always)]
+fn facing_cosine(shading: Vec3A, geometric: Vec3A, l: Vec3A) -> Option<f32> {
+    let cos_s = shading.dot(l);
     // Written as the skip test, so NaN would cast a ray as it always did.
-    if cos_s <= 0.0 || s.geometric_normal.dot(l) <= 0.0 {
+    if cos_s <= 0.0 || geometric.dot(l) <= 0.0 {
         None
     } else {
         Some(cos_s)
@@ -123,12 +129,13 @@ pub unsafe fn light_cosines<const AVX: bool>(
         // SAFETY: the caller guarantees AVX.
         return unsafe { light_cosines_avx(geometric, shading, l) };
     }
-    let dot = |v: &[[f32; 8]; 3], i: usize| (v[0][i] * l.x + v[1][i] * l.y) + v[2][i] * l.z;
-    let cos_s: [f32; 8] = std::array::from_fn(|i| dot(shading, i));
-    let faces = (0..8).fold(0u32, |m, i| {
-        // Written as `light_cosine`'s skip test.
-        m | (u32::from(!(cos_s[i] <= 0.0 || dot(geometric, i) <= 0.0)) << i)
-    });
+    let lane = |v: &[[f32; 8]; 3], i: usize| Vec3A::new(v[0][i], v[1][i], v[2][i]);
+    let mut cos_s = [0.0; 8];
+    let mut faces = 0;
+    for (i, c) in cos_s.iter_mut().enumerate() {
+        *c = lane(shading, i).dot(l);
+        faces |= u32::from(facing_cosine(lane(shading, i), lane(geometric, i), l).is_some()) << i;
+    }
     (cos_s, faces)
 }
 
