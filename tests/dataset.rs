@@ -90,6 +90,11 @@ fn three_shards_equal_one_run() {
     assert!(env_run.join("val/000001").exists() && !env_run.join("val/000000").exists());
 }
 
+/// A committed scene folder's name: six digits.
+fn is_scene_folder_name(name: &str) -> bool {
+    name.len() == 6 && name.chars().all(|c| c.is_ascii_digit())
+}
+
 /// Test 2: a run killed part-way resumes to a complete, valid dataset.
 #[test]
 fn killed_run_resumes() {
@@ -115,7 +120,16 @@ fn killed_run_resumes() {
             .iter()
             .map(|s| {
                 std::fs::read_dir(out.join(s))
-                    .map(|rd| rd.flatten().filter(|e| e.path().join("SHA256SUMS").exists()).count())
+                    .map(|rd| {
+                        rd.flatten()
+                            // Only committed folders: a staging folder
+                            // (`.000000.partial-*`) holds SHA256SUMS for a
+                            // moment before its rename, and a kill there
+                            // leaves nothing complete.
+                            .filter(|e| is_scene_folder_name(&e.file_name().to_string_lossy()))
+                            .filter(|e| e.path().join("SHA256SUMS").exists())
+                            .count()
+                    })
                     .unwrap_or(0)
             })
             .sum()
@@ -138,10 +152,7 @@ fn killed_run_resumes() {
     for split in ["train", "val", "test"] {
         for e in std::fs::read_dir(out.join(split)).unwrap() {
             let name = e.unwrap().file_name().to_string_lossy().into_owned();
-            assert!(
-                name.len() == 6 && name.chars().all(|c| c.is_ascii_digit()),
-                "unexpected {split}/{name}"
-            );
+            assert!(is_scene_folder_name(&name), "unexpected {split}/{name}");
         }
     }
     let manifest = read_manifest(&out);
