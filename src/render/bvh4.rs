@@ -22,7 +22,9 @@ use super::bvh::{FlatBvh, TriangleEdges};
 /// Traversal stack entries: each visited node pushes at most four.
 const STACK_SIZE: usize = 256;
 
-/// Four child boxes, structure of arrays, and what each child is.
+/// Four child boxes, structure of arrays, and what each child is: 124
+/// bytes, so a node is two cache lines (with `u32` counts `valid` spilled
+/// into a third line, which every visit touched first).
 #[derive(Clone, Copy, Debug)]
 #[repr(C, align(64))]
 struct Node4 {
@@ -34,11 +36,14 @@ struct Node4 {
     max_z: [f32; 4],
     /// Inner child: index of its node; leaf: first triangle (leaf order).
     child: [u32; 4],
-    /// Leaf: triangle count; inner child: 0.
-    count: [u32; 4],
+    /// Leaf: triangle count (obvhs leaves hold at most
+    /// `max_prims_per_leaf`, 8); inner child: 0.
+    count: [u16; 4],
     /// Lanes in use: bit i for child i.
     valid: u32,
 }
+
+const _: () = assert!(std::mem::size_of::<Node4>() == 128);
 
 impl Node4 {
     const EMPTY: Node4 = Node4 {
@@ -208,7 +213,7 @@ impl Bvh4 {
                 node.valid |= 1 << lane;
                 if b.count > 0 {
                     node.child[lane] = b.index;
-                    node.count[lane] = b.count;
+                    node.count[lane] = u16::try_from(b.count).expect("BVH leaves hold at most 8 triangles");
                 } else {
                     let wide = out.nodes.len();
                     out.nodes.push(Node4::EMPTY);
@@ -246,7 +251,7 @@ impl Bvh4 {
     #[inline(always)]
     pub fn child(&self, node: usize, lane: usize) -> (u32, u32) {
         let n = &self.nodes[node];
-        (n.child[lane], n.count[lane])
+        (n.child[lane], u32::from(n.count[lane]))
     }
 
     /// The children in use of wide node `node`: bit i for child i.
@@ -289,7 +294,7 @@ impl Bvh4 {
             for &lane in &order[..hits] {
                 stack[sp].write(Entry {
                     child: n.child[lane],
-                    count: n.count[lane],
+                    count: u32::from(n.count[lane]),
                     near: near[lane],
                     far: far[lane],
                 });
@@ -341,7 +346,7 @@ impl Bvh4 {
                 mask &= mask - 1;
                 if n.count[lane] > 0 {
                     let first = n.child[lane];
-                    for i in first..first + n.count[lane] {
+                    for i in first..first + u32::from(n.count[lane]) {
                         if tris[i as usize].intersect(o, d, t_max) < t_max {
                             return true;
                         }
