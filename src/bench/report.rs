@@ -14,12 +14,49 @@ fn f3(x: f64) -> String {
 }
 
 fn ci(c: [f64; 2]) -> String {
-    format!("[{:.3}, {:.3}]", c[0], c[1])
+    ci_decimals(c, 3)
+}
+
+fn ci_decimals(c: [f64; 2], decimals: usize) -> String {
+    format!("[{:.decimals$}, {:.decimals$}]", c[0], c[1])
+}
+
+/// Decimals to print an estimate with: three, or more (up to six) when its
+/// interval clearly excludes zero yet the bound nearest zero would print
+/// as 0.000 — a verdict of "beats" must not stand beside "0.000 [0.000,
+/// 0.000]".
+fn decimals(e: &Estimate) -> usize {
+    let nearest_zero = match e.sign() {
+        Sign::Positive => e.ci[0],
+        Sign::Negative => -e.ci[1],
+        Sign::Unclear => return 3,
+    };
+    (3..6)
+        .find(|&d| nearest_zero * 10f64.powi(d as i32) >= 0.5)
+        .unwrap_or(6)
 }
 
 fn est(e: &Estimate) -> String {
-    format!("{:.3} {}", e.mean, ci(e.ci))
+    est_decimals(e, decimals(e))
 }
+
+fn est_decimals(e: &Estimate, d: usize) -> String {
+    format!("{:.d$} {}", e.mean, ci_decimals(e.ci, d))
+}
+
+/// An estimate called negligible (its interval inside ±0.001): printed
+/// with the decimals that show both bounds under 0.001, so the sentence
+/// does not say "under 0.001" beside a printed 0.001.
+fn est_negligible(e: &Estimate) -> String {
+    let widest = e.ci[0].abs().max(e.ci[1].abs());
+    let shows_under = |d: usize| (widest * 10f64.powi(d as i32)).round() < NEGLIGIBLE_MIOU * 10f64.powi(d as i32);
+    let d = (decimals(e)..6).find(|&d| shows_under(d)).unwrap_or(6);
+    est_decimals(e, d)
+}
+
+/// Differences smaller than this (in mIoU) are reported as negligible even
+/// where their interval excludes zero.
+const NEGLIGIBLE_MIOU: f64 = 0.001;
 
 fn sensor_name(s: DepthSensor) -> &'static str {
     match s {
@@ -137,10 +174,17 @@ pub fn findings(r: &Results) -> Vec<String> {
     }
     if let Some(d) = difference(r, "hybrid - ") {
         let best = d.name.trim_start_matches("hybrid - ");
-        let verdict = match d.estimate.sign() {
-            Sign::Positive => "the hybrid beats both single methods",
-            Sign::Negative => "the hybrid does not beat the better single method; it is worse",
-            Sign::Unclear => "the hybrid cannot be told apart from the better single method",
+        let negligible = d.estimate.ci[0] > -NEGLIGIBLE_MIOU && d.estimate.ci[1] < NEGLIGIBLE_MIOU;
+        let verdict = match (d.estimate.sign(), negligible) {
+            (Sign::Positive, false) => "the hybrid beats both single methods",
+            (Sign::Positive, true) => {
+                "the hybrid beats both single methods, but by less than 0.001 mIoU (its interval excludes zero)"
+            }
+            (Sign::Negative, false) => "the hybrid does not beat the better single method; it is worse",
+            (Sign::Negative, true) => {
+                "the hybrid is worse than the better single method, but by less than 0.001 mIoU (its interval excludes zero)"
+            }
+            (Sign::Unclear, _) => "the hybrid cannot be told apart from the better single method",
         };
         out.push(format!(
             "Hybrid: {verdict}: final mIoU {} vs {best} {}; paired difference hybrid − {best} {} over {} scenes.",
@@ -150,7 +194,11 @@ pub fn findings(r: &Results) -> Vec<String> {
             } else {
                 method_est(&m.map_window)
             },
-            est(&d.estimate),
+            if negligible {
+                est_negligible(&d.estimate)
+            } else {
+                est(&d.estimate)
+            },
             d.estimate.n
         ));
     }
@@ -393,4 +441,36 @@ pub fn markdown(r: &Results) -> String {
         &r.models.map_sha256[..16.min(r.models.map_sha256.len())]
     );
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn e(mean: f64, lo: f64, hi: f64) -> Estimate {
+        Estimate {
+            mean,
+            ci: [lo, hi],
+            n: 3,
+        }
+    }
+
+    #[test]
+    fn estimates_print_enough_decimals_to_show_their_sign() {
+        assert_eq!(est(&e(0.162, 0.15, 0.17)), "0.162 [0.150, 0.170]");
+        // Across zero: three decimals, whatever the size.
+        assert_eq!(est(&e(0.00001, -0.00002, 0.00004)), "0.000 [-0.000, 0.000]");
+        // Clearly above / below zero, but under 0.0005: more decimals.
+        assert_eq!(est(&e(5.9e-5, 4.4e-5, 7.6e-5)), "0.00006 [0.00004, 0.00008]");
+        assert_eq!(est(&e(-0.0012, -0.0020, -0.0004)), "-0.0012 [-0.0020, -0.0004]");
+        // Beyond six decimals it stops.
+        assert_eq!(est(&e(2e-9, 1e-9, 3e-9)), "0.000000 [0.000000, 0.000000]");
+        // Called negligible (inside ±0.001): the bounds print under 0.001.
+        assert_eq!(
+            est_negligible(&e(0.0008, 0.0007, 0.00096)),
+            "0.00080 [0.00070, 0.00096]"
+        );
+        assert_eq!(est_negligible(&e(0.0008, 0.0007, 0.0009)), "0.0008 [0.0007, 0.0009]");
+        assert_eq!(est_negligible(&e(5.9e-5, 4.4e-5, 7.6e-5)), "0.00006 [0.00004, 0.00008]");
+    }
 }

@@ -1088,4 +1088,24 @@ mod tests {
         let md = crate::bench::report::markdown(&seedlike);
         assert!(md.contains("## Findings") && md.contains("0.890"), "{md}");
     }
+
+    #[test]
+    fn a_tiny_clear_difference_is_printed_and_called_negligible() {
+        // The hybrid above view-based by 0.00005-0.00007 in every scene (the
+        // paper preset's case): the verdict says the margin is under 0.001
+        // and the numbers show it, not "0.000 [0.000, 0.000]".
+        let tiny = combine_scenes(&[
+            scene(0, 0.970, 0.90, 0.97005, 0.1, 0.1),
+            scene(1, 0.960, 0.91, 0.96006, 0.1, 0.1),
+            scene(2, 0.980, 0.92, 0.98007, 0.1, 0.1),
+        ]);
+        let f = tiny.findings.join("\n");
+        assert!(
+            f.contains("the hybrid beats both single methods, but by less than 0.001 mIoU"),
+            "{f}"
+        );
+        assert!(f.contains("hybrid − view 0.00006 [0.00005, 0.00007]"), "{f}");
+        let hybrid = tiny.findings.iter().find(|l| l.starts_with("Hybrid:")).unwrap();
+        assert!(!hybrid.contains("0.000 [0.000, 0.000]"), "{hybrid}");
+    }
 }
