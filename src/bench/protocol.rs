@@ -242,17 +242,17 @@ impl BenchConfig {
 
     /// Frame counts n (1-based) at which view-based maps are scored.
     pub fn is_view_eval(&self, n: u32) -> bool {
-        n % self.view_eval_every == 0 || n == self.frames
+        n.is_multiple_of(self.view_eval_every) || n == self.frames
     }
 
     /// Whether the view network runs on frame `frame` (1-based).
     pub fn is_keyframe(&self, frame: u32) -> bool {
-        frame % self.keyframe_every == 0
+        frame.is_multiple_of(self.keyframe_every)
     }
 
     /// Whether the hybrid makes a map pass after `n` frames.
     pub fn is_hybrid_pass(&self, n: u32) -> bool {
-        n % self.hybrid_every == 0 || n == self.frames
+        n.is_multiple_of(self.hybrid_every) || n == self.frames
     }
 
     /// Map-based labelling at n frames: on the common 40-frame grid once
@@ -260,7 +260,7 @@ impl BenchConfig {
     /// frame always (a scene that never reaches the start coverage is
     /// labelled once, as its map is then).
     pub fn is_map_eval(&self, n: u32, started_at: Option<u32>) -> bool {
-        n == self.frames || started_at.is_some_and(|s| n >= s && n % self.map_eval_every == 0)
+        n == self.frames || started_at.is_some_and(|s| n >= s && n.is_multiple_of(self.map_eval_every))
     }
 }
 

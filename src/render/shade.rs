@@ -290,7 +290,7 @@ mod tests {
             let surfaces: Vec<Surface> = (0..8)
                 .map(|i| {
                     let pick = |rng: &mut Rng, j: usize| {
-                        if (k + i + j) % 11 == 0 {
+                        if (k + i + j).is_multiple_of(11) {
                             odd[(k + i + j) % odd.len()]
                         } else {
                             unit(rng)

@@ -252,7 +252,7 @@ impl StereoConfig {
             1e-3,
             100.0,
         )?;
-        if self.window_px % 2 == 0 || !(3..=31).contains(&self.window_px) {
+        if self.window_px.is_multiple_of(2) || !(3..=31).contains(&self.window_px) {
             return Err(c.fail(
                 &format!("{k}.window_px"),
                 format!("must be odd and within 3..=31, got {}", self.window_px),

@@ -413,7 +413,7 @@ impl Network {
     fn check_input_size(&self, h: usize, w: usize) {
         let stride = self.arch.stride();
         assert!(
-            h % stride == 0 && w % stride == 0,
+            h.is_multiple_of(stride) && w.is_multiple_of(stride),
             "input {h}x{w} not a multiple of {stride}"
         );
     }

@@ -33,7 +33,7 @@ pub struct PackedConv {
 
 /// Output vectors per group for `cout` channels: two where they pair up.
 pub(super) fn group_for(cout: usize) -> usize {
-    if cout.div_ceil(LANES) % 2 == 0 { 2 } else { 1 }
+    if cout.div_ceil(LANES).is_multiple_of(2) { 2 } else { 1 }
 }
 
 /// The per-channel scale and shift of a store, padded with zeros to a
@@ -264,7 +264,7 @@ impl RowJob<'_> {
         let w = self.w;
         assert_eq!(UP, self.upsampled, "kernel for the input");
         assert!(
-            !UP || (TWO && P % 2 == 0 && self.y % 2 == 0),
+            !UP || (TWO && P.is_multiple_of(2) && self.y.is_multiple_of(2)),
             "upsampled: rows 2j, 2j + 1, even tiles"
         );
         let out_stride = self.out_stride;

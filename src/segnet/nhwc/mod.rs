@@ -293,7 +293,7 @@ impl Activations {
 /// [`maxpool_forward`](super::ops::maxpool_forward) picks it.
 pub fn maxpool(x: &Activations) -> Activations {
     assert!(
-        x.h % 2 == 0 && x.w % 2 == 0,
+        x.h.is_multiple_of(2) && x.w.is_multiple_of(2),
         "max pooling needs even sizes, got {}x{}",
         x.h,
         x.w

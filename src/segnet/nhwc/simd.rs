@@ -381,7 +381,7 @@ pub(super) unsafe fn sums_two_rows<I: Isa, const V: usize, const P: usize, const
     weights: *const f32,
 ) -> [[[I::V; V]; P]; 2] {
     debug_assert_eq!(taps.k, 3);
-    debug_assert!(!UP || P % 2 == 0, "upsampled tiles start at even pixels");
+    debug_assert!(!UP || P.is_multiple_of(2), "upsampled tiles start at even pixels");
     unsafe {
         let mut acc = [[[I::zero(); V]; P]; 2];
         // Input row r: tap row r of the upper row (r < 3), r - 1 of the lower (r > 0).
@@ -467,7 +467,7 @@ pub(super) unsafe fn run_tiles_two_rows<I: Isa, const V: usize, const P: usize, 
     e: [Epilogue; 2],
 ) {
     debug_assert!(P <= 8);
-    debug_assert!(!UP || (P % 2 == 0 && n % 2 == 0));
+    debug_assert!(!UP || (P.is_multiple_of(2) && n.is_multiple_of(2)));
     unsafe {
         let mut px = 0;
         while px + P <= n {

@@ -247,7 +247,7 @@ impl TileRow<'_> {
         let out_row = (w + 2 + w % 2) * cp;
         let out_rows = rows.len() / out_row;
         assert!(
-            rows.len() % out_row == 0 && (1..=2).contains(&out_rows),
+            rows.len().is_multiple_of(out_row) && (1..=2).contains(&out_rows),
             "one or two output rows"
         );
         // Patch element (i, j) of tile t: at src0 + rows[i] * row_len +
