@@ -9,10 +9,12 @@
 //! `--subdivide N` splits every triangle into 4^N (the same surfaces, a
 //! ShapeNet-sized mesh count).
 //!
-//! `cargo bench --bench tracer_rays -- trace DIR [--binary | --wide]`
-//! traces those rays with our CPU tracer (closest hits, then shadow
-//! any-hits, rayon over tiles; by default as 8-ray packets, each half of a
-//! 4x4 tile or eight consecutive shadow rays, as the renderer does) and
+//! `cargo bench --bench tracer_rays -- trace DIR [--binary | --wide |
+//! --sixteen]` traces those rays with our CPU tracer (closest hits, then
+//! shadow any-hits, rayon over tiles; by default as 8-ray packets, each
+//! half of a 4x4 tile or eight consecutive shadow rays; `--sixteen`: 16-ray
+//! packets, a whole tile or sixteen shadow rays, where the CPU has
+//! AVX-512F, as the renderer does there) and
 //! prints milliseconds, rays per second and hit counts; it rebuilds the
 //! scene from the same seed rather than reading the triangles.
 
@@ -29,6 +31,7 @@ use viewmap::render::bvh::TriangleEdges;
 use viewmap::render::bvh4::Bvh4;
 use viewmap::render::camera::{OrthoCamera, PerspectiveCamera};
 use viewmap::render::packet::{self, LANES, Packet, RayLanes};
+use viewmap::render::packet16;
 use viewmap::render::shade::SHADOW_EPSILON_M;
 use viewmap::render::{CpuTracer, Traversal, World};
 use viewmap::scene::{sample_scene, view_poses};
@@ -201,6 +204,62 @@ fn primary_packets<const AVX: bool>(
     hits
 }
 
+/// Primary rays as 16-ray packets (a 4x4 tile, two 8-ray halves) through
+/// `packet16::closest16` (AVX-512F); the table as in `primary_packets`.
+///
+/// # Safety
+/// The CPU must have AVX-512F, AVX2 and SSE4.1.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,sse4.1,avx512f")]
+unsafe fn primary_packets16(tracer: &CpuTracer, wide: &Bvh4, tris: &[TriangleEdges], rays: &[[Vec3A; 2]]) -> usize {
+    let mut hits = 0;
+    for r in rays.chunks(2 * LANES) {
+        let mut limit = [f32::INFINITY; 2 * LANES];
+        let mut table = 0;
+        for (i, [o, d]) in r.iter().enumerate() {
+            let h = tracer.closest_table(*o, *d);
+            limit[i] = h.t;
+            table |= u32::from(h.is_hit()) << i;
+        }
+        let (lo, hi) = r.split_at(r.len().min(LANES));
+        // SAFETY: the CPU has AVX2 (the caller's promise).
+        let (p_lo, p_hi) = unsafe { (packet_of::<true>(lo), packet_of::<true>(hi)) };
+        let (l_lo, l_hi) = (
+            std::array::from_fn(|i| limit[i]),
+            std::array::from_fn(|i| limit[LANES + i]),
+        );
+        // SAFETY: the CPU has AVX-512F (the caller's promise).
+        let [(_, tri_lo), (_, tri_hi)] = unsafe { packet16::closest16(wide, tris, &p_lo, &p_hi, l_lo, l_hi) };
+        hits += (0..r.len())
+            .filter(|&i| {
+                let tri = if i < LANES { tri_lo[i] } else { tri_hi[i - LANES] };
+                tri != u32::MAX || table & (1 << i) != 0
+            })
+            .count();
+    }
+    hits
+}
+
+/// Shadow rays as 16-ray packets (two of eight consecutive rays) through
+/// `packet16::any_hit16`; returns the rays blocked.
+///
+/// # Safety
+/// The CPU must have AVX-512F, AVX2 and SSE4.1.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,sse4.1,avx512f")]
+unsafe fn shadow_packets16(wide: &Bvh4, tris: &[TriangleEdges], rays: &[[Vec3A; 2]]) -> usize {
+    let mut blocked = 0;
+    for r in rays.chunks(2 * LANES) {
+        let (lo, hi) = r.split_at(r.len().min(LANES));
+        // SAFETY: the CPU has AVX2 (the caller's promise).
+        let (p_lo, p_hi) = unsafe { (packet_of::<true>(lo), packet_of::<true>(hi)) };
+        // SAFETY: the CPU has AVX-512F (the caller's promise).
+        let [a, b] = unsafe { packet16::any_hit16(wide, tris, &p_lo, &p_hi, f32::INFINITY) };
+        blocked += (a.count_ones() + b.count_ones()) as usize;
+    }
+    blocked
+}
+
 /// A packet of up to eight rays, built as the renderer builds its packets
 /// (`Packet::from_lanes`).
 ///
@@ -219,7 +278,7 @@ unsafe fn packet_of<const AVX: bool>(r: &[[Vec3A; 2]]) -> Packet {
         }
     }
     // SAFETY: passed on from the caller.
-    unsafe { Packet::from_lanes::<AVX>((1 << r.len()) - 1, &lanes) }
+    unsafe { Packet::from_lanes::<AVX>((1u32 << r.len()) - 1, &lanes) }
 }
 
 /// Shadow rays as 8-ray packets; returns the rays blocked.
@@ -271,7 +330,28 @@ fn shadow_dispatch(wide: &Bvh4, tris: &[TriangleEdges], rays: &[[Vec3A; 2]]) -> 
     shadow_packets::<false>(wide, tris, rays)
 }
 
-fn trace(dir: &Path, subdivide: u32, traversal: Traversal, reps: usize) {
+/// `trace`'s primary rays: one ray at a time, 8-ray packets, or with
+/// `sixteen` (and AVX-512F) 16-ray packets.
+fn primary_hits(tracer: &CpuTracer, packets: bool, sixteen: bool, c: &[[Vec3A; 2]]) -> usize {
+    let (wide, tris) = (tracer.wide_bvh(), tracer.triangle_edges());
+    if !packets {
+        return c
+            .iter()
+            .filter(|[o, d]| tracer.closest(*o, *d, f32::INFINITY).is_hit())
+            .count();
+    }
+    #[cfg(target_arch = "x86_64")]
+    if sixteen {
+        // SAFETY: `trace` asks for sixteen only where AVX-512F, AVX2 and
+        // SSE4.1 are present.
+        return unsafe { primary_packets16(tracer, wide, tris, c) };
+    }
+    let _ = sixteen;
+    primary_dispatch(tracer, wide, tris, c)
+}
+
+fn trace(dir: &Path, subdivide: u32, traversal: Traversal, sixteen: bool, reps: usize) {
+    let sixteen = sixteen && traversal == Traversal::Packet8 && has_avx2() && packet16::available();
     let (_, world) = world(subdivide);
     let mut tracer = CpuTracer::new(world);
     tracer.set_traversal(traversal);
@@ -286,15 +366,7 @@ fn trace(dir: &Path, subdivide: u32, traversal: Traversal, reps: usize) {
         let t0 = Instant::now();
         hits = primary
             .par_chunks(tile * 16)
-            .map(|c| {
-                if !packets {
-                    return c
-                        .iter()
-                        .filter(|[o, d]| tracer.closest(*o, *d, f32::INFINITY).is_hit())
-                        .count();
-                }
-                primary_dispatch(&tracer, wide, tris, c)
-            })
+            .map(|c| primary_hits(&tracer, packets, sixteen, c))
             .sum::<usize>();
         let t1 = Instant::now();
         blocked = shadow
@@ -302,6 +374,11 @@ fn trace(dir: &Path, subdivide: u32, traversal: Traversal, reps: usize) {
             .map(|c| {
                 if !packets {
                     return c.iter().filter(|[o, d]| tracer.occluded(*o, *d)).count();
+                }
+                #[cfg(target_arch = "x86_64")]
+                if sixteen {
+                    // SAFETY: as for the primary rays.
+                    return unsafe { shadow_packets16(wide, tris, c) };
                 }
                 shadow_dispatch(wide, tris, c)
             })
@@ -313,8 +390,13 @@ fn trace(dir: &Path, subdivide: u32, traversal: Traversal, reps: usize) {
         }
     }
     let rays = (primary.len() + shadow.len()) as f64;
+    let name = if sixteen {
+        "Packet16".to_string()
+    } else {
+        format!("{traversal:?}")
+    };
     println!(
-        "viewmap {traversal:?}: primary {:.1} ms + shadow {:.1} ms = {:.1} ms, {:.1} M rays/s ({hits} hits, {blocked} occluded, {} threads)",
+        "viewmap {name}: primary {:.1} ms + shadow {:.1} ms = {:.1} ms, {:.1} M rays/s ({hits} hits, {blocked} occluded, {} threads)",
         best.0,
         best.1,
         best.0 + best.1,
@@ -336,11 +418,19 @@ fn main() {
     };
     match (args.first().map(String::as_str), args.get(1)) {
         (Some("dump"), Some(dir)) => dump(&PathBuf::from(dir), subdivide),
-        (Some("trace"), Some(dir)) => trace(&PathBuf::from(dir), subdivide, traversal, 5),
+        (Some("trace"), Some(dir)) => trace(
+            &PathBuf::from(dir),
+            subdivide,
+            traversal,
+            flag("--sixteen").is_some(),
+            5,
+        ),
         // `cargo bench` with no arguments runs every bench: nothing to do here.
         (None, _) => println!("tracer_rays: dump DIR | trace DIR (see tools/embree/compare.sh)"),
         _ => {
-            eprintln!("usage: tracer_rays dump DIR [--subdivide N] | trace DIR [--subdivide N] [--binary | --wide]");
+            eprintln!(
+                "usage: tracer_rays dump DIR [--subdivide N] | trace DIR [--subdivide N] [--binary | --wide | --sixteen]"
+            );
             std::process::exit(2);
         }
     }

@@ -15,6 +15,8 @@ use super::bvh::{FlatBvh, TriangleEdges};
 use super::bvh4::Bvh4;
 use super::camera::{OrthoCamera, PerspectiveCamera};
 use super::packet::{self, LANES, Packet, RayLanes};
+#[cfg(target_arch = "x86_64")]
+use super::packet16;
 use super::shade::{self, Surface};
 use super::world::{TABLE_MATERIAL, World};
 use super::{Frame, HeightMapImage};
@@ -369,13 +371,102 @@ impl CpuTracer {
     #[inline(always)]
     #[allow(clippy::needless_range_loop)] // lanes index several arrays
     unsafe fn radiance_packet<const AVX: bool>(&self, p: &Packet) -> PacketRadiance {
+        // SAFETY: passed on from the caller.
+        let (table, t_limit) = unsafe { self.table_hits::<AVX>(p) };
+        // SAFETY: passed on from the caller.
+        let (t, tri) = unsafe { packet::closest::<AVX>(&self.wide, &self.triangles, p, t_limit) };
+        // SAFETY: passed on from the caller.
+        unsafe { self.shade_packet::<AVX>(p, table, t_limit, t, tri) }
+    }
+
+    /// `radiance_packet` for the two halves of a 4x4 tile, their primary
+    /// rays traced together as one 16-ray packet (the same hits, see
+    /// `packet16`).
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 and AVX-512F (`packet16::available`).
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    unsafe fn radiance_packets16(&self, lo: &Packet, hi: &Packet) -> [PacketRadiance; 2] {
+        // SAFETY: the caller guarantees AVX2.
+        let ((table_lo, limit_lo), (table_hi, limit_hi)) =
+            unsafe { (self.table_hits::<true>(lo), self.table_hits::<true>(hi)) };
+        // SAFETY: the caller guarantees AVX-512F.
+        let [(t_lo, tri_lo), (t_hi, tri_hi)] =
+            unsafe { packet16::closest16(&self.wide, &self.triangles, lo, hi, limit_lo, limit_hi) };
+        // SAFETY: the caller guarantees AVX2.
+        let ((mut out_lo, mut sh_lo), (mut out_hi, mut sh_hi)) = unsafe {
+            (
+                self.surface_packet::<true>(lo, table_lo, limit_lo, t_lo, tri_lo),
+                self.surface_packet::<true>(hi, table_hi, limit_hi, t_hi, tri_hi),
+            )
+        };
+        // Each light's shadow rays of both halves as one 16-ray packet.
+        for (l, light) in self.world.lights.iter().enumerate() {
+            if sh_lo.faces[l] | sh_hi.faces[l] != 0 {
+                // SAFETY: the caller guarantees AVX2.
+                let (a, b) = unsafe { (sh_lo.packet::<true>(l, light), sh_hi.packet::<true>(l, light)) };
+                // SAFETY: the caller guarantees AVX-512F.
+                let [occ_lo, occ_hi] =
+                    unsafe { packet16::any_hit16(&self.wide, &self.triangles, &a, &b, f32::INFINITY) };
+                (sh_lo.occluded[l], sh_hi.occluded[l]) = (occ_lo, occ_hi);
+            }
+        }
+        self.light_packet::<true>(&mut out_lo, &sh_lo);
+        self.light_packet::<true>(&mut out_hi, &sh_hi);
+        [out_lo, out_hi]
+    }
+
+    /// The rest of `radiance_packet` once the primary hits are known: the
+    /// table lanes (`table`, at `t_limit`), the triangle hits `(t, tri)`
+    /// (`u32::MAX` where none), then surfaces, shadow packets and colours.
+    ///
+    /// # Safety
+    /// With `AVX`, the CPU must have AVX2 (see `packet::closest`).
+    #[inline(always)]
+    unsafe fn shade_packet<const AVX: bool>(
+        &self,
+        p: &Packet,
+        table: u32,
+        t_limit: [f32; LANES],
+        t: [f32; LANES],
+        tri: [u32; LANES],
+    ) -> PacketRadiance {
+        // SAFETY: passed on from the caller.
+        let (mut out, mut shadows) = unsafe { self.surface_packet::<AVX>(p, table, t_limit, t, tri) };
+        for (l, light) in self.world.lights.iter().enumerate() {
+            if shadows.faces[l] != 0 {
+                // SAFETY: passed on from the caller.
+                let shadow = unsafe { shadows.packet::<AVX>(l, light) };
+                // SAFETY: passed on from the caller.
+                shadows.occluded[l] =
+                    unsafe { packet::any_hit::<AVX>(&self.wide, &self.triangles, &shadow, f32::INFINITY) };
+            }
+        }
+        self.light_packet::<AVX>(&mut out, &shadows);
+        out
+    }
+
+    /// The surfaces of a packet's primary hits (see `shade_packet`) and
+    /// what their shadow rays need, before any is traced.
+    ///
+    /// # Safety
+    /// With `AVX`, the CPU must have AVX2 (see `packet::closest`).
+    #[inline(always)]
+    #[allow(clippy::needless_range_loop)] // lanes index several arrays
+    unsafe fn surface_packet<const AVX: bool>(
+        &self,
+        p: &Packet,
+        table: u32,
+        t_limit: [f32; LANES],
+        t: [f32; LANES],
+        tri: [u32; LANES],
+    ) -> (PacketRadiance, PacketShadows) {
         let mut out = PacketRadiance {
             hit: [Hit::NONE; LANES],
             surface: [None; LANES],
             color: [self.world.background; LANES],
         };
-        // SAFETY: passed on from the caller.
-        let (table, t_limit) = unsafe { self.table_hits::<AVX>(p) };
         for i in 0..LANES {
             if table & (1 << i) != 0 {
                 out.hit[i] = Hit {
@@ -384,8 +475,6 @@ impl CpuTracer {
                 };
             }
         }
-        // SAFETY: passed on from the caller.
-        let (t, tri) = unsafe { packet::closest::<AVX>(&self.wide, &self.triangles, p, t_limit) };
         // The surfaces' points and normals as lanes, for the shadow rays.
         let mut position = [[0f32; LANES]; 3];
         let mut geometric = [[0f32; LANES]; 3];
@@ -414,37 +503,38 @@ impl CpuTracer {
         // One packet of shadow rays per light (parallel rays), for the
         // lanes whose surface faces it, as `shade` casts them (the lane
         // forms of `shade::shadow_origin` and `shade::light_cosine`).
-        // SAFETY: passed on from the caller.
-        let origins = unsafe { shade::shadow_origins::<AVX>(&position, &geometric) };
-        let mut occluded = [0u32; MAX_PACKET_LIGHTS];
-        let mut cosine = [[0f32; LANES]; MAX_PACKET_LIGHTS];
-        let mut faces = [0u32; MAX_PACKET_LIGHTS];
+        let mut shadows = PacketShadows {
+            // SAFETY: passed on from the caller.
+            origins: unsafe { shade::shadow_origins::<AVX>(&position, &geometric) },
+            faces: [0; MAX_PACKET_LIGHTS],
+            cosine: [[0.0; LANES]; MAX_PACKET_LIGHTS],
+            occluded: [0; MAX_PACKET_LIGHTS],
+        };
         for (l, light) in self.world.lights.iter().enumerate() {
             let dir = Vec3A::from(light.direction);
             // SAFETY: passed on from the caller.
             let (cos_s, facing) = unsafe { shade::light_cosines::<AVX>(&geometric, &shading, dir) };
-            faces[l] = facing & surfaced;
-            cosine[l] = cos_s;
-            if faces[l] != 0 {
-                // SAFETY: passed on from the caller.
-                let shadow = unsafe { Packet::parallel_lanes::<AVX>(faces[l], dir, &origins) };
-                // SAFETY: passed on from the caller.
-                occluded[l] = unsafe { packet::any_hit::<AVX>(&self.wide, &self.triangles, &shadow, f32::INFINITY) };
-            }
+            shadows.faces[l] = facing & surfaced;
+            shadows.cosine[l] = cos_s;
         }
+        (out, shadows)
+    }
+
+    /// Colours the surfaces of `out` with the cosines and shadow rays of
+    /// `shadows` (`shade_albedo`'s arithmetic per lane).
+    #[inline(always)]
+    fn light_packet<const AVX: bool>(&self, out: &mut PacketRadiance, shadows: &PacketShadows) {
         let albedo = shade::albedo_lanes::<AVX, LANES>(
             &self.world,
             out.surface.each_ref().map(|s| s.as_ref().map(|s| &s.surface)),
         );
         for (i, albedo) in albedo.into_iter().enumerate() {
             if out.surface[i].is_some() {
-                // `shade_albedo` with the cosines and shadow rays above.
                 out.color[i] = shade::lit(&self.world, albedo, |l| {
-                    (faces[l] & !occluded[l] & (1 << i) != 0).then_some(cosine[l][i])
+                    (shadows.faces[l] & !shadows.occluded[l] & (1 << i) != 0).then_some(shadows.cosine[l][i])
                 });
             }
         }
-        out
     }
 
     /// Whether image loops trace packets (the default traversal, and few
@@ -454,59 +544,67 @@ impl CpuTracer {
     }
 
     /// A band of image rows traced eight pixels at a time, in tiles of 4x2
-    /// pixels where the band has two rows (8x1 where it has one):
-    /// `rays(rows, cols, sample)` gives the rays of sample `sample` of the
-    /// pixels (rows[i], cols[i]) as lanes (lanes past the row's end are
-    /// ignored; sample 0 is the pixel centre, which gives the label,
-    /// instance and `depth_of` its hit), RGB the mean of `spp` samples —
-    /// the single-ray rows' arithmetic, pixel by pixel.
+    /// pixels (8x1 for a band's odd last row), or where the CPU has
+    /// AVX-512F and the band four rows, in 4x4 tiles whose primary rays are
+    /// one 16-ray packet: `rays(rows, cols, sample)` gives the rays of
+    /// sample `sample` of the pixels (rows[i], cols[i]) as lanes (lanes
+    /// past the row's end are ignored; sample 0 is the pixel centre, which
+    /// gives the label, instance and `depth_of` its hit), RGB the mean of
+    /// `spp` samples — the single-ray rows' arithmetic, pixel by pixel.
     ///
     /// # Safety
     /// With `AVX`, the CPU must have AVX2 (see `packet::closest`).
     #[inline(always)]
-    #[allow(clippy::needless_range_loop)] // lanes index several arrays
     unsafe fn packet_rows<const AVX: bool>(
         &self,
-        out: BandOut,
+        mut out: BandOut,
         spp: u32,
         rays: impl Fn(&[usize; LANES], &[usize; LANES], u32) -> RayLanes,
         depth_of: impl Fn(&Hit, &SurfaceHit) -> f32,
     ) {
-        let w = out.width;
-        let tile_w = LANES / out.rows();
-        let rows: [usize; LANES] = std::array::from_fn(|i| out.first_row + i / tile_w);
-        for start in (0..w).step_by(tile_w) {
-            let n = (w - start).min(tile_w);
-            let cols: [usize; LANES] = std::array::from_fn(|i| start + i % tile_w);
-            // Where each lane's pixel lies in the band's outputs.
-            let at: [usize; LANES] = std::array::from_fn(|i| (i / tile_w) * w + cols[i]);
-            let active = (0..LANES).fold(0u32, |m, i| m | (u32::from(i % tile_w < n) << i));
-            let mut color = [Vec3::ZERO; LANES];
-            for sample in 0..spp.max(1) {
-                // SAFETY: passed on from the caller.
-                let packet = unsafe { Packet::from_lanes::<AVX>(active, &rays(&rows, &cols, sample)) };
-                // SAFETY: passed on from the caller.
-                let traced = unsafe { self.radiance_packet::<AVX>(&packet) };
-                for i in 0..LANES {
-                    if active & (1 << i) == 0 {
-                        continue;
+        let (w, rows) = (out.width, out.rows());
+        #[cfg(target_arch = "x86_64")]
+        if AVX && rows == 4 && packet16::available() {
+            for start in (0..w).step_by(LANES / 2) {
+                let halves = [Tile::new(&out, 0, 2, start), Tile::new(&out, 2, 2, start)];
+                let mut color = [[Vec3::ZERO; LANES]; 2];
+                for sample in 0..spp.max(1) {
+                    // (No closure over the halves: one that is not inlined
+                    // would be compiled without AVX2.)
+                    let (a, b) = (&halves[0], &halves[1]);
+                    // SAFETY: passed on from the caller (AVX2).
+                    let (lo, hi) = unsafe {
+                        (
+                            Packet::from_lanes::<AVX>(a.active, &rays(&a.rows, &a.cols, sample)),
+                            Packet::from_lanes::<AVX>(b.active, &rays(&b.rows, &b.cols, sample)),
+                        )
+                    };
+                    // SAFETY: AVX2 from the caller, AVX-512F checked above.
+                    let traced = unsafe { self.radiance_packets16(&lo, &hi) };
+                    for k in 0..2 {
+                        halves[k].record(&mut out, sample, &traced[k], &mut color[k], &depth_of);
                     }
-                    if sample == 0 {
-                        color[i] = traced.color[i];
-                        if let Some(s) = &traced.surface[i] {
-                            out.depth[at[i]] = depth_of(&traced.hit[i], s);
-                            out.labels[at[i]] = s.class_id;
-                            out.instances[at[i]] = s.instance_id;
-                        }
-                    } else {
-                        color[i] += traced.color[i];
-                    }
+                }
+                for k in 0..2 {
+                    halves[k].finish(&mut out, &color[k], spp);
                 }
             }
-            for i in 0..LANES {
-                if active & (1 << i) != 0 {
-                    out.rgb[at[i]] = encode_rgb(color[i] / spp as f32);
+            return;
+        }
+        for row0 in (0..rows).step_by(2) {
+            let tile_rows = (rows - row0).min(2);
+            for start in (0..w).step_by(LANES / tile_rows) {
+                let tile = Tile::new(&out, row0, tile_rows, start);
+                let mut color = [Vec3::ZERO; LANES];
+                for sample in 0..spp.max(1) {
+                    // SAFETY: passed on from the caller.
+                    let packet =
+                        unsafe { Packet::from_lanes::<AVX>(tile.active, &rays(&tile.rows, &tile.cols, sample)) };
+                    // SAFETY: passed on from the caller.
+                    let traced = unsafe { self.radiance_packet::<AVX>(&packet) };
+                    tile.record(&mut out, sample, &traced, &mut color, &depth_of);
                 }
+                tile.finish(&mut out, &color, spp);
             }
         }
     }
@@ -759,6 +857,28 @@ impl CpuTracer {
 /// Lights whose shadow rays a packet traces (more fall back to single rays).
 const MAX_PACKET_LIGHTS: usize = 8;
 
+/// A packet's shadow rays, one packet per light: their origins (lanes),
+/// the lanes whose surface faces each light, the cosines, and (once traced)
+/// the lanes occluded.
+struct PacketShadows {
+    origins: [[f32; LANES]; 3],
+    faces: [u32; MAX_PACKET_LIGHTS],
+    cosine: [[f32; LANES]; MAX_PACKET_LIGHTS],
+    occluded: [u32; MAX_PACKET_LIGHTS],
+}
+
+impl PacketShadows {
+    /// The shadow rays toward light `l` (all parallel), for its facing lanes.
+    ///
+    /// # Safety
+    /// With `AVX`, the CPU must have AVX2.
+    #[inline(always)]
+    unsafe fn packet<const AVX: bool>(&self, l: usize, light: &super::world::DirectionalLight) -> Packet {
+        // SAFETY: passed on from the caller.
+        unsafe { Packet::parallel_lanes::<AVX>(self.faces[l], Vec3A::from(light.direction), &self.origins) }
+    }
+}
+
 /// What `radiance_packet` finds per lane.
 struct PacketRadiance {
     hit: [Hit; LANES],
@@ -766,10 +886,11 @@ struct PacketRadiance {
     color: [Vec3; LANES],
 }
 
-/// Image rows a task renders together: two, so packets are 4x2 tiles,
-/// whose rays stay closer together than a row's eight (the last band of an
-/// odd-sized image has one row, traced 8x1).
-const BAND_ROWS: usize = 2;
+/// Image rows a task renders together: four, so packets are 4x2 tiles,
+/// whose rays stay closer together than a row's eight, or 4x4 tiles of
+/// sixteen primary rays where the CPU has AVX-512F (a last band of fewer
+/// rows is traced in 4x2 tiles, and an odd last row 8x1).
+const BAND_ROWS: usize = 4;
 
 /// A band of image rows' outputs (depth for views, height for height
 /// maps), row-major, `width` pixels a row, starting at image row `first_row`.
@@ -786,6 +907,72 @@ impl BandOut<'_> {
     /// Rows in the band.
     fn rows(&self) -> usize {
         self.rgb.len() / self.width
+    }
+}
+
+/// A packet's pixels: `LANES / tile_rows` columns from `start` by
+/// `tile_rows` rows from band row `row0`, lane i at column i % width, row
+/// i / width (lanes past the image's last column inactive).
+struct Tile {
+    rows: [usize; LANES],
+    cols: [usize; LANES],
+    /// Where each lane's pixel lies in the band's outputs.
+    at: [usize; LANES],
+    active: u32,
+}
+
+impl Tile {
+    #[inline(always)]
+    fn new(out: &BandOut, row0: usize, tile_rows: usize, start: usize) -> Tile {
+        let tile_w = LANES / tile_rows;
+        let n = (out.width - start).min(tile_w);
+        let cols: [usize; LANES] = std::array::from_fn(|i| start + i % tile_w);
+        Tile {
+            rows: std::array::from_fn(|i| out.first_row + row0 + i / tile_w),
+            cols,
+            at: std::array::from_fn(|i| (row0 + i / tile_w) * out.width + cols[i]),
+            active: (0..LANES).fold(0u32, |m, i| m | (u32::from(i % tile_w < n) << i)),
+        }
+    }
+
+    /// Takes sample `sample`'s results: depth, label and instance from the
+    /// pixel centre (sample 0), colour summed into `color`.
+    #[inline(always)]
+    #[allow(clippy::needless_range_loop)] // lanes index several arrays
+    fn record(
+        &self,
+        out: &mut BandOut,
+        sample: u32,
+        traced: &PacketRadiance,
+        color: &mut [Vec3; LANES],
+        depth_of: &impl Fn(&Hit, &SurfaceHit) -> f32,
+    ) {
+        for i in 0..LANES {
+            if self.active & (1 << i) == 0 {
+                continue;
+            }
+            if sample == 0 {
+                color[i] = traced.color[i];
+                if let Some(s) = &traced.surface[i] {
+                    out.depth[self.at[i]] = depth_of(&traced.hit[i], s);
+                    out.labels[self.at[i]] = s.class_id;
+                    out.instances[self.at[i]] = s.instance_id;
+                }
+            } else {
+                color[i] += traced.color[i];
+            }
+        }
+    }
+
+    /// Writes the mean colour of the `spp` samples.
+    #[inline(always)]
+    #[allow(clippy::needless_range_loop)] // lanes index several arrays
+    fn finish(&self, out: &mut BandOut, color: &[Vec3; LANES], spp: u32) {
+        for i in 0..LANES {
+            if self.active & (1 << i) != 0 {
+                out.rgb[self.at[i]] = encode_rgb(color[i] / spp as f32);
+            }
+        }
     }
 }
 
@@ -859,7 +1046,7 @@ mod tests {
                     rng.uniform_f32(-1.0, 1.0),
                     rng.uniform_f32(-1.0, 0.3),
                 );
-                if (k + i) % 13 == 0 {
+                if (k + i).is_multiple_of(13) {
                     d.z = odd[(k + i) % odd.len()];
                 }
                 (o, d)

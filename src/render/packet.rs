@@ -151,6 +151,12 @@ impl Packet {
     pub fn dir(&self, i: usize) -> Vec3A {
         Vec3A::new(self.d[0][i], self.d[1][i], self.d[2][i])
     }
+
+    /// Reciprocal directions, per axis (what the box tests multiply by).
+    #[inline(always)]
+    pub fn inv(&self) -> &[[f32; LANES]; 3] {
+        &self.inv
+    }
 }
 
 /// All-ones in the lanes whose bit is set in `active`, zeros elsewhere.
@@ -375,6 +381,34 @@ fn lanes_lt(a: &[f32; LANES], b: &[f32; LANES]) -> u32 {
     lanes_below::<false>(a, b)
 }
 
+/// [`lanes_le`] in one 256-bit compare with `AVX` (the same ordered
+/// predicate, false on NaN). `AVX` as in [`closest`].
+#[inline(always)]
+fn lanes_le_wide<const AVX: bool>(a: &[f32; LANES], b: &[f32; LANES]) -> u32 {
+    #[cfg(target_arch = "x86_64")]
+    if AVX {
+        // SAFETY: `AVX` only in callers compiled with AVX2 (see `closest`).
+        return unsafe { lanes_le_avx(a, b) };
+    }
+    lanes_le(a, b)
+}
+
+/// # Safety
+/// The CPU must have AVX.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+#[inline]
+unsafe fn lanes_le_avx(a: &[f32; LANES], b: &[f32; LANES]) -> u32 {
+    use std::arch::x86_64::*;
+    // SAFETY: both pointers are to eight floats of an [f32; 8].
+    unsafe {
+        _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(
+            _mm256_loadu_ps(a.as_ptr()),
+            _mm256_loadu_ps(b.as_ptr()),
+        )) as u32
+    }
+}
+
 /// Lanes where `a[i] <= b[i]` (`INCLUSIVE`) or `a[i] < b[i]`.
 #[inline(always)]
 fn lanes_below<const INCLUSIVE: bool>(a: &[f32; LANES], b: &[f32; LANES]) -> u32 {
@@ -471,7 +505,7 @@ pub unsafe fn closest<const AVX: bool>(
             sp -= 1;
             // SAFETY: entries below `sp` were written by the push above.
             let e = unsafe { stack[sp].assume_init() };
-            let live = lanes_le(&e.near, &best_t) & e.rays;
+            let live = lanes_le_wide::<AVX>(&e.near, &best_t) & e.rays;
             if live == 0 {
                 continue;
             }
@@ -489,7 +523,7 @@ pub unsafe fn closest<const AVX: bool>(
             for i in child..child + count {
                 // SAFETY: `AVX` as the caller guarantees.
                 let t = unsafe { intersect8::<AVX>(&tris[i as usize], p, &best_t) };
-                let (closer, tied) = hit_lanes(&t, &best_t, &near, &far);
+                let (closer, tied) = hit_lanes::<AVX>(&t, &best_t, &near, &far);
                 let mut take = closer & live;
                 let mut tied = tied & live;
                 while tied != 0 {
@@ -555,14 +589,64 @@ fn leaf_intervals<const AVX: bool>(min: [f32; 3], max: [f32; 3], p: &Packet) -> 
 /// Lanes where triangle hit `t` beats the best so far inside the leaf's
 /// interval (`t < best_t`), and lanes where it ties a finite best (the
 /// caller breaks the tie by triangle index): the scalar rule of
-/// [`closest`] lane by lane.
+/// [`closest`] lane by lane. `AVX` as in [`closest`].
 #[inline(always)]
-fn hit_lanes(t: &[f32; LANES], best_t: &[f32; LANES], near: &[f32; LANES], far: &[f32; LANES]) -> (u32, u32) {
+fn hit_lanes<const AVX: bool>(
+    t: &[f32; LANES],
+    best_t: &[f32; LANES],
+    near: &[f32; LANES],
+    far: &[f32; LANES],
+) -> (u32, u32) {
+    #[cfg(target_arch = "x86_64")]
+    if AVX {
+        // SAFETY: `AVX` only in callers compiled with AVX2 (see `closest`).
+        return unsafe { hit_lanes_avx(t, best_t, near, far) };
+    }
+    hit_lanes_sse(t, best_t, near, far)
+}
+
+/// [`hit_lanes`] in 128-bit halves (the baseline; the reference for the
+/// AVX form).
+#[inline(always)]
+fn hit_lanes_sse(t: &[f32; LANES], best_t: &[f32; LANES], near: &[f32; LANES], far: &[f32; LANES]) -> (u32, u32) {
     let inside = lanes_le(near, t) & lanes_le(t, far);
     let closer = lanes_lt(t, best_t);
     let finite = lanes_lt(t, &[f32::INFINITY; LANES]);
     let tied = lanes_le(t, best_t) & !closer & finite;
     (closer & inside, tied & inside)
+}
+
+/// [`hit_lanes`] in 256-bit compares: the same ordered predicates (false
+/// on NaN) as the SSE form's `cmpleps` / `cmpltps`, so the same masks.
+///
+/// # Safety
+/// The CPU must have AVX.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+#[inline]
+unsafe fn hit_lanes_avx(
+    t: &[f32; LANES],
+    best_t: &[f32; LANES],
+    near: &[f32; LANES],
+    far: &[f32; LANES],
+) -> (u32, u32) {
+    use std::arch::x86_64::*;
+    // SAFETY: every pointer is to eight floats of an [f32; 8].
+    unsafe {
+        let t = _mm256_loadu_ps(t.as_ptr());
+        let best = _mm256_loadu_ps(best_t.as_ptr());
+        let inside = _mm256_and_ps(
+            _mm256_cmp_ps::<_CMP_LE_OQ>(_mm256_loadu_ps(near.as_ptr()), t),
+            _mm256_cmp_ps::<_CMP_LE_OQ>(t, _mm256_loadu_ps(far.as_ptr())),
+        );
+        let closer = _mm256_cmp_ps::<_CMP_LT_OQ>(t, best);
+        let finite = _mm256_cmp_ps::<_CMP_LT_OQ>(t, _mm256_set1_ps(f32::INFINITY));
+        let tied = _mm256_andnot_ps(closer, _mm256_and_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(t, best), finite));
+        (
+            _mm256_movemask_ps(_mm256_and_ps(closer, inside)) as u32,
+            _mm256_movemask_ps(_mm256_and_ps(tied, inside)) as u32,
+        )
+    }
 }
 
 /// [`TriangleEdges::intersect`] of one triangle against all eight rays,
@@ -869,6 +953,58 @@ mod tests {
             }
         }
         assert!(hits > 3000 && blocked > 3000, "{hits} hits, {blocked} blocked");
+    }
+
+    /// The hit masks in 256-bit compares against the rule written per lane
+    /// (`closest`'s: inside [near, far], closer, or tied and finite), on
+    /// values with ties, zeros of both signs, infinities and NaN.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn avx_hit_masks_match_the_rule_per_lane() {
+        if !is_x86_feature_detected!("avx") {
+            return;
+        }
+        let specials = [
+            0.0,
+            -0.0,
+            1.0,
+            0.5,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+            f32::MIN_POSITIVE,
+        ];
+        let mut rng = Rng::new(9);
+        let pick = |rng: &mut Rng| -> [f32; LANES] {
+            std::array::from_fn(|_| {
+                if rng.below(3) == 0 {
+                    specials[rng.below(specials.len() as u64) as usize]
+                } else {
+                    (rng.below(5) as f32) * 0.25
+                }
+            })
+        };
+        let (mut closers, mut ties) = (0, 0);
+        for _ in 0..20_000 {
+            let (t, best, near, far) = (pick(&mut rng), pick(&mut rng), pick(&mut rng), pick(&mut rng));
+            let (mut closer, mut tied) = (0u32, 0u32);
+            for i in 0..LANES {
+                let inside = near[i] <= t[i] && t[i] <= far[i];
+                let c = t[i] < best[i];
+                closer |= u32::from(inside && c) << i;
+                tied |= u32::from(inside && !c && t[i] <= best[i] && t[i] < f32::INFINITY) << i;
+            }
+            // SAFETY: the CPU has AVX.
+            let avx = unsafe { hit_lanes_avx(&t, &best, &near, &far) };
+            assert_eq!(avx, (closer, tied), "t {t:?} best {best:?} near {near:?} far {far:?}");
+            assert_eq!(hit_lanes_sse(&t, &best, &near, &far), (closer, tied));
+            let le: u32 = (0..LANES).map(|i| u32::from(near[i] <= best[i]) << i).sum();
+            // SAFETY: the CPU has AVX.
+            assert_eq!(unsafe { lanes_le_avx(&near, &best) }, le);
+            closers += closer.count_ones();
+            ties += tied.count_ones();
+        }
+        assert!(closers > 1000 && ties > 1000, "{closers} closer, {ties} tied");
     }
 
     #[cfg(target_arch = "x86_64")]

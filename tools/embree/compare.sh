@@ -10,8 +10,10 @@
 # For each scene (the held-out scene of benches/tracer_rays.rs, then the
 # same scene with every triangle split into 16, about 290 k triangles) it
 # writes the rays, then alternates, ROUNDS times: Embree single rays,
-# Embree 16-ray packets, ours as 8-ray packets (the renderer's default),
-# ours single-ray 4-wide, ours binary. Each line is the best of 5 passes.
+# Embree 16-ray packets, ours as 8-ray packets (the renderer's default
+# without AVX-512), ours with 16-ray primary packets (the renderer's
+# default with AVX-512F; the same as 8-ray on other CPUs), ours single-ray
+# 4-wide, ours binary. Each line is the best of 5 passes.
 set -euo pipefail
 ROOT="$(cd "$(dirname "$0")/../.." && pwd)"
 OUT="${1:-/tmp/viewmap-embree}"
@@ -30,6 +32,7 @@ for sub in 0 2; do
     OMP_NUM_THREADS="$THREADS" "$OUT/embree_trace" "$DIR" single
     OMP_NUM_THREADS="$THREADS" "$OUT/embree_trace" "$DIR" packet16
     RAYON_NUM_THREADS="$THREADS" "$BENCH" trace "$DIR" --subdivide "$sub"
+    RAYON_NUM_THREADS="$THREADS" "$BENCH" trace "$DIR" --subdivide "$sub" --sixteen
     RAYON_NUM_THREADS="$THREADS" "$BENCH" trace "$DIR" --subdivide "$sub" --wide
     RAYON_NUM_THREADS="$THREADS" "$BENCH" trace "$DIR" --subdivide "$sub" --binary
   done
