@@ -75,15 +75,17 @@ fn main() {
 }
 
 /// GFLOP/s of a 1024 x 1024 x 1024 sgemm by the `gemm` crate on all
-/// threads (best of five): the machine's own matrix multiply, in process.
+/// threads (best of `reps`): the machine's own matrix multiply, in process.
 /// (numpy's OpenBLAS, the yardstick, runs within a few per cent of
-/// it; docs/performance.md has both.)
-fn sgemm_gflops() -> f64 {
+/// it; docs/performance.md has both.) The crate picks AVX2 + FMA kernels
+/// at run time; its AVX-512 ones need its `x86-v4` feature, which this
+/// build leaves off, so ours and the yardstick use the same instructions.
+fn sgemm_gflops(reps: usize) -> f64 {
     let n = 1024usize;
     let a: Vec<f32> = (0..n * n).map(|i| (i % 7) as f32 * 0.1).collect();
     let b: Vec<f32> = (0..n * n).map(|i| (i % 5) as f32 * 0.1).collect();
     let mut c = vec![0.0f32; n * n];
-    let best = (0..5)
+    let best = (0..reps)
         .map(|_| {
             let t = Instant::now();
             // SAFETY: all three matrices are n x n, row-major.
@@ -114,6 +116,73 @@ fn sgemm_gflops() -> f64 {
         })
         .fold(f64::INFINITY, f64::min);
     2.0 * (n * n * n) as f64 / best / 1e9
+}
+
+/// The CPU's fused multiply-add peak on all threads, GFLOP/s: twelve
+/// independent chains per thread (enough to cover the FMA latency on two
+/// pipes), in 256-bit registers and, where the CPU has AVX-512, in 512-bit
+/// ones. Where both give the same figure (AMD's Zen 4 runs a 512-bit FMA
+/// as two 256-bit halves), AVX-512 adds no arithmetic throughput, only
+/// registers and wider instructions. `None` without AVX2 + FMA.
+#[cfg(target_arch = "x86_64")]
+fn fma_peak_gflops() -> (Option<f64>, Option<f64>) {
+    use std::arch::x86_64::*;
+    const CHAINS: usize = 12;
+    const STEPS: usize = 4_000_000;
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn chains256() -> f32 {
+        let mut acc = [_mm256_set1_ps(1.0); CHAINS];
+        let (b, c) = (_mm256_set1_ps(0.999_999), _mm256_set1_ps(1e-7));
+        for _ in 0..STEPS {
+            for x in acc.iter_mut() {
+                *x = _mm256_fmadd_ps(*x, b, c);
+            }
+        }
+        let mut s = _mm256_setzero_ps();
+        for x in acc {
+            s = _mm256_add_ps(s, x);
+        }
+        let mut out = [0f32; 8];
+        // SAFETY: eight floats into an [f32; 8].
+        unsafe { _mm256_storeu_ps(out.as_mut_ptr(), s) };
+        out.iter().sum()
+    }
+    #[target_feature(enable = "avx512f")]
+    unsafe fn chains512() -> f32 {
+        let mut acc = [_mm512_set1_ps(1.0); CHAINS];
+        let (b, c) = (_mm512_set1_ps(0.999_999), _mm512_set1_ps(1e-7));
+        for _ in 0..STEPS / 2 {
+            for x in acc.iter_mut() {
+                *x = _mm512_fmadd_ps(*x, b, c);
+            }
+        }
+        let mut s = _mm512_setzero_ps();
+        for x in acc {
+            s = _mm512_add_ps(s, x);
+        }
+        _mm512_reduce_add_ps(s)
+    }
+    let threads = rayon::current_num_threads();
+    let flops = 2.0 * (STEPS * CHAINS * 8) as f64 * threads as f64;
+    let run = |f: unsafe fn() -> f32| {
+        (0..3)
+            .map(|_| {
+                let t = Instant::now();
+                // SAFETY: each caller checked the features `f` needs.
+                let sum: f32 = rayon::broadcast(|_| unsafe { f() }).into_iter().sum();
+                std::hint::black_box(sum);
+                flops / t.elapsed().as_secs_f64() / 1e9
+            })
+            .fold(0.0, f64::max)
+    };
+    let avx2 = (is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma")).then(|| run(chains256));
+    let avx512 = is_x86_feature_detected!("avx512f").then(|| run(chains512));
+    (avx2, avx512)
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn fma_peak_gflops() -> (Option<f64>, Option<f64>) {
+    (None, None)
 }
 
 /// `--layers`: each 3x3 layer shape of the bundled view network at
@@ -248,12 +317,42 @@ fn bench_arch(arch: ArchConfig, reps: usize, forward_only: bool) {
         f1 / gemm_path / 1e9,
         gemm_path / direct
     );
-    let yardstick = sgemm_gflops();
+    // The yardstick in rounds: in each, the network (best of three passes)
+    // and the sgemm (best of three) back to back, so both meet the same
+    // minute of this machine's drifting speed; the ratio is per round.
+    let rounds: Vec<(f64, f64)> = (0..reps)
+        .map(|_| {
+            let net_s = (0..3)
+                .map(|_| {
+                    time_s(1, || {
+                        net.infer_nhwc(&rgb_a, &geo_a);
+                    })
+                })
+                .fold(f64::INFINITY, f64::min);
+            (f1 / net_s / 1e9, sgemm_gflops(3))
+        })
+        .collect();
+    let ratios: Vec<f64> = rounds.iter().map(|(n, g)| n / g).collect();
+    let (lo, hi) = ratios
+        .iter()
+        .fold((f64::INFINITY, 0.0f64), |(lo, hi), &r| (lo.min(r), hi.max(r)));
+    let sgemm: Vec<f64> = rounds.iter().map(|r| r.1).collect();
     println!(
-        "| yardstick: the gemm crate's sgemm, 1024², all threads | {:.1} GFLOP/s (network alone: {:.2}x) |",
-        yardstick,
-        f1 / direct / 1e9 / yardstick
+        "| yardstick: the gemm crate's sgemm, 1024², all threads, {} rounds | {:.1} GFLOP/s median (network alone, best of 3 in the same round: {:.2}x median, {:.2}–{:.2}x) |",
+        rounds.len(),
+        median(sgemm),
+        median(ratios),
+        lo,
+        hi
     );
+    let (fma256, fma512) = fma_peak_gflops();
+    if let Some(peak) = fma256 {
+        let wide = fma512.map_or(String::new(), |p| format!(", 512-bit {p:.1}"));
+        println!(
+            "| FMA peak, independent chains, all threads | 256-bit {peak:.1}{wide} GFLOP/s (network alone: {:.2}x of 256-bit) |",
+            f1 / direct / 1e9 / peak
+        );
+    }
     if forward_only {
         return;
     }
