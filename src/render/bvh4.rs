@@ -236,6 +236,24 @@ impl Bvh4 {
         self.nodes.len()
     }
 
+    /// Asks the CPU to fetch wide node `node` (both its cache lines) into
+    /// the cache ahead of its test; a hint only, no effect on any result.
+    #[inline(always)]
+    pub fn prefetch(&self, node: usize) {
+        #[cfg(target_arch = "x86_64")]
+        if let Some(n) = self.nodes.get(node) {
+            use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+            let p = (n as *const Node4).cast::<i8>();
+            // SAFETY: prefetching never faults; both addresses lie inside the node.
+            unsafe {
+                _mm_prefetch::<_MM_HINT_T0>(p);
+                _mm_prefetch::<_MM_HINT_T0>(p.add(64));
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = node;
+    }
+
     /// Box (min, max) of child `lane` of wide node `node`.
     #[inline(always)]
     pub fn child_box(&self, node: usize, lane: usize) -> ([f32; 3], [f32; 3]) {

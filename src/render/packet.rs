@@ -369,6 +369,19 @@ unsafe fn slab8_avx(
     }
 }
 
+/// Asks the CPU to fetch the cache line at `x` ahead of its use (a hint;
+/// no effect on any result).
+#[inline(always)]
+pub(crate) fn prefetch<T>(x: &T) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: prefetching never faults.
+    unsafe {
+        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>((x as *const T).cast());
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = x;
+}
+
 /// Lanes where `a[i] <= b[i]`.
 #[inline(always)]
 fn lanes_le(a: &[f32; LANES], b: &[f32; LANES]) -> u32 {
@@ -489,6 +502,13 @@ pub unsafe fn closest<const AVX: bool>(
             hits += 1;
         }
         for &(child, mask, _) in &order[..hits] {
+            // The nearest child pops next; the others wait, so fetch them now.
+            let (index, count) = bvh.child(node, child as usize);
+            if count == 0 {
+                bvh.prefetch(index as usize);
+            } else if let Some(tri) = tris.get(index as usize) {
+                prefetch(tri);
+            }
             stack[sp].write(Entry {
                 node: node as u32,
                 lane: child,
@@ -857,6 +877,8 @@ pub unsafe fn any_hit<const AVX: bool>(bvh: &Bvh4, tris: &[TriangleEdges], p: &P
             }
             let (child, count) = bvh.child(node, lane);
             if count == 0 {
+                // Popped after this node's other children: fetch it now.
+                bvh.prefetch(child as usize);
                 stack[sp].write((child, mask));
                 sp += 1;
                 continue;

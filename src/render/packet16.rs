@@ -259,6 +259,13 @@ pub unsafe fn closest16(
             hits += 1;
         }
         for &(child, mask, _) in &order[..hits] {
+            // The nearest child pops next; the others wait, so fetch them now.
+            let (index, count) = bvh.child(node, child as usize);
+            if count == 0 {
+                bvh.prefetch(index as usize);
+            } else if let Some(tri) = tris.get(index as usize) {
+                super::packet::prefetch(tri);
+            }
             stack[sp].write(Entry {
                 near: nears[child as usize],
                 node: node as u32,
@@ -349,6 +356,8 @@ pub unsafe fn any_hit16(bvh: &Bvh4, tris: &[TriangleEdges], lo: &Packet, hi: &Pa
             }
             let (child, count) = bvh.child(node, lane);
             if count == 0 {
+                // Popped after this node's other children: fetch it now.
+                bvh.prefetch(child as usize);
                 stack[sp].write((child, mask));
                 sp += 1;
                 continue;
