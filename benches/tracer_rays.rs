@@ -173,8 +173,9 @@ fn dump(dir: &Path, subdivide: u32) {
     );
 }
 
-/// Primary rays as 8-ray packets; the table as in `CpuTracer::closest`
-/// (analytic, first). Returns the rays that hit something.
+/// Primary rays as 8-ray packets; the table first, analytic, as the
+/// renderer's packets test it (`CpuTracer::table_hits`). Returns the rays
+/// that hit something.
 #[inline(always)]
 fn primary_packets<const AVX: bool>(
     tracer: &CpuTracer,
@@ -186,15 +187,11 @@ fn primary_packets<const AVX: bool>(
     // inherit the caller's AVX2 build.
     let mut hits = 0;
     for r in rays.chunks(LANES) {
-        let mut limit = [f32::INFINITY; LANES];
-        let mut table = 0;
-        for (i, [o, d]) in r.iter().enumerate() {
-            let h = tracer.closest_table(*o, *d);
-            limit[i] = h.t;
-            table |= u32::from(h.is_hit()) << i;
-        }
         // SAFETY: `AVX` only from `primary_dispatch`'s AVX2 path.
         let p = unsafe { packet_of::<AVX>(r) };
+        // The table first, as the renderer's packets test it.
+        // SAFETY: as above.
+        let (table, limit) = unsafe { tracer.table_hits::<AVX>(&p) };
         // SAFETY: as above.
         let (_, tri) = unsafe { packet::closest::<AVX>(wide, tris, &p, limit) };
         hits += (0..r.len())
@@ -214,20 +211,14 @@ fn primary_packets<const AVX: bool>(
 unsafe fn primary_packets16(tracer: &CpuTracer, wide: &Bvh4, tris: &[TriangleEdges], rays: &[[Vec3A; 2]]) -> usize {
     let mut hits = 0;
     for r in rays.chunks(2 * LANES) {
-        let mut limit = [f32::INFINITY; 2 * LANES];
-        let mut table = 0;
-        for (i, [o, d]) in r.iter().enumerate() {
-            let h = tracer.closest_table(*o, *d);
-            limit[i] = h.t;
-            table |= u32::from(h.is_hit()) << i;
-        }
         let (lo, hi) = r.split_at(r.len().min(LANES));
         // SAFETY: the CPU has AVX2 (the caller's promise).
         let (p_lo, p_hi) = unsafe { (packet_of::<true>(lo), packet_of::<true>(hi)) };
-        let (l_lo, l_hi) = (
-            std::array::from_fn(|i| limit[i]),
-            std::array::from_fn(|i| limit[LANES + i]),
-        );
+        // The table first, as the renderer's packets test it.
+        // SAFETY: as above.
+        let ((t_lo, l_lo), (t_hi, l_hi)) =
+            unsafe { (tracer.table_hits::<true>(&p_lo), tracer.table_hits::<true>(&p_hi)) };
+        let table = t_lo | (t_hi << LANES);
         // SAFETY: the CPU has AVX-512F (the caller's promise).
         let [(_, tri_lo), (_, tri_hi)] = unsafe { packet16::closest16(wide, tris, &p_lo, &p_hi, l_lo, l_hi) };
         hits += (0..r.len())

@@ -170,13 +170,14 @@ impl CpuTracer {
     }
 
     /// [`CpuTracer::table_hit`] (with no t_max) of a packet's lanes: the
-    /// lanes that hit the table, and their distances (INFINITY elsewhere).
-    /// `AVX`: in 256-bit operations, the same bits.
+    /// lanes that hit the table, and their distances (INFINITY elsewhere),
+    /// the first step of a packet's primary rays (public for the tracer
+    /// benchmark). `AVX`: in 256-bit operations, the same bits.
     ///
     /// # Safety
     /// With `AVX`, the CPU must have AVX2.
     #[inline(always)]
-    unsafe fn table_hits<const AVX: bool>(&self, p: &Packet) -> (u32, [f32; LANES]) {
+    pub unsafe fn table_hits<const AVX: bool>(&self, p: &Packet) -> (u32, [f32; LANES]) {
         #[cfg(target_arch = "x86_64")]
         if AVX {
             // SAFETY: the caller guarantees AVX2.
