@@ -376,8 +376,9 @@ impl CpuTracer {
         let (table, t_limit) = unsafe { self.table_hits::<AVX>(p) };
         // SAFETY: passed on from the caller.
         let (t, tri) = unsafe { packet::closest::<AVX>(&self.wide, &self.triangles, p, t_limit) };
+        let hits = PrimaryHits { table, t_limit, t, tri };
         // SAFETY: passed on from the caller.
-        unsafe { self.shade_packet::<AVX>(p, table, t_limit, t, tri) }
+        unsafe { self.shade_packet::<AVX>(p, &hits) }
     }
 
     /// `radiance_packet` for the two halves of a 4x4 tile, their primary
@@ -395,11 +396,23 @@ impl CpuTracer {
         // SAFETY: the caller guarantees AVX-512F.
         let [(t_lo, tri_lo), (t_hi, tri_hi)] =
             unsafe { packet16::closest16(&self.wide, &self.triangles, lo, hi, limit_lo, limit_hi) };
+        let hits_lo = PrimaryHits {
+            table: table_lo,
+            t_limit: limit_lo,
+            t: t_lo,
+            tri: tri_lo,
+        };
+        let hits_hi = PrimaryHits {
+            table: table_hi,
+            t_limit: limit_hi,
+            t: t_hi,
+            tri: tri_hi,
+        };
         // SAFETY: the caller guarantees AVX2.
         let ((mut out_lo, mut sh_lo), (mut out_hi, mut sh_hi)) = unsafe {
             (
-                self.surface_packet::<true>(lo, table_lo, limit_lo, t_lo, tri_lo),
-                self.surface_packet::<true>(hi, table_hi, limit_hi, t_hi, tri_hi),
+                self.surface_packet::<true>(lo, &hits_lo),
+                self.surface_packet::<true>(hi, &hits_hi),
             )
         };
         // Each light's shadow rays of both halves as one 16-ray packet.
@@ -418,23 +431,15 @@ impl CpuTracer {
         [out_lo, out_hi]
     }
 
-    /// The rest of `radiance_packet` once the primary hits are known: the
-    /// table lanes (`table`, at `t_limit`), the triangle hits `(t, tri)`
-    /// (`u32::MAX` where none), then surfaces, shadow packets and colours.
+    /// The rest of `radiance_packet` once the primary hits are known:
+    /// surfaces, shadow packets and colours.
     ///
     /// # Safety
     /// With `AVX`, the CPU must have AVX2 (see `packet::closest`).
     #[inline(always)]
-    unsafe fn shade_packet<const AVX: bool>(
-        &self,
-        p: &Packet,
-        table: u32,
-        t_limit: [f32; LANES],
-        t: [f32; LANES],
-        tri: [u32; LANES],
-    ) -> PacketRadiance {
+    unsafe fn shade_packet<const AVX: bool>(&self, p: &Packet, hits: &PrimaryHits) -> PacketRadiance {
         // SAFETY: passed on from the caller.
-        let (mut out, mut shadows) = unsafe { self.surface_packet::<AVX>(p, table, t_limit, t, tri) };
+        let (mut out, mut shadows) = unsafe { self.surface_packet::<AVX>(p, hits) };
         for (l, light) in self.world.lights.iter().enumerate() {
             if shadows.faces[l] != 0 {
                 // SAFETY: passed on from the caller.
@@ -458,11 +463,9 @@ impl CpuTracer {
     unsafe fn surface_packet<const AVX: bool>(
         &self,
         p: &Packet,
-        table: u32,
-        t_limit: [f32; LANES],
-        t: [f32; LANES],
-        tri: [u32; LANES],
+        hits: &PrimaryHits,
     ) -> (PacketRadiance, PacketShadows) {
+        let PrimaryHits { table, t_limit, t, tri } = *hits;
         let mut out = PacketRadiance {
             hit: [Hit::NONE; LANES],
             surface: [None; LANES],
@@ -857,6 +860,16 @@ impl CpuTracer {
 
 /// Lights whose shadow rays a packet traces (more fall back to single rays).
 const MAX_PACKET_LIGHTS: usize = 8;
+
+/// A packet's primary hits: the lanes that hit the table (`table`, at
+/// `t_limit`) and the triangle hits `(t, tri)` (`u32::MAX` where none).
+#[derive(Clone, Copy)]
+struct PrimaryHits {
+    table: u32,
+    t_limit: [f32; LANES],
+    t: [f32; LANES],
+    tri: [u32; LANES],
+}
 
 /// A packet's shadow rays, one packet per light: their origins (lanes),
 /// the lanes whose surface faces each light, the cosines, and (once traced)

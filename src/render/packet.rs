@@ -369,6 +369,32 @@ unsafe fn slab8_avx(
     }
 }
 
+/// Inserts a child entered, `(child, rays, key)`, into `order[..hits]`,
+/// which stays sorted by key, largest first: pushed in this order, the
+/// child the packet's first ray enters nearest pops first.
+#[inline(always)]
+pub(crate) fn insert_farthest_first(order: &mut [(u32, u32, f32); 4], hits: usize, entry: (u32, u32, f32)) {
+    let mut k = hits;
+    while k > 0 && order[k - 1].2 < entry.2 {
+        order[k] = order[k - 1];
+        k -= 1;
+    }
+    order[k] = entry;
+}
+
+/// Fetches child `child` of wide node `node` ahead of its pop: its node,
+/// or its leaf's first triangle (the nearest child pops next; the others
+/// wait, which is when this pays).
+#[inline(always)]
+pub(crate) fn prefetch_child(bvh: &Bvh4, tris: &[TriangleEdges], node: usize, child: usize) {
+    let (index, count) = bvh.child(node, child);
+    if count == 0 {
+        bvh.prefetch(index as usize);
+    } else if let Some(tri) = tris.get(index as usize) {
+        prefetch(tri);
+    }
+}
+
 /// Asks the CPU to fetch the cache line at `x` ahead of its use (a hint;
 /// no effect on any result).
 #[inline(always)]
@@ -492,23 +518,11 @@ pub unsafe fn closest<const AVX: bool>(
                 continue;
             }
             nears[child] = near;
-            let key = near[first];
-            let mut k = hits;
-            while k > 0 && order[k - 1].2 < key {
-                order[k] = order[k - 1];
-                k -= 1;
-            }
-            order[k] = (child as u32, mask, key);
+            insert_farthest_first(&mut order, hits, (child as u32, mask, near[first]));
             hits += 1;
         }
         for &(child, mask, _) in &order[..hits] {
-            // The nearest child pops next; the others wait, so fetch them now.
-            let (index, count) = bvh.child(node, child as usize);
-            if count == 0 {
-                bvh.prefetch(index as usize);
-            } else if let Some(tri) = tris.get(index as usize) {
-                prefetch(tri);
-            }
+            prefetch_child(bvh, tris, node, child as usize);
             stack[sp].write(Entry {
                 node: node as u32,
                 lane: child,
@@ -847,15 +861,38 @@ unsafe fn intersect8_avx(tri: &TriangleEdges, p: &Packet, t_max: &[f32; LANES], 
 /// With `AVX`, the CPU must have AVX.
 #[inline(always)]
 pub unsafe fn any_hit<const AVX: bool>(bvh: &Bvh4, tris: &[TriangleEdges], p: &Packet, t_max: f32) -> u32 {
+    let limit = [t_max; LANES];
+    any_hit_lanes(
+        bvh,
+        tris,
+        p.active,
+        |node, lane| slab8::<AVX>(bvh, node, lane, p, &limit).0,
+        // SAFETY: `AVX` as the caller guarantees.
+        |tri| lanes_lt(&unsafe { intersect8::<AVX>(tri, p, &limit) }, &limit),
+    )
+}
+
+/// The any-hit traversal of a packet of up to 32 lanes, whatever their
+/// width in registers (this module's eight, `packet16`'s sixteen): the
+/// lanes of `active` that `enter(node, child)` (a child box's slab test)
+/// and then `hit(triangle)` (a triangle's test) let through, depth first,
+/// a lane leaving as soon as it is blocked. The answer is each lane's own,
+/// whatever the order.
+#[inline(always)]
+pub(crate) fn any_hit_lanes(
+    bvh: &Bvh4,
+    tris: &[TriangleEdges],
+    active: u32,
+    mut enter: impl FnMut(usize, usize) -> u32,
+    mut hit: impl FnMut(&TriangleEdges) -> u32,
+) -> u32 {
     let mut blocked = 0u32;
-    if bvh.node_count() == 0 || p.active == 0 {
+    if bvh.node_count() == 0 || active == 0 {
         return 0;
     }
-    let limit = [t_max; LANES];
     let mut stack = [const { MaybeUninit::<(u32, u32)>::uninit() }; STACK_SIZE];
-    let mut sp = 0usize;
-    stack[0].write((0, p.active));
-    sp += 1;
+    stack[0].write((0, active));
+    let mut sp = 1usize;
     while sp > 0 {
         sp -= 1;
         // SAFETY: entries below `sp` were written before.
@@ -870,8 +907,7 @@ pub unsafe fn any_hit<const AVX: bool>(bvh: &Bvh4, tris: &[TriangleEdges], p: &P
             if valid & (1 << lane) == 0 {
                 continue;
             }
-            let (mask, _) = slab8::<AVX>(bvh, node, lane, p, &limit);
-            let mask = mask & rays & !blocked;
+            let mask = enter(node, lane) & rays & !blocked;
             if mask == 0 {
                 continue;
             }
@@ -885,16 +921,14 @@ pub unsafe fn any_hit<const AVX: bool>(bvh: &Bvh4, tris: &[TriangleEdges], p: &P
             }
             let mut open = mask;
             for i in child..child + count {
-                // SAFETY: `AVX` as the caller guarantees.
-                let t = unsafe { intersect8::<AVX>(&tris[i as usize], p, &limit) };
-                let hit = lanes_lt(&t, &limit) & open;
-                blocked |= hit;
-                open &= !hit;
+                let blocks = hit(&tris[i as usize]) & open;
+                blocked |= blocks;
+                open &= !blocks;
                 if open == 0 {
                     break;
                 }
             }
-            if blocked & p.active == p.active {
+            if blocked & active == active {
                 return blocked;
             }
         }

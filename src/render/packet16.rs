@@ -18,7 +18,7 @@
 
 use super::bvh::TriangleEdges;
 use super::bvh4::Bvh4;
-use super::packet::{LANES, Packet};
+use super::packet::{LANES, Packet, any_hit_lanes, insert_farthest_first, prefetch_child};
 
 /// Rays per 16-ray packet.
 pub const LANES16: usize = 2 * LANES;
@@ -250,22 +250,11 @@ pub unsafe fn closest16(
             }
             nears[child] = n;
             let key = split(n)[first / LANES][first % LANES];
-            let mut k = hits;
-            while k > 0 && order[k - 1].2 < key {
-                order[k] = order[k - 1];
-                k -= 1;
-            }
-            order[k] = (child as u32, mask, key);
+            insert_farthest_first(&mut order, hits, (child as u32, mask, key));
             hits += 1;
         }
         for &(child, mask, _) in &order[..hits] {
-            // The nearest child pops next; the others wait, so fetch them now.
-            let (index, count) = bvh.child(node, child as usize);
-            if count == 0 {
-                bvh.prefetch(index as usize);
-            } else if let Some(tri) = tris.get(index as usize) {
-                super::packet::prefetch(tri);
-            }
+            prefetch_child(bvh, tris, node, child as usize);
             stack[sp].write(Entry {
                 near: nears[child as usize],
                 node: node as u32,
@@ -323,61 +312,20 @@ pub unsafe fn closest16(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 pub unsafe fn any_hit16(bvh: &Bvh4, tris: &[TriangleEdges], lo: &Packet, hi: &Packet, t_max: f32) -> [u32; 2] {
-    use std::mem::MaybeUninit;
     let r = rays16(lo, hi);
-    let mut blocked = 0u32;
-    let halves = |blocked: u32| [blocked & 0xff, blocked >> LANES];
-    if bvh.node_count() == 0 || r.active == 0 {
-        return halves(0);
-    }
     let limit = _mm512_set1_ps(t_max);
-    let mut stack = [const { MaybeUninit::<(u32, u32)>::uninit() }; STACK_SIZE];
-    stack[0].write((0, r.active));
-    let mut sp = 1usize;
-    while sp > 0 {
-        sp -= 1;
-        // SAFETY: entries below `sp` were written before.
-        let (node, rays) = unsafe { stack[sp].assume_init() };
-        let rays = rays & !blocked;
-        if rays == 0 {
-            continue;
-        }
-        let node = node as usize;
-        let valid = bvh.valid_lanes(node);
-        for lane in 0..4 {
-            if valid & (1 << lane) == 0 {
-                continue;
-            }
+    let blocked = any_hit_lanes(
+        bvh,
+        tris,
+        r.active,
+        |node, lane| {
             let (min, max) = bvh.child_box(node, lane);
             let (n, f) = slab16(min, max, &r, limit);
-            let mask = u32::from(_mm512_cmp_ps_mask::<_CMP_LE_OQ>(n, f)) & rays & !blocked;
-            if mask == 0 {
-                continue;
-            }
-            let (child, count) = bvh.child(node, lane);
-            if count == 0 {
-                // Popped after this node's other children: fetch it now.
-                bvh.prefetch(child as usize);
-                stack[sp].write((child, mask));
-                sp += 1;
-                continue;
-            }
-            let mut open = mask;
-            for i in child..child + count {
-                let t = intersect16(&tris[i as usize], &r, limit);
-                let hit = u32::from(_mm512_cmp_ps_mask::<_CMP_LT_OQ>(t, limit)) & open;
-                blocked |= hit;
-                open &= !hit;
-                if open == 0 {
-                    break;
-                }
-            }
-            if blocked & r.active == r.active {
-                return halves(blocked);
-            }
-        }
-    }
-    halves(blocked)
+            u32::from(_mm512_cmp_ps_mask::<_CMP_LE_OQ>(n, f))
+        },
+        |tri| u32::from(_mm512_cmp_ps_mask::<_CMP_LT_OQ>(intersect16(tri, &r, limit), limit)),
+    );
+    [blocked & 0xff, blocked >> LANES]
 }
 
 #[cfg(all(test, target_arch = "x86_64"))]
