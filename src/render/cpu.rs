@@ -370,7 +370,6 @@ impl CpuTracer {
     /// # Safety
     /// With `AVX`, the CPU must have AVX2 (see `packet::closest`).
     #[inline(always)]
-    #[allow(clippy::needless_range_loop)] // lanes index several arrays
     unsafe fn radiance_packet<const AVX: bool>(&self, p: &Packet) -> PacketRadiance {
         // SAFETY: passed on from the caller.
         let (table, t_limit) = unsafe { self.table_hits::<AVX>(p) };
@@ -378,7 +377,18 @@ impl CpuTracer {
         let (t, tri) = unsafe { packet::closest::<AVX>(&self.wide, &self.triangles, p, t_limit) };
         let hits = PrimaryHits { table, t_limit, t, tri };
         // SAFETY: passed on from the caller.
-        unsafe { self.shade_packet::<AVX>(p, &hits) }
+        let (mut out, mut shadows) = unsafe { self.surface_packet::<AVX>(p, &hits) };
+        for (l, light) in self.world.lights.iter().enumerate() {
+            if shadows.faces[l] != 0 {
+                // SAFETY: passed on from the caller.
+                let shadow = unsafe { shadows.packet::<AVX>(l, light) };
+                // SAFETY: passed on from the caller.
+                shadows.occluded[l] =
+                    unsafe { packet::any_hit::<AVX>(&self.wide, &self.triangles, &shadow, f32::INFINITY) };
+            }
+        }
+        self.light_packet::<AVX>(&mut out, &shadows);
+        out
     }
 
     /// `radiance_packet` for the two halves of a 4x4 tile, their primary
@@ -431,29 +441,7 @@ impl CpuTracer {
         [out_lo, out_hi]
     }
 
-    /// The rest of `radiance_packet` once the primary hits are known:
-    /// surfaces, shadow packets and colours.
-    ///
-    /// # Safety
-    /// With `AVX`, the CPU must have AVX2 (see `packet::closest`).
-    #[inline(always)]
-    unsafe fn shade_packet<const AVX: bool>(&self, p: &Packet, hits: &PrimaryHits) -> PacketRadiance {
-        // SAFETY: passed on from the caller.
-        let (mut out, mut shadows) = unsafe { self.surface_packet::<AVX>(p, hits) };
-        for (l, light) in self.world.lights.iter().enumerate() {
-            if shadows.faces[l] != 0 {
-                // SAFETY: passed on from the caller.
-                let shadow = unsafe { shadows.packet::<AVX>(l, light) };
-                // SAFETY: passed on from the caller.
-                shadows.occluded[l] =
-                    unsafe { packet::any_hit::<AVX>(&self.wide, &self.triangles, &shadow, f32::INFINITY) };
-            }
-        }
-        self.light_packet::<AVX>(&mut out, &shadows);
-        out
-    }
-
-    /// The surfaces of a packet's primary hits (see `shade_packet`) and
+    /// The surfaces of a packet's primary hits (see `radiance_packet`) and
     /// what their shadow rays need, before any is traced.
     ///
     /// # Safety

@@ -1,6 +1,7 @@
 //! Sixteen rays (a 4x4 pixel tile: two [`Packet`]s of 4x2) traced together
-//! through the 4-wide BVH in 512-bit registers, for the closest hits of
-//! primary rays on CPUs with AVX-512F.
+//! through the 4-wide BVH in 512-bit registers on CPUs with AVX-512F: the
+//! tile's primary rays ([`closest16`]) and each light's shadow rays of the
+//! tile ([`any_hit16`]).
 //!
 //! The point is the instruction count, not the arithmetic width: on AMD's
 //! Zen 4 a 512-bit operation runs as two 256-bit halves (the FMA peak is
@@ -9,12 +10,13 @@
 //! traversal's bookkeeping (stack, ordering, masks) serve sixteen rays for
 //! the cost in instructions of eight.
 //!
-//! Every ray's answer is [`packet::closest`]'s, bit for bit: per lane the
-//! same slab arithmetic, the same Möller–Trumbore products, sums and
-//! division in the same order with the same NaN behaviour (the compares
-//! are the same predicates), and the same hit rule (inside the leaf box's
-//! interval, smallest t, then smallest triangle index). The best hits are
-//! kept in registers and updated by masked blends.
+//! Every ray's answer is [`packet::closest`]'s (or [`packet::any_hit`]'s),
+//! bit for bit: per lane the same slab arithmetic, the same Möller–Trumbore
+//! products, sums and division in the same order with the same NaN
+//! behaviour (the compares are the same predicates), and the same hit rule
+//! (inside the leaf box's interval, smallest t, then smallest triangle
+//! index). The best hits are kept in registers and updated by masked
+//! blends.
 
 use super::bvh::TriangleEdges;
 use super::bvh4::Bvh4;
@@ -24,16 +26,13 @@ use super::packet::{LANES, Packet, any_hit_lanes, insert_farthest_first, prefetc
 pub const LANES16: usize = 2 * LANES;
 
 /// Whether the CPU can trace 16-ray packets (AVX-512F), detected at run
-/// time; `VIEWMAP_PORTABLE` (which forces the portable build) turns them
-/// off too. The answers are the same either way.
+/// time. Callers use them only inside the AVX2 build of their loops, so
+/// `VIEWMAP_PORTABLE` turns them off with it. The answers are the same
+/// either way.
 pub fn available() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
-        use std::sync::OnceLock;
-        static AVAILABLE: OnceLock<bool> = OnceLock::new();
-        *AVAILABLE.get_or_init(|| {
-            std::arch::is_x86_feature_detected!("avx512f") && std::env::var_os("VIEWMAP_PORTABLE").is_none()
-        })
+        std::arch::is_x86_feature_detected!("avx512f")
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
