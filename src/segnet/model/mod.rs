@@ -374,15 +374,22 @@ impl Network {
             let shift = g.shifts(&y.channel_means(), y.n);
             y.add_per_channel(&shift);
         }
-        let decoder0 = self.encoder_index(2, 0, 0);
-        for d in 0..self.decoder.len() {
-            let s = self.arch.stages() - 2 - d;
-            y = modules[decoder0 + 2 * d].apply_upsampled_add(&y, &skips[s]);
-            y = modules[decoder0 + 2 * d + 1].apply(&y);
-        }
         let c = &self.classifier;
         let bias = c.bias.clone().unwrap_or_else(|| vec![0.0; c.cout]);
-        PackedConv::new(c.cin, c.cout, c.k, &c.weight, &[], &bias, Store::Bias).apply(&y)
+        let classifier = PackedConv::new(c.cin, c.cout, c.k, &c.weight, &[], &bias, Store::Bias);
+        let decoder0 = self.encoder_index(2, 0, 0);
+        let steps = self.decoder.len();
+        for d in 0..steps {
+            let s = self.arch.stages() - 2 - d;
+            y = modules[decoder0 + 2 * d].apply_upsampled_add(&y, &skips[s]);
+            let refine = &modules[decoder0 + 2 * d + 1];
+            if d + 1 == steps && classifier.k == 1 {
+                // The last module and the classifier in one pass.
+                return refine.apply_then_1x1(&y, &classifier);
+            }
+            y = refine.apply(&y);
+        }
+        classifier.apply(&y)
     }
 
     /// [`infer`](Self::infer) by the training's NCHW operations (im2col +
@@ -451,19 +458,33 @@ impl Network {
                 (0, false) => 1,
                 _ => 0,
             };
+            // Above the deepest stage, the stage's last modules also pool
+            // their outputs while they are in cache.
+            let pool = s + 1 < self.arch.stages();
+            let (mut pooled_geo, mut pooled_rgb) = (None, None);
             for j in first..=last {
-                x_geo = module(1, s, j).apply(&x_geo);
-                // The stage's last RGB module adds the depth branch as it stores.
-                x_rgb = if j == last {
-                    module(0, s, j).apply_add(&x_rgb, &x_geo)
+                if j == last && pool {
+                    let (full, pooled) = module(1, s, j).apply_pooled(&x_geo, None);
+                    (x_geo, pooled_geo) = (full, Some(pooled));
                 } else {
-                    module(0, s, j).apply(&x_rgb)
+                    x_geo = module(1, s, j).apply(&x_geo);
+                }
+                // The stage's last RGB module adds the depth branch as it stores.
+                x_rgb = match (j == last, pool) {
+                    (true, true) => {
+                        let (full, pooled) = module(0, s, j).apply_pooled(&x_rgb, Some(&x_geo));
+                        pooled_rgb = Some(pooled);
+                        full
+                    }
+                    (true, false) => module(0, s, j).apply_add(&x_rgb, &x_geo),
+                    _ => module(0, s, j).apply(&x_rgb),
                 };
             }
-            if s + 1 < self.arch.stages() {
-                let pooled = nhwc::maxpool(&x_rgb);
+            if pool {
+                // (From a stem, stage 0 has no modules left to pool.)
+                let pooled = pooled_rgb.unwrap_or_else(|| nhwc::maxpool(&x_rgb));
                 skips.push(std::mem::replace(&mut x_rgb, pooled));
-                x_geo = nhwc::maxpool(&x_geo);
+                x_geo = pooled_geo.unwrap_or_else(|| nhwc::maxpool(&x_geo));
             }
         }
         (x_rgb, skips)

@@ -10,7 +10,7 @@ use super::simd::Scalar;
 #[cfg(target_arch = "x86_64")]
 use super::simd::{Avx, Sse};
 use super::simd::{Epilogue, Isa, Op, Store, Taps, run_tiles, run_tiles_two_rows};
-use super::{Activations, LANES, has_avx2_fma, upsample};
+use super::{Activations, LANES, has_avx2_fma, maxpool, pool_rows, pooled_shape, upsample};
 
 /// A convolution's weights packed for the kernel, with its per-channel
 /// scale and shift (padded channels: zero).
@@ -112,11 +112,106 @@ impl PackedConv {
         self.apply_upsampled_isa(x, residual, has_avx2_fma())
     }
 
+    /// The convolution (plus `residual`, as [`apply_add`](Self::apply_add))
+    /// and its [`maxpool`](super::maxpool), by the AVX2 build (`avx2`) or
+    /// the portable one. With one vector of outputs (3x3) each two-row
+    /// task pools its rows as it finishes them; otherwise the pooling is
+    /// a pass of its own.
+    pub(super) fn apply_pooled_isa(
+        &self,
+        x: &Activations,
+        residual: Option<&Activations>,
+        avx2: bool,
+    ) -> (Activations, Activations) {
+        if self.k == 3 && self.group == 1 {
+            let mut pooled = pooled_shape(x.n, self.cout, x.h, x.w);
+            let out = self.apply_from(x, false, residual, Some(&mut pooled), avx2);
+            (out, pooled)
+        } else {
+            let out = self.apply_isa(x, residual, avx2);
+            let pooled = maxpool(&out);
+            (out, pooled)
+        }
+    }
+
+    /// `next` (a 1x1 convolution) of this convolution's output: the same
+    /// bits as `next.apply(&self.apply(x))`. With one vector of outputs
+    /// (3x3), each task writes its two rows of this output to scratch and
+    /// convolves them with `next` from there, so the whole intermediate
+    /// is never written out (the network's last 3x3 layer and its
+    /// classifier, at full resolution).
+    pub fn apply_then_1x1(&self, x: &Activations, next: &PackedConv) -> Activations {
+        self.apply_then_1x1_isa(x, next, has_avx2_fma())
+    }
+
+    /// [`apply_then_1x1`](Self::apply_then_1x1) by the AVX2 build (`avx2`)
+    /// or the portable one.
+    pub(super) fn apply_then_1x1_isa(&self, x: &Activations, next: &PackedConv, avx2: bool) -> Activations {
+        assert_eq!(next.k, 1, "the second convolution is 1x1");
+        assert_eq!(next.cin, self.cout, "1x1 input channels");
+        if !(self.k == 3 && self.group == 1) {
+            return next.apply_isa(&self.apply_isa(x, None, avx2), None, avx2);
+        }
+        assert_eq!(x.c, self.cin, "conv input channels");
+        let (h, w) = (x.h, x.w);
+        let mut out = Activations::bordered(x.n, next.cout, h, w);
+        let (rows, row_len, out_stride) = (out.rows(), out.row_len(), out.stride);
+        let mid_stride = self.cout.div_ceil(LANES) * LANES;
+        let tasks: Vec<(usize, usize, &mut [f32])> = out
+            .data
+            .chunks_mut(rows * row_len)
+            .enumerate()
+            .flat_map(|(b, image)| {
+                image[row_len..(h + 1) * row_len]
+                    .chunks_mut(2 * row_len)
+                    .enumerate()
+                    .map(move |(i, dst)| (b, 2 * i, dst))
+            })
+            .collect();
+        tasks.into_par_iter().for_each(|(b, y, dst)| {
+            MIDDLE.with_borrow_mut(|middle| {
+                // Two rows of this convolution's output (borders unused: the
+                // 1x1 reads pixels 0..w only).
+                if middle.as_ref().is_none_or(|m| (m.c, m.w) != (self.cout, w)) {
+                    *middle = Some(Activations::zeros(1, self.cout, 2, w));
+                }
+                let middle = middle.as_mut().expect("just set");
+                let mid_row = middle.row_len();
+                let n_rows = dst.len() / row_len;
+                let job = RowJob {
+                    conv: self,
+                    x,
+                    upsampled: false,
+                    w,
+                    b,
+                    y,
+                    out_stride: mid_stride,
+                    residual: None,
+                };
+                job.run_isa(&mut middle.data[mid_row..(n_rows + 1) * mid_row], avx2);
+                for (r, dst_row) in dst.chunks_mut(row_len).enumerate() {
+                    let second = RowJob {
+                        conv: next,
+                        x: middle,
+                        upsampled: false,
+                        w,
+                        b: 0,
+                        y: r,
+                        out_stride,
+                        residual: None,
+                    };
+                    second.run_isa(dst_row, avx2);
+                }
+            })
+        });
+        out
+    }
+
     /// [`apply_upsampled_add`](Self::apply_upsampled_add) by the AVX2
     /// build (`avx2`: AVX2 and FMA, which the CPU must have) or the portable one.
     pub(super) fn apply_upsampled_isa(&self, x: &Activations, residual: &Activations, avx2: bool) -> Activations {
         if self.k == 3 && self.group == 1 {
-            self.apply_from(x, true, Some(residual), avx2)
+            self.apply_from(x, true, Some(residual), None, avx2)
         } else {
             self.apply_isa(&upsample(x), Some(residual), avx2)
         }
@@ -125,12 +220,20 @@ impl PackedConv {
     /// [`apply`](Self::apply) or [`apply_add`](Self::apply_add) by the AVX2
     /// build (`avx2`: AVX2 and FMA, which the CPU must have) or the portable one.
     pub(super) fn apply_isa(&self, x: &Activations, residual: Option<&Activations>, avx2: bool) -> Activations {
-        self.apply_from(x, false, residual, avx2)
+        self.apply_from(x, false, residual, None, avx2)
     }
 
     /// The convolution of `x`, or of its upsampling (`upsampled`: 3x3,
-    /// one vector of outputs).
-    fn apply_from(&self, x: &Activations, upsampled: bool, residual: Option<&Activations>, avx2: bool) -> Activations {
+    /// one vector of outputs); `pooled` (two-row tasks only): the output's
+    /// max pooling, filled by the task that writes each pair of rows.
+    fn apply_from(
+        &self,
+        x: &Activations,
+        upsampled: bool,
+        residual: Option<&Activations>,
+        pooled: Option<&mut Activations>,
+        avx2: bool,
+    ) -> Activations {
         assert_eq!(x.c, self.cin, "conv input channels");
         let scale = if upsampled { 2 } else { 1 };
         let (h, w) = (x.h * scale, x.w * scale);
@@ -155,26 +258,35 @@ impl PackedConv {
                     .map(move |(i, dst)| (b, if pairs { 2 * i } else { i }, dst))
             })
             .collect();
-        tasks.into_par_iter().for_each(|(b, y, dst)| {
-            let job = RowJob {
-                conv: self,
-                x,
-                upsampled,
-                w,
-                b,
-                y,
-                out_stride,
-                residual,
-            };
-            #[cfg(target_arch = "x86_64")]
-            if avx2 {
-                // SAFETY: the CPU has AVX2 and FMA (checked at run time).
-                unsafe { job.run_avx2(dst) };
-                return;
+        assert!(pairs || pooled.is_none(), "pooled by the two-row kernel only");
+        // Each two-row task's pooled row, where pooling is fused.
+        let pooled_rows: Vec<Option<&mut [f32]>> = match pooled {
+            Some(p) => {
+                assert_eq!((p.n, p.c, 2 * p.h, 2 * p.w), (x.n, self.cout, h, w), "pooled shape");
+                p.interior_rows_mut().into_iter().map(|(_, _, row)| Some(row)).collect()
             }
-            let _ = avx2;
-            job.run(dst);
-        });
+            None => tasks.iter().map(|_| None).collect(),
+        };
+        assert_eq!(pooled_rows.len(), tasks.len(), "one pooled row per pair of rows");
+        tasks
+            .into_par_iter()
+            .zip(pooled_rows)
+            .for_each(|((b, y, dst), pooled_row)| {
+                let job = RowJob {
+                    conv: self,
+                    x,
+                    upsampled,
+                    w,
+                    b,
+                    y,
+                    out_stride,
+                    residual,
+                };
+                job.run_isa(dst, avx2);
+                if let Some(row) = pooled_row {
+                    pool_rows(dst, row, w, out_stride);
+                }
+            });
         out
     }
 }
@@ -191,6 +303,12 @@ pub(super) fn check_residual(
         assert_eq!((r.n, r.c, r.h, r.w), (n, cout, h, w), "residual shape");
         assert_eq!(store, Store::AffineRelu, "a residual follows batch norm and ReLU");
     }
+}
+
+thread_local! {
+    /// Each thread's two rows of the first convolution's output in
+    /// [`PackedConv::apply_then_1x1`], kept between tasks and calls.
+    static MIDDLE: std::cell::RefCell<Option<Activations>> = const { std::cell::RefCell::new(None) };
 }
 
 /// One output row of one image.
@@ -210,6 +328,19 @@ struct RowJob<'a> {
 }
 
 impl RowJob<'_> {
+    /// Fills `dst` (as [`run`](Self::run)) by the AVX2 build (`avx2`: AVX2
+    /// and FMA, which the CPU must have) or the portable one.
+    fn run_isa(&self, dst: &mut [f32], avx2: bool) {
+        #[cfg(target_arch = "x86_64")]
+        if avx2 {
+            // SAFETY: the CPU has AVX2 and FMA (checked by the caller at run time).
+            unsafe { self.run_avx2(dst) };
+            return;
+        }
+        let _ = avx2;
+        self.run(dst);
+    }
+
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn run_avx2(&self, dst: &mut [f32]) {

@@ -1,6 +1,10 @@
 //! Inference kernels on NHWC activations with a zero halo: direct 3x3 and
 //! 1x1 convolution with batch norm, ReLU or bias fused into the store, 2x2
-//! max pooling, nearest 2x upsampling and the skip sum.
+//! max pooling, nearest 2x upsampling and the skip sum. A convolution can
+//! also pool its output while the rows are in cache
+//! ([`Conv3x3::apply_pooled`]) or pass each pair of rows straight to a
+//! 1x1 convolution ([`PackedConv::apply_then_1x1`]: the last layer and
+//! the classifier), with the bits of the separate passes.
 //!
 //! Why not im2col + GEMM (what [`ops`](super::ops) does for training): the
 //! network's full-resolution layers have 8 to 16 channels, so an im2col
@@ -292,36 +296,48 @@ impl Activations {
 /// 2x2 max pooling (even sizes): the first of the largest, as
 /// [`maxpool_forward`](super::ops::maxpool_forward) picks it.
 pub fn maxpool(x: &Activations) -> Activations {
-    assert!(
-        x.h.is_multiple_of(2) && x.w.is_multiple_of(2),
-        "max pooling needs even sizes, got {}x{}",
-        x.h,
-        x.w
-    );
-    let (oh, ow) = (x.h / 2, x.w / 2);
-    let mut out = Activations::bordered(x.n, x.c, oh, ow);
-    let stride = x.stride;
+    let mut out = pooled_shape(x.n, x.c, x.h, x.w);
+    let (row_len, rows) = (x.row_len(), x.rows());
     out.interior_rows_mut().into_par_iter().for_each(|(b, y, row)| {
-        for xo in 0..ow {
-            let o = (xo + 1) * stride;
-            let s00 = x.offset(b, 2 * y as isize, 2 * xo as isize);
-            let s10 = x.offset(b, 2 * y as isize + 1, 2 * xo as isize);
-            let (top, bottom) = (&x.data[s00..s00 + 2 * stride], &x.data[s10..s10 + 2 * stride]);
-            let (a, b1) = top.split_at(stride);
-            let (c2, d) = bottom.split_at(stride);
-            // Padded channels: the largest of zeros, zero.
-            for ((((dst, &a), &b1), &c2), &d) in row[o..o + stride].iter_mut().zip(a).zip(b1).zip(c2).zip(d) {
-                let mut best = a;
-                for v in [b1, c2, d] {
-                    if v > best {
-                        best = v;
-                    }
-                }
-                *dst = best;
-            }
-        }
+        let top = (b * rows + 2 * y + 1) * row_len;
+        let pair = &x.data[top..top + 2 * row_len];
+        pool_rows(pair, row, x.w, x.stride);
     });
     out
+}
+
+/// The output of [`maxpool`] of an (n, c, h, w) input, its interior unset.
+fn pooled_shape(n: usize, c: usize, h: usize, w: usize) -> Activations {
+    assert!(
+        h.is_multiple_of(2) && w.is_multiple_of(2),
+        "max pooling needs even sizes, got {h}x{w}"
+    );
+    Activations::bordered(n, c, h / 2, w / 2)
+}
+
+/// One row of [`maxpool`]: `pair` holds two padded input rows of width
+/// `w` (pixel x's channels at `(x + 1) * stride`), `dst` the padded
+/// pooled row. Shared by the convolutions that pool their own output
+/// while it is in cache ([`Conv3x3::apply_pooled`]), so both give the
+/// same bits.
+fn pool_rows(pair: &[f32], dst: &mut [f32], w: usize, stride: usize) {
+    let (top, bottom) = pair.split_at(pair.len() / 2);
+    for xo in 0..w / 2 {
+        let o = (xo + 1) * stride;
+        let (s0, s1) = ((2 * xo + 1) * stride, (2 * xo + 2) * stride);
+        let (a, b1) = (&top[s0..s0 + stride], &top[s1..s1 + stride]);
+        let (c2, d) = (&bottom[s0..s0 + stride], &bottom[s1..s1 + stride]);
+        // Padded channels: the largest of zeros, zero.
+        for ((((dst, &a), &b1), &c2), &d) in dst[o..o + stride].iter_mut().zip(a).zip(b1).zip(c2).zip(d) {
+            let mut best = a;
+            for v in [b1, c2, d] {
+                if v > best {
+                    best = v;
+                }
+            }
+            *dst = best;
+        }
+    }
 }
 
 /// Nearest-neighbour 2x upsampling.
@@ -380,6 +396,28 @@ impl Conv3x3 {
         match self {
             Conv3x3::Direct(c) => c.apply_add(x, residual),
             Conv3x3::Winograd(c) => c.apply_add(x, residual),
+        }
+    }
+
+    /// [`apply`](Self::apply) (`residual` None) or
+    /// [`apply_add`](Self::apply_add), and the [`maxpool`] of that output,
+    /// pooled by each task from the two rows it has just written: the
+    /// same bits as the convolution followed by [`maxpool`].
+    pub fn apply_pooled(&self, x: &Activations, residual: Option<&Activations>) -> (Activations, Activations) {
+        let avx2 = has_avx2_fma();
+        match self {
+            Conv3x3::Direct(c) => c.apply_pooled_isa(x, residual, avx2),
+            Conv3x3::Winograd(c) => c.apply_pooled_isa(x, residual, avx2),
+        }
+    }
+
+    /// `next` (a 1x1 convolution) of [`apply`](Self::apply)`(x)`, bit for
+    /// bit; the direct kernel never writes the intermediate out
+    /// ([`PackedConv::apply_then_1x1`]).
+    pub fn apply_then_1x1(&self, x: &Activations, next: &PackedConv) -> Activations {
+        match self {
+            Conv3x3::Direct(c) => c.apply_then_1x1(x, next),
+            Conv3x3::Winograd(c) => next.apply(&c.apply(x)),
         }
     }
 
@@ -597,6 +635,64 @@ mod tests {
                     bits(&conv.apply_add(&upsample(&half), &big)),
                     "upsampled {cin}->{cout} {h}x{w}"
                 );
+            }
+        }
+    }
+
+    #[test]
+    fn fused_pooling_and_classifier_are_the_separate_passes_bit_for_bit() {
+        let mut rng = Rng::new(34);
+        let bits = |a: &Activations| a.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        let builds: &[bool] = if has_avx2_fma() { &[false, true] } else { &[false] };
+        // Direct with one output vector (pooled and 1x1 fused per two-row
+        // task), direct with two (separate passes), Winograd; odd heights
+        // leave the 1x1 fusion a one-row last task.
+        for &(cin, cout, h, w) in &[
+            (3, 8, 6, 10),
+            (8, 8, 4, 26),
+            (16, 8, 8, 6),
+            (3, 16, 4, 8),
+            (8, 16, 6, 12),
+            (16, 32, 4, 20),
+        ] {
+            let x = Activations::from_nchw(&random_tensor(&mut rng, 2, cin, h, w));
+            let residual = Activations::from_nchw(&random_tensor(&mut rng, 2, cout, h, w));
+            let weight: Vec<f32> = (0..cout * cin * 9).map(|_| rng.normal() as f32).collect();
+            let scale: Vec<f32> = (0..cout).map(|_| rng.normal() as f32).collect();
+            let shift: Vec<f32> = (0..cout).map(|_| rng.normal() as f32).collect();
+            let direct = PackedConv::new(cin, cout, 3, &weight, &scale, &shift, Store::AffineRelu);
+            let winograd = WinogradConv::new(cin, cout, &weight, &scale, &shift, Store::AffineRelu);
+            for &avx2 in builds {
+                for r in [None, Some(&residual)] {
+                    let (full, pooled) = direct.apply_pooled_isa(&x, r, avx2);
+                    let separate = direct.apply_isa(&x, r, avx2);
+                    assert_eq!(bits(&full), bits(&separate), "direct {cin}->{cout} avx2 {avx2}");
+                    assert_eq!(bits(&pooled), bits(&maxpool(&separate)), "direct pooled {cin}->{cout}");
+                    let (full, pooled) = winograd.apply_pooled_isa(&x, r, avx2);
+                    let separate = winograd.apply_isa(&x, r, avx2);
+                    assert_eq!(bits(&full), bits(&separate), "winograd {cin}->{cout} avx2 {avx2}");
+                    assert_eq!(
+                        bits(&pooled),
+                        bits(&maxpool(&separate)),
+                        "winograd pooled {cin}->{cout}"
+                    );
+                }
+                // A classifier of 4 and of 11 classes (one and two vectors).
+                for classes in [4, 11] {
+                    let wc: Vec<f32> = (0..classes * cout).map(|_| rng.normal() as f32).collect();
+                    let bias: Vec<f32> = (0..classes).map(|_| rng.normal() as f32).collect();
+                    let classifier = PackedConv::new(cout, classes, 1, &wc, &[], &bias, Store::Bias);
+                    for height in [h, h - 1] {
+                        let xs = Activations::from_nchw(&random_tensor(&mut rng, 2, cin, height, w));
+                        let separate = classifier.apply_isa(&direct.apply_isa(&xs, None, avx2), None, avx2);
+                        let fused = direct.apply_then_1x1_isa(&xs, &classifier, avx2);
+                        assert_eq!(
+                            bits(&fused),
+                            bits(&separate),
+                            "{cin}->{cout}->{classes} {height}x{w} avx2 {avx2}"
+                        );
+                    }
+                }
             }
         }
     }

@@ -23,7 +23,7 @@ use super::simd::Scalar;
 #[cfg(target_arch = "x86_64")]
 use super::simd::{Avx, Sse};
 use super::simd::{Epilogue, Isa, Op, Store, Taps, finish, run_tiles};
-use super::{Activations, LANES, has_avx2_fma};
+use super::{Activations, LANES, has_avx2_fma, pool_rows, pooled_shape};
 
 /// A 3x3 convolution's weights transformed and packed for F(2x2, 3x3),
 /// with its per-channel scale and shift.
@@ -104,21 +104,39 @@ impl WinogradConv {
     /// copy (each 4x4 patch of it is a 3x3 patch of `x` with its middle row
     /// and column repeated).
     pub fn apply_upsampled_add(&self, x: &Activations, residual: &Activations) -> Activations {
-        self.apply_from(x, true, Some(residual), has_avx2_fma())
+        self.apply_from(x, true, Some(residual), None, has_avx2_fma())
     }
 
     /// [`apply`](Self::apply) or [`apply_add`](Self::apply_add) by the AVX2
     /// build (`avx2`: AVX2 and FMA, which the CPU must have) or the portable one.
     pub(super) fn apply_isa(&self, x: &Activations, residual: Option<&Activations>, avx2: bool) -> Activations {
-        self.apply_from(x, false, residual, avx2)
+        self.apply_from(x, false, residual, None, avx2)
     }
 
-    /// The convolution of `x`, or of its upsampling (`upsampled`).
+    /// The convolution (plus `residual`, as [`apply_add`](Self::apply_add))
+    /// and its [`maxpool`](super::maxpool), each task pooling the two
+    /// rows it has just written, by the AVX2 build (`avx2`) or the
+    /// portable one.
+    pub(super) fn apply_pooled_isa(
+        &self,
+        x: &Activations,
+        residual: Option<&Activations>,
+        avx2: bool,
+    ) -> (Activations, Activations) {
+        let mut pooled = pooled_shape(x.n, self.cout, x.h, x.w);
+        let out = self.apply_from(x, false, residual, Some(&mut pooled), avx2);
+        (out, pooled)
+    }
+
+    /// The convolution of `x`, or of its upsampling (`upsampled`);
+    /// `pooled`: the output's max pooling (even sizes), filled by the task
+    /// that writes each pair of rows.
     pub(super) fn apply_from(
         &self,
         x: &Activations,
         upsampled: bool,
         residual: Option<&Activations>,
+        pooled: Option<&mut Activations>,
         avx2: bool,
     ) -> Activations {
         assert_eq!(x.c, self.cin, "conv input channels");
@@ -140,36 +158,46 @@ impl WinogradConv {
             .collect();
         let tiles = w.div_ceil(2);
         let (v_len, m_len) = (16 * tiles * x.stride, 16 * tiles * self.cout.div_ceil(LANES) * LANES);
-        pairs.into_par_iter().enumerate().for_each(|(i, (b, rows))| {
-            SCRATCH.with_borrow_mut(|(v, m)| {
-                // Grown once per thread; every float of V and M is written
-                // before it is read, so old values never reach an output.
-                if v.len() < v_len {
-                    v.resize(v_len, 0.0);
+        // Each task's pooled row, where pooling is fused.
+        let pooled_rows: Vec<Option<&mut [f32]>> = match pooled {
+            Some(p) => {
+                assert_eq!((p.n, p.c, 2 * p.h, 2 * p.w), (x.n, self.cout, h, w), "pooled shape");
+                p.interior_rows_mut().into_iter().map(|(_, _, row)| Some(row)).collect()
+            }
+            None => pairs.iter().map(|_| None).collect(),
+        };
+        assert_eq!(pooled_rows.len(), pairs.len(), "one pooled row per pair of rows");
+        let out_stride = out.stride;
+        pairs
+            .into_par_iter()
+            .zip(pooled_rows)
+            .enumerate()
+            .for_each(|(i, ((b, rows), pooled_row))| {
+                SCRATCH.with_borrow_mut(|(v, m)| {
+                    // Grown once per thread; every float of V and M is written
+                    // before it is read, so old values never reach an output.
+                    if v.len() < v_len {
+                        v.resize(v_len, 0.0);
+                    }
+                    if m.len() < m_len {
+                        m.resize(m_len, 0.0);
+                    }
+                    let (v, m) = (&mut v[..v_len], &mut m[..m_len]);
+                    let job = TileRow {
+                        conv: self,
+                        x,
+                        upsampled,
+                        w,
+                        b,
+                        ty: i % h.div_ceil(2),
+                        residual,
+                    };
+                    job.run_isa(rows, v, m, avx2);
+                });
+                if let Some(row) = pooled_row {
+                    pool_rows(rows, row, w, out_stride);
                 }
-                if m.len() < m_len {
-                    m.resize(m_len, 0.0);
-                }
-                let (v, m) = (&mut v[..v_len], &mut m[..m_len]);
-                let job = TileRow {
-                    conv: self,
-                    x,
-                    upsampled,
-                    w,
-                    b,
-                    ty: i % h.div_ceil(2),
-                    residual,
-                };
-                #[cfg(target_arch = "x86_64")]
-                if avx2 {
-                    // SAFETY: the CPU has AVX2 and FMA (checked at run time).
-                    unsafe { job.run_avx2(rows, v, m) };
-                    return;
-                }
-                let _ = avx2;
-                job.run(rows, v, m);
-            })
-        });
+            });
         out
     }
 }
@@ -196,6 +224,19 @@ struct TileRow<'a> {
 }
 
 impl TileRow<'_> {
+    /// Fills the rows (as [`run`](Self::run)) by the AVX2 build (`avx2`:
+    /// AVX2 and FMA, which the CPU must have) or the portable one.
+    fn run_isa(&self, rows: &mut [f32], v: &mut [f32], m: &mut [f32], avx2: bool) {
+        #[cfg(target_arch = "x86_64")]
+        if avx2 {
+            // SAFETY: the CPU has AVX2 and FMA (checked by the caller at run time).
+            unsafe { self.run_avx2(rows, v, m) };
+            return;
+        }
+        let _ = avx2;
+        self.run(rows, v, m);
+    }
+
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn run_avx2(&self, rows: &mut [f32], v: &mut [f32], m: &mut [f32]) {
