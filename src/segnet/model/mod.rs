@@ -431,12 +431,18 @@ impl Network {
         let mut skips = Vec::new();
         let last = self.arch.convs_per_stage - 1;
         // Stage 0's first modules read the inputs.
-        let mut x_geo = module(1, 0, 0).apply(geo);
-        let mut x_rgb = match rgb {
-            RgbBranch::Image(rgb) if last == 0 => module(0, 0, 0).apply_add(rgb, &x_geo),
-            RgbBranch::Image(rgb) => module(0, 0, 0).apply(rgb),
+        let (mut x_geo, mut x_rgb) = match rgb {
+            RgbBranch::Image(rgb) if last == 0 => {
+                let x_geo = module(1, 0, 0).apply(geo);
+                let x_rgb = module(0, 0, 0).apply_add(rgb, &x_geo);
+                (x_geo, x_rgb)
+            }
+            // The branches are independent until their sum: run side by
+            // side, each fills the other's idle ends of a layer.
+            RgbBranch::Image(rgb) => rayon::join(|| module(1, 0, 0).apply(geo), || module(0, 0, 0).apply(rgb)),
             RgbBranch::Stem(stem) => {
                 // The rest of stage 0's depth branch, then its sum.
+                let mut x_geo = module(1, 0, 0).apply(geo);
                 for j in 1..=last {
                     x_geo = module(1, 0, j).apply(&x_geo);
                 }
@@ -447,7 +453,7 @@ impl Network {
                 );
                 let mut x = stem.clone();
                 x.add_assign(&x_geo);
-                x
+                (x_geo, x)
             }
         };
         let stem = matches!(rgb, RgbBranch::Stem(_));
@@ -462,23 +468,21 @@ impl Network {
             // their outputs while they are in cache.
             let pool = s + 1 < self.arch.stages();
             let (mut pooled_geo, mut pooled_rgb) = (None, None);
-            for j in first..=last {
-                if j == last && pool {
-                    let (full, pooled) = module(1, s, j).apply_pooled(&x_geo, None);
-                    (x_geo, pooled_geo) = (full, Some(pooled));
-                } else {
-                    x_geo = module(1, s, j).apply(&x_geo);
-                }
+            for j in first..last {
+                // Before the sum, the branches' modules are independent.
+                (x_geo, x_rgb) = rayon::join(|| module(1, s, j).apply(&x_geo), || module(0, s, j).apply(&x_rgb));
+            }
+            if first <= last {
                 // The stage's last RGB module adds the depth branch as it stores.
-                x_rgb = match (j == last, pool) {
-                    (true, true) => {
-                        let (full, pooled) = module(0, s, j).apply_pooled(&x_rgb, Some(&x_geo));
-                        pooled_rgb = Some(pooled);
-                        full
-                    }
-                    (true, false) => module(0, s, j).apply_add(&x_rgb, &x_geo),
-                    _ => module(0, s, j).apply(&x_rgb),
-                };
+                if pool {
+                    let (full, pooled) = module(1, s, last).apply_pooled(&x_geo, None);
+                    (x_geo, pooled_geo) = (full, Some(pooled));
+                    let (full, pooled) = module(0, s, last).apply_pooled(&x_rgb, Some(&x_geo));
+                    (x_rgb, pooled_rgb) = (full, Some(pooled));
+                } else {
+                    x_geo = module(1, s, last).apply(&x_geo);
+                    x_rgb = module(0, s, last).apply_add(&x_rgb, &x_geo);
+                }
             }
             if pool {
                 // (From a stem, stage 0 has no modules left to pool.)

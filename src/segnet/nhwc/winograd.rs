@@ -4,7 +4,8 @@
 //!
 //! Per task, one row of 2x2 output tiles of one image:
 //! 1. each tile's 4x4 input patch d becomes V = Bᵀ d B, per channel
-//!    (adds and subtracts only), stored `[ξ][tile][ci]` for the 16 ξ;
+//!    (adds and subtracts only; Bᵀ d once per input column, which
+//!    neighbouring tiles share), stored `[ξ][tile][ci]` for the 16 ξ;
 //! 2. for each ξ, M[ξ] = V[ξ] · U[ξ], a (tiles x cin) by (cin x cout)
 //!    product by the direct kernels' micro-kernel (U = G g Gᵀ, the
 //!    transformed weights, packed once as `[group][ξ][ci][Q * LANES]`);
@@ -321,23 +322,27 @@ impl TileRow<'_> {
         // planes of `tiles` tiles, outputs lie in the two rows.
         unsafe {
             let src = x.data.as_ptr().add(src0);
-            // 1. V = Bᵀ d B.
+            // 1. V = Bᵀ d B: Bᵀ d once per input column (neighbouring
+            // tiles' patches share two columns, or one upsampled), kept for
+            // the last four columns, then · B per tile.
             let vp = v.as_mut_ptr();
-            for t in 0..tiles {
-                let mut c = 0;
-                while c < cs {
-                    let mut d = [[I::zero(); 4]; 4];
-                    for (row, &ri) in d.iter_mut().zip(&rows_at) {
-                        for (e, &cj) in row.iter_mut().zip(&cols_at) {
-                            *e = I::load(src.add(ri * row_len + (step * t + cj) * cs + c));
-                        }
+            let mut columns = [[I::zero(); 4]; 4];
+            let mut c = 0;
+            while c < cs {
+                // The first input column not yet transformed.
+                let mut next = 0;
+                for t in 0..tiles {
+                    let last = step * t + cols_at[3];
+                    while next <= last {
+                        columns[next % 4] = column_transform::<I>(src.add(next * cs + c), rows_at, row_len);
+                        next += 1;
                     }
-                    let r = input_transform::<I>(&d);
+                    let r = row_transform::<I>(cols_at.map(|cj| columns[(step * t + cj) % 4]));
                     for (xi, &e) in r.iter().flatten().enumerate() {
                         I::store(vp.add((xi * tiles + t) * cs + c), e);
                     }
-                    c += I::WIDTH;
                 }
+                c += I::WIDTH;
             }
             // 2. M[ξ] = V[ξ] · U[ξ].
             let taps = Taps {
@@ -399,23 +404,36 @@ impl TileRow<'_> {
     }
 }
 
-/// Bᵀ d B, with Bᵀ = [[1, 0, -1, 0], [0, 1, 1, 0], [0, -1, 1, 0], [0, 1, 0, -1]].
+/// Bᵀ d of one column of a patch (the column's four patch rows, at
+/// `rows_at` rows of `row_len` floats from `p`), with Bᵀ = [[1, 0, -1, 0],
+/// [0, 1, 1, 0], [0, -1, 1, 0], [0, 1, 0, -1]].
+///
+/// # Safety
+/// The rows must be in bounds.
 #[inline(always)]
-unsafe fn input_transform<I: Isa>(d: &[[I::V; 4]; 4]) -> [[I::V; 4]; 4] {
+unsafe fn column_transform<I: Isa>(p: *const f32, rows_at: [usize; 4], row_len: usize) -> [I::V; 4] {
     unsafe {
-        let mut t = [[I::zero(); 4]; 4];
-        for j in 0..4 {
-            t[0][j] = I::sub(d[0][j], d[2][j]);
-            t[1][j] = I::add(d[1][j], d[2][j]);
-            t[2][j] = I::sub(d[2][j], d[1][j]);
-            t[3][j] = I::sub(d[1][j], d[3][j]);
-        }
+        let d = rows_at.map(|ri| I::load(p.add(ri * row_len)));
+        [
+            I::sub(d[0], d[2]),
+            I::add(d[1], d[2]),
+            I::sub(d[2], d[1]),
+            I::sub(d[1], d[3]),
+        ]
+    }
+}
+
+/// (Bᵀ d) B from the patch's four transformed columns (`t[j][i]`: row i
+/// of column j of Bᵀ d): V's 16 values, row-major.
+#[inline(always)]
+unsafe fn row_transform<I: Isa>(t: [[I::V; 4]; 4]) -> [[I::V; 4]; 4] {
+    unsafe {
         let mut r = [[I::zero(); 4]; 4];
-        for i in 0..4 {
-            r[i][0] = I::sub(t[i][0], t[i][2]);
-            r[i][1] = I::add(t[i][1], t[i][2]);
-            r[i][2] = I::sub(t[i][2], t[i][1]);
-            r[i][3] = I::sub(t[i][1], t[i][3]);
+        for (i, r) in r.iter_mut().enumerate() {
+            r[0] = I::sub(t[0][i], t[2][i]);
+            r[1] = I::add(t[1][i], t[2][i]);
+            r[2] = I::sub(t[2][i], t[1][i]);
+            r[3] = I::sub(t[1][i], t[3][i]);
         }
         r
     }
