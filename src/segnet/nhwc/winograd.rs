@@ -2,7 +2,9 @@
 //! Gray 2016): each 2x2 block of outputs takes 16 multiplies per input
 //! and output channel pair instead of 36.
 //!
-//! Per task, one row of 2x2 output tiles of one image:
+//! Per task, one row of 2x2 output tiles of one image, in blocks of P
+//! tiles (the products' tile) so that a block's V and M stay in the
+//! first-level cache from step to step:
 //! 1. each tile's 4x4 input patch d becomes V = Bᵀ d B, per channel
 //!    (adds and subtracts only; Bᵀ d once per input column, which
 //!    neighbouring tiles share), stored `[ξ][tile][ci]` for the 16 ξ;
@@ -158,7 +160,9 @@ impl WinogradConv {
             })
             .collect();
         let tiles = w.div_ceil(2);
-        let (v_len, m_len) = (16 * tiles * x.stride, 16 * tiles * self.cout.div_ceil(LANES) * LANES);
+        // V and M of one block of tiles (see `TileRow::steps`).
+        let block = tiles.min(MAX_BLOCK);
+        let (v_len, m_len) = (16 * block * x.stride, 16 * block * self.cout.div_ceil(LANES) * LANES);
         // Each task's pooled row, where pooling is fused.
         let pooled_rows: Vec<Option<&mut [f32]>> = match pooled {
             Some(p) => {
@@ -202,6 +206,10 @@ impl WinogradConv {
         out
     }
 }
+
+/// The most tiles a block of the three steps holds: the largest P of
+/// any build's products.
+const MAX_BLOCK: usize = 8;
 
 thread_local! {
     /// Each thread's V and M (a task's transformed inputs and products),
@@ -284,7 +292,9 @@ impl TileRow<'_> {
         let lanes = conv.group * LANES;
         let cp = conv.cout.div_ceil(LANES) * LANES;
         assert_eq!(V * I::WIDTH, lanes, "vectors per group");
-        assert!(v.len() >= 16 * tiles * cs && m.len() >= 16 * tiles * cp);
+        assert!(P <= MAX_BLOCK, "blocks of P tiles");
+        let block = P.min(tiles);
+        assert!(v.len() >= 16 * block * cs && m.len() >= 16 * block * cp);
         // The output's padded rows: w + 2 pixels, one more for an odd width.
         let out_row = (w + 2 + w % 2) * cp;
         let out_rows = rows.len() / out_row;
@@ -322,29 +332,6 @@ impl TileRow<'_> {
         // planes of `tiles` tiles, outputs lie in the two rows.
         unsafe {
             let src = x.data.as_ptr().add(src0);
-            // 1. V = Bᵀ d B: Bᵀ d once per input column (neighbouring
-            // tiles' patches share two columns, or one upsampled), kept for
-            // the last four columns, then · B per tile.
-            let vp = v.as_mut_ptr();
-            let mut columns = [[I::zero(); 4]; 4];
-            let mut c = 0;
-            while c < cs {
-                // The first input column not yet transformed.
-                let mut next = 0;
-                for t in 0..tiles {
-                    let last = step * t + cols_at[3];
-                    while next <= last {
-                        columns[next % 4] = column_transform::<I>(src.add(next * cs + c), rows_at, row_len);
-                        next += 1;
-                    }
-                    let r = row_transform::<I>(cols_at.map(|cj| columns[(step * t + cj) % 4]));
-                    for (xi, &e) in r.iter().flatten().enumerate() {
-                        I::store(vp.add((xi * tiles + t) * cs + c), e);
-                    }
-                }
-                c += I::WIDTH;
-            }
-            // 2. M[ξ] = V[ξ] · U[ξ].
             let taps = Taps {
                 k: 1,
                 cin: conv.cin,
@@ -357,20 +344,6 @@ impl TileRow<'_> {
                 shift: std::ptr::null(),
                 residual: std::ptr::null(),
             };
-            for xi in 0..16 {
-                for g in 0..groups {
-                    run_tiles::<I, V, P>(
-                        taps,
-                        v.as_ptr().add(xi * tiles * cs),
-                        tiles,
-                        conv.weights.as_ptr().add((g * 16 + xi) * conv.cin * lanes),
-                        m.as_mut_ptr().add(xi * tiles * cp + g * lanes),
-                        cp,
-                        raw,
-                    );
-                }
-            }
-            // 3. Y = Aᵀ M A, through the epilogue.
             // The residual's element at the first output row's padded column 0.
             let e = Epilogue {
                 op: Op::of(conv.store, self.residual.is_some()),
@@ -381,24 +354,73 @@ impl TileRow<'_> {
                 }),
             };
             let out = rows.as_mut_ptr();
-            for t in 0..tiles {
-                // An odd width's last tile has one column.
-                let cols = (w - 2 * t).min(2);
+            let (vp, mp) = (v.as_mut_ptr(), m.as_mut_ptr());
+            // The three steps run P tiles at a time (one tile of the
+            // products), so that their V and M stay in the first-level
+            // cache between steps: a whole row's (16 planes of up to 160
+            // tiles) went through the second level, 0.93x the time of a
+            // view's pass, 0.81x for 16-128 channels (2026-12-20).
+            let mut t0 = 0;
+            while t0 < tiles {
+                let nb = block.min(tiles - t0);
+                // 1. V = Bᵀ d B: Bᵀ d once per input column (neighbouring
+                // tiles' patches share two columns, or one upsampled), kept
+                // for the last four columns, then · B per tile.
+                let mut columns = [[I::zero(); 4]; 4];
                 let mut c = 0;
-                while c < cp {
-                    let mut mm = [[I::zero(); 4]; 4];
-                    for (xi, e) in mm.iter_mut().flatten().enumerate() {
-                        *e = I::load(m.as_ptr().add((xi * tiles + t) * cp + c));
-                    }
-                    let y = output_transform::<I>(&mm);
-                    for (i, row) in y.iter().enumerate().take(out_rows) {
-                        for (j, &val) in row.iter().enumerate().take(cols) {
-                            let o = i * out_row + (2 * t + j + 1) * cp + c;
-                            I::store(out.add(o), finish::<I>(val, e, c, o));
+                while c < cs {
+                    // The first input column not yet transformed.
+                    let mut next = step * t0;
+                    for k in 0..nb {
+                        let t = t0 + k;
+                        let last = step * t + cols_at[3];
+                        while next <= last {
+                            columns[next % 4] = column_transform::<I>(src.add(next * cs + c), rows_at, row_len);
+                            next += 1;
+                        }
+                        let r = row_transform::<I>(cols_at.map(|cj| columns[(step * t + cj) % 4]));
+                        for (xi, &e) in r.iter().flatten().enumerate() {
+                            I::store(vp.add((xi * nb + k) * cs + c), e);
                         }
                     }
                     c += I::WIDTH;
                 }
+                // 2. M[ξ] = V[ξ] · U[ξ].
+                for xi in 0..16 {
+                    for g in 0..groups {
+                        run_tiles::<I, V, P>(
+                            taps,
+                            vp.add(xi * nb * cs),
+                            nb,
+                            conv.weights.as_ptr().add((g * 16 + xi) * conv.cin * lanes),
+                            mp.add(xi * nb * cp + g * lanes),
+                            cp,
+                            raw,
+                        );
+                    }
+                }
+                // 3. Y = Aᵀ M A, through the epilogue.
+                for k in 0..nb {
+                    let t = t0 + k;
+                    // An odd width's last tile has one column.
+                    let cols = (w - 2 * t).min(2);
+                    let mut c = 0;
+                    while c < cp {
+                        let mut mm = [[I::zero(); 4]; 4];
+                        for (xi, e) in mm.iter_mut().flatten().enumerate() {
+                            *e = I::load(mp.add((xi * nb + k) * cp + c));
+                        }
+                        let y = output_transform::<I>(&mm);
+                        for (i, row) in y.iter().enumerate().take(out_rows) {
+                            for (j, &val) in row.iter().enumerate().take(cols) {
+                                let o = i * out_row + (2 * t + j + 1) * cp + c;
+                                I::store(out.add(o), finish::<I>(val, e, c, o));
+                            }
+                        }
+                        c += I::WIDTH;
+                    }
+                }
+                t0 += nb;
             }
         }
     }
