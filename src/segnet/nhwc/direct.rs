@@ -10,7 +10,7 @@ use super::simd::Scalar;
 #[cfg(target_arch = "x86_64")]
 use super::simd::{Avx, Sse};
 use super::simd::{Epilogue, Isa, Op, Store, Taps, run_tiles, run_tiles_two_rows};
-use super::{Activations, LANES, has_avx2_fma, maxpool, pool_rows, pooled_shape, upsample};
+use super::{Activations, LANES, has_avx2_fma, maxpool, pool_rows, pooled_rows_of, pooled_shape, upsample};
 
 /// A convolution's weights packed for the kernel, with its per-channel
 /// scale and shift (padded channels: zero).
@@ -155,19 +155,9 @@ impl PackedConv {
         assert_eq!(x.c, self.cin, "conv input channels");
         let (h, w) = (x.h, x.w);
         let mut out = Activations::bordered(x.n, next.cout, h, w);
-        let (rows, row_len, out_stride) = (out.rows(), out.row_len(), out.stride);
+        let (row_len, out_stride) = (out.row_len(), out.stride);
         let mid_stride = self.cout.div_ceil(LANES) * LANES;
-        let tasks: Vec<(usize, usize, &mut [f32])> = out
-            .data
-            .chunks_mut(rows * row_len)
-            .enumerate()
-            .flat_map(|(b, image)| {
-                image[row_len..(h + 1) * row_len]
-                    .chunks_mut(2 * row_len)
-                    .enumerate()
-                    .map(move |(i, dst)| (b, 2 * i, dst))
-            })
-            .collect();
+        let tasks = out.row_chunks_mut(2);
         tasks.into_par_iter().for_each(|(b, y, dst)| {
             MIDDLE.with_borrow_mut(|middle| {
                 // Two rows of this convolution's output (borders unused: the
@@ -246,28 +236,10 @@ impl PackedConv {
             pairs || !upsampled,
             "the upsampling is read in place by the two-row kernel only"
         );
-        let (rows, row_len) = (out.rows(), out.row_len());
-        let tasks: Vec<(usize, usize, &mut [f32])> = out
-            .data
-            .chunks_mut(rows * row_len)
-            .enumerate()
-            .flat_map(|(b, image)| {
-                image[row_len..(h + 1) * row_len]
-                    .chunks_mut(if pairs { 2 * row_len } else { row_len })
-                    .enumerate()
-                    .map(move |(i, dst)| (b, if pairs { 2 * i } else { i }, dst))
-            })
-            .collect();
+        let tasks = out.row_chunks_mut(if pairs { 2 } else { 1 });
         assert!(pairs || pooled.is_none(), "pooled by the two-row kernel only");
         // Each two-row task's pooled row, where pooling is fused.
-        let pooled_rows: Vec<Option<&mut [f32]>> = match pooled {
-            Some(p) => {
-                assert_eq!((p.n, p.c, 2 * p.h, 2 * p.w), (x.n, self.cout, h, w), "pooled shape");
-                p.interior_rows_mut().into_iter().map(|(_, _, row)| Some(row)).collect()
-            }
-            None => tasks.iter().map(|_| None).collect(),
-        };
-        assert_eq!(pooled_rows.len(), tasks.len(), "one pooled row per pair of rows");
+        let pooled_rows = pooled_rows_of(pooled, (x.n, self.cout, h, w), tasks.len());
         tasks
             .into_par_iter()
             .zip(pooled_rows)

@@ -172,15 +172,22 @@ impl Activations {
     /// Each interior row as (image, y, the padded row: pixel x's channels
     /// start at `(x + 1) * stride`), for one task each.
     pub fn interior_rows_mut(&mut self) -> Vec<(usize, usize, &mut [f32])> {
-        let (h, rows, row_len) = (self.h, self.rows(), self.row_len());
+        self.row_chunks_mut(1)
+    }
+
+    /// The interior rows of each image in chunks of `rows` (the last one
+    /// shorter where they do not divide the height): (image, first row y,
+    /// the padded rows), one task each.
+    fn row_chunks_mut(&mut self, rows: usize) -> Vec<(usize, usize, &mut [f32])> {
+        let (h, image_rows, row_len) = (self.h, self.rows(), self.row_len());
         self.data
-            .chunks_mut(rows * row_len)
+            .chunks_mut(image_rows * row_len)
             .enumerate()
             .flat_map(|(b, image)| {
                 image[row_len..(h + 1) * row_len]
-                    .chunks_mut(row_len)
+                    .chunks_mut(rows * row_len)
                     .enumerate()
-                    .map(move |(y, row)| (b, y, row))
+                    .map(move |(i, chunk)| (b, i * rows, chunk))
             })
             .collect()
     }
@@ -313,6 +320,25 @@ fn pooled_shape(n: usize, c: usize, h: usize, w: usize) -> Activations {
         "max pooling needs even sizes, got {h}x{w}"
     );
     Activations::bordered(n, c, h / 2, w / 2)
+}
+
+/// One pooled row per task of a convolution that pools its output
+/// (`pooled`: the pooling of an (n, c, h, w) output, whose tasks are its
+/// `tasks` pairs of rows), or None for each task where it does not.
+fn pooled_rows_of(
+    pooled: Option<&mut Activations>,
+    (n, c, h, w): (usize, usize, usize, usize),
+    tasks: usize,
+) -> Vec<Option<&mut [f32]>> {
+    let rows: Vec<Option<&mut [f32]>> = match pooled {
+        Some(p) => {
+            assert_eq!((p.n, p.c, 2 * p.h, 2 * p.w), (n, c, h, w), "pooled shape");
+            p.interior_rows_mut().into_iter().map(|(_, _, row)| Some(row)).collect()
+        }
+        None => (0..tasks).map(|_| None).collect(),
+    };
+    assert_eq!(rows.len(), tasks, "one pooled row per pair of rows");
+    rows
 }
 
 /// One row of [`maxpool`]: `pair` holds two padded input rows of width

@@ -26,7 +26,7 @@ use super::simd::Scalar;
 #[cfg(target_arch = "x86_64")]
 use super::simd::{Avx, Sse};
 use super::simd::{Epilogue, Isa, Op, Store, Taps, finish, run_tiles};
-use super::{Activations, LANES, has_avx2_fma, pool_rows, pooled_shape};
+use super::{Activations, LANES, has_avx2_fma, pool_rows, pooled_rows_of, pooled_shape};
 
 /// A 3x3 convolution's weights transformed and packed for F(2x2, 3x3),
 /// with its per-channel scale and shift.
@@ -147,37 +147,20 @@ impl WinogradConv {
         let (h, w) = (x.h * scale, x.w * scale);
         check_residual(residual, self.cout, (x.n, h, w), self.store);
         let mut out = Activations::bordered(x.n, self.cout, h, w);
-        let (rows, row_len) = (out.rows(), out.row_len());
-        // Two output rows per task (one where the height is odd): (image, tile row).
-        let pairs: Vec<(usize, &mut [f32])> = out
-            .data
-            .chunks_mut(rows * row_len)
-            .enumerate()
-            .flat_map(|(b, img)| {
-                img[row_len..(h + 1) * row_len]
-                    .chunks_mut(2 * row_len)
-                    .map(move |rows| (b, rows))
-            })
-            .collect();
+        let out_stride = out.stride;
+        // Two output rows per task (one where the height is odd): (image,
+        // first row, the rows).
+        let pairs = out.row_chunks_mut(2);
         let tiles = w.div_ceil(2);
         // V and M of one block of tiles (see `TileRow::steps`).
         let block = tiles.min(MAX_BLOCK);
         let (v_len, m_len) = (16 * block * x.stride, 16 * block * self.cout.div_ceil(LANES) * LANES);
         // Each task's pooled row, where pooling is fused.
-        let pooled_rows: Vec<Option<&mut [f32]>> = match pooled {
-            Some(p) => {
-                assert_eq!((p.n, p.c, 2 * p.h, 2 * p.w), (x.n, self.cout, h, w), "pooled shape");
-                p.interior_rows_mut().into_iter().map(|(_, _, row)| Some(row)).collect()
-            }
-            None => pairs.iter().map(|_| None).collect(),
-        };
-        assert_eq!(pooled_rows.len(), pairs.len(), "one pooled row per pair of rows");
-        let out_stride = out.stride;
+        let pooled_rows = pooled_rows_of(pooled, (x.n, self.cout, h, w), pairs.len());
         pairs
             .into_par_iter()
             .zip(pooled_rows)
-            .enumerate()
-            .for_each(|(i, ((b, rows), pooled_row))| {
+            .for_each(|((b, y, rows), pooled_row)| {
                 SCRATCH.with_borrow_mut(|(v, m)| {
                     // Grown once per thread; every float of V and M is written
                     // before it is read, so old values never reach an output.
@@ -194,7 +177,7 @@ impl WinogradConv {
                         upsampled,
                         w,
                         b,
-                        ty: i % h.div_ceil(2),
+                        ty: y / 2,
                         residual,
                     };
                     job.run_isa(rows, v, m, avx2);
