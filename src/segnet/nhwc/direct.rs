@@ -156,7 +156,6 @@ impl PackedConv {
         let (h, w) = (x.h, x.w);
         let mut out = Activations::bordered(x.n, next.cout, h, w);
         let (row_len, out_stride) = (out.row_len(), out.stride);
-        let mid_stride = self.cout.div_ceil(LANES) * LANES;
         let tasks = out.row_chunks_mut(2);
         tasks.into_par_iter().for_each(|(b, y, dst)| {
             MIDDLE.with_borrow_mut(|middle| {
@@ -175,7 +174,7 @@ impl PackedConv {
                     w,
                     b,
                     y,
-                    out_stride: mid_stride,
+                    out_stride: middle.stride,
                     residual: None,
                 };
                 job.run_isa(&mut middle.data[mid_row..(n_rows + 1) * mid_row], avx2);

@@ -312,7 +312,7 @@ impl TileRow<'_> {
         let groups = cp / lanes;
         // SAFETY: the asserts above bound every read and write: patches
         // lie in rows 2ty..2ty+3 of the padded input, V and M hold 16
-        // planes of `tiles` tiles, outputs lie in the two rows.
+        // planes of a block of tiles, outputs lie in the two rows.
         unsafe {
             let src = x.data.as_ptr().add(src0);
             let taps = Taps {
@@ -328,7 +328,7 @@ impl TileRow<'_> {
                 residual: std::ptr::null(),
             };
             // The residual's element at the first output row's padded column 0.
-            let e = Epilogue {
+            let epilogue = Epilogue {
                 op: Op::of(conv.store, self.residual.is_some()),
                 scale: conv.scale.as_ptr(),
                 shift: conv.shift.as_ptr(),
@@ -397,7 +397,7 @@ impl TileRow<'_> {
                         for (i, row) in y.iter().enumerate().take(out_rows) {
                             for (j, &val) in row.iter().enumerate().take(cols) {
                                 let o = i * out_row + (2 * t + j + 1) * cp + c;
-                                I::store(out.add(o), finish::<I>(val, e, c, o));
+                                I::store(out.add(o), finish::<I>(val, epilogue, c, o));
                             }
                         }
                         c += I::WIDTH;
