@@ -84,7 +84,8 @@ fn encode_windows(
 
 /// The first `channels` floats of each interior pixel (x, y) of `out`
 /// (batch slot b) from pixel (x0 + x, y0 + y) of image b, by
-/// `encode(image, pixel index, floats)`; zeros outside the image.
+/// `encode(image, pixel index, floats)`; zeros outside the image and in
+/// the padded channels (so `out` may come from `Activations::bordered`).
 fn encode_pixels(
     out: &mut Activations,
     imgs: &[Input],
@@ -98,11 +99,16 @@ fn encode_pixels(
         (w, h, imgs.len()),
         "window size, one batch slot per image"
     );
+    assert_eq!(out.c, channels, "channels to encode");
     let stride = out.stride;
     out.interior_rows_mut().into_par_iter().for_each(|(b, y, row)| {
         let (img, sy) = (&imgs[b], y0 + y);
         for x in 0..w {
-            let (sx, px) = (x0 + x, &mut row[(x + 1) * stride..(x + 1) * stride + channels]);
+            // Every float of the pixel, padded channels included, so the
+            // activations need only a zero border (`Activations::bordered`).
+            let (sx, pixel) = (x0 + x, &mut row[(x + 1) * stride..(x + 2) * stride]);
+            let (px, padding) = pixel.split_at_mut(channels);
+            padding.fill(0.0);
             if sx >= img.width || sy >= img.height {
                 px.fill(0.0);
             } else {
@@ -119,8 +125,8 @@ fn round_up(v: usize, m: usize) -> usize {
 /// Probabilities (C, H, W) of a window of the image whose size is a
 /// multiple of the stride (positions outside the image are zero input).
 fn window_probs(model: &Model, img: &Input, x0: usize, y0: usize, w: usize, h: usize) -> Tensor {
-    let mut rgb = Activations::zeros(1, 3, h, w);
-    let mut geo = Activations::zeros(1, 2, h, w);
+    let mut rgb = Activations::bordered(1, 3, h, w);
+    let mut geo = Activations::bordered(1, 2, h, w);
     encode_windows(
         model,
         std::slice::from_ref(img),
@@ -148,10 +154,10 @@ pub fn predict_batch(model: &Model, imgs: &[Input]) -> Vec<Vec<f32>> {
     );
     let (pw, ph) = padded_size(model, w, h);
     let n = imgs.len();
-    let mut rgb = Activations::zeros(n, 3, ph, pw);
-    let mut geo = Activations::zeros(n, 2, ph, pw);
+    let mut rgb = Activations::bordered(n, 3, ph, pw);
+    let mut geo = Activations::bordered(n, 2, ph, pw);
     encode_windows(model, imgs, whole(pw, ph), Some(&mut rgb), Some(&mut geo));
-    crop(&model.network.probabilities(&rgb, &geo), w, h)
+    model.network.infer_nhwc(&rgb, &geo).softmax_cropped(w, h)
 }
 
 /// A view's size padded to a multiple of the network's stride.
@@ -170,23 +176,6 @@ fn whole(pw: usize, ph: usize) -> Window {
     }
 }
 
-/// Each image's probabilities `(C, h, w)` from padded `(N, C, ph, pw)` ones.
-fn crop(probs: &Tensor, w: usize, h: usize) -> Vec<Vec<f32>> {
-    let (ph, pw) = (probs.h, probs.w);
-    (0..probs.n)
-        .map(|b| {
-            let mut out = vec![0.0f32; NUM_CLASSES * w * h];
-            for c in 0..NUM_CLASSES {
-                for y in 0..h {
-                    let src = ((b * NUM_CLASSES + c) * ph + y) * pw;
-                    out[(c * h + y) * w..(c * h + y + 1) * w].copy_from_slice(&probs.data[src..src + w]);
-                }
-            }
-            out
-        })
-        .collect()
-}
-
 /// The view network's RGB branch up to the depth branch's first sum, for
 /// one colour image: views that share it and differ only in depth (the
 /// bench's noise study) compute it once ([`predict_with_stem`]).
@@ -199,7 +188,7 @@ pub struct RgbStem {
 /// The [`RgbStem`] of a `width` x `height` colour image.
 pub fn rgb_stem(model: &Model, width: usize, height: usize, rgb: &[[u8; 3]]) -> RgbStem {
     let (pw, ph) = padded_size(model, width, height);
-    let mut encoded = Activations::zeros(1, 3, ph, pw);
+    let mut encoded = Activations::bordered(1, 3, ph, pw);
     let img = Input {
         width,
         height,
@@ -220,7 +209,7 @@ pub fn predict_with_stem(model: &Model, stem: &RgbStem, geometry: &[f32]) -> Vec
     let (w, h) = (stem.width, stem.height);
     assert_eq!(geometry.len(), w * h, "geometry size");
     let (pw, ph) = padded_size(model, w, h);
-    let mut geo = Activations::zeros(1, 2, ph, pw);
+    let mut geo = Activations::bordered(1, 2, ph, pw);
     let img = Input {
         width: w,
         height: h,
@@ -229,7 +218,7 @@ pub fn predict_with_stem(model: &Model, stem: &RgbStem, geometry: &[f32]) -> Vec
     };
     encode_windows(model, &[img], whole(pw, ph), None, Some(&mut geo));
     let logits = model.network.infer_nhwc_with_stem(&stem.features, &geo);
-    crop(&logits.softmax_nchw(), w, h).pop().expect("one image")
+    logits.softmax_cropped(w, h).pop().expect("one image")
 }
 
 /// One pass over the whole map.

@@ -130,7 +130,7 @@ impl Activations {
     /// A zero border around an interior of unspecified values: for an
     /// output whose every interior float (padded channels included) is
     /// written next.
-    fn bordered(n: usize, c: usize, h: usize, w: usize) -> Activations {
+    pub fn bordered(n: usize, c: usize, h: usize, w: usize) -> Activations {
         let stride = c.div_ceil(LANES) * LANES;
         let (rows, cols) = (h + 2 + h % 2, w + 2 + w % 2);
         let mut a = Activations {
@@ -227,28 +227,55 @@ impl Activations {
     /// [`to_nchw`](Self::to_nchw), bit for bit, with the channels of a
     /// pixel read together.
     pub fn softmax_nchw(&self) -> Tensor {
-        let (n, c, h, w, stride) = (self.n, self.c, self.h, self.w, self.stride);
-        let mut t = Tensor::zeros(n, c, h, w);
-        t.pixel_chunks_mut(w)
-            .into_par_iter()
-            .for_each(|(b, start, mut planes)| {
-                let y = start / w;
-                let row = self.offset(b, y as isize, 0);
-                for x in 0..w {
-                    let v = &self.data[row + x * stride..row + x * stride + c];
-                    let max = v.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-                    let mut sum = 0.0;
-                    for (plane, &l) in planes.iter_mut().zip(v) {
-                        let e = (l - max).exp();
-                        plane[x] = e;
-                        sum += e;
-                    }
-                    for plane in planes.iter_mut() {
-                        plane[x] /= sum;
-                    }
-                }
-            });
+        let mut t = Tensor::zeros(self.n, self.c, self.h, self.w);
+        let plane = self.c * self.h * self.w;
+        self.softmax_into(t.data.chunks_mut(plane.max(1)).collect(), self.w, self.h);
         t
+    }
+
+    /// [`softmax_nchw`](Self::softmax_nchw) of the top-left `w` x `h`
+    /// pixels, one `(C, h, w)` vector per image: the same bits, written
+    /// straight where the caller wants them (no padded tensor to crop).
+    pub fn softmax_cropped(&self, w: usize, h: usize) -> Vec<Vec<f32>> {
+        assert!(w <= self.w && h <= self.h, "crop {w}x{h} of {}x{}", self.w, self.h);
+        let mut images: Vec<Vec<f32>> = (0..self.n).map(|_| vec![0.0f32; self.c * h * w]).collect();
+        self.softmax_into(images.iter_mut().map(|v| &mut v[..]).collect(), w, h);
+        images
+    }
+
+    /// The softmax of the top-left `w` x `h` pixels of each image into
+    /// its `(C, h, w)` slice of `images`.
+    fn softmax_into(&self, mut images: Vec<&mut [f32]>, w: usize, h: usize) {
+        let (c, stride) = (self.c, self.stride);
+        assert_eq!(images.len(), self.n, "one output per image");
+        // One task per output row: that row of each class plane.
+        let mut rows: Vec<(usize, usize, Vec<&mut [f32]>)> = Vec::with_capacity(self.n * h);
+        for (b, image) in images.iter_mut().enumerate() {
+            let mut planes: Vec<_> = image
+                .chunks_mut((h * w).max(1))
+                .map(|p| p.chunks_mut(w.max(1)))
+                .collect();
+            for y in 0..h {
+                let pieces = planes.iter_mut().map(|p| p.next().expect("a row per plane")).collect();
+                rows.push((b, y, pieces));
+            }
+        }
+        rows.into_par_iter().for_each(|(b, y, mut planes)| {
+            let row = self.offset(b, y as isize, 0);
+            for x in 0..w {
+                let v = &self.data[row + x * stride..row + x * stride + c];
+                let max = v.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                let mut sum = 0.0;
+                for (plane, &l) in planes.iter_mut().zip(v) {
+                    let e = (l - max).exp();
+                    plane[x] = e;
+                    sum += e;
+                }
+                for plane in planes.iter_mut() {
+                    plane[x] /= sum;
+                }
+            }
+        });
     }
 
     /// Adds `other` element-wise (same shape; borders and padding stay zero).
@@ -617,6 +644,33 @@ mod tests {
         }
     }
 
+    #[test]
+    fn softmax_whole_and_cropped_is_the_nchw_softmax_bit_for_bit() {
+        let mut rng = Rng::new(13);
+        let bits = |v: &[f32]| v.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        // 4 classes (one vector, half padding) and 11 (two vectors).
+        for c in [4, 11] {
+            let mut x = random_tensor(&mut rng, 2, c, 7, 9);
+            x.data.iter_mut().for_each(|v| *v *= 8.0);
+            let reference = crate::segnet::loss::softmax(&x);
+            let a = Activations::from_nchw(&x);
+            assert_eq!(bits(&a.softmax_nchw().data), bits(&reference.data));
+            for (w, h) in [(9, 7), (5, 3), (1, 7), (9, 1)] {
+                let cropped = a.softmax_cropped(w, h);
+                assert_eq!(cropped.len(), 2);
+                for (b, image) in cropped.iter().enumerate() {
+                    let mut expected = Vec::new();
+                    for ch in 0..c {
+                        for y in 0..h {
+                            let start = ((b * c + ch) * 7 + y) * 9;
+                            expected.extend_from_slice(&reference.data[start..start + w]);
+                        }
+                    }
+                    assert_eq!(bits(image), bits(&expected), "{c} classes, {w}x{h}, image {b}");
+                }
+            }
+        }
+    }
     #[test]
     fn fused_residuals_are_the_separate_sum_bit_for_bit() {
         let mut rng = Rng::new(21);
