@@ -266,10 +266,19 @@ impl Activations {
                 let v = &self.data[row + x * stride..row + x * stride + c];
                 let max = v.iter().copied().fold(f32::NEG_INFINITY, f32::max);
                 let mut sum = 0.0;
-                for (plane, &l) in planes.iter_mut().zip(v) {
-                    let e = (l - max).exp();
-                    plane[x] = e;
-                    sum += e;
+                if let Ok(&four) = <&[f32; 4]>::try_from(v) {
+                    // Four classes (the bundled networks'): the exps side by side.
+                    let e = crate::expf::expf4(four.map(|l| l - max));
+                    for (plane, &e) in planes.iter_mut().zip(&e) {
+                        plane[x] = e;
+                        sum += e;
+                    }
+                } else {
+                    for (plane, &l) in planes.iter_mut().zip(v) {
+                        let e = crate::expf::expf(l - max);
+                        plane[x] = e;
+                        sum += e;
+                    }
                 }
                 for plane in planes.iter_mut() {
                     plane[x] /= sum;

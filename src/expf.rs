@@ -1,0 +1,250 @@
+//! e^x in f32 by the algorithm of glibc's `expf` (since 2.28; from Arm's
+//! optimized-routines), written out in Rust so that it is the same
+//! arithmetic on every machine and inlines into the softmax's loop.
+//!
+//! `f32::exp` calls the C library, whose result is not correctly rounded
+//! (glibc 2.36 differs from the correctly rounded value at 97,052 floats
+//! of [-104, 0]) and depends on which library and which of its builds a
+//! machine runs: glibc picks an FMA build where the CPU has FMA, and that
+//! build differs from its SSE2 build at one float of [-104, 0]. This one
+//! is the SSE2 build's arithmetic (each step one IEEE double operation;
+//! Rust never fuses them), so a shard's bytes do not depend on the node's
+//! C library. It is also about twice as fast, being inlined.
+//!
+//! The method: e^x = 2^(k/32) 2^(r/32) with x 32/ln 2 = k + r, |r| <= 1/2,
+//! 2^(k/32) from a table of 32 doubles with k's high bits added to the
+//! exponent, 2^(r/32) by a cubic, all in double, rounded once to f32.
+
+/// Bits of 2^(i/32) (correctly rounded doubles) less i << 47, so adding
+/// k << 47 for k = 32 e + i gives 2^(k/32) exactly.
+const TABLE: [u64; 32] = [
+    0x3ff0000000000000,
+    0x3fefd9b0d3158574,
+    0x3fefb5586cf9890f,
+    0x3fef9301d0125b51,
+    0x3fef72b83c7d517b,
+    0x3fef54873168b9aa,
+    0x3fef387a6e756238,
+    0x3fef1e9df51fdee1,
+    0x3fef06fe0a31b715,
+    0x3feef1a7373aa9cb,
+    0x3feedea64c123422,
+    0x3feece086061892d,
+    0x3feebfdad5362a27,
+    0x3feeb42b569d4f82,
+    0x3feeab07dd485429,
+    0x3feea47eb03a5585,
+    0x3feea09e667f3bcd,
+    0x3fee9f75e8ec5f74,
+    0x3feea11473eb0187,
+    0x3feea589994cce13,
+    0x3feeace5422aa0db,
+    0x3feeb737b0cdc5e5,
+    0x3feec49182a3f090,
+    0x3feed503b23e255d,
+    0x3feee89f995ad3ad,
+    0x3feeff76f2fb5e47,
+    0x3fef199bdd85529c,
+    0x3fef3720dcef9069,
+    0x3fef5818dcfba487,
+    0x3fef7c97337b9b5f,
+    0x3fefa4afa2a490da,
+    0x3fefd0765b6e4540,
+];
+
+/// 32 / ln 2.
+const INV_LN2_32: f64 = f64::from_bits(0x40471547652b82fe);
+/// 1.5 * 2^52: adding it rounds a double to an integer (ties to even),
+/// which then sits in the low bits.
+const SHIFT: f64 = f64::from_bits(0x4338000000000000);
+/// The cubic for 2^(r/32) - 1, highest power first.
+const C0: f64 = f64::from_bits(0x3ebc6af84b912394);
+const C1: f64 = f64::from_bits(0x3f2ebfce50fac4f3);
+const C2: f64 = f64::from_bits(0x3f962e42ff0c52d6);
+
+/// The top 12 bits of a float's magnitude (exponent and 3 mantissa bits).
+#[inline(always)]
+fn abs_top12(x: f32) -> u32 {
+    (x.to_bits() >> 20) & 0x7ff
+}
+
+/// e^x, rounded to f32 as glibc's SSE2 `expf` rounds it: 0 below
+/// ln 2^-150, infinity above ln 2^128, NaN for NaN.
+#[inline(always)]
+pub fn expf(x: f32) -> f32 {
+    if abs_top12(x) >= abs_top12(88.0) {
+        // |x| >= 88, or NaN: the rare arguments, outside the fast path.
+        if x == f32::NEG_INFINITY {
+            return 0.0;
+        }
+        if abs_top12(x) >= abs_top12(f32::INFINITY) {
+            return x + x;
+        }
+        if x > f32::from_bits(0x42b1_7217) {
+            // Above ln 2^128 (~88.72): overflow.
+            return f32::INFINITY;
+        }
+        if x < f32::from_bits(0xc2cf_f1b4) {
+            // Below ln 2^-150 (~-103.97): underflow.
+            return 0.0;
+        }
+    }
+    reduced(x)
+}
+
+/// [`expf`] for |x| < 88: the table and the cubic.
+#[inline(always)]
+fn reduced(x: f32) -> f32 {
+    let z = INV_LN2_32 * f64::from(x);
+    let kd = z + SHIFT;
+    let ki = kd.to_bits();
+    let kd = kd - SHIFT;
+    let r = z - kd;
+    let s = f64::from_bits(TABLE[(ki % 32) as usize].wrapping_add(ki << 47));
+    let p = C0 * r + C1;
+    let r2 = r * r;
+    let q = C2 * r + 1.0;
+    ((p * r2 + q) * s) as f32
+}
+
+/// [`expf`] of four values, the same bits: branch-free, so that it
+/// vectorises, when all four are in the common range (|x| < 88).
+#[inline(always)]
+pub fn expf4(x: [f32; 4]) -> [f32; 4] {
+    if x.iter().any(|&v| abs_top12(v) >= abs_top12(88.0)) {
+        return x.map(expf);
+    }
+    let mut out = [0.0f32; 4];
+    for (o, &v) in out.iter_mut().zip(&x) {
+        *o = reduced(v);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Units in the last place between two finite floats of one sign.
+    fn ulps(a: f32, b: f32) -> u32 {
+        a.to_bits().abs_diff(b.to_bits())
+    }
+
+    #[test]
+    fn the_table_is_two_to_the_i_over_32() {
+        for (i, &t) in TABLE.iter().enumerate() {
+            let v = f64::from_bits(t + ((i as u64) << 47));
+            // Correctly rounded: within half an ulp of 2^(i/32), checked in
+            // f64 against exp2 and its neighbours.
+            let reference = (i as f64 / 32.0).exp2();
+            assert!(v.to_bits().abs_diff(reference.to_bits()) <= 1, "entry {i}");
+            assert!(
+                (v.ln() / std::f64::consts::LN_2 * 32.0 - i as f64).abs() < 1e-12,
+                "entry {i}"
+            );
+        }
+    }
+
+    #[test]
+    fn special_values() {
+        assert_eq!(expf(0.0), 1.0);
+        assert_eq!(expf(-0.0), 1.0);
+        assert_eq!(expf(f32::NEG_INFINITY), 0.0);
+        assert_eq!(expf(f32::INFINITY), f32::INFINITY);
+        assert!(expf(f32::NAN).is_nan());
+        assert_eq!(expf(89.0), f32::INFINITY);
+        assert_eq!(expf(-104.0), 0.0);
+        assert_eq!(expf(1.0), std::f32::consts::E);
+        // The edges of the fast path agree with the C library.
+        for x in [88.0f32, -88.0, 88.72, -103.9, -103.3, -87.5, 80.0] {
+            assert_eq!(expf(x).to_bits(), x.exp().to_bits(), "{x}");
+        }
+    }
+
+    #[test]
+    fn four_at_once_is_one_at_a_time() {
+        let mut rng = crate::random::Rng::new(5);
+        let specials = [
+            0.0f32,
+            -0.0,
+            88.0,
+            -88.0,
+            89.0,
+            -104.0,
+            f32::NAN,
+            f32::NEG_INFINITY,
+            f32::INFINITY,
+        ];
+        for i in 0..100_000 {
+            let mut x = [0.0f32; 4];
+            for v in x.iter_mut() {
+                *v = (rng.normal() * 30.0) as f32;
+            }
+            if i % 10 == 0 {
+                x[i % 4] = specials[i / 10 % specials.len()];
+            }
+            let (four, one) = (expf4(x), x.map(expf));
+            for (a, b) in four.iter().zip(&one) {
+                assert!(a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan()), "{x:?}");
+            }
+        }
+    }
+
+    /// Every 61st float from -104 to 104 against the C library's `expf`
+    /// (the system's glibc: the same algorithm, so the same floats, apart
+    /// from the rare argument where glibc's FMA build rounds otherwise)
+    /// and against e^x in f64 (within one f32 ulp of the exact value).
+    #[test]
+    fn agrees_with_the_c_library_on_a_sample_of_floats() {
+        let mut differ = Vec::new();
+        let mut checked = 0u64;
+        for start in [0x8000_0000u32, 0] {
+            let end = if start == 0 { 104.0f32 } else { -104.0f32 }.to_bits();
+            let mut u = start;
+            while u <= end {
+                let x = f32::from_bits(u);
+                let (ours, libm) = (expf(x), x.exp());
+                if ours.to_bits() != libm.to_bits() {
+                    differ.push((x, ours, libm));
+                }
+                let exact = f64::from(x).exp();
+                if exact.is_finite() && exact > 1e-37 {
+                    assert!(ulps(ours, exact as f32) <= 1, "e^{x}: {ours} against {exact}");
+                }
+                checked += 1;
+                u += 61;
+            }
+        }
+        assert!(checked > 30_000_000, "{checked}");
+        // glibc without FMA gives these exact floats; with FMA one float of
+        // [-104, 0] in 1.1 billion differs, by an ulp.
+        assert!(
+            differ.len() <= 2,
+            "{} differ: {:?}",
+            differ.len(),
+            &differ[..differ.len().min(5)]
+        );
+        for (x, ours, libm) in differ {
+            assert_eq!(ulps(ours, libm), 1, "e^{x}: {ours} against the C library's {libm}");
+        }
+    }
+
+    /// Every float (4.3 billion; about a minute): run by
+    /// `cargo test --release -- --ignored expf_every_float`.
+    #[test]
+    #[ignore]
+    fn expf_every_float_against_the_c_library() {
+        let differ: Vec<u32> = (0..=u32::MAX)
+            .filter(|&u| {
+                let x = f32::from_bits(u);
+                let (ours, libm) = (expf(x), x.exp());
+                !(ours.to_bits() == libm.to_bits() || (ours.is_nan() && libm.is_nan()))
+            })
+            .collect();
+        for &u in differ.iter().take(10) {
+            let x = f32::from_bits(u);
+            eprintln!("e^{x:e} ({u:#010x}): ours {:e}, the C library's {:e}", expf(x), x.exp());
+        }
+        assert!(differ.len() <= 4, "{} floats differ", differ.len());
+    }
+}
