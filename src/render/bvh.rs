@@ -8,7 +8,7 @@
 
 use std::time::Duration;
 
-use glam::Vec3A;
+use glam::{Vec3, Vec3A};
 use obvhs::aabb::Aabb;
 use obvhs::bvh2::builder::build_bvh2;
 use obvhs::triangle::Triangle;
@@ -47,24 +47,28 @@ pub struct FlatNode {
     pub index: u32,
 }
 
-/// A triangle prepared for Möller–Trumbore: v0, e1 = v1 - v0, e2 = v2 - v0.
+/// A triangle prepared for Möller–Trumbore: v0, e1 = v1 - v0, e2 = v2 - v0,
+/// packed in 36 bytes (not three 16-byte `Vec3A`s: 48), so a leaf's
+/// triangles span fewer cache lines; the arithmetic is in `Vec3A` as before.
 #[derive(Clone, Copy, Debug)]
 pub struct TriangleEdges {
     /// The first vertex.
-    pub v0: Vec3A,
+    pub v0: Vec3,
     /// v1 − v0.
-    pub e1: Vec3A,
+    pub e1: Vec3,
     /// v2 − v0.
-    pub e2: Vec3A,
+    pub e2: Vec3,
 }
+
+const _: () = assert!(std::mem::size_of::<TriangleEdges>() == 36);
 
 impl TriangleEdges {
     /// The edges of triangle `p`.
     pub fn new(p: &[Vec3A; 3]) -> TriangleEdges {
         TriangleEdges {
-            v0: p[0],
-            e1: p[1] - p[0],
-            e2: p[2] - p[0],
+            v0: p[0].into(),
+            e1: (p[1] - p[0]).into(),
+            e2: (p[2] - p[0]).into(),
         }
     }
 
@@ -74,23 +78,24 @@ impl TriangleEdges {
     /// triangle index), which makes the result independent of traversal order.
     #[inline(always)]
     pub fn intersect(&self, o: Vec3A, d: Vec3A, t_max: f32) -> f32 {
-        let p = d.cross(self.e2);
-        let det = self.e1.dot(p);
+        let (v0, e1, e2) = (Vec3A::from(self.v0), Vec3A::from(self.e1), Vec3A::from(self.e2));
+        let p = d.cross(e2);
+        let det = e1.dot(p);
         if det == 0.0 {
             return f32::INFINITY;
         }
         let inv_det = 1.0 / det;
-        let s = o - self.v0;
+        let s = o - v0;
         let u = s.dot(p) * inv_det;
         if !(0.0..=1.0).contains(&u) {
             return f32::INFINITY;
         }
-        let q = s.cross(self.e1);
+        let q = s.cross(e1);
         let v = d.dot(q) * inv_det;
         if v < 0.0 || u + v > 1.0 {
             return f32::INFINITY;
         }
-        let t = self.e2.dot(q) * inv_det;
+        let t = e2.dot(q) * inv_det;
         if t > 0.0 && t <= t_max { t } else { f32::INFINITY }
     }
 }

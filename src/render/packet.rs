@@ -1152,7 +1152,7 @@ mod tests {
             let eye = v() * 2.0 * scale;
             let p = Packet::new(0xff, |i| match i {
                 // In the triangle's plane: det is 0 or nearly.
-                0 => (corners[0] - tri.e1, tri.e1),
+                0 => (corners[0] - Vec3A::from(tri.e1), tri.e1.into()),
                 // Through a vertex, an edge's midpoint, the centroid.
                 1 | 2 => (eye, target[i - 1] - eye),
                 3 => (eye, (corners[0] + corners[1] + corners[2]) / 3.0 - eye),
