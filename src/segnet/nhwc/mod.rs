@@ -90,7 +90,9 @@ fn take_buffer(len: usize) -> Vec<f32> {
             .iter()
             .enumerate()
             .filter(|(_, b)| b.capacity() >= len)
-            .min_by_key(|(_, b)| b.capacity())
+            // One whose values already reach `len` first (no zeroing of a
+            // tail), then the smallest.
+            .min_by_key(|(_, b)| (b.len() < len, b.capacity()))
             .map(|(i, _)| i);
         best.map(|i| pool.swap_remove(i))
     };
