@@ -8,7 +8,7 @@
 //!
 //! | module | owns |
 //! | --- | --- |
-//! | [`random`], [`checksum`], [`expf`] | seeded randomness, SHA-256, e^x the same on every machine |
+//! | [`random`], [`checksum`], [`mathf`] | seeded randomness, SHA-256, e^x and ln x the same on every machine |
 //! | [`classes`] | the class table and the object categories behind it |
 //! | [`settings`] | configuration errors that name file and key; range checks |
 //! | [`colour`] | sRGB and linear colour |
@@ -41,11 +41,11 @@ pub mod colour;
 pub mod config;
 pub mod dataset;
 pub mod error;
-pub mod expf;
 pub mod frame;
 pub mod fusion;
 pub mod geometry;
 pub mod io;
+pub mod mathf;
 pub mod metrics;
 pub mod random;
 pub mod render;

@@ -16,6 +16,7 @@
 //! normalised after each frame (only the vertices the frame touched).
 
 use crate::classes::NUM_CLASSES;
+use crate::mathf::{expf, logf};
 
 /// Likelihoods are floored here before taking the log, so one-hot inputs
 /// with alpha = 0 or d = 0 never produce -inf or NaN.
@@ -266,8 +267,9 @@ pub fn ln_f32(x: f32) -> f32 {
 #[inline(always)]
 pub fn normalize(log_p: &mut [f32; NUM_CLASSES]) {
     let max = log_p.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-    let sum: f32 = log_p.iter().map(|&l| (l - max).exp()).sum();
-    let log_z = max + sum.ln();
+    // glibc's algorithms in Rust (crate::mathf): the same floats on any machine.
+    let sum: f32 = log_p.iter().map(|&l| expf(l - max)).sum();
+    let log_z = max + logf(sum);
     for l in log_p.iter_mut() {
         *l -= log_z;
     }
@@ -275,7 +277,7 @@ pub fn normalize(log_p: &mut [f32; NUM_CLASSES]) {
 
 /// Linear probabilities of a normalised log-distribution.
 pub fn probabilities(log_p: &[f32; NUM_CLASSES]) -> [f32; NUM_CLASSES] {
-    log_p.map(f32::exp)
+    log_p.map(expf)
 }
 
 /// Arg-max class (ties to the lowest id).

@@ -16,7 +16,7 @@ pub fn softmax(logits: &Tensor) -> Tensor {
                 let max = planes.iter().map(|k| k[p]).fold(f32::NEG_INFINITY, f32::max);
                 let mut sum = 0.0;
                 for k in planes.iter_mut() {
-                    let e = crate::expf::expf(k[p] - max);
+                    let e = crate::mathf::expf(k[p] - max);
                     k[p] = e;
                     sum += e;
                 }

@@ -270,14 +270,14 @@ impl Activations {
                 let mut sum = 0.0;
                 if let Ok(&four) = <&[f32; 4]>::try_from(v) {
                     // Four classes (the bundled networks'): the exps side by side.
-                    let e = crate::expf::expf4(four.map(|l| l - max));
+                    let e = crate::mathf::expf4(four.map(|l| l - max));
                     for (plane, &e) in planes.iter_mut().zip(&e) {
                         plane[x] = e;
                         sum += e;
                     }
                 } else {
                     for (plane, &l) in planes.iter_mut().zip(v) {
-                        let e = crate::expf::expf(l - max);
+                        let e = crate::mathf::expf(l - max);
                         plane[x] = e;
                         sum += e;
                     }

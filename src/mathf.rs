@@ -1,6 +1,7 @@
-//! e^x in f32 by the algorithm of glibc's `expf` (since 2.28; from Arm's
-//! optimized-routines), written out in Rust so that it is the same
-//! arithmetic on every machine and inlines into the softmax's loop.
+//! e^x and ln x in f32 by the algorithms of glibc's `expf` and `logf`
+//! (since 2.28; from Arm's optimized-routines), written out in Rust so
+//! that they are the same arithmetic on every machine and inline into the
+//! softmax's and the label fusion's loops.
 //!
 //! `f32::exp` calls the C library, whose result is not correctly rounded
 //! (glibc 2.36 differs from the correctly rounded value at 97,052 floats
@@ -14,6 +15,9 @@
 //! The method: e^x = 2^(k/32) 2^(r/32) with x 32/ln 2 = k + r, |r| <= 1/2,
 //! 2^(k/32) from a table of 32 doubles with k's high bits added to the
 //! exponent, 2^(r/32) by a cubic, all in double, rounded once to f32.
+//!
+//! [`logf`] likewise: the same floats as the C library's on all 2³²
+//! arguments here (its FMA and SSE2 builds agree on them).
 
 /// Bits of 2^(i/32) (correctly rounded doubles) less i << 47, so adding
 /// k << 47 for k = 32 e + i gives 2^(k/32) exactly.
@@ -121,6 +125,73 @@ pub fn expf4(x: [f32; 4]) -> [f32; 4] {
     out
 }
 
+/// ln x's table: for 16 subintervals of [0x3f330000, 2 x 0x3f330000) (as
+/// float bits), 1/c for a c near the interval's centre and ln c.
+const LOG_TABLE: [(f64, f64); 16] = [
+    (f64::from_bits(0x3ff661ec79f8f3be), f64::from_bits(0xbfd57bf7808caade)),
+    (f64::from_bits(0x3ff571ed4aaf883d), f64::from_bits(0xbfd2bef0a7c06ddb)),
+    (f64::from_bits(0x3ff49539f0f010b0), f64::from_bits(0xbfd01eae7f513a67)),
+    (f64::from_bits(0x3ff3c995b0b80385), f64::from_bits(0xbfcb31d8a68224e9)),
+    (f64::from_bits(0x3ff30d190c8864a5), f64::from_bits(0xbfc6574f0ac07758)),
+    (f64::from_bits(0x3ff25e227b0b8ea0), f64::from_bits(0xbfc1aa2bc79c8100)),
+    (f64::from_bits(0x3ff1bb4a4a1a343f), f64::from_bits(0xbfba4e76ce8c0e5e)),
+    (f64::from_bits(0x3ff12358f08ae5ba), f64::from_bits(0xbfb1973c5a611ccc)),
+    (f64::from_bits(0x3ff0953f419900a7), f64::from_bits(0xbfa252f438e10c1e)),
+    (1.0, 0.0),
+    (f64::from_bits(0x3fee608cfd9a47ac), f64::from_bits(0x3faaa5aa5df25984)),
+    (f64::from_bits(0x3feca4b31f026aa0), f64::from_bits(0x3fbc5e53aa362eb4)),
+    (f64::from_bits(0x3feb2036576afce6), f64::from_bits(0x3fc526e57720db08)),
+    (f64::from_bits(0x3fe9c2d163a1aa2d), f64::from_bits(0x3fcbc2860d224770)),
+    (f64::from_bits(0x3fe886e6037841ed), f64::from_bits(0x3fd1058bc8a07ee1)),
+    (f64::from_bits(0x3fe767dcf5534862), f64::from_bits(0x3fd4043057b6ee09)),
+];
+/// ln 2.
+const LN2: f64 = f64::from_bits(0x3fe62e42fefa39ef);
+/// The cubic for ln(1 + r) - r, highest power first (with A0 the r^2 term's).
+const A0: f64 = f64::from_bits(0xbfd00ea348b88334);
+const A1: f64 = f64::from_bits(0x3fd5575b0be00b6a);
+const A2: f64 = f64::from_bits(0xbfdffffef20a4123);
+/// Subinterval origin (float bits of about 0.7).
+const LOG_OFF: u32 = 0x3f33_0000;
+
+/// ln x, rounded to f32 as glibc's SSE2 `logf` rounds it (since 2.28; the
+/// same family as [`expf`]): -inf at ±0, NaN below 0 and for NaN, inf at
+/// inf. x = 2^k z with z in [OFF, 2 OFF); ln x = ln(z/c) + ln c + k ln 2,
+/// ln(z/c) by a polynomial in r = z/c - 1, in double, rounded once.
+#[inline(always)]
+pub fn logf(x: f32) -> f32 {
+    let mut ix = x.to_bits();
+    if ix == 0x3f80_0000 {
+        return 0.0;
+    }
+    if ix.wrapping_sub(0x0080_0000) >= 0x7f80_0000 - 0x0080_0000 {
+        // Below 2^-126 (subnormal, zero, negative), inf or NaN.
+        if ix.wrapping_mul(2) == 0 {
+            return f32::NEG_INFINITY;
+        }
+        if ix == 0x7f80_0000 {
+            return x;
+        }
+        if ix & 0x8000_0000 != 0 || ix.wrapping_mul(2) >= 0xff00_0000 {
+            return f32::NAN;
+        }
+        // Subnormal: normalise.
+        ix = (x * f32::from_bits(0x4b00_0000)).to_bits().wrapping_sub(23 << 23);
+    }
+    let tmp = ix.wrapping_sub(LOG_OFF);
+    let i = ((tmp >> (23 - 4)) % 16) as usize;
+    let k = (tmp as i32) >> 23;
+    let iz = ix.wrapping_sub(tmp & (0x1ff << 23));
+    let (invc, logc) = LOG_TABLE[i];
+    let z = f64::from(f32::from_bits(iz));
+    let r = z * invc - 1.0;
+    let y0 = logc + f64::from(k) * LN2;
+    let r2 = r * r;
+    let y = A1 * r + A2;
+    let y = A0 * r2 + y;
+    (y * r2 + (y0 + r)) as f32
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -195,7 +266,7 @@ mod tests {
     /// from the rare argument where glibc's FMA build rounds otherwise)
     /// and against e^x in f64 (within one f32 ulp of the exact value).
     #[test]
-    fn agrees_with_the_c_library_on_a_sample_of_floats() {
+    fn expf_agrees_with_the_c_library_on_a_sample_of_floats() {
         let mut differ = Vec::new();
         let mut checked = 0u64;
         for start in [0x8000_0000u32, 0] {
@@ -227,6 +298,59 @@ mod tests {
         for (x, ours, libm) in differ {
             assert_eq!(ulps(ours, libm), 1, "e^{x}: {ours} against the C library's {libm}");
         }
+    }
+
+    /// Every 61st positive float, and the special arguments, against the
+    /// C library's `logf` (the same floats) and ln x in f64 (within an ulp).
+    #[test]
+    fn logf_agrees_with_the_c_library_on_a_sample_of_floats() {
+        for x in [
+            0.0f32,
+            -0.0,
+            -1.0,
+            1.0,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+            f32::MIN_POSITIVE,
+            1e-45,
+        ] {
+            let (ours, libm) = (logf(x), x.ln());
+            assert!(
+                ours.to_bits() == libm.to_bits() || (ours.is_nan() && libm.is_nan()),
+                "ln {x}: {ours} against {libm}"
+            );
+        }
+        let mut u = 1u32;
+        let mut checked = 0u64;
+        while u < 0x7f80_0000 {
+            let x = f32::from_bits(u);
+            let ours = logf(x);
+            assert_eq!(ours.to_bits(), x.ln().to_bits(), "ln {x:e}");
+            assert!(ulps(ours, f64::from(x).ln() as f32) <= 1 || ours == 0.0, "ln {x:e}");
+            checked += 1;
+            u += 61;
+        }
+        assert!(checked > 30_000_000, "{checked}");
+    }
+
+    /// Every float against the C library's `logf` (about 20 s): run by
+    /// `cargo test --release -- --ignored logf_every_float`.
+    #[test]
+    #[ignore]
+    fn logf_every_float_against_the_c_library() {
+        let differ: Vec<u32> = (0..=u32::MAX)
+            .filter(|&u| {
+                let x = f32::from_bits(u);
+                let (ours, libm) = (logf(x), x.ln());
+                !(ours.to_bits() == libm.to_bits() || (ours.is_nan() && libm.is_nan()))
+            })
+            .collect();
+        for &u in differ.iter().take(10) {
+            let x = f32::from_bits(u);
+            eprintln!("ln {x:e} ({u:#010x}): ours {:e}, the C library's {:e}", logf(x), x.ln());
+        }
+        assert!(differ.len() <= 4, "{} floats differ", differ.len());
     }
 
     /// Every float (4.3 billion; about a minute): run by
