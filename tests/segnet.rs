@@ -344,6 +344,37 @@ fn shared_rgb_stem_gives_the_bits_of_a_whole_pass() {
     }
 }
 
+/// Inference that takes its inputs, and drops them once the first layers
+/// have read them, gives the bits of inference on borrowed inputs: on the
+/// bundled view network (two modules per stage, global context) and on
+/// one module per stage (the first module's other branch).
+#[test]
+fn owned_inputs_give_the_bits_of_borrowed_ones() {
+    use viewmap::segnet::nhwc::Activations;
+    let bundled = Model::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("models/view.vmnet")).unwrap();
+    let mut rng = Rng::new(33);
+    let mut random = |c: usize, h: usize, w: usize| {
+        Activations::from_nchw(&Tensor::from_vec(
+            1,
+            c,
+            h,
+            w,
+            (0..c * h * w).map(|_| rng.normal() as f32).collect(),
+        ))
+    };
+    for m in [bundled, model(small_arch(), Task::View, 4)] {
+        let s = m.network.arch.stride();
+        let (h, w) = (3 * s, 5 * s);
+        let (rgb, geo) = (random(3, h, w), random(2, h, w));
+        let borrowed = m.network.infer_nhwc(&rgb, &geo);
+        let other = m.network.infer_nhwc(&rgb, &random(2, h, w));
+        assert_ne!(borrowed.data, other.data, "the depth input must matter");
+        let owned = m.network.infer_nhwc_owned(rgb.clone(), geo.clone());
+        let bits = |a: &Activations| a.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&owned), bits(&borrowed));
+    }
+}
+
 /// The bundled weights are real: `viewmap label` without model flags labels
 /// a rendered test scene (instances the networks never saw) close to its
 /// ground truth.

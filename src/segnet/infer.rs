@@ -157,7 +157,7 @@ pub fn predict_batch(model: &Model, imgs: &[Input]) -> Vec<Vec<f32>> {
     let mut rgb = Activations::bordered(n, 3, ph, pw);
     let mut geo = Activations::bordered(n, 2, ph, pw);
     encode_windows(model, imgs, whole(pw, ph), Some(&mut rgb), Some(&mut geo));
-    model.network.infer_nhwc(&rgb, &geo).softmax_cropped(w, h)
+    model.network.infer_nhwc_owned(rgb, geo).softmax_cropped(w, h)
 }
 
 /// A view's size padded to a multiple of the network's stride.
@@ -217,7 +217,7 @@ pub fn predict_with_stem(model: &Model, stem: &RgbStem, geometry: &[f32]) -> Vec
         geometry,
     };
     encode_windows(model, &[img], whole(pw, ph), None, Some(&mut geo));
-    let logits = model.network.infer_nhwc_with_stem(&stem.features, &geo);
+    let logits = model.network.infer_nhwc_with_stem(&stem.features, geo);
     logits.softmax_cropped(w, h).pop().expect("one image")
 }
 

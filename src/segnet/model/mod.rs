@@ -20,6 +20,7 @@ use super::ops::{
 };
 use crate::random::Rng;
 use rayon::prelude::*;
+use std::borrow::Cow;
 
 mod arch;
 mod layers;
@@ -340,7 +341,21 @@ impl Network {
     pub fn infer_nhwc(&self, rgb: &Activations, geo: &Activations) -> Activations {
         self.check_input_size(rgb.h, rgb.w);
         let packed = self.packed_modules();
-        self.decode_nhwc(&packed.modules, RgbBranch::Image(rgb), geo)
+        self.decode_nhwc(
+            &packed.modules,
+            RgbBranch::Image(Cow::Borrowed(rgb)),
+            Cow::Borrowed(geo),
+        )
+    }
+
+    /// [`infer_nhwc`](Self::infer_nhwc), the same bits, taking the inputs:
+    /// they are dropped once the first layers have read them, so their
+    /// buffers serve the layers after (a cold pass faults in fewer fresh
+    /// pages).
+    pub fn infer_nhwc_owned(&self, rgb: Activations, geo: Activations) -> Activations {
+        self.check_input_size(rgb.h, rgb.w);
+        let packed = self.packed_modules();
+        self.decode_nhwc(&packed.modules, RgbBranch::Image(Cow::Owned(rgb)), Cow::Owned(geo))
     }
 
     /// The RGB branch's first stage, before the depth branch is added to
@@ -361,14 +376,14 @@ impl Network {
     /// ([`rgb_stem_nhwc`](Self::rgb_stem_nhwc)) instead of the image: the
     /// same bits (the stage's last convolution adds the depth branch as it
     /// stores, which is the same sum as adding it afterwards).
-    pub fn infer_nhwc_with_stem(&self, stem: &Activations, geo: &Activations) -> Activations {
+    pub fn infer_nhwc_with_stem(&self, stem: &Activations, geo: Activations) -> Activations {
         self.check_input_size(geo.h, geo.w);
         let packed = self.packed_modules();
-        self.decode_nhwc(&packed.modules, RgbBranch::Stem(stem), geo)
+        self.decode_nhwc(&packed.modules, RgbBranch::Stem(stem), Cow::Owned(geo))
     }
 
     /// The encoder, the global context and the decoder, to logits.
-    fn decode_nhwc(&self, modules: &[Conv3x3], rgb: RgbBranch, geo: &Activations) -> Activations {
+    fn decode_nhwc(&self, modules: &[Conv3x3], rgb: RgbBranch, geo: Cow<Activations>) -> Activations {
         let (mut y, skips) = self.encode_nhwc(modules, rgb, geo);
         if let Some(g) = &self.context {
             let shift = g.shifts(&y.channel_means(), y.n);
@@ -426,23 +441,29 @@ impl Network {
     }
 
     /// [`encode`](Self::encode) on NHWC activations.
-    fn encode_nhwc(&self, modules: &[Conv3x3], rgb: RgbBranch, geo: &Activations) -> (Activations, Vec<Activations>) {
+    fn encode_nhwc(
+        &self,
+        modules: &[Conv3x3],
+        rgb: RgbBranch,
+        geo: Cow<Activations>,
+    ) -> (Activations, Vec<Activations>) {
         let module = |branch, s, j| &modules[self.encoder_index(branch, s, j)];
+        let stem = matches!(rgb, RgbBranch::Stem(_));
         let mut skips = Vec::new();
         let last = self.arch.convs_per_stage - 1;
         // Stage 0's first modules read the inputs.
         let (mut x_geo, mut x_rgb) = match rgb {
             RgbBranch::Image(rgb) if last == 0 => {
-                let x_geo = module(1, 0, 0).apply(geo);
-                let x_rgb = module(0, 0, 0).apply_add(rgb, &x_geo);
+                let x_geo = module(1, 0, 0).apply(&geo);
+                let x_rgb = module(0, 0, 0).apply_add(&rgb, &x_geo);
                 (x_geo, x_rgb)
             }
             // The branches are independent until their sum: run side by
             // side, each fills the other's idle ends of a layer.
-            RgbBranch::Image(rgb) => rayon::join(|| module(1, 0, 0).apply(geo), || module(0, 0, 0).apply(rgb)),
+            RgbBranch::Image(rgb) => rayon::join(|| module(1, 0, 0).apply(&geo), || module(0, 0, 0).apply(&rgb)),
             RgbBranch::Stem(stem) => {
                 // The rest of stage 0's depth branch, then its sum.
-                let mut x_geo = module(1, 0, 0).apply(geo);
+                let mut x_geo = module(1, 0, 0).apply(&geo);
                 for j in 1..=last {
                     x_geo = module(1, 0, j).apply(&x_geo);
                 }
@@ -456,7 +477,8 @@ impl Network {
                 (x_geo, x)
             }
         };
-        let stem = matches!(rgb, RgbBranch::Stem(_));
+        // The inputs are read: owned ones give their buffers back to the pool.
+        drop(geo);
         for s in 0..self.arch.stages() {
             // Stage 0 starts at its second modules, or after it, from a stem.
             let first = match (s, stem) {
@@ -555,10 +577,9 @@ fn push_module(out: &mut Vec<(String, Vec<f32>)>, p: &str, m: &ConvModule) {
 }
 
 /// Where the NHWC encoder's RGB branch starts.
-#[derive(Clone, Copy)]
 enum RgbBranch<'a> {
-    /// The encoded colour image.
-    Image(&'a Activations),
+    /// The encoded colour image (owned: dropped once read).
+    Image(Cow<'a, Activations>),
     /// The branch's first stage, computed already ([`Network::rgb_stem_nhwc`]).
     Stem(&'a Activations),
 }
