@@ -334,41 +334,44 @@ mod tests {
         assert!(checked > 30_000_000, "{checked}");
     }
 
+    /// The floats (as bits) where `ours` and the C library's `libm` give
+    /// other results (NaN matching NaN), all 2³² of them, the first few
+    /// printed.
+    fn differing_floats(name: &str, ours: fn(f32) -> f32, libm: fn(f32) -> f32) -> Vec<u32> {
+        let differ: Vec<u32> = (0..=u32::MAX)
+            .filter(|&u| {
+                let x = f32::from_bits(u);
+                let (a, b) = (ours(x), libm(x));
+                !(a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan()))
+            })
+            .collect();
+        for &u in differ.iter().take(10) {
+            let x = f32::from_bits(u);
+            eprintln!(
+                "{name}({x:e}) ({u:#010x}): ours {:e}, the C library's {:e}",
+                ours(x),
+                libm(x)
+            );
+        }
+        differ
+    }
+
     /// Every float against the C library's `logf` (about 20 s): run by
-    /// `cargo test --release -- --ignored logf_every_float`.
+    /// `cargo test --release -- --ignored logf_every_float`. None differ.
     #[test]
     #[ignore]
     fn logf_every_float_against_the_c_library() {
-        let differ: Vec<u32> = (0..=u32::MAX)
-            .filter(|&u| {
-                let x = f32::from_bits(u);
-                let (ours, libm) = (logf(x), x.ln());
-                !(ours.to_bits() == libm.to_bits() || (ours.is_nan() && libm.is_nan()))
-            })
-            .collect();
-        for &u in differ.iter().take(10) {
-            let x = f32::from_bits(u);
-            eprintln!("ln {x:e} ({u:#010x}): ours {:e}, the C library's {:e}", logf(x), x.ln());
-        }
+        let differ = differing_floats("ln", logf, f32::ln);
         assert!(differ.len() <= 4, "{} floats differ", differ.len());
     }
 
-    /// Every float (4.3 billion; about a minute): run by
-    /// `cargo test --release -- --ignored expf_every_float`.
+    /// Every float against the C library's `expf` (about 20 s): run by
+    /// `cargo test --release -- --ignored expf_every_float`. 2 differ
+    /// (glibc's FMA build).
     #[test]
     #[ignore]
     fn expf_every_float_against_the_c_library() {
-        let differ: Vec<u32> = (0..=u32::MAX)
-            .filter(|&u| {
-                let x = f32::from_bits(u);
-                let (ours, libm) = (expf(x), x.exp());
-                !(ours.to_bits() == libm.to_bits() || (ours.is_nan() && libm.is_nan()))
-            })
-            .collect();
-        for &u in differ.iter().take(10) {
-            let x = f32::from_bits(u);
-            eprintln!("e^{x:e} ({u:#010x}): ours {:e}, the C library's {:e}", expf(x), x.exp());
-        }
+        let differ = differing_floats("exp", expf, f32::exp);
         assert!(differ.len() <= 4, "{} floats differ", differ.len());
     }
 }
