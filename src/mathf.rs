@@ -72,12 +72,18 @@ fn abs_top12(x: f32) -> u32 {
     (x.to_bits() >> 20) & 0x7ff
 }
 
+/// Whether [`expf`] must look at `x` before the table: |x| >= 88, or NaN.
+#[inline(always)]
+fn exp_needs_checks(x: f32) -> bool {
+    abs_top12(x) >= abs_top12(88.0)
+}
+
 /// e^x, rounded to f32 as glibc's SSE2 `expf` rounds it: 0 below
 /// ln 2^-150, infinity above ln 2^128, NaN for NaN.
 #[inline(always)]
 pub fn expf(x: f32) -> f32 {
-    if abs_top12(x) >= abs_top12(88.0) {
-        // |x| >= 88, or NaN: the rare arguments, outside the fast path.
+    if exp_needs_checks(x) {
+        // The rare arguments, outside the fast path.
         if x == f32::NEG_INFINITY {
             return 0.0;
         }
@@ -96,7 +102,8 @@ pub fn expf(x: f32) -> f32 {
     reduced(x)
 }
 
-/// [`expf`] for |x| < 88: the table and the cubic.
+/// [`expf`] of any argument but infinities, NaN and those that overflow
+/// or underflow: the table and the cubic.
 #[inline(always)]
 fn reduced(x: f32) -> f32 {
     let z = INV_LN2_32 * f64::from(x);
@@ -115,14 +122,11 @@ fn reduced(x: f32) -> f32 {
 /// vectorises, when all four are in the common range (|x| < 88).
 #[inline(always)]
 pub fn expf4(x: [f32; 4]) -> [f32; 4] {
-    if x.iter().any(|&v| abs_top12(v) >= abs_top12(88.0)) {
-        return x.map(expf);
+    if x.iter().copied().any(exp_needs_checks) {
+        x.map(expf)
+    } else {
+        x.map(reduced)
     }
-    let mut out = [0.0f32; 4];
-    for (o, &v) in out.iter_mut().zip(&x) {
-        *o = reduced(v);
-    }
-    out
 }
 
 /// ln x's table: for 16 subintervals of [0x3f330000, 2 x 0x3f330000) (as

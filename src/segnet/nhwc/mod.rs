@@ -682,6 +682,7 @@ mod tests {
             }
         }
     }
+
     #[test]
     fn fused_residuals_are_the_separate_sum_bit_for_bit() {
         let mut rng = Rng::new(21);
