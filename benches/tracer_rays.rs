@@ -10,13 +10,14 @@
 //! ShapeNet-sized mesh count).
 //!
 //! `cargo bench --bench tracer_rays -- trace DIR [--binary | --wide |
-//! --sixteen]` traces those rays with our CPU tracer (closest hits, then
+//! --sixteen] [--reps N]` traces those rays with our CPU tracer (closest hits, then
 //! shadow any-hits, rayon over tiles; by default as 8-ray packets, each
 //! half of a 4x4 tile or eight consecutive shadow rays; `--sixteen`: 16-ray
 //! packets, a whole tile or sixteen shadow rays, where the CPU has
 //! AVX-512F, as the renderer does there) and
-//! prints milliseconds, rays per second and hit counts; it rebuilds the
-//! scene from the same seed rather than reading the triangles.
+//! prints milliseconds (the best of `--reps N` passes, 5 by default), rays
+//! per second and hit counts; it rebuilds the scene from the same seed
+//! rather than reading the triangles.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -414,13 +415,13 @@ fn main() {
             subdivide,
             traversal,
             flag("--sixteen").is_some(),
-            5,
+            flag("--reps").map_or(5, |i| args[i + 1].parse().expect("--reps N")),
         ),
         // `cargo bench` with no arguments runs every bench: nothing to do here.
         (None, _) => println!("tracer_rays: dump DIR | trace DIR (see tools/embree/compare.sh)"),
         _ => {
             eprintln!(
-                "usage: tracer_rays dump DIR [--subdivide N] | trace DIR [--subdivide N] [--binary | --wide | --sixteen]"
+                "usage: tracer_rays dump DIR [--subdivide N] | trace DIR [--subdivide N] [--binary | --wide | --sixteen] [--reps N]"
             );
             std::process::exit(2);
         }

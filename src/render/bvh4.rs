@@ -264,6 +264,15 @@ impl Bvh4 {
         )
     }
 
+    /// The four child boxes of wide node `node`, structure of arrays:
+    /// `[min_x, min_y, min_z, max_x, max_y, max_z]`, each 16-byte aligned
+    /// (lanes outside [`Bvh4::valid_lanes`] hold zeros).
+    #[inline(always)]
+    pub fn child_boxes(&self, node: usize) -> [&[f32; 4]; 6] {
+        let n = &self.nodes[node];
+        [&n.min_x, &n.min_y, &n.min_z, &n.max_x, &n.max_y, &n.max_z]
+    }
+
     /// Child `lane` of wide node `node`: (wide node index, 0) for an inner
     /// child, (first triangle, count) for a leaf.
     #[inline(always)]

@@ -5,7 +5,8 @@
 //! - [`bvh`]: the flattened obvhs BVH and our traversal (CPU and GPU layout).
 //! - [`bvh4`]: the same tree collapsed 4-wide, the CPU tracer's default.
 //! - [`packet`]: eight rays at a time through the wide tree (views, maps, shadows);
-//!   [`packet16`]: sixteen primary rays at a time where the CPU has AVX-512F.
+//!   [`packet16`]: sixteen primary rays at a time where the CPU has AVX-512F;
+//!   [`packet_bounds`]: both skip the boxes a whole packet misses.
 //! - [`CpuTracer`]: the reference tracer (BVH + analytic table + rayon).
 //! - [`gpu`]: the wgpu compute tracer (`shaders/trace.wgsl`, and
 //!   `shaders/path.wgsl` for the path integrator), same outputs.
@@ -37,6 +38,7 @@ pub mod light;
 pub mod math;
 pub mod packet;
 pub mod packet16;
+pub mod packet_bounds;
 pub mod sensor;
 pub mod shade;
 pub mod stereo;

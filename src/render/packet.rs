@@ -18,6 +18,7 @@ use glam::Vec3A;
 
 use super::bvh::TriangleEdges;
 use super::bvh4::Bvh4;
+use super::packet_bounds::PacketBounds;
 
 /// Rays per packet.
 pub const LANES: usize = 8;
@@ -383,29 +384,36 @@ pub(crate) fn insert_farthest_first(order: &mut [(u32, u32, f32); 4], hits: usiz
 }
 
 /// Fetches child `child` of wide node `node` ahead of its pop: its node,
-/// or its leaf's first triangle (the nearest child pops next; the others
-/// wait, which is when this pays).
+/// or every cache line of its leaf's triangles (the nearest child pops
+/// next; the others wait, which is when this pays).
 #[inline(always)]
 pub(crate) fn prefetch_child(bvh: &Bvh4, tris: &[TriangleEdges], node: usize, child: usize) {
     let (index, count) = bvh.child(node, child);
     if count == 0 {
         bvh.prefetch(index as usize);
-    } else if let Some(tri) = tris.get(index as usize) {
-        prefetch(tri);
+    } else if let Some(leaf) = tris.get(index as usize..(index + count) as usize) {
+        // Every cache line the leaf's triangles touch.
+        let start = leaf.as_ptr() as usize;
+        let end = start + std::mem::size_of_val(leaf);
+        let mut line = start & !63;
+        while line < end {
+            prefetch_address(line);
+            line += 64;
+        }
     }
 }
 
-/// Asks the CPU to fetch the cache line at `x` ahead of its use (a hint;
-/// no effect on any result).
+/// Asks the CPU to fetch the cache line at `address` ahead of its use (a
+/// hint: any address, never a fault, no effect on any result).
 #[inline(always)]
-pub(crate) fn prefetch<T>(x: &T) {
+pub(crate) fn prefetch_address(address: usize) {
     #[cfg(target_arch = "x86_64")]
     // SAFETY: prefetching never faults.
     unsafe {
-        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>((x as *const T).cast());
+        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(address as *const i8);
     }
     #[cfg(not(target_arch = "x86_64"))]
-    let _ = x;
+    let _ = address;
 }
 
 /// Lanes where `a[i] <= b[i]`.
@@ -496,14 +504,17 @@ pub unsafe fn closest<const AVX: bool>(
     if bvh.node_count() == 0 || p.active == 0 {
         return (best_t, best);
     }
+    let bounds = packet_bounds::<AVX>(p);
+    let mut far_max = largest_limit::<AVX>(&best_t, p.active);
     let mut stack = [const { MaybeUninit::<Entry>::uninit() }; STACK_SIZE];
     let mut sp = 0usize;
     let mut node = 0usize;
     let mut rays = p.active;
     loop {
-        // Test the node's children; push those entered, farthest first (by
-        // the first ray's entry) so the nearest pops first.
-        let valid = bvh.valid_lanes(node);
+        // Test the node's children the packet may enter; push those
+        // entered, farthest first (by the first ray's entry) so the
+        // nearest pops first.
+        let valid = bvh.valid_lanes(node) & bounds.enters(bvh, node, far_max);
         let mut order = [(0u32, 0u32, 0f32); 4];
         let mut hits = 0;
         let first = rays.trailing_zeros() as usize;
@@ -572,8 +583,85 @@ pub unsafe fn closest<const AVX: bool>(
                     best[r] = i;
                 }
             }
+            far_max = largest_limit::<AVX>(&best_t, p.active);
         }
     }
+}
+
+/// The packet's bounds for [`PacketBounds::enters`].
+#[inline(always)]
+fn packet_bounds<const AVX: bool>(p: &Packet) -> PacketBounds {
+    #[cfg(target_arch = "x86_64")]
+    if AVX {
+        use std::arch::x86_64::*;
+        // SAFETY: `AVX` is only set by callers compiled with AVX2; loads of
+        // the packet's [f32; 8] arrays.
+        unsafe {
+            let lanes = lane_mask_avx(p.active);
+            let (inf, neg) = (_mm256_set1_ps(f32::INFINITY), _mm256_set1_ps(f32::NEG_INFINITY));
+            let range = |v: &[[f32; LANES]; 3]| {
+                let mut lo = [0f32; 3];
+                let mut hi = [0f32; 3];
+                for a in 0..3 {
+                    let x = _mm256_loadu_ps(v[a].as_ptr());
+                    lo[a] = horizontal_min_avx(_mm256_blendv_ps(inf, x, lanes));
+                    hi[a] = horizontal_max_avx(_mm256_blendv_ps(neg, x, lanes));
+                }
+                (lo, hi)
+            };
+            let (o_lo, o_hi) = range(&p.o);
+            let (inv_lo, inv_hi) = range(&p.inv);
+            return PacketBounds::from_ranges(p.active != 0, o_lo, o_hi, inv_lo, inv_hi);
+        }
+    }
+    PacketBounds::of_lanes(&p.o, &p.inv, p.active)
+}
+
+/// The smallest of a register's eight lanes (no NaN among them).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn horizontal_min_avx(x: std::arch::x86_64::__m256) -> f32 {
+    use std::arch::x86_64::*;
+    let m = _mm_min_ps(_mm256_castps256_ps128(x), _mm256_extractf128_ps::<1>(x));
+    let m = _mm_min_ps(m, _mm_movehl_ps(m, m));
+    _mm_cvtss_f32(_mm_min_ss(m, _mm_shuffle_ps::<1>(m, m)))
+}
+
+/// The largest of a register's eight lanes (no NaN among them).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn horizontal_max_avx(x: std::arch::x86_64::__m256) -> f32 {
+    use std::arch::x86_64::*;
+    let m = _mm_max_ps(_mm256_castps256_ps128(x), _mm256_extractf128_ps::<1>(x));
+    let m = _mm_max_ps(m, _mm_movehl_ps(m, m));
+    _mm_cvtss_f32(_mm_max_ss(m, _mm_shuffle_ps::<1>(m, m)))
+}
+
+/// The largest of the limits of the lanes of `active`.
+#[inline(always)]
+fn largest_limit<const AVX: bool>(t: &[f32; LANES], active: u32) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    if AVX {
+        use std::arch::x86_64::*;
+        // SAFETY: as in `packet_bounds`.
+        unsafe {
+            let x = _mm256_loadu_ps(t.as_ptr());
+            return horizontal_max_avx(_mm256_blendv_ps(
+                _mm256_set1_ps(f32::NEG_INFINITY),
+                x,
+                lane_mask_avx(active),
+            ));
+        }
+    }
+    let mut m = f32::NEG_INFINITY;
+    for (i, &x) in t.iter().enumerate() {
+        if active & (1 << i) != 0 {
+            m = m.max(x);
+        }
+    }
+    m
 }
 
 /// The interval of ray `r` in a box: the arithmetic of `bvh::box_interval`
@@ -862,10 +950,12 @@ unsafe fn intersect8_avx(tri: &TriangleEdges, p: &Packet, t_max: &[f32; LANES], 
 #[inline(always)]
 pub unsafe fn any_hit<const AVX: bool>(bvh: &Bvh4, tris: &[TriangleEdges], p: &Packet, t_max: f32) -> u32 {
     let limit = [t_max; LANES];
+    let bounds = packet_bounds::<AVX>(p);
     any_hit_lanes(
         bvh,
         tris,
         p.active,
+        |node| bounds.enters(bvh, node, t_max),
         |node, lane| slab8::<AVX>(bvh, node, lane, p, &limit).0,
         // SAFETY: `AVX` as the caller guarantees.
         |tri| lanes_lt(&unsafe { intersect8::<AVX>(tri, p, &limit) }, &limit),
@@ -883,6 +973,7 @@ pub(crate) fn any_hit_lanes(
     bvh: &Bvh4,
     tris: &[TriangleEdges],
     active: u32,
+    mut cull: impl FnMut(usize) -> u32,
     mut enter: impl FnMut(usize, usize) -> u32,
     mut hit: impl FnMut(&TriangleEdges) -> u32,
 ) -> u32 {
@@ -902,7 +993,7 @@ pub(crate) fn any_hit_lanes(
             continue;
         }
         let node = node as usize;
-        let valid = bvh.valid_lanes(node);
+        let valid = bvh.valid_lanes(node) & cull(node);
         for lane in 0..4 {
             if valid & (1 << lane) == 0 {
                 continue;

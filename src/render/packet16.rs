@@ -21,6 +21,7 @@
 use super::bvh::TriangleEdges;
 use super::bvh4::Bvh4;
 use super::packet::{LANES, Packet, any_hit_lanes, insert_farthest_first, prefetch_child};
+use super::packet_bounds::PacketBounds;
 
 /// Rays per 16-ray packet.
 pub const LANES16: usize = 2 * LANES;
@@ -178,6 +179,23 @@ fn intersect16(tri: &TriangleEdges, r: &Rays16, t_max: __m512) -> __m512 {
     _mm512_mask_blend_ps(ok, _mm512_set1_ps(f32::INFINITY), t)
 }
 
+/// The packet's bounds for [`PacketBounds::enters`]: the ranges of its
+/// active rays' origins and inverse directions.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+fn packet_bounds(r: &Rays16) -> PacketBounds {
+    let m = r.active as u16;
+    let range = |v: &[__m512; 3], f: fn(__mmask16, __m512) -> f32| [f(m, v[0]), f(m, v[1]), f(m, v[2])];
+    PacketBounds::from_ranges(
+        m != 0,
+        range(&r.o, _mm512_mask_reduce_min_ps),
+        range(&r.o, _mm512_mask_reduce_max_ps),
+        range(&r.inv, _mm512_mask_reduce_min_ps),
+        range(&r.inv, _mm512_mask_reduce_max_ps),
+    )
+}
+
 /// Closest hits of the sixteen rays of `lo` (lanes 0..8) and `hi` (lanes
 /// 8..16): per lane `(t, triangle)`, `(t_max, u32::MAX)` where the ray hits
 /// nothing before its `t_max` — per half exactly what
@@ -225,6 +243,8 @@ pub unsafe fn closest16(
         return result(best_t, best);
     }
     let inf = _mm512_set1_ps(f32::INFINITY);
+    let bounds = packet_bounds(&r);
+    let mut far_max = _mm512_mask_reduce_max_ps(r.active as u16, best_t);
     let mut stack = [const { MaybeUninit::<Entry>::uninit() }; STACK_SIZE];
     let mut sp = 0usize;
     let mut node = 0usize;
@@ -232,7 +252,7 @@ pub unsafe fn closest16(
     loop {
         // Test the node's children; push those entered, farthest first (by
         // the first ray's entry) so the nearest pops first.
-        let valid = bvh.valid_lanes(node);
+        let valid = bvh.valid_lanes(node) & bounds.enters(bvh, node, far_max);
         let mut order = [(0u32, 0u32, 0f32); 4];
         let mut nears = [_mm512_setzero_ps(); 4];
         let mut hits = 0;
@@ -248,7 +268,7 @@ pub unsafe fn closest16(
                 continue;
             }
             nears[child] = n;
-            let key = split(n)[first / LANES][first % LANES];
+            let key = _mm512_cvtss_f32(_mm512_permutexvar_ps(_mm512_set1_epi32(first as i32), n));
             insert_farthest_first(&mut order, hits, (child as u32, mask, key));
             hits += 1;
         }
@@ -283,6 +303,7 @@ pub unsafe fn closest16(
             let (min, max) = bvh.child_box(e.node as usize, e.lane as usize);
             let (near, far) = slab16(min, max, &r, inf);
             let live = live as u16;
+            let mut taken = 0;
             for i in child..child + count {
                 let t = intersect16(&tris[i as usize], &r, best_t);
                 // `packet::hit_lanes`' rule: inside the leaf's interval, and
@@ -297,6 +318,10 @@ pub unsafe fn closest16(
                 let take = (closer | (tied & smaller)) & inside & live;
                 best_t = _mm512_mask_blend_ps(take, best_t, t);
                 best = _mm512_mask_blend_epi32(take, best, index);
+                taken |= take;
+            }
+            if taken != 0 {
+                far_max = _mm512_mask_reduce_max_ps(r.active as u16, best_t);
             }
         }
     }
@@ -313,10 +338,12 @@ pub unsafe fn closest16(
 pub unsafe fn any_hit16(bvh: &Bvh4, tris: &[TriangleEdges], lo: &Packet, hi: &Packet, t_max: f32) -> [u32; 2] {
     let r = rays16(lo, hi);
     let limit = _mm512_set1_ps(t_max);
+    let bounds = packet_bounds(&r);
     let blocked = any_hit_lanes(
         bvh,
         tris,
         r.active,
+        |node| bounds.enters(bvh, node, t_max),
         |node, lane| {
             let (min, max) = bvh.child_box(node, lane);
             let (n, f) = slab16(min, max, &r, limit);
