@@ -384,36 +384,29 @@ pub(crate) fn insert_farthest_first(order: &mut [(u32, u32, f32); 4], hits: usiz
 }
 
 /// Fetches child `child` of wide node `node` ahead of its pop: its node,
-/// or every cache line of its leaf's triangles (the nearest child pops
-/// next; the others wait, which is when this pays).
+/// or its leaf's first triangle (the nearest child pops next; the others
+/// wait, which is when this pays).
 #[inline(always)]
 pub(crate) fn prefetch_child(bvh: &Bvh4, tris: &[TriangleEdges], node: usize, child: usize) {
     let (index, count) = bvh.child(node, child);
     if count == 0 {
         bvh.prefetch(index as usize);
-    } else if let Some(leaf) = tris.get(index as usize..(index + count) as usize) {
-        // Every cache line the leaf's triangles touch.
-        let start = leaf.as_ptr() as usize;
-        let end = start + std::mem::size_of_val(leaf);
-        let mut line = start & !63;
-        while line < end {
-            prefetch_address(line);
-            line += 64;
-        }
+    } else if let Some(tri) = tris.get(index as usize) {
+        prefetch(tri);
     }
 }
 
-/// Asks the CPU to fetch the cache line at `address` ahead of its use (a
-/// hint: any address, never a fault, no effect on any result).
+/// Asks the CPU to fetch the cache line at `x` ahead of its use (a hint;
+/// no effect on any result).
 #[inline(always)]
-pub(crate) fn prefetch_address(address: usize) {
+pub(crate) fn prefetch<T>(x: &T) {
     #[cfg(target_arch = "x86_64")]
     // SAFETY: prefetching never faults.
     unsafe {
-        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(address as *const i8);
+        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>((x as *const T).cast());
     }
     #[cfg(not(target_arch = "x86_64"))]
-    let _ = address;
+    let _ = x;
 }
 
 /// Lanes where `a[i] <= b[i]`.
