@@ -1,7 +1,9 @@
 //! Packets of eight rays traced together through the 4-wide BVH: each
-//! node's four boxes are tested against all eight rays (eight lanes per
-//! box, which the compiler turns into 256-bit operations in the tracer's
-//! AVX2 build), so neighbouring pixels share node fetches and box tests;
+//! node's four boxes are first tested against the packet's bounds
+//! ([`PacketBounds`], which drops the boxes no ray enters), then those left
+//! against all eight rays (eight lanes per box, which the compiler turns
+//! into 256-bit operations in the tracer's AVX2 build), so neighbouring
+//! pixels share node fetches and box tests;
 //! in a leaf, each triangle is tested against all the live rays at once
 //! ([`intersect8`]).
 //!

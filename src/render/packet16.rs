@@ -8,7 +8,10 @@
 //! the same for both widths, `cargo bench --bench segnet`), but it is one
 //! instruction, so a node's box tests, a leaf's triangle tests and the
 //! traversal's bookkeeping (stack, ordering, masks) serve sixteen rays for
-//! the cost in instructions of eight.
+//! the cost in instructions of eight. As in [`packet`](super::packet), a
+//! node's boxes are first tested against the packet's bounds
+//! ([`PacketBounds`]), and only those some ray may enter get the per-ray
+//! tests.
 //!
 //! Every ray's answer is [`packet::closest`]'s (or [`packet::any_hit`]'s),
 //! bit for bit: per lane the same slab arithmetic, the same Möller–Trumbore
