@@ -59,6 +59,12 @@ impl PacketBounds {
             inv_hi,
         };
         for a in 0..3 {
+            // A NaN among the ends (a reduction may pass one on from a ray
+            // with a NaN origin, which enters no box itself) would reject
+            // every box, so it turns the test off.
+            if o_lo[a].is_nan() || o_hi[a].is_nan() {
+                b.usable = false;
+            }
             if inv_lo[a] > 0.0 {
                 // Entry at the min plane, `min - o` smallest at the largest
                 // origin; exit at the max plane, `max - o` largest at the
@@ -305,16 +311,21 @@ mod tests {
         assert!(rejected * 2 > tested, "only {rejected} of {tested} boxes rejected");
     }
 
-    /// Directions that straddle an axis plane turn the test off.
+    /// Directions that straddle an axis plane turn the test off, and so
+    /// does a NaN among the ranges' ends.
     #[test]
-    fn mixed_signs_pass_every_box() {
+    fn mixed_signs_and_nan_pass_every_box() {
         let soup = random_soup(&mut Rng::new(3), 200);
         let wide = Bvh4::from_binary(&FlatBvh::build(&soup));
         let o = [[0.5f32; 2], [0.5; 2], [5.0; 2]];
         let inv = [[1.0f32, -1.0], [1.0; 2], [-1.0; 2]];
-        let bounds = PacketBounds::of_lanes(&o, &inv, 0b11);
+        let mixed = PacketBounds::of_lanes(&o, &inv, 0b11);
+        let nan = PacketBounds::from_ranges(true, [f32::NAN, 0.5, 5.0], [0.5; 3], [1.0; 3], [1.0, 1.0, -1.0]);
+        let nan_inv = PacketBounds::from_ranges(true, [0.5; 3], [0.5; 3], [f32::NAN, 1.0, -1.0], [1.0; 3]);
         for n in 0..wide.node_count() {
-            assert_eq!(bounds.enters(&wide, n, f32::INFINITY), 0xf);
+            for b in [&mixed, &nan, &nan_inv] {
+                assert_eq!(b.enters(&wide, n, f32::INFINITY), 0xf, "node {n}: {b:?}");
+            }
         }
     }
 
