@@ -612,7 +612,8 @@ fn packet_bounds<const AVX: bool>(p: &Packet) -> PacketBounds {
     PacketBounds::of_lanes(&p.o, &p.inv, p.active)
 }
 
-/// The smallest of a register's eight lanes (no NaN among them).
+/// The smallest of a register's eight lanes (a NaN lane may or may not
+/// come through: `PacketBounds::from_ranges` turns the test off on one).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 #[inline]
@@ -623,7 +624,7 @@ fn horizontal_min_avx(x: std::arch::x86_64::__m256) -> f32 {
     _mm_cvtss_f32(_mm_min_ss(m, _mm_shuffle_ps::<1>(m, m)))
 }
 
-/// The largest of a register's eight lanes (no NaN among them).
+/// The largest of a register's eight lanes (as `horizontal_min_avx`).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 #[inline]
