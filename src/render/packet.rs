@@ -560,6 +560,7 @@ pub unsafe fn closest<const AVX: bool>(
             // scalar test's bits; even for one live ray this measured
             // faster than the scalar test), and the hit rule per lane.
             let (near, far) = leaf_intervals::<AVX>(min, max, p);
+            let mut taken = 0;
             for i in child..child + count {
                 // SAFETY: `AVX` as the caller guarantees.
                 let t = unsafe { intersect8::<AVX>(&tris[i as usize], p, &best_t) };
@@ -571,6 +572,7 @@ pub unsafe fn closest<const AVX: bool>(
                     tied &= tied - 1;
                     take |= u32::from(i < best[r]) << r;
                 }
+                taken |= take;
                 while take != 0 {
                     let r = take.trailing_zeros() as usize;
                     take &= take - 1;
@@ -578,7 +580,10 @@ pub unsafe fn closest<const AVX: bool>(
                     best[r] = i;
                 }
             }
-            far_max = largest_limit::<AVX>(&best_t, p.active);
+            // Limits only shrink: recomputed where a hit moved one.
+            if taken != 0 {
+                far_max = largest_limit::<AVX>(&best_t, p.active);
+            }
         }
     }
 }

@@ -253,8 +253,9 @@ pub unsafe fn closest16(
     let mut node = 0usize;
     let mut rays = r.active;
     loop {
-        // Test the node's children; push those entered, farthest first (by
-        // the first ray's entry) so the nearest pops first.
+        // Test the node's children the packet may enter; push those
+        // entered, farthest first (by the first ray's entry) so the
+        // nearest pops first.
         let valid = bvh.valid_lanes(node) & bounds.enters(bvh, node, far_max);
         let mut order = [(0u32, 0u32, 0f32); 4];
         let mut nears = [_mm512_setzero_ps(); 4];
@@ -323,6 +324,7 @@ pub unsafe fn closest16(
                 best = _mm512_mask_blend_epi32(take, best, index);
                 taken |= take;
             }
+            // Limits only shrink: recomputed where a hit moved one.
             if taken != 0 {
                 far_max = _mm512_mask_reduce_max_ps(r.active as u16, best_t);
             }
