@@ -164,7 +164,7 @@ impl Model {
         if !data.is_empty() {
             return Err("model file has trailing bytes".into());
         }
-        let mut network = Network::new(header.arch.clone(), 0);
+        let mut network = Network::zeroed(header.arch.clone());
         network.load_named(&tensors)?;
         let expected = InputSpec::for_task(header.task);
         if header.input.geometry != expected.geometry {

@@ -18,7 +18,9 @@ pub struct ConvModule {
 }
 
 impl ConvModule {
-    pub(super) fn new(cin: usize, cout: usize, rng: &mut Rng) -> ConvModule {
+    /// `draw(std)` gives each weight: a N(0, std²) draw for He
+    /// initialisation, or 0 for a shape that a file's tensors fill.
+    pub(super) fn new(cin: usize, cout: usize, draw: &mut dyn FnMut(f64) -> f32) -> ConvModule {
         // He initialisation.
         let std = (2.0 / (cin * 9) as f64).sqrt();
         ConvModule {
@@ -26,7 +28,7 @@ impl ConvModule {
                 cin,
                 cout,
                 k: 3,
-                weight: (0..cout * cin * 9).map(|_| (rng.normal() * std) as f32).collect(),
+                weight: (0..cout * cin * 9).map(|_| draw(std)).collect(),
                 bias: None,
             },
             bn: BatchNorm {
@@ -70,11 +72,12 @@ pub(super) struct ContextCache {
 }
 
 impl GlobalContext {
-    pub(super) fn new(channels: usize, rng: &mut Rng) -> GlobalContext {
+    /// `draw` as for [`ConvModule::new`].
+    pub(super) fn new(channels: usize, draw: &mut dyn FnMut(f64) -> f32) -> GlobalContext {
         let std = (2.0 / channels as f64).sqrt();
         GlobalContext {
             channels,
-            hidden_weight: (0..channels * channels).map(|_| (rng.normal() * std) as f32).collect(),
+            hidden_weight: (0..channels * channels).map(|_| draw(std)).collect(),
             hidden_bias: vec![0.0; channels],
             out_weight: vec![0.0; channels * channels],
             out_bias: vec![0.0; channels],

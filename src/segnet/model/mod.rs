@@ -89,14 +89,28 @@ impl Network {
     /// A network of `arch`, He-initialised from `seed`.
     pub fn new(arch: ArchConfig, seed: u64) -> Network {
         let mut rng = Rng::derived(seed, "segnet-init", 0);
-        let branch = |cin0: usize, rng: &mut Rng| {
+        Network::drawn(arch, &mut |std| (rng.normal() * std) as f32)
+    }
+
+    /// A network of `arch` with zero weights (batch norm the identity):
+    /// the shape a model file's tensors are loaded into. Drawing He
+    /// weights only to overwrite them took most of a load (38 of 51 ms
+    /// for the bundled view network).
+    pub fn zeroed(arch: ArchConfig) -> Network {
+        Network::drawn(arch, &mut |_| 0.0)
+    }
+
+    /// A network of `arch` whose weights are `draw(std)`, in a fixed order
+    /// (see [`ConvModule::new`]).
+    fn drawn(arch: ArchConfig, draw: &mut dyn FnMut(f64) -> f32) -> Network {
+        let branch = |cin0: usize, draw: &mut dyn FnMut(f64) -> f32| {
             let mut cin = cin0;
             arch.widths
                 .iter()
                 .map(|&w| {
                     (0..arch.convs_per_stage)
                         .map(|_| {
-                            let m = ConvModule::new(cin, w, rng);
+                            let m = ConvModule::new(cin, w, draw);
                             cin = w;
                             m
                         })
@@ -104,14 +118,14 @@ impl Network {
                 })
                 .collect::<Vec<Vec<ConvModule>>>()
         };
-        let rgb = branch(arch.rgb_channels, &mut rng);
-        let geo = branch(arch.geometry_channels, &mut rng);
+        let rgb = branch(arch.rgb_channels, draw);
+        let geo = branch(arch.geometry_channels, draw);
         let decoder = (0..arch.stages() - 1)
             .rev()
             .map(|s| {
                 [
-                    ConvModule::new(arch.widths[s + 1], arch.widths[s], &mut rng),
-                    ConvModule::new(arch.widths[s], arch.widths[s], &mut rng),
+                    ConvModule::new(arch.widths[s + 1], arch.widths[s], draw),
+                    ConvModule::new(arch.widths[s], arch.widths[s], draw),
                 ]
             })
             .collect();
@@ -121,13 +135,13 @@ impl Network {
             cin: c0,
             cout: arch.classes,
             k: 1,
-            weight: (0..arch.classes * c0).map(|_| (rng.normal() * std) as f32).collect(),
+            weight: (0..arch.classes * c0).map(|_| draw(std)).collect(),
             bias: Some(vec![0.0; arch.classes]),
         };
         // Drawn last, so a network without it initialises as before.
         let context = arch
             .global_context
-            .then(|| GlobalContext::new(arch.widths[arch.stages() - 1], &mut rng));
+            .then(|| GlobalContext::new(arch.widths[arch.stages() - 1], draw));
         Network {
             arch,
             encoder: [rgb, geo],
