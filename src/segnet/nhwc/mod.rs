@@ -61,7 +61,7 @@ pub struct Activations {
 
 impl Clone for Activations {
     fn clone(&self) -> Self {
-        let mut data = take_buffer(self.data.len());
+        let (mut data, _) = take_buffer(self.data.len());
         data.copy_from_slice(&self.data);
         Activations { data, ..*self }
     }
@@ -82,8 +82,9 @@ static POOL: std::sync::Mutex<Vec<Vec<f32>>> = std::sync::Mutex::new(Vec::new())
 const POOL_FLOATS: usize = 1 << 28;
 
 /// A buffer of `len` floats, from the pool where one fits (its values
-/// are left over from earlier use).
-fn take_buffer(len: usize) -> Vec<f32> {
+/// are left over from earlier use), and whether it is fresh: a fresh one
+/// holds zeros, in pages the OS maps as they are first written.
+fn take_buffer(len: usize) -> (Vec<f32>, bool) {
     let reused = {
         let mut pool = POOL.lock().unwrap_or_else(|e| e.into_inner());
         let best = pool
@@ -103,9 +104,9 @@ fn take_buffer(len: usize) -> Vec<f32> {
             } else {
                 b.resize(len, 0.0);
             }
-            b
+            (b, false)
         }
-        None => vec![0.0; len],
+        None => (vec![0.0; len], true),
     }
 }
 
@@ -135,14 +136,22 @@ impl Activations {
     pub fn bordered(n: usize, c: usize, h: usize, w: usize) -> Activations {
         let stride = c.div_ceil(LANES) * LANES;
         let (rows, cols) = (h + 2 + h % 2, w + 2 + w % 2);
+        let (data, fresh) = take_buffer(n * rows * cols * stride);
         let mut a = Activations {
             n,
             h,
             w,
             c,
             stride,
-            data: take_buffer(n * rows * cols * stride),
+            data,
         };
+        // A fresh buffer's border is zero already. Writing it anyway would
+        // touch nearly every page (a border pixel ends and starts each
+        // row), so this one thread would take all of the buffer's first-
+        // touch page faults before the parallel kernel that fills it.
+        if fresh {
+            return a;
+        }
         let row_len = a.row_len();
         for image in a.data.chunks_mut(rows * row_len) {
             image[..row_len].fill(0.0);
