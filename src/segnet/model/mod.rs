@@ -82,6 +82,12 @@ impl std::fmt::Debug for PackCache {
     }
 }
 
+/// He initialisation's weights: each call a N(0, std²) draw from `rng`
+/// (the `draw` of [`ConvModule::new`]).
+pub(super) fn he_draw(rng: &mut Rng) -> impl FnMut(f64) -> f32 + '_ {
+    |std| (rng.normal() * std) as f32
+}
+
 /// Gradients, with the same layout as the parameters (flattened).
 pub type Gradients = Vec<Vec<f32>>;
 
@@ -89,7 +95,7 @@ impl Network {
     /// A network of `arch`, He-initialised from `seed`.
     pub fn new(arch: ArchConfig, seed: u64) -> Network {
         let mut rng = Rng::derived(seed, "segnet-init", 0);
-        Network::drawn(arch, &mut |std| (rng.normal() * std) as f32)
+        Network::drawn(arch, &mut he_draw(&mut rng))
     }
 
     /// A network of `arch` with zero weights (batch norm the identity):

@@ -202,7 +202,7 @@ impl Network {
         let channels = arch.widths[arch.stages() - 1];
         Ok(Network {
             arch,
-            context: Some(GlobalContext::new(channels, &mut |std| (rng.normal() * std) as f32)),
+            context: Some(GlobalContext::new(channels, &mut super::he_draw(&mut rng))),
             ..start.clone()
         })
     }

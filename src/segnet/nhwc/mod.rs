@@ -125,8 +125,10 @@ fn give_back(buffer: Vec<f32>) {
 impl Activations {
     /// Zeros, border included.
     pub fn zeros(n: usize, c: usize, h: usize, w: usize) -> Activations {
-        let mut a = Activations::bordered(n, c, h, w);
-        a.data.fill(0.0);
+        let (mut a, fresh) = Activations::unfilled(n, c, h, w);
+        if !fresh {
+            a.data.fill(0.0);
+        }
         a
     }
 
@@ -134,17 +136,7 @@ impl Activations {
     /// output whose every interior float (padded channels included) is
     /// written next.
     pub fn bordered(n: usize, c: usize, h: usize, w: usize) -> Activations {
-        let stride = c.div_ceil(LANES) * LANES;
-        let (rows, cols) = (h + 2 + h % 2, w + 2 + w % 2);
-        let (data, fresh) = take_buffer(n * rows * cols * stride);
-        let mut a = Activations {
-            n,
-            h,
-            w,
-            c,
-            stride,
-            data,
-        };
+        let (mut a, fresh) = Activations::unfilled(n, c, h, w);
         // A fresh buffer's border is zero already. Writing it anyway would
         // touch nearly every page (a border pixel ends and starts each
         // row), so this one thread would take all of the buffer's first-
@@ -152,7 +144,7 @@ impl Activations {
         if fresh {
             return a;
         }
-        let row_len = a.row_len();
+        let (rows, row_len, stride) = (a.rows(), a.row_len(), a.stride);
         for image in a.data.chunks_mut(rows * row_len) {
             image[..row_len].fill(0.0);
             image[(h + 1) * row_len..].fill(0.0);
@@ -162,6 +154,25 @@ impl Activations {
             }
         }
         a
+    }
+
+    /// Activations of this shape in a pooled buffer of unspecified values,
+    /// and whether the buffer is fresh (all zeros; see `take_buffer`).
+    fn unfilled(n: usize, c: usize, h: usize, w: usize) -> (Activations, bool) {
+        let stride = c.div_ceil(LANES) * LANES;
+        let (rows, cols) = (h + 2 + h % 2, w + 2 + w % 2);
+        let (data, fresh) = take_buffer(n * rows * cols * stride);
+        (
+            Activations {
+                n,
+                h,
+                w,
+                c,
+                stride,
+                data,
+            },
+            fresh,
+        )
     }
 
     /// Padded rows per image.
