@@ -62,9 +62,13 @@ fn encode_windows(
     let spec = &model.input;
     let depth = spec.geometry == "z_depth_m";
     if let Some(rgb) = rgb {
+        // The same arithmetic per byte value, once (not two divisions per
+        // channel and pixel).
+        let normalised: [f32; 256] =
+            std::array::from_fn(|v| (f32::from(v as u8) / 255.0 - spec.rgb_mean) / spec.rgb_std);
         encode_pixels(rgb, imgs, win, 3, |img, i, px| {
-            for (c, v) in px.iter_mut().enumerate() {
-                *v = (f32::from(img.rgb[i][c]) / 255.0 - spec.rgb_mean) / spec.rgb_std;
+            for (v, &byte) in px.iter_mut().zip(&img.rgb[i]) {
+                *v = normalised[usize::from(byte)];
             }
         });
     }
@@ -103,17 +107,17 @@ fn encode_pixels(
     let stride = out.stride;
     out.interior_rows_mut().into_par_iter().for_each(|(b, y, row)| {
         let (img, sy) = (&imgs[b], y0 + y);
-        for x in 0..w {
-            // Every float of the pixel, padded channels included, so the
-            // activations need only a zero border (`Activations::bordered`).
-            let (sx, pixel) = (x0 + x, &mut row[(x + 1) * stride..(x + 2) * stride]);
-            let (px, padding) = pixel.split_at_mut(channels);
-            padding.fill(0.0);
-            if sx >= img.width || sy >= img.height {
-                px.fill(0.0);
-            } else {
-                encode(img, sy * img.width + sx, px);
-            }
+        // Every float of the row's pixels, padded channels included, so
+        // the activations need only a zero border (`Activations::bordered`):
+        // zeros first, in one pass (not a call per pixel), then the
+        // channels of each pixel inside the image.
+        row[stride..(w + 1) * stride].fill(0.0);
+        if sy >= img.height {
+            return;
+        }
+        for x in 0..w.min(img.width.saturating_sub(x0)) {
+            let pixel = &mut row[(x + 1) * stride..(x + 1) * stride + channels];
+            encode(img, sy * img.width + x0 + x, pixel);
         }
     });
 }

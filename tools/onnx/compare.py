@@ -128,6 +128,10 @@ def session(model, threads):
 
 def label(viewmap, scene, out, args):
     """Runs `viewmap label`; returns its printed figures."""
+    # This process's OpenBLAS and ONNX Runtime threads spin for a while
+    # after their last work; let them go to sleep first, or they take
+    # cycles from the child (batch-1 views read 27-35 ms instead of 17-21).
+    time.sleep(1.0)
     r = subprocess.run(
         [viewmap, "label", "--input", scene, "--out", out] + args, capture_output=True, text=True
     )

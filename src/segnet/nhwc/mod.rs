@@ -27,12 +27,16 @@ use rayon::prelude::*;
 use super::ops::Tensor;
 
 mod direct;
+mod pool;
 mod simd;
 mod winograd;
 
 pub use direct::PackedConv;
+pub use pool::PooledBuffer;
 pub use simd::Store;
 pub use winograd::WinogradConv;
+
+use pool::{give_back, take_buffer};
 
 /// Lanes per channel vector; channel counts are padded to a multiple.
 pub const LANES: usize = 8;
@@ -56,7 +60,7 @@ pub struct Activations {
     /// Floats per pixel: `c` rounded up to a multiple of [`LANES`].
     pub stride: usize,
     /// The values.
-    pub data: Vec<f32>,
+    pub data: PooledBuffer,
 }
 
 impl Clone for Activations {
@@ -70,55 +74,6 @@ impl Clone for Activations {
 impl Drop for Activations {
     fn drop(&mut self) {
         give_back(std::mem::take(&mut self.data));
-    }
-}
-
-/// Buffers of dropped activations, reused by later ones: each layer's
-/// output would otherwise be fresh memory, which the kernel maps and
-/// zeroes page by page (a tenth of a view's time).
-static POOL: std::sync::Mutex<Vec<Vec<f32>>> = std::sync::Mutex::new(Vec::new());
-
-/// The most floats the pool keeps (1 GiB).
-const POOL_FLOATS: usize = 1 << 28;
-
-/// A buffer of `len` floats, from the pool where one fits (its values
-/// are left over from earlier use), and whether it is fresh: a fresh one
-/// holds zeros, in pages the OS maps as they are first written.
-fn take_buffer(len: usize) -> (Vec<f32>, bool) {
-    let reused = {
-        let mut pool = POOL.lock().unwrap_or_else(|e| e.into_inner());
-        let best = pool
-            .iter()
-            .enumerate()
-            .filter(|(_, b)| b.capacity() >= len)
-            // One whose values already reach `len` first (no zeroing of a
-            // tail), then the smallest.
-            .min_by_key(|(_, b)| (b.len() < len, b.capacity()))
-            .map(|(i, _)| i);
-        best.map(|i| pool.swap_remove(i))
-    };
-    match reused {
-        Some(mut b) => {
-            if b.len() >= len {
-                b.truncate(len);
-            } else {
-                b.resize(len, 0.0);
-            }
-            (b, false)
-        }
-        None => (vec![0.0; len], true),
-    }
-}
-
-/// Returns a buffer to the pool (or frees it when the pool is full).
-fn give_back(buffer: Vec<f32>) {
-    if buffer.capacity() == 0 {
-        return;
-    }
-    let mut pool = POOL.lock().unwrap_or_else(|e| e.into_inner());
-    let held: usize = pool.iter().map(Vec::capacity).sum();
-    if held + buffer.capacity() <= POOL_FLOATS {
-        pool.push(buffer);
     }
 }
 
