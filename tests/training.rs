@@ -142,6 +142,24 @@ fn a_resumed_run_equals_an_uninterrupted_one() {
     assert_eq!(last(&t.straight).network, last(&split).network);
 }
 
+/// Training gives the same weights at 1 and 2 threads, twice at 2, and at
+/// the machine's default (the fixture's run): every sum has an order fixed
+/// by the shapes, not by rayon's work stealing.
+#[test]
+fn training_does_not_depend_on_the_thread_count() {
+    let t = tiny();
+    let dir = workdir("threads");
+    let straight = Model::load(&t.straight).unwrap().network;
+    for (i, threads) in ["1", "2", "2"].iter().enumerate() {
+        let out = dir.join(format!("{i}.vmnet"));
+        run_ok(train(&t.data, &t.cfg, &out, "view").env("RAYON_NUM_THREADS", threads));
+        assert!(
+            Model::load(&out).unwrap().network == straight,
+            "{threads} threads (run {i}) trained other weights than the fixture's run"
+        );
+    }
+}
+
 /// Resuming on other data is refused: batches are drawn by index from the
 /// sample list, so the run would not continue. `half` indexes 2 of the 3
 /// train scenes.

@@ -295,7 +295,13 @@ pub fn conv_affine_relu(x: &Tensor, weight: &[f32], scale: &[f32], shift: &[f32]
     )
 }
 
-/// Gradients of a convolution: returns dx, adds to dweight / dbias.
+/// Partial sums a weight gradient is split into (at most): enough runs of
+/// tiles to keep 16 threads busy, few enough that adding them is cheap.
+const WEIGHT_GRADIENT_PARTIALS: usize = 16;
+
+/// Gradients of a convolution: returns dx, adds to dweight / dbias. Every
+/// sum runs in an order fixed by the shapes, so the bits do not depend on
+/// the thread count.
 pub fn conv_backward(
     x: &Tensor,
     dy: &Tensor,
@@ -323,19 +329,24 @@ pub fn conv_backward(
         }
     }
     // dW = sum over tiles of dY_tile (cout x P) * col_tile^T (P x K), with
-    // the transposes expressed as strides (no copies).
+    // the transposes expressed as strides (no copies). The tiles are cut
+    // into a fixed number of runs of consecutive tiles (a function of the
+    // shapes only); each run sums its tiles in order into its own partial,
+    // and the partials are added in run order: the same roundings at any
+    // thread count and whatever rayon's work stealing does.
     let rows = tile_rows(w, h);
     let tiles: Vec<(usize, usize)> = (0..n).flat_map(|b| (0..h).step_by(rows).map(move |y| (b, y))).collect();
-    let partial = tiles
-        .par_iter()
-        .fold(
-            || (vec![0.0f32; cout * kdim], Vec::new()),
-            |(mut acc, mut col), &(b, y0)| {
+    let run_len = tiles.len().div_ceil(WEIGHT_GRADIENT_PARTIALS);
+    let partials: Vec<Vec<f32>> = tiles
+        .par_chunks(run_len)
+        .map_init(Vec::new, |col, run| {
+            let mut acc = vec![0.0f32; cout * kdim];
+            for &(b, y0) in run {
                 let y1 = (y0 + rows).min(h);
                 let p = (y1 - y0) * w;
-                im2col(x, b, y0, y1, k, &mut col);
+                im2col(x, b, y0, y1, k, col);
                 let dy_tile = &dy.data[(b * cout) * h * w + y0 * w..];
-                // SAFETY: acc is cout x kdim, owned by this fold; the lhs view
+                // SAFETY: acc is cout x kdim, owned by this run; the lhs view
                 // reads cout rows of p values at stride h*w inside dy; the rhs
                 // view reads col (kdim x p) as p x kdim.
                 unsafe {
@@ -361,19 +372,16 @@ pub fn conv_backward(
                         gemm::Parallelism::None,
                     );
                 }
-                (acc, col)
-            },
-        )
-        .map(|(acc, _)| acc)
-        .reduce(
-            || vec![0.0f32; cout * kdim],
-            |mut a, b| {
-                for (x, y) in a.iter_mut().zip(b) {
-                    *x += y;
-                }
-                a
-            },
-        );
+            }
+            acc
+        })
+        .collect();
+    let mut partial = vec![0.0f32; cout * kdim];
+    for run in partials {
+        for (x, y) in partial.iter_mut().zip(run) {
+            *x += y;
+        }
+    }
     for (d, p) in dweight.iter_mut().zip(partial) {
         *d += p;
     }
@@ -731,6 +739,42 @@ mod tests {
             .map(|b| g.data[(b * cout) * h * w..(b * cout + 1) * h * w].iter().sum::<f32>())
             .sum();
         assert!((db[0] - sum_g).abs() < 1e-3);
+    }
+
+    /// `f` run on a pool of `threads` threads of its own.
+    fn on_threads<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> T {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(f)
+    }
+
+    /// The weight gradient sums 16 tiles (4 images of 4 row tiles): the
+    /// same bits on 1, 2 and 3 threads and from one run to the next.
+    #[test]
+    fn conv_gradients_do_not_depend_on_the_thread_count() {
+        let mut rng = Rng::new(4);
+        let (cin, cout, k, h, w) = (3, 4, 3, 256, 64);
+        let x = random_tensor(&mut rng, 4, cin, h, w);
+        let g = random_tensor(&mut rng, 4, cout, h, w);
+        let conv = ConvWeights {
+            cin,
+            cout,
+            k,
+            weight: (0..cout * cin * 9).map(|_| rng.uniform_f32(-1.0, 1.0)).collect(),
+            bias: Some(vec![0.0; cout]),
+        };
+        let gradients = || {
+            let (mut dw, mut db) = (vec![0.0; conv.weight.len()], vec![0.0; cout]);
+            let dx = conv_backward(&x, &g, &conv, &mut dw, Some(&mut db));
+            (dx, dw, db)
+        };
+        let one = on_threads(1, gradients);
+        for threads in [2, 2, 3, 2] {
+            let many = on_threads(threads, gradients);
+            assert!(one == many, "{threads} threads give other bits than one");
+        }
     }
 
     #[test]

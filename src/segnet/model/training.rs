@@ -224,6 +224,40 @@ mod tests {
         check_gradients(&Network::new(small(), 3), 0..0);
     }
 
+    /// A training step's loss and every gradient have the same bits on 1,
+    /// 2 and 3 threads, and from one run to the next (batch 4 at 96x64:
+    /// the weight gradients of the full-resolution layers sum 8 row tiles).
+    #[test]
+    fn a_training_step_does_not_depend_on_the_thread_count() {
+        let mut rng = Rng::new(9);
+        let arch = ArchConfig {
+            widths: vec![8, 16],
+            global_context: true,
+            dropout: 0.1,
+            ..small()
+        };
+        let net = Network::new(arch, 4);
+        let (n, h, w) = (4, 96, 64);
+        let rgb = random_input(&mut rng, n, 3, h, w);
+        let geo = random_input(&mut rng, n, 2, h, w);
+        let labels: Vec<u8> = (0..n * h * w).map(|i| ((i / 7) % 4) as u8).collect();
+        let step = || {
+            let mut copy = net.clone();
+            let (loss, grads) = copy.train_step(&rgb, &geo, 3, 5, |l| {
+                crate::segnet::loss::cross_entropy(l, &labels, &[1.0, 2.0, 0.5, 1.0])
+            });
+            (loss.to_bits(), grads, copy)
+        };
+        let on = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(step)
+        };
+        let one = on(1);
+        for threads in [2, 2, 3] {
+            assert!(one == on(threads), "{threads} threads give other bits than one");
+        }
+    }
+
     /// The same with a global-context module whose output layer is live
     /// (all four of its parameter vectors checked).
     #[test]
