@@ -4,7 +4,7 @@
 //! architecture (`ArchConfig::default()`) and the bundled models'
 //! architectures (models/view-grow.toml, models/map-train.toml), or those
 //! of `-- --config FILE` (repeatable) instead; `-- --forward-only` times
-//! the view forward passes alone.
+//! the view forward passes alone, `-- --train-only` the training steps alone.
 
 use std::time::Instant;
 
@@ -50,6 +50,8 @@ fn main() {
         .filter(|w| w[0] == "--config")
         .map(|w| (w[1].clone(), std::path::PathBuf::from(&w[1])))
         .collect();
+    // `--train-only`: the training steps only.
+    let train_only = args.iter().any(|a| a == "--train-only");
     if args.iter().any(|a| a == "--layers") {
         bench_layers(reps);
         return;
@@ -70,7 +72,11 @@ fn main() {
     }
     for (name, arch) in archs {
         println!("\n### {name} architecture\n");
-        bench_arch(arch, reps, forward_only);
+        if train_only {
+            bench_training(&Network::new(arch, 1), reps);
+        } else {
+            bench_arch(arch, reps, forward_only);
+        }
     }
 }
 
@@ -244,6 +250,45 @@ fn bench_layers(reps: usize) {
     }
 }
 
+/// Training steps (forward + backward, batch 8) of `net` at the full
+/// 320x240 window and at the configurations' 160x120 (160x128 where the
+/// stride is 16).
+fn bench_training(net: &Network, reps: usize) {
+    let arch = &net.arch;
+    let mut rng = Rng::new(2);
+    let stride = arch.stride();
+    // Training windows as the configurations use them (160x120, or 160x128
+    // where the stride is 16).
+    for (tw, th) in [(320usize, 240usize), (160, 120usize.div_ceil(stride) * stride)] {
+        let n = 8;
+        let rgb_t = Tensor::from_vec(
+            n,
+            3,
+            th,
+            tw,
+            (0..n * 3 * th * tw).map(|_| rng.uniform_f32(-1.0, 1.0)).collect(),
+        );
+        let geo_t = Tensor::from_vec(
+            n,
+            2,
+            th,
+            tw,
+            (0..n * 2 * th * tw).map(|_| rng.uniform_f32(-1.0, 1.0)).collect(),
+        );
+        let labels: Vec<u8> = (0..n * th * tw).map(|i| (i % 4) as u8).collect();
+        let mut tnet = net.clone();
+        let ts = time_s(reps.min(3), || {
+            let _ = tnet.train_step(&rgb_t, &geo_t, 0, 0, |l| cross_entropy(l, &labels, &[1.0; 4]));
+        });
+        let flops = 3.0 * arch.flops(th, tw) * n as f64;
+        println!(
+            "| training step, batch 8 at {tw}x{th} (forward + backward) | {:.2} s = {:.1} GFLOP/s |",
+            ts,
+            flops / ts / 1e9
+        );
+    }
+}
+
 fn bench_arch(arch: ArchConfig, reps: usize, forward_only: bool) {
     let net = Network::new(arch.clone(), 1);
     let model = Model {
@@ -356,37 +401,8 @@ fn bench_arch(arch: ArchConfig, reps: usize, forward_only: bool) {
     if forward_only {
         return;
     }
+    bench_training(&net, reps);
     let stride = arch.stride();
-    // Training windows as the configurations use them (160x120, or 160x128
-    // where the stride is 16).
-    for (tw, th) in [(320usize, 240usize), (160, 120usize.div_ceil(stride) * stride)] {
-        let n = 8;
-        let rgb_t = Tensor::from_vec(
-            n,
-            3,
-            th,
-            tw,
-            (0..n * 3 * th * tw).map(|_| rng.uniform_f32(-1.0, 1.0)).collect(),
-        );
-        let geo_t = Tensor::from_vec(
-            n,
-            2,
-            th,
-            tw,
-            (0..n * 2 * th * tw).map(|_| rng.uniform_f32(-1.0, 1.0)).collect(),
-        );
-        let labels: Vec<u8> = (0..n * th * tw).map(|i| (i % 4) as u8).collect();
-        let mut tnet = net.clone();
-        let ts = time_s(reps.min(3), || {
-            let _ = tnet.train_step(&rgb_t, &geo_t, 0, 0, |l| cross_entropy(l, &labels, &[1.0; 4]));
-        });
-        let flops = 3.0 * arch.flops(th, tw) * n as f64;
-        println!(
-            "| training step, batch 8 at {tw}x{th} (forward + backward) | {:.2} s = {:.1} GFLOP/s |",
-            ts,
-            flops / ts / 1e9
-        );
-    }
     let m = 1025usize;
     let rgb_m: Vec<[u8; 3]> = (0..m * m).map(|_| [rng.below(256) as u8; 3]).collect();
     let height: Vec<f32> = (0..m * m).map(|_| rng.uniform_f32(0.0, 0.05)).collect();
