@@ -142,20 +142,27 @@ fn a_resumed_run_equals_an_uninterrupted_one() {
     assert_eq!(last(&t.straight).network, last(&split).network);
 }
 
-/// Training gives the same weights at 1 and 2 threads, twice at 2, and at
-/// the machine's default (the fixture's run): every sum has an order fixed
-/// by the shapes, not by rayon's work stealing.
+/// Training gives the same weights at 1 and 2 threads, twice at 2, at the
+/// machine's default (the fixture's run), and by the portable kernels
+/// (`VIEWMAP_PORTABLE=1`, what a CPU without AVX2 and FMA runs): every sum
+/// has an order fixed by the shapes, not by rayon's work stealing, and
+/// every instruction set does the same roundings.
 #[test]
-fn training_does_not_depend_on_the_thread_count() {
+fn training_does_not_depend_on_the_thread_count_or_the_cpu() {
     let t = tiny();
     let dir = workdir("threads");
     let straight = Model::load(&t.straight).unwrap().network;
-    for (i, threads) in ["1", "2", "2"].iter().enumerate() {
+    for (i, (threads, portable)) in [("1", false), ("2", false), ("2", false), ("2", true)].iter().enumerate() {
         let out = dir.join(format!("{i}.vmnet"));
-        run_ok(train(&t.data, &t.cfg, &out, "view").env("RAYON_NUM_THREADS", threads));
+        let mut cmd = train(&t.data, &t.cfg, &out, "view");
+        cmd.env("RAYON_NUM_THREADS", threads);
+        if *portable {
+            cmd.env("VIEWMAP_PORTABLE", "1");
+        }
+        run_ok(&mut cmd);
         assert!(
-            Model::load(&out).unwrap().network == straight,
-            "{threads} threads (run {i}) trained other weights than the fixture's run"
+            Model::load(&out).unwrap().network == straight && last(&out).network == last(&t.straight).network,
+            "{threads} threads (run {i}, portable {portable}) trained other weights than the fixture's run"
         );
     }
 }

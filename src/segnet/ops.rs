@@ -212,7 +212,7 @@ pub struct ConvWeights {
 impl ConvWeights {
     /// The weights of the transposed, flipped convolution that maps output
     /// gradients to input gradients.
-    fn flipped_transpose(&self) -> Vec<f32> {
+    pub(crate) fn flipped_transpose(&self) -> Vec<f32> {
         let (cin, cout, k) = (self.cin, self.cout, self.k);
         let kk = k * k;
         let mut out = vec![0.0; cin * cout * kk];
@@ -402,6 +402,19 @@ pub struct BatchNorm {
     pub running_var: Vec<f32>,
 }
 
+impl BatchNorm {
+    /// Moves the running statistics towards a batch's (mean, biased
+    /// variance) per channel over `count` values (the variance made unbiased).
+    pub fn update_running(&mut self, stats: &[(f32, f32)], count: usize) {
+        let count = count as f32;
+        for (ch, &(m, v)) in stats.iter().enumerate() {
+            let unbiased = if count > 1.0 { v * count / (count - 1.0) } else { v };
+            self.running_mean[ch] = (1.0 - BN_MOMENTUM) * self.running_mean[ch] + BN_MOMENTUM * m;
+            self.running_var[ch] = (1.0 - BN_MOMENTUM) * self.running_var[ch] + BN_MOMENTUM * unbiased;
+        }
+    }
+}
+
 /// Added to the variance before the square root.
 pub const BN_EPS: f32 = 1e-5;
 /// Weight of a batch's statistics in the running ones.
@@ -441,13 +454,8 @@ pub(crate) fn channel_stats(x: &Tensor) -> Vec<(f32, f32)> {
 pub fn bn_forward_train(x: &Tensor, bn: &mut BatchNorm) -> (Tensor, BnCache) {
     let stats = channel_stats(x);
     let (n, c, hw) = (x.n, x.c, x.plane());
-    let count = (n * hw) as f32;
     let inv_std: Vec<f32> = stats.iter().map(|&(_, v)| 1.0 / (v + BN_EPS).sqrt()).collect();
-    for (ch, &(m, v)) in stats.iter().enumerate() {
-        let unbiased = if count > 1.0 { v * count / (count - 1.0) } else { v };
-        bn.running_mean[ch] = (1.0 - BN_MOMENTUM) * bn.running_mean[ch] + BN_MOMENTUM * m;
-        bn.running_var[ch] = (1.0 - BN_MOMENTUM) * bn.running_var[ch] + BN_MOMENTUM * unbiased;
-    }
+    bn.update_running(&stats, n * hw);
     let mut x_hat = x.clone();
     let mut y = x.clone();
     x_hat

@@ -14,9 +14,8 @@
 
 use super::nhwc::{self, Activations, Conv3x3, PackedConv, Store};
 use super::ops::{
-    BN_EPS, BatchNorm, BnCache, ConvWeights, Tensor, bn_backward, bn_forward_train, channel_stats, conv_affine_relu,
-    conv_backward, conv_forward, dropout_mask, maxpool_backward, maxpool_forward, relu_backward, relu_inplace,
-    upsample_backward, upsample_forward,
+    BN_EPS, BatchNorm, ConvWeights, Tensor, channel_stats, conv_affine_relu, conv_forward, maxpool_forward,
+    upsample_forward,
 };
 use crate::random::Rng;
 use rayon::prelude::*;
@@ -28,6 +27,8 @@ mod surgery;
 #[cfg(test)]
 mod test_util;
 mod training;
+#[cfg(test)]
+mod training_reference;
 
 pub use arch::ArchConfig;
 pub use layers::{ConvModule, GlobalContext, PASS_THROUGH_SHIFT};

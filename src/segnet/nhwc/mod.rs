@@ -29,11 +29,14 @@ use super::ops::Tensor;
 mod direct;
 mod pool;
 mod simd;
+pub mod train;
+mod wgrad;
 mod winograd;
 
 pub use direct::PackedConv;
 pub use pool::PooledBuffer;
 pub use simd::Store;
+pub use wgrad::weight_gradient;
 pub use winograd::WinogradConv;
 
 use pool::{give_back, take_buffer};
