@@ -4,7 +4,8 @@
 //! architecture (`ArchConfig::default()`) and the bundled models'
 //! architectures (models/view-grow.toml, models/map-train.toml), or those
 //! of `-- --config FILE` (repeatable) instead; `-- --forward-only` times
-//! the view forward passes alone, `-- --train-only` the training steps alone.
+//! the view forward passes alone, `-- --train-only` the training steps
+//! alone; `-- --no-reference` leaves out the reference architecture.
 
 use std::time::Instant;
 
@@ -63,7 +64,12 @@ fn main() {
             ("bundled map network".into(), models.join("map-train.toml")),
         ];
     }
-    let mut archs = vec![("reference".to_string(), ArchConfig::default())];
+    // `--no-reference`: only the configurations' architectures.
+    let mut archs = if args.iter().any(|a| a == "--no-reference") {
+        Vec::new()
+    } else {
+        vec![("reference".to_string(), ArchConfig::default())]
+    };
     for (name, path) in configs {
         match TrainConfig::load(&path) {
             Ok(c) => archs.push((name, c.arch)),

@@ -152,7 +152,10 @@ fn training_does_not_depend_on_the_thread_count_or_the_cpu() {
     let t = tiny();
     let dir = workdir("threads");
     let straight = Model::load(&t.straight).unwrap().network;
-    for (i, (threads, portable)) in [("1", false), ("2", false), ("2", false), ("2", true)].iter().enumerate() {
+    for (i, (threads, portable)) in [("1", false), ("2", false), ("2", false), ("2", true)]
+        .iter()
+        .enumerate()
+    {
         let out = dir.join(format!("{i}.vmnet"));
         let mut cmd = train(&t.data, &t.cfg, &out, "view");
         cmd.env("RAYON_NUM_THREADS", threads);

@@ -2,10 +2,10 @@
 //! and dropout, keeping what backward needs, and backward to the
 //! parameters' gradients.
 //!
-//! The convolutions are inference's direct kernels ([`PackedConv`]: the
-//! forward pass, and the input gradient as the convolution of the output
-//! gradient with the flipped, transposed weights) and the weight-gradient
-//! kernel ([`nhwc::weight_gradient`]); batch norm, pooling, upsampling
+//! The convolutions are inference's kernels ([`Conv3x3`]: direct or
+//! Winograd by channel counts) for the forward pass and for the input
+//! gradient (the convolution of the output gradient with the flipped,
+//! transposed weights), and [`nhwc::weight_gradient`] for the weights; batch norm, pooling, upsampling
 //! and dropout are [`nhwc::train`]'s. Every sum runs in an order fixed by
 //! the shapes, so a step's bits depend on neither the thread count nor
 //! the CPU. A module's input is the previous module's output, shared
@@ -43,19 +43,28 @@ struct ForwardCache {
     step: u32,
 }
 
-/// The convolution of `x` by `conv` (its bias, if any, added).
+/// The convolution of `x` by `conv` (its bias, if any, added): a 3x3 one
+/// by the kernel inference picks for its channel counts ([`Conv3x3`]).
 fn convolve(x: &Activations, conv: &ConvWeights) -> Activations {
     let zero = vec![0.0f32; conv.cout];
     let bias = conv.bias.as_deref().unwrap_or(&zero);
-    PackedConv::new(conv.cin, conv.cout, conv.k, &conv.weight, &[], bias, Store::Bias).apply(x)
+    apply(x, conv.cin, conv.cout, conv.k, &conv.weight, bias)
 }
 
 /// The gradient of a convolution's input from its output's: the
 /// convolution of `dz` with the flipped, transposed weights.
 fn input_gradient(dz: &Activations, conv: &ConvWeights) -> Activations {
     let zero = vec![0.0f32; conv.cin];
-    let flipped = conv.flipped_transpose();
-    PackedConv::new(conv.cout, conv.cin, conv.k, &flipped, &[], &zero, Store::Bias).apply(dz)
+    apply(dz, conv.cout, conv.cin, conv.k, &conv.flipped_transpose(), &zero)
+}
+
+/// `x` convolved by `weight` (`[co][ci * k*k + t]`), `bias` added.
+fn apply(x: &Activations, cin: usize, cout: usize, k: usize, weight: &[f32], bias: &[f32]) -> Activations {
+    if k == 3 {
+        Conv3x3::new(cin, cout, weight, &[], bias, Store::Bias).apply(x)
+    } else {
+        PackedConv::new(cin, cout, k, weight, &[], bias, Store::Bias).apply(x)
+    }
 }
 
 /// A conv module in training mode: convolution, batch norm on the batch's

@@ -10,7 +10,7 @@
 
 use rayon::prelude::*;
 
-use super::Activations;
+use super::{Activations, LANES};
 use crate::random::{sample_hash, unit_f32};
 use crate::segnet::ops::BN_EPS;
 
@@ -26,42 +26,67 @@ pub(super) fn row_runs(rows: usize) -> Vec<std::ops::Range<usize>> {
         .collect()
 }
 
-/// Two sums per channel over every pixel: `f(a, b, pixel)` adds pixel's
-/// terms to `a` and `b` (one entry per channel), in row order within each
-/// of [`row_runs`]' runs; the runs' sums are then added in run order.
+/// Two sums per channel (padded channels included) over every pixel:
+/// `f(a, b, pixel)` adds the pixel's terms to `a` and `b`, in row order
+/// within each of [`row_runs`]' runs; the runs' sums are then added in
+/// run order.
 fn channel_sums_f64(shape: &Activations, f: impl Fn(&mut [f64], &mut [f64], usize) + Sync) -> (Vec<f64>, Vec<f64>) {
-    let c = shape.c;
+    let stride = shape.stride;
     let partials: Vec<(Vec<f64>, Vec<f64>)> = row_runs(shape.n * shape.h)
         .into_par_iter()
         .map(|run| {
-            let (mut a, mut b) = (vec![0.0f64; c], vec![0.0f64; c]);
+            let (mut a, mut b) = (vec![0.0f64; stride], vec![0.0f64; stride]);
             for row in run {
                 let start = shape.offset(row / shape.h, (row % shape.h) as isize, 0);
                 for x in 0..shape.w {
-                    f(&mut a, &mut b, start + x * shape.stride);
+                    f(&mut a, &mut b, start + x * stride);
                 }
             }
             (a, b)
         })
         .collect();
-    let (mut a, mut b) = (vec![0.0f64; c], vec![0.0f64; c]);
+    let (mut a, mut b) = (vec![0.0f64; stride], vec![0.0f64; stride]);
     for (pa, pb) in partials {
         a.iter_mut().zip(pa).for_each(|(s, p)| *s += p);
         b.iter_mut().zip(pb).for_each(|(s, p)| *s += p);
     }
+    a.truncate(shape.c);
+    b.truncate(shape.c);
     (a, b)
+}
+
+/// The [`LANES`] values from `at`: a fixed-size block the compiler
+/// turns into vector code.
+#[inline(always)]
+fn lanes<T>(values: &[T], at: usize) -> &[T; LANES] {
+    values[at..at + LANES].try_into().expect("LANES values")
+}
+
+/// As [`lanes`], mutable.
+#[inline(always)]
+fn lanes_mut<T>(values: &mut [T], at: usize) -> &mut [T; LANES] {
+    (&mut values[at..at + LANES]).try_into().expect("LANES values")
+}
+
+/// `values` padded with zeros to `len`.
+fn padded(values: &[f32], len: usize) -> Vec<f32> {
+    let mut out = values.to_vec();
+    out.resize(len, 0.0);
+    out
 }
 
 /// The mean and biased variance of each channel over the batch and the
 /// pixels, summed in f64 (as [`channel_stats`](crate::segnet::ops) does).
 pub fn channel_stats(x: &Activations) -> Vec<(f32, f32)> {
-    let (c, data) = (x.c, &x.data[..]);
+    let (stride, data) = (x.stride, &x.data[..]);
     let (sum, sq) = channel_sums_f64(x, |sum, sq, at| {
-        let (v, sum, sq) = (&data[at..at + c], &mut sum[..c], &mut sq[..c]);
-        for ch in 0..c {
-            let v = f64::from(v[ch]);
-            sum[ch] += v;
-            sq[ch] += v * v;
+        for c8 in (0..stride).step_by(LANES) {
+            let (v, sum, sq) = (lanes(data, at + c8), lanes_mut(sum, c8), lanes_mut(sq, c8));
+            for i in 0..LANES {
+                let v = f64::from(v[i]);
+                sum[i] += v;
+                sq[i] += v * v;
+            }
         }
     });
     let count = (x.n * x.h * x.w) as f64;
@@ -124,42 +149,54 @@ pub fn batch_norm_relu_backward(
     stats: &BatchStats,
     gamma: &[f32],
 ) -> (Activations, Vec<f32>, Vec<f32>) {
-    let c = z.c;
-    let (mean, inv_std) = (&stats.mean[..c], &stats.inv_std[..c]);
+    let (c, stride) = (z.c, z.stride);
+    // Padded channels: zero statistics and scale, so zero terms.
+    let (mean, inv_std) = (padded(&stats.mean, stride), padded(&stats.inv_std, stride));
     let (zd, yd, dyd) = (&z.data[..], &y.data[..], &dy.data[..]);
     // The ReLU passes the gradient where its output is positive.
     let (sg, sb) = channel_sums_f64(z, |sg, sb, at| {
-        let (zv, yv, gv) = (&zd[at..at + c], &yd[at..at + c], &dyd[at..at + c]);
-        let (sg, sb) = (&mut sg[..c], &mut sb[..c]);
-        for ch in 0..c {
-            let g = if yv[ch] <= 0.0 { 0.0 } else { gv[ch] };
-            let xh = (zv[ch] - mean[ch]) * inv_std[ch];
-            sg[ch] += f64::from(g * xh);
-            sb[ch] += f64::from(g);
+        for c8 in (0..stride).step_by(LANES) {
+            let (zv, yv, gv) = (lanes(zd, at + c8), lanes(yd, at + c8), lanes(dyd, at + c8));
+            let (m, is) = (lanes(&mean, c8), lanes(&inv_std, c8));
+            let (sg, sb) = (lanes_mut(sg, c8), lanes_mut(sb, c8));
+            for i in 0..LANES {
+                let g = if yv[i] <= 0.0 { 0.0 } else { gv[i] };
+                let xh = (zv[i] - m[i]) * is[i];
+                sg[i] += f64::from(g * xh);
+                sb[i] += f64::from(g);
+            }
         }
     });
     let dgamma: Vec<f32> = sg.iter().map(|&s| s as f32).collect();
     let dbeta: Vec<f32> = sb.iter().map(|&s| s as f32).collect();
     let count = (z.n * z.h * z.w) as f32;
-    let k: Vec<f32> = (0..c).map(|ch| gamma[ch] * inv_std[ch] / count).collect();
-    let (w, stride) = (z.w, z.stride);
-    let (k, dgamma_c, dbeta_c) = (&k[..c], &dgamma[..c], &dbeta[..c]);
+    let k: Vec<f32> = (0..stride)
+        .map(|ch| if ch < c { gamma[ch] * inv_std[ch] / count } else { 0.0 })
+        .collect();
+    let (dg, db) = (padded(&dgamma, stride), padded(&dbeta, stride));
+    let w = z.w;
     let mut dz = Activations::bordered(z.n, c, z.h, w);
     dz.interior_rows_mut().into_par_iter().for_each(|(b, row, dst)| {
         let start = z.offset(b, row as isize, 0);
-        let end = start + w * stride;
-        let pixels = zd[start..end]
-            .chunks_exact(stride)
-            .zip(yd[start..end].chunks_exact(stride))
-            .zip(dyd[start..end].chunks_exact(stride));
-        for (((zv, yv), gv), dst) in pixels.zip(dst[stride..].chunks_exact_mut(stride)) {
-            let (zv, yv, gv, (out, pad)) = (&zv[..c], &yv[..c], &gv[..c], dst.split_at_mut(c));
-            for ch in 0..c {
-                let g = if yv[ch] <= 0.0 { 0.0 } else { gv[ch] };
-                let xh = (zv[ch] - mean[ch]) * inv_std[ch];
-                out[ch] = k[ch] * (count * g - dbeta_c[ch] - xh * dgamma_c[ch]);
+        for x in 0..w {
+            let at = start + x * stride;
+            for c8 in (0..stride).step_by(LANES) {
+                let (zv, yv, gv) = (lanes(zd, at + c8), lanes(yd, at + c8), lanes(dyd, at + c8));
+                let (m, is, k, dg, db) = (
+                    lanes(&mean, c8),
+                    lanes(&inv_std, c8),
+                    lanes(&k, c8),
+                    lanes(&dg, c8),
+                    lanes(&db, c8),
+                );
+                let out = lanes_mut(dst, (x + 1) * stride + c8);
+                for i in 0..LANES {
+                    let g = if yv[i] <= 0.0 { 0.0 } else { gv[i] };
+                    let xh = (zv[i] - m[i]) * is[i];
+                    // Padded channels: k = 0 times a finite value.
+                    out[i] = k[i] * (count * g - db[i] - xh * dg[i]);
+                }
             }
-            pad.fill(0.0);
         }
     });
     (dz, dgamma, dbeta)
