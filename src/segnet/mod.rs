@@ -1,12 +1,15 @@
 //! Labelling networks: a FuseNet-style two-branch CNN (RGB + depth for
 //! views, RGB + height for map crops), trained and run in Rust.
 //!
-//! - [`ops`]: tensors and the layers' forward and backward passes
+//! - [`ops`]: NCHW tensors and the layers' forward and backward passes
 //!   (im2col + GEMM convolutions in parallel row tiles, batch norm, ReLU,
-//!   pooling, upsampling, dropout).
-//! - [`nhwc`]: inference's kernels on NHWC activations (direct convolution
-//!   with batch norm and ReLU fused, pooling, upsampling), the same bits
-//!   on every CPU.
+//!   pooling, upsampling, dropout): the reference the NHWC passes are
+//!   tested against, and the NCHW inference path.
+//! - [`nhwc`]: the kernels on NHWC activations that inference and
+//!   training run (direct and Winograd convolution with batch norm and
+//!   ReLU fused, the weight gradient, batch norm on batch statistics and
+//!   the backward passes of pooling and upsampling), the same bits on
+//!   every CPU and at any thread count.
 //! - [`model`]: the architecture ([`ArchConfig`]), parameters, inference,
 //!   training pass, and the receptive field computed from the layers.
 //! - [`loss`], [`optim`]: cross-entropy (ignores 255), Adam with decay.

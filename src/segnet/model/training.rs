@@ -319,14 +319,15 @@ mod tests {
     }
 
     /// The NHWC passes against the NCHW reference (im2col + GEMM, other
-    /// summation orders) on a three-stage network with two modules per
-    /// stage, dropout and global context: the same loss, running
+    /// summation orders) on a four-stage network with two modules per
+    /// stage, dropout and global context, whose deepest stage is 3x5 (odd
+    /// sizes, as 160x120 windows give 20x15): the same loss, running
     /// statistics and gradients to f32 rounding.
     #[test]
     fn training_step_matches_the_nchw_reference() {
         let mut rng = Rng::new(10);
         let arch = ArchConfig {
-            widths: vec![8, 16, 24],
+            widths: vec![8, 16, 24, 16],
             convs_per_stage: 2,
             global_context: true,
             dropout: 0.2,
@@ -373,6 +374,39 @@ mod tests {
         for (u, v) in running(&a).iter().zip(&running(&b)) {
             assert!((u - v).abs() <= 1e-5 * (1.0 + v.abs()), "running statistic {u} vs {v}");
         }
+    }
+
+    /// Three steps of plain gradient descent, each pass on buffers the
+    /// last one gave back to the pool: the NHWC passes stay with the NCHW
+    /// reference (no value left over from an earlier step leaks in).
+    #[test]
+    fn training_steps_on_reused_buffers_match_the_nchw_reference() {
+        let mut rng = Rng::new(13);
+        let arch = ArchConfig {
+            widths: vec![8, 16, 16],
+            convs_per_stage: 2,
+            dropout: 0.1,
+            ..small()
+        };
+        let net = Network::new(arch, 4);
+        let (n, h, w) = (2, 20, 28);
+        let rgb = random_input(&mut rng, n, 3, h, w);
+        let geo = random_input(&mut rng, n, 2, h, w);
+        let labels: Vec<u8> = (0..n * h * w).map(|i| ((i / 3) % 4) as u8).collect();
+        let (mut a, mut b) = (net.clone(), net);
+        for step in 0..3 {
+            let (_, ga) = a.train_step(&rgb, &geo, 1, step, |l| cross_entropy(l, &labels, &[1.0; 4]));
+            let (_, gb) = b.train_step_reference(&rgb, &geo, 1, step, |l| cross_entropy(l, &labels, &[1.0; 4]));
+            for (net, grads) in [(&mut a, ga), (&mut b, gb)] {
+                for (p, g) in net.parameters_mut().into_iter().zip(grads) {
+                    p.iter_mut().zip(g).for_each(|(p, g)| *p -= 0.05 * g);
+                }
+            }
+        }
+        let flat = |net: &mut Network| -> Vec<f32> { net.parameters_mut().into_iter().flatten().map(|v| *v).collect() };
+        let (pa, pb) = (flat(&mut a), flat(&mut b));
+        let worst = pa.iter().zip(&pb).fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
+        assert!(worst < 1e-4, "parameters differ by {worst} after three steps");
     }
 
     /// A training step's loss and every gradient have the same bits on 1,
