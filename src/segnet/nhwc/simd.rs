@@ -67,6 +67,10 @@ pub(super) trait Isa {
     unsafe fn add(a: Self::V, b: Self::V) -> Self::V;
     /// `a - b`.
     unsafe fn sub(a: Self::V, b: Self::V) -> Self::V;
+    /// `a * b`.
+    unsafe fn mul(a: Self::V, b: Self::V) -> Self::V;
+    /// `g` where `y > 0`, else 0 (a ReLU's backward pass from its output).
+    unsafe fn where_positive(y: Self::V, g: Self::V) -> Self::V;
 }
 
 /// 256-bit AVX vectors (in the AVX2 + FMA build only: its functions
@@ -112,6 +116,15 @@ impl Isa for Avx {
     unsafe fn sub(a: Self::V, b: Self::V) -> Self::V {
         unsafe { std::arch::x86_64::_mm256_sub_ps(a, b) }
     }
+    #[inline(always)]
+    unsafe fn mul(a: Self::V, b: Self::V) -> Self::V {
+        unsafe { std::arch::x86_64::_mm256_mul_ps(a, b) }
+    }
+    #[inline(always)]
+    unsafe fn where_positive(y: Self::V, g: Self::V) -> Self::V {
+        use std::arch::x86_64::*;
+        unsafe { _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(y, _mm256_setzero_ps()), g) }
+    }
 }
 
 /// 128-bit SSE vectors (the x86-64 baseline: the portable build).
@@ -154,6 +167,15 @@ impl Isa for Sse {
     #[inline(always)]
     unsafe fn sub(a: Self::V, b: Self::V) -> Self::V {
         unsafe { std::arch::x86_64::_mm_sub_ps(a, b) }
+    }
+    #[inline(always)]
+    unsafe fn mul(a: Self::V, b: Self::V) -> Self::V {
+        unsafe { std::arch::x86_64::_mm_mul_ps(a, b) }
+    }
+    #[inline(always)]
+    unsafe fn where_positive(y: Self::V, g: Self::V) -> Self::V {
+        use std::arch::x86_64::*;
+        unsafe { _mm_and_ps(_mm_cmpgt_ps(y, _mm_setzero_ps()), g) }
     }
 }
 
@@ -255,6 +277,14 @@ impl Isa for Scalar {
     #[inline(always)]
     unsafe fn sub(a: f32, b: f32) -> f32 {
         a - b
+    }
+    #[inline(always)]
+    unsafe fn mul(a: f32, b: f32) -> f32 {
+        a * b
+    }
+    #[inline(always)]
+    unsafe fn where_positive(y: f32, g: f32) -> f32 {
+        if y > 0.0 { g } else { 0.0 }
     }
 }
 

@@ -10,7 +10,12 @@
 
 use rayon::prelude::*;
 
-use super::{Activations, LANES};
+use super::simd::Isa;
+#[cfg(not(target_arch = "x86_64"))]
+use super::simd::Scalar;
+#[cfg(target_arch = "x86_64")]
+use super::simd::{Avx, Sse};
+use super::{Activations, LANES, has_avx2_fma};
 use crate::random::{sample_hash, unit_f32};
 use crate::segnet::ops::BN_EPS;
 
@@ -149,57 +154,192 @@ pub fn batch_norm_relu_backward(
     stats: &BatchStats,
     gamma: &[f32],
 ) -> (Activations, Vec<f32>, Vec<f32>) {
-    let (c, stride) = (z.c, z.stride);
+    let (c, stride, w) = (z.c, z.stride, z.w);
+    let avx2 = has_avx2_fma();
     // Padded channels: zero statistics and scale, so zero terms.
     let (mean, inv_std) = (padded(&stats.mean, stride), padded(&stats.inv_std, stride));
-    let (zd, yd, dyd) = (&z.data[..], &y.data[..], &dy.data[..]);
-    // The ReLU passes the gradient where its output is positive.
-    let (sg, sb) = channel_sums_f64(z, |sg, sb, at| {
-        for c8 in (0..stride).step_by(LANES) {
-            let (zv, yv, gv) = (lanes(zd, at + c8), lanes(yd, at + c8), lanes(dyd, at + c8));
-            let (m, is) = (lanes(&mean, c8), lanes(&inv_std, c8));
-            let (sg, sb) = (lanes_mut(sg, c8), lanes_mut(sb, c8));
-            for i in 0..LANES {
-                let g = if yv[i] <= 0.0 { 0.0 } else { gv[i] };
-                let xh = (zv[i] - m[i]) * is[i];
-                sg[i] += f64::from(g * xh);
-                sb[i] += f64::from(g);
+    let rows = BnRows {
+        z: &z.data,
+        y: &y.data,
+        dy: &dy.data,
+        mean: &mean,
+        inv_std: &inv_std,
+        stride,
+        w,
+    };
+    // Each row's sums in f32 (pixels in order), added into f64 per run.
+    let partials: Vec<(Vec<f64>, Vec<f64>)> = row_runs(z.n * z.h)
+        .into_par_iter()
+        .map(|run| {
+            let (mut sg, mut sb) = (vec![0.0f64; stride], vec![0.0f64; stride]);
+            let (mut row_g, mut row_b) = (vec![0.0f32; stride], vec![0.0f32; stride]);
+            for row in run {
+                let at = z.offset(row / z.h, (row % z.h) as isize, 0);
+                rows.sums(at, &mut row_g, &mut row_b, avx2);
+                sg.iter_mut().zip(&row_g).for_each(|(s, &r)| *s += f64::from(r));
+                sb.iter_mut().zip(&row_b).for_each(|(s, &r)| *s += f64::from(r));
             }
-        }
-    });
-    let dgamma: Vec<f32> = sg.iter().map(|&s| s as f32).collect();
-    let dbeta: Vec<f32> = sb.iter().map(|&s| s as f32).collect();
+            (sg, sb)
+        })
+        .collect();
+    let (mut sg, mut sb) = (vec![0.0f64; stride], vec![0.0f64; stride]);
+    for (pg, pb) in partials {
+        sg.iter_mut().zip(pg).for_each(|(s, p)| *s += p);
+        sb.iter_mut().zip(pb).for_each(|(s, p)| *s += p);
+    }
+    let dgamma: Vec<f32> = sg[..c].iter().map(|&s| s as f32).collect();
+    let dbeta: Vec<f32> = sb[..c].iter().map(|&s| s as f32).collect();
     let count = (z.n * z.h * z.w) as f32;
     let k: Vec<f32> = (0..stride)
         .map(|ch| if ch < c { gamma[ch] * inv_std[ch] / count } else { 0.0 })
         .collect();
-    let (dg, db) = (padded(&dgamma, stride), padded(&dbeta, stride));
-    let w = z.w;
+    let terms = DzTerms {
+        k: &k,
+        dgamma: &padded(&dgamma, stride),
+        dbeta: &padded(&dbeta, stride),
+        count,
+    };
     let mut dz = Activations::bordered(z.n, c, z.h, w);
     dz.interior_rows_mut().into_par_iter().for_each(|(b, row, dst)| {
-        let start = z.offset(b, row as isize, 0);
-        for x in 0..w {
-            let at = start + x * stride;
-            for c8 in (0..stride).step_by(LANES) {
-                let (zv, yv, gv) = (lanes(zd, at + c8), lanes(yd, at + c8), lanes(dyd, at + c8));
-                let (m, is, k, dg, db) = (
-                    lanes(&mean, c8),
-                    lanes(&inv_std, c8),
-                    lanes(&k, c8),
-                    lanes(&dg, c8),
-                    lanes(&db, c8),
+        let at = z.offset(b, row as isize, 0);
+        rows.dz(at, &terms, &mut dst[stride..(w + 1) * stride], avx2);
+    });
+    (dz, dgamma, dbeta)
+}
+
+/// The inputs of the batch-norm backward pass, row by row: `z`, `y` and
+/// `dy` share one layout; the per-channel vectors are padded to the stride.
+struct BnRows<'a> {
+    z: &'a [f32],
+    y: &'a [f32],
+    dy: &'a [f32],
+    mean: &'a [f32],
+    inv_std: &'a [f32],
+    stride: usize,
+    w: usize,
+}
+
+/// What the gradient of `z` needs beyond [`BnRows`]: per channel `k =
+/// gamma * inv_std / count`, dgamma and dbeta (padded), and the count.
+struct DzTerms<'a> {
+    k: &'a [f32],
+    dgamma: &'a [f32],
+    dbeta: &'a [f32],
+    count: f32,
+}
+
+impl BnRows<'_> {
+    /// The row from `at`: per channel the f32 sums over its pixels, in
+    /// order, of `g * x_hat` and of `g` (g: the gradient through the ReLU).
+    fn sums(&self, at: usize, sum_g_xh: &mut [f32], sum_g: &mut [f32], avx2: bool) {
+        assert!(at + self.w * self.stride <= self.z.len().min(self.y.len()).min(self.dy.len()));
+        assert!(sum_g_xh.len() >= self.stride && sum_g.len() >= self.stride && self.mean.len() >= self.stride);
+        // SAFETY: the asserts bound every load and store.
+        #[cfg(target_arch = "x86_64")]
+        unsafe {
+            if avx2 {
+                self.sums_avx2(at, sum_g_xh, sum_g);
+            } else {
+                self.sums_with::<Sse>(at, sum_g_xh, sum_g);
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        unsafe {
+            let _ = avx2;
+            self.sums_with::<Scalar>(at, sum_g_xh, sum_g);
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn sums_avx2(&self, at: usize, sum_g_xh: &mut [f32], sum_g: &mut [f32]) {
+        unsafe { self.sums_with::<Avx>(at, sum_g_xh, sum_g) }
+    }
+
+    #[inline(always)]
+    unsafe fn sums_with<I: Isa>(&self, at: usize, sum_g_xh: &mut [f32], sum_g: &mut [f32]) {
+        unsafe {
+            let (z, y, dy) = (
+                self.z.as_ptr().add(at),
+                self.y.as_ptr().add(at),
+                self.dy.as_ptr().add(at),
+            );
+            for v in (0..self.stride).step_by(I::WIDTH) {
+                let (m, is) = (
+                    I::load(self.mean.as_ptr().add(v)),
+                    I::load(self.inv_std.as_ptr().add(v)),
                 );
-                let out = lanes_mut(dst, (x + 1) * stride + c8);
-                for i in 0..LANES {
-                    let g = if yv[i] <= 0.0 { 0.0 } else { gv[i] };
-                    let xh = (zv[i] - m[i]) * is[i];
-                    // Padded channels: k = 0 times a finite value.
-                    out[i] = k[i] * (count * g - db[i] - xh * dg[i]);
+                let (mut a, mut b) = (I::zero(), I::zero());
+                for x in 0..self.w {
+                    let p = x * self.stride + v;
+                    let g = I::where_positive(I::load(y.add(p)), I::load(dy.add(p)));
+                    let xh = I::mul(I::sub(I::load(z.add(p)), m), is);
+                    a = I::add(a, I::mul(g, xh));
+                    b = I::add(b, g);
+                }
+                I::store(sum_g_xh.as_mut_ptr().add(v), a);
+                I::store(sum_g.as_mut_ptr().add(v), b);
+            }
+        }
+    }
+
+    /// The gradient of `z` over the row from `at`, into `dst` (its pixels,
+    /// `stride` floats each): `k * (count * g - dbeta - x_hat * dgamma)`.
+    fn dz(&self, at: usize, terms: &DzTerms, dst: &mut [f32], avx2: bool) {
+        assert!(at + self.w * self.stride <= self.z.len().min(self.y.len()).min(self.dy.len()));
+        assert!(dst.len() >= self.w * self.stride);
+        assert!(terms.k.len().min(terms.dgamma.len()).min(terms.dbeta.len()) >= self.stride);
+        // SAFETY: the asserts bound every load and store.
+        #[cfg(target_arch = "x86_64")]
+        unsafe {
+            if avx2 {
+                self.dz_avx2(at, terms, dst);
+            } else {
+                self.dz_with::<Sse>(at, terms, dst);
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        unsafe {
+            let _ = avx2;
+            self.dz_with::<Scalar>(at, terms, dst);
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn dz_avx2(&self, at: usize, terms: &DzTerms, dst: &mut [f32]) {
+        unsafe { self.dz_with::<Avx>(at, terms, dst) }
+    }
+
+    #[inline(always)]
+    unsafe fn dz_with<I: Isa>(&self, at: usize, terms: &DzTerms, dst: &mut [f32]) {
+        unsafe {
+            let (z, y, dy) = (
+                self.z.as_ptr().add(at),
+                self.y.as_ptr().add(at),
+                self.dy.as_ptr().add(at),
+            );
+            let count = I::splat(&terms.count);
+            for v in (0..self.stride).step_by(I::WIDTH) {
+                let (m, is) = (
+                    I::load(self.mean.as_ptr().add(v)),
+                    I::load(self.inv_std.as_ptr().add(v)),
+                );
+                let k = I::load(terms.k.as_ptr().add(v));
+                let (dg, db) = (
+                    I::load(terms.dgamma.as_ptr().add(v)),
+                    I::load(terms.dbeta.as_ptr().add(v)),
+                );
+                for x in 0..self.w {
+                    let p = x * self.stride + v;
+                    let g = I::where_positive(I::load(y.add(p)), I::load(dy.add(p)));
+                    let xh = I::mul(I::sub(I::load(z.add(p)), m), is);
+                    let t = I::sub(I::sub(I::mul(count, g), db), I::mul(xh, dg));
+                    I::store(dst.as_mut_ptr().add(p), I::mul(k, t));
                 }
             }
         }
-    });
-    (dz, dgamma, dbeta)
+    }
 }
 
 /// The gradient through 2x2 max pooling of `x`: each window's gradient
