@@ -17,7 +17,7 @@ use super::layers::ContextCache;
 use super::*;
 use crate::segnet::nhwc::train::{
     BatchStats, batch_norm_relu, batch_norm_relu_backward, bias_gradient, channel_stats as batch_channel_stats,
-    dropout, maxpool_backward as pool_backward, upsample_backward as up_backward,
+    dropout_scales, maxpool_backward as pool_backward, scale_by, upsample_backward as up_backward,
 };
 use crate::segnet::nhwc::{maxpool, upsample, weight_gradient};
 
@@ -39,8 +39,8 @@ struct ForwardCache {
     decoder: Vec<[ModuleCache; 2]>,
     /// The classifier's input (after dropout).
     dropped: Activations,
-    dropout_seed: u32,
-    step: u32,
+    /// Dropout's scales (none without dropout).
+    dropout: Option<Activations>,
 }
 
 /// The convolution of `x` by `conv` (its bias, if any, added): a 3x3 one
@@ -149,8 +149,10 @@ impl Network {
             dec.push([ca, cb]);
         }
         let mut dropped = (*y).clone();
-        if self.arch.dropout > 0.0 {
-            dropout(&mut dropped, self.arch.dropout, dropout_seed, step);
+        let dropout =
+            (self.arch.dropout > 0.0).then(|| dropout_scales(&dropped, self.arch.dropout, dropout_seed, step));
+        if let Some(scales) = &dropout {
+            scale_by(&mut dropped, scales);
         }
         let logits = convolve(&dropped, &self.classifier).to_nchw();
         (
@@ -161,8 +163,7 @@ impl Network {
                 context,
                 decoder: dec,
                 dropped,
-                dropout_seed,
-                step,
+                dropout,
             },
         )
     }
@@ -191,8 +192,8 @@ impl Network {
         let db_cls = bias_gradient(&dlogits);
         let mut dy = input_gradient(&dlogits, &self.classifier);
         drop(dlogits);
-        if self.arch.dropout > 0.0 {
-            dropout(&mut dy, self.arch.dropout, cache.dropout_seed, cache.step);
+        if let Some(scales) = &cache.dropout {
+            scale_by(&mut dy, scales);
         }
         // Decoder, deepest step first in the cache; walk it backwards.
         let mut dec_grads: Vec<[[Vec<f32>; 3]; 2]> = vec![Default::default(); stages - 1];

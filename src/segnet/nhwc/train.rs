@@ -410,27 +410,42 @@ pub fn upsample_backward(dy: &Activations) -> Activations {
     dx
 }
 
-/// Inverted dropout in place, with the mask of
-/// [`dropout_mask`](crate::segnet::ops::dropout_mask) over the NCHW
-/// order of the values: a value is dropped where the hash of (seed, step,
-/// its NCHW index) falls below `p`, the rest scaled by `1 / (1 - p)`.
-/// The same call on the output's gradient is the backward pass.
-pub fn dropout(x: &mut Activations, p: f32, seed: u32, step: u32) {
-    let (c, h, w, stride) = (x.c, x.h, x.w, x.stride);
+/// The scales of inverted dropout for activations of `shape`'s shape,
+/// with the mask of [`dropout_mask`](crate::segnet::ops::dropout_mask)
+/// over the NCHW order of the values: 0 where the hash of (seed, step,
+/// the value's NCHW index) falls below `p`, else `1 / (1 - p)`; 0 on the
+/// border and in padded channels. [`scale_by`] applies them, to the
+/// activations forward and to their gradient backward.
+pub fn dropout_scales(shape: &Activations, p: f32, seed: u32, step: u32) -> Activations {
+    let (c, h, w, stride) = (shape.c, shape.h, shape.w, shape.stride);
     let keep = 1.0 - p;
-    x.interior_rows_mut().into_par_iter().for_each(|(b, row, dst)| {
-        for xx in 0..w {
-            for ch in 0..c {
+    let mut scales = Activations::zeros(shape.n, c, h, w);
+    scales.interior_rows_mut().into_par_iter().for_each(|(b, row, dst)| {
+        for (xx, pixel) in dst[stride..(w + 1) * stride].chunks_exact_mut(stride).enumerate() {
+            for (ch, s) in pixel[..c].iter_mut().enumerate() {
                 let index = ((b * c + ch) * h + row) * w + xx;
-                let scale = if unit_f32(sample_hash(seed, step, index as u32, 7)) < p {
+                *s = if unit_f32(sample_hash(seed, step, index as u32, 7)) < p {
                     0.0
                 } else {
                     1.0 / keep
                 };
-                dst[(xx + 1) * stride + ch] *= scale;
             }
         }
     });
+    scales
+}
+
+/// `x *= scales`, element by element (the same shape).
+pub fn scale_by(x: &mut Activations, scales: &Activations) {
+    assert_eq!(
+        (x.n, x.c, x.h, x.w),
+        (scales.n, scales.c, scales.h, scales.w),
+        "scale_by: shapes differ"
+    );
+    x.data
+        .par_chunks_mut(1 << 14)
+        .zip(scales.data.par_chunks(1 << 14))
+        .for_each(|(a, s)| a.iter_mut().zip(s).for_each(|(a, s)| *a *= s));
 }
 
 /// Per channel, the sum over the batch of each image's f32 sum over its
