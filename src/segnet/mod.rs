@@ -4,7 +4,7 @@
 //! - [`ops`]: NCHW tensors and the layers' forward and backward passes
 //!   (im2col + GEMM convolutions in parallel row tiles, batch norm, ReLU,
 //!   pooling, upsampling, dropout): the reference the NHWC passes are
-//!   tested against, and the NCHW inference path.
+//!   tested against, and the benchmark's baseline.
 //! - [`nhwc`]: the kernels on NHWC activations that inference and
 //!   training run (direct and Winograd convolution with batch norm and
 //!   ReLU fused, the weight gradient, batch norm on batch statistics and

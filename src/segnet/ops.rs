@@ -3,9 +3,11 @@
 //! batch normalisation, ReLU, 2x2 max pooling, nearest 2x upsampling,
 //! dropout, and the element-wise sum used for fusion and skips.
 //!
-//! Convolutions are the hot path: each tile of output rows is an
-//! independent GEMM (the `gemm` crate's kernels, one thread each, rayon
-//! across tiles), with per-worker scratch buffers.
+//! Neither inference nor training runs these any more (both run
+//! [`nhwc`](super::nhwc)'s kernels): they are the reference the NHWC
+//! passes are tested against, and the benchmark's baseline. Each tile of
+//! output rows is an independent GEMM (the `gemm` crate's kernels, one
+//! thread each, rayon across tiles), with per-worker scratch buffers.
 
 use rayon::prelude::*;
 

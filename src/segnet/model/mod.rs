@@ -428,8 +428,8 @@ impl Network {
         classifier.apply(&y)
     }
 
-    /// [`infer`](Self::infer) by the training's NCHW operations (im2col +
-    /// GEMM): the reference the direct kernels are tested against, and the
+    /// [`infer`](Self::infer) by the NCHW operations of [`ops`](crate::segnet::ops)
+    /// (im2col + GEMM): the reference the direct kernels are tested against, and the
     /// benchmark's baseline.
     pub fn infer_gemm(&self, rgb: &Tensor, geo: &Tensor) -> Tensor {
         let (mut y, skips) = self.encode(rgb, geo);

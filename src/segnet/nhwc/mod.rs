@@ -1,12 +1,14 @@
-//! Inference kernels on NHWC activations with a zero halo: direct 3x3 and
-//! 1x1 convolution with batch norm, ReLU or bias fused into the store, 2x2
-//! max pooling, nearest 2x upsampling and the skip sum. A convolution can
+//! The networks' kernels on NHWC activations with a zero halo: direct 3x3
+//! and 1x1 convolution with batch norm, ReLU or bias fused into the store,
+//! 2x2 max pooling, nearest 2x upsampling and the skip sum; for training
+//! also the weight gradient ([`weight_gradient`]) and the passes of
+//! [`train`] (batch norm on batch statistics, backward passes). A convolution can
 //! also pool its output while the rows are in cache
 //! ([`Conv3x3::apply_pooled`]) or pass each pair of rows straight to a
 //! 1x1 convolution ([`PackedConv::apply_then_1x1`]: the last layer and
 //! the classifier), with the bits of the separate passes.
 //!
-//! Why not im2col + GEMM (what [`ops`](super::ops) does for training): the
+//! Why not im2col + GEMM (what [`ops`](super::ops), the reference, does): the
 //! network's full-resolution layers have 8 to 16 channels, so an im2col
 //! copy is nine times the activations and the GEMM has 8 to 16 rows; the
 //! copies and zeroing cost as much as the products. Here an

@@ -3,9 +3,9 @@
 //! passes of 2x2 max pooling and nearest 2x upsampling; dropout; and the
 //! per-channel sums of a bias gradient.
 //!
-//! Each uses the arithmetic of its NCHW twin in [`ops`](super::ops) (the
+//! Each uses the arithmetic of its NCHW twin in [`ops`](crate::segnet::ops) (the
 //! same formulas, in the same order per value). Sums over the batch run
-//! over fixed runs of rows ([`row_runs`]) added in run order, so no bit
+//! over fixed runs of rows (`row_runs`) added in run order, so no bit
 //! depends on the thread count.
 
 use rayon::prelude::*;
