@@ -97,6 +97,27 @@ fn module_backward(
     (dx, [dweight, dgamma, dbeta])
 }
 
+/// Per-module gradients ([dweight, dgamma, dbeta]: encoder
+/// `[branch][stage][module]`, decoder `[step][module]`), the classifier's
+/// [dweight, dbias] and the context module's, in `parameters_mut` order.
+pub(super) fn in_parameter_order(
+    encoder: [Vec<Vec<[Vec<f32>; 3]>>; 2],
+    decoder: Vec<[[Vec<f32>; 3]; 2]>,
+    classifier: [Vec<f32>; 2],
+    context: Option<[Vec<f32>; 4]>,
+) -> Gradients {
+    let modules = encoder
+        .into_iter()
+        .flatten()
+        .flatten()
+        .chain(decoder.into_iter().flatten());
+    modules
+        .flatten()
+        .chain(classifier)
+        .chain(context.into_iter().flatten())
+        .collect()
+}
+
 /// `a + b`, a new buffer.
 fn sum(a: &Activations, b: &Activations) -> Activations {
     let mut out = a.clone();
@@ -217,23 +238,7 @@ impl Network {
             _ => None,
         };
         let enc_grads = self.encoder_backward(dy, &cache, dskips);
-        let mut out = Vec::new();
-        for branch in enc_grads {
-            for stage in branch {
-                for g in stage {
-                    out.extend(g);
-                }
-            }
-        }
-        for step in dec_grads {
-            for g in step {
-                out.extend(g);
-            }
-        }
-        out.push(dw_cls);
-        out.push(db_cls);
-        out.extend(context_grads.into_iter().flatten());
-        out
+        in_parameter_order(enc_grads, dec_grads, [dw_cls, db_cls], context_grads)
     }
 
     /// The encoder's backward pass from the bottleneck's gradient `dy`
@@ -243,20 +248,18 @@ impl Network {
         &self,
         dy: Activations,
         cache: &ForwardCache,
-        dskips: Vec<Option<Activations>>,
+        mut dskips: Vec<Option<Activations>>,
     ) -> [Vec<Vec<[Vec<f32>; 3]>>; 2] {
         let stages = self.arch.stages();
         let convs = self.arch.convs_per_stage;
         let mut grads: [Vec<Vec<[Vec<f32>; 3]>>; 2] = [vec![Vec::new(); stages], vec![Vec::new(); stages]];
         let mut d_rgb = dy;
         let mut d_geo: Option<Activations> = None;
-        let mut dskips = dskips;
         for s in (0..stages).rev() {
             if s + 1 < stages {
                 // Through the pooling, plus the skip taken before it.
                 d_rgb = pool_backward(&d_rgb, &cache.fused[s]);
-                d_rgb.add_assign(dskips[s].as_ref().expect("skip gradient"));
-                dskips[s] = None;
+                d_rgb.add_assign(&dskips[s].take().expect("skip gradient"));
                 let geo_out = &cache.encoder[1][s][convs - 1].output;
                 d_geo = Some(pool_backward(d_geo.as_ref().expect("geo gradient"), geo_out));
             }

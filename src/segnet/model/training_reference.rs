@@ -205,22 +205,6 @@ impl Network {
             enc_grads[1][s] = grads_geo;
             d_geo = Some(dg);
         }
-        let mut out = Vec::new();
-        for branch in enc_grads {
-            for stage in branch {
-                for g in stage {
-                    out.extend(g);
-                }
-            }
-        }
-        for step in dec_grads {
-            for g in step {
-                out.extend(g);
-            }
-        }
-        out.push(dw_cls);
-        out.push(db_cls);
-        out.extend(context_grads.into_iter().flatten());
-        out
+        super::training::in_parameter_order(enc_grads, dec_grads, [dw_cls, db_cls], context_grads)
     }
 }

@@ -271,15 +271,21 @@ impl Activations {
 
     /// Adds `other` element-wise (same shape; borders and padding stay zero).
     pub fn add_assign(&mut self, other: &Activations) {
+        self.combine(other, "add", |a, b| *a += b);
+    }
+
+    /// `f(a, b)` for each value `a` of these activations and the value `b`
+    /// of `other` (the same shape; `op` names the operation in the panic).
+    fn combine(&mut self, other: &Activations, op: &str, f: impl Fn(&mut f32, f32) + Sync) {
         assert_eq!(
             (self.n, self.c, self.h, self.w),
             (other.n, other.c, other.h, other.w),
-            "add: shapes differ"
+            "{op}: shapes differ"
         );
         self.data
             .par_chunks_mut(1 << 14)
             .zip(other.data.par_chunks(1 << 14))
-            .for_each(|(a, b)| a.iter_mut().zip(b).for_each(|(a, b)| *a += b));
+            .for_each(|(a, b)| a.iter_mut().zip(b).for_each(|(a, &b)| f(a, b)));
     }
 
     /// Adds `shift[b * c + ch]` to channel ch of every pixel of image b.

@@ -437,15 +437,7 @@ pub fn dropout_scales(shape: &Activations, p: f32, seed: u32, step: u32) -> Acti
 
 /// `x *= scales`, element by element (the same shape).
 pub fn scale_by(x: &mut Activations, scales: &Activations) {
-    assert_eq!(
-        (x.n, x.c, x.h, x.w),
-        (scales.n, scales.c, scales.h, scales.w),
-        "scale_by: shapes differ"
-    );
-    x.data
-        .par_chunks_mut(1 << 14)
-        .zip(scales.data.par_chunks(1 << 14))
-        .for_each(|(a, s)| a.iter_mut().zip(s).for_each(|(a, s)| *a *= s));
+    x.combine(scales, "scale_by", |a, s| *a *= s);
 }
 
 /// Per channel, the sum over the batch of each image's f32 sum over its
