@@ -126,6 +126,7 @@ impl Config {
         self.render.validate(&c)?;
         self.trajectory.validate(&c)?;
         self.fusion.validate(&c)?;
+        self.render.validate_with_fusion(&self.fusion, &c)?;
         if self.lights.needs_path_integrator() && !self.render.path_traced() {
             return Err(c.fail(
                 "lights",
@@ -188,5 +189,18 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("scene.map_size_m"), "{e}");
+        // Sensor-aware fusion needs a device preset's published curve.
+        let e = Config::from_toml("[fusion]\nsensor_aware = true\n", "x.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("fusion.sensor_aware") && e.contains("\"ideal\"") && e.contains("d405"),
+            "{e}"
+        );
+        let ok = Config::from_toml(
+            "[render]\ndepth_sensor = \"d405\"\n[fusion]\nsensor_aware = true\n",
+            "x.toml",
+        );
+        assert!(ok.unwrap().fusion.sensor_aware);
     }
 }

@@ -101,7 +101,12 @@ fn deterministic(mut v: Value) -> Value {
 #[test]
 fn tiny_run_writes_every_output() {
     let dir = tempfile::tempdir().unwrap();
-    let config = write_config(dir.path(), "tiny.toml", TINY);
+    // The sensor study with a device preset and its sensor-aware row.
+    let text = TINY.replace(
+        "depth_sensors = [\"structured_light\"]",
+        "depth_sensors = [\"structured_light\", \"d405\"]\nsensor_aware_fusion = true",
+    );
+    let config = write_config(dir.path(), "tiny.toml", &text);
     let out = dir.path().join("out");
     let o = bench(&config, &out, &[]);
     ok(&o);
@@ -183,15 +188,26 @@ fn tiny_run_writes_every_output() {
     assert_eq!(r["alpha"].as_array().unwrap().len(), 2);
     assert_eq!(r["noise"]["cells"].as_array().unwrap().len(), 4);
     assert!(r["noise"]["pose"]["map_minus_view_drop"]["mean"].is_number());
-    // The sensor study: one row, its mIoU a real score, its drop paired.
+    // The sensor study: a row per model and the preset's sensor-aware
+    // row, their mIoU real scores, their drops paired.
     let sensors = r["noise"]["sensors"].as_array().unwrap();
-    assert_eq!(sensors.len(), 1);
-    assert_eq!(sensors[0]["sensor"], "structured_light");
-    for key in ["view", "map_window", "hybrid"] {
-        let v = sensors[0][key]["mean"].as_f64().unwrap();
-        assert!((0.0..=1.0).contains(&v), "{key}: {v}");
+    let rows: Vec<(&str, bool)> = sensors
+        .iter()
+        .map(|s| {
+            (
+                s["sensor"].as_str().unwrap(),
+                s["sensor_aware"].as_bool().unwrap_or(false),
+            )
+        })
+        .collect();
+    assert_eq!(rows, [("structured_light", false), ("d405", false), ("d405", true)]);
+    for row in sensors {
+        for key in ["view", "map_window", "hybrid"] {
+            let v = row[key]["mean"].as_f64().unwrap();
+            assert!((0.0..=1.0).contains(&v), "{key}: {v}");
+        }
+        assert!(row["view_drop"]["mean"].is_number());
     }
-    assert!(sensors[0]["view_drop"]["mean"].is_number());
     assert!(r["findings"].as_array().unwrap().len() >= 4);
     let report = std::fs::read_to_string(out.join("report.md")).unwrap();
     for heading in [
@@ -202,6 +218,7 @@ fn tiny_run_writes_every_output() {
         "## Noise",
         "## Hybrid",
         "Depth sensor models",
+        "| RealSense D405, sensor-aware fusion |",
     ] {
         assert!(report.contains(heading), "report lacks {heading}");
     }

@@ -144,8 +144,15 @@ pub fn estimate_seconds(setup: &BenchSetup, scenes: usize, noise_scenes: usize) 
     let keyframes = (frames / f64::from(b.keyframe_every)).ceil();
     let sensors = (b.depth_sensors.len() as u32 * b.noise_seeds) as f64;
     let sensor_ms: f64 = b.depth_sensors.iter().map(|s| est_sensor_ms(*s)).sum::<f64>() * f64::from(b.noise_seeds);
-    let cells =
-        (b.pose_noise_t_m.len() * b.depth_noise_m.len()).saturating_sub(1) as f64 * f64::from(b.noise_seeds) + sensors;
+    // The opt-in sensor-aware row fuses each preset's depth once more.
+    let aware_lanes = if b.sensor_aware_fusion {
+        (b.depth_sensors.iter().filter(|s| s.is_preset()).count() as u32 * b.noise_seeds) as f64
+    } else {
+        0.0
+    };
+    let cells = (b.pose_noise_t_m.len() * b.depth_noise_m.len()).saturating_sub(1) as f64 * f64::from(b.noise_seeds)
+        + sensors
+        + aware_lanes;
     let depth_inputs = (b.depth_noise_m.len().saturating_sub(1) as u32 * b.noise_seeds) as f64 + sensors;
     // Map labellings from about 55 % of the trajectory on (where coverage
     // usually reaches 99 %), plus the last frame.

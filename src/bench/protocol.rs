@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{Config, ConfigError};
 use crate::scene::DepthSensor;
+use crate::settings::is_default;
 
 /// The dataset config whose test scenes the benchmark runs on by default.
 pub const DATASET_TOML: &str = include_str!("../../scenes/dataset.toml");
@@ -85,6 +86,12 @@ pub struct BenchConfig {
     /// fusion, with exact poses. Empty: no sensor study.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub depth_sensors: Vec<DepthSensor>,
+    /// The sensor study's opt-in row: each device preset of
+    /// `depth_sensors` once more, fused with sigma(z) from the preset's
+    /// published figures (`[fusion] sensor_aware`) instead of `[fusion]`'s
+    /// fixed terms, on the same depth.
+    #[serde(default, skip_serializing_if = "is_default")]
+    pub sensor_aware_fusion: bool,
     /// Bootstrap resamples of every interval.
     pub bootstrap_resamples: u32,
     /// Seed of the noise streams and of the bootstrap.
@@ -119,6 +126,7 @@ impl BenchConfig {
                 pose_rotation_deg_per_m: 100.0,
                 depth_noise_m: vec![0.0, 0.005],
                 depth_sensors: Vec::new(),
+                sensor_aware_fusion: false,
                 bootstrap_resamples: 2000,
                 seed: 0,
                 figure_frames: vec![100, 300, 650],
@@ -223,6 +231,15 @@ impl BenchConfig {
                     ),
                 ));
             }
+        }
+        if self.sensor_aware_fusion && !self.depth_sensors.iter().any(|s| s.is_preset()) {
+            return Err(fail(
+                "sensor_aware_fusion",
+                format!(
+                    "fuses a device preset's depth with its published sigma(z), but depth_sensors = {:?} has no preset (add \"d405\")",
+                    self.depth_sensors.iter().map(|s| s.name()).collect::<Vec<_>>()
+                ),
+            ));
         }
         let scenes = self.scene_list(config).len() as u32;
         for &p in &self.noise_scenes {
@@ -403,6 +420,21 @@ mod tests {
         );
         let s = BenchSetup::from_toml(Preset::Quick, "[bench]\ndepth_sensors = [\"d405\"]\n", "f.toml").unwrap();
         assert_eq!(s.bench.depth_sensors, vec![DepthSensor::D405]);
+        // The sensor-aware row needs a preset to take sigma(z) from.
+        let e = BenchSetup::from_toml(
+            Preset::Quick,
+            "[bench]\ndepth_sensors = [\"tof\"]\nsensor_aware_fusion = true\n",
+            "f.toml",
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("bench.sensor_aware_fusion"), "{e}");
+        let text = "[bench]\ndepth_sensors = [\"tof\", \"d405\"]\nsensor_aware_fusion = true\n";
+        assert!(
+            BenchSetup::from_toml(Preset::Quick, text, "f.toml")
+                .unwrap()
+                .bench
+                .sensor_aware_fusion
+        );
     }
 
     #[test]

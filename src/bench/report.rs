@@ -4,7 +4,7 @@
 
 use std::fmt::Write as _;
 
-use super::results::{Difference, MethodResult, Results, Robustness, SEED_FINAL, TimingRow};
+use super::results::{Difference, MethodResult, NoiseStudy, Results, Robustness, SEED_FINAL, SensorRow, TimingRow};
 use super::stats::{Estimate, Sign};
 use crate::classes::CLASS_NAMES;
 use crate::scene::DepthSensor;
@@ -32,7 +32,7 @@ fn decimals(e: &Estimate) -> usize {
         Sign::Unclear => return 3,
     };
     (3..6)
-        .find(|&d| nearest_zero * 10f64.powi(d as i32) >= 0.5)
+        .find(|&d| nearest_zero * 10f64.powi(d as i32) >= 1.0)
         .unwrap_or(6)
 }
 
@@ -58,6 +58,16 @@ fn est_negligible(e: &Estimate) -> String {
 /// where their interval excludes zero.
 const NEGLIGIBLE_MIOU: f64 = 0.001;
 
+/// A sensor-study row's name: the model, and how it was fused.
+fn sensor_row_name(row: &SensorRow) -> String {
+    let name = sensor_name(row.sensor);
+    if row.sensor_aware {
+        format!("{name}, sensor-aware fusion")
+    } else {
+        name.to_string()
+    }
+}
+
 fn sensor_name(s: DepthSensor) -> &'static str {
     match s {
         DepthSensor::Ideal => "ideal",
@@ -79,20 +89,68 @@ fn difference<'a>(r: &'a Results, prefix: &str) -> Option<&'a Difference> {
     r.differences.iter().find(|d| d.name.starts_with(prefix))
 }
 
+/// Findings need this many scenes (a noise study's scenes count once,
+/// whatever their seeds); below it a finding gives its numbers and says so
+/// instead of a verdict.
+pub const MIN_SCENES_FOR_FINDING: usize = 5;
+
+/// The scenes behind an estimate: its clusters, or its values (one per scene).
+fn scenes_of(e: &Estimate) -> usize {
+    e.clusters.unwrap_or(e.n)
+}
+
+/// The sizes behind an estimate, for the end of a sentence.
+fn sample_size(e: &Estimate) -> String {
+    match e.clusters {
+        Some(k) => format!("n = {} over {k} scenes, resampled as clusters", e.n),
+        None => format!("n = {}", e.n),
+    }
+}
+
+/// A verdict on a difference, read as the rules say: too few scenes (under
+/// [`MIN_SCENES_FOR_FINDING`]) gives no verdict, a mean under 0.001 mIoU is
+/// no measurable difference, and otherwise the interval's side decides
+/// (`above`, `below` zero, `unclear` across it).
+fn verdict(e: &Estimate, above: &str, below: &str, unclear: &str) -> String {
+    let scenes = scenes_of(e);
+    if scenes < MIN_SCENES_FOR_FINDING {
+        format!("too few scenes for a conclusion ({scenes}; a finding needs {MIN_SCENES_FOR_FINDING})")
+    } else if e.mean.abs() < NEGLIGIBLE_MIOU {
+        "no measurable difference (under 0.001 mIoU)".to_string()
+    } else {
+        match e.sign() {
+            Sign::Positive => above.to_string(),
+            Sign::Negative => below.to_string(),
+            Sign::Unclear => unclear.to_string(),
+        }
+    }
+}
+
+/// An estimate as a sentence prints it: with the decimals that show it
+/// under 0.001 when the verdict says so.
+fn est_in_sentence(e: &Estimate) -> String {
+    if e.mean.abs() < NEGLIGIBLE_MIOU && e.ci[0] > -NEGLIGIBLE_MIOU && e.ci[1] < NEGLIGIBLE_MIOU {
+        est_negligible(e)
+    } else {
+        est(e)
+    }
+}
+
 fn robustness_sentence(kind: &str, rb: &Robustness, claim: &str) -> String {
     let d = &rb.map_minus_view_drop;
-    let verdict = match d.sign() {
-        Sign::Positive => format!("view-based is more robust to {kind} noise than map-based"),
-        Sign::Negative => format!("map-based is more robust to {kind} noise than view-based"),
-        Sign::Unclear => format!("the two methods' robustness to {kind} noise cannot be told apart"),
-    };
+    let verdict = verdict(
+        d,
+        &format!("view-based is more robust to {kind} noise than map-based"),
+        &format!("map-based is more robust to {kind} noise than view-based"),
+        &format!("the two methods' robustness to {kind} noise cannot be told apart"),
+    );
     format!(
-        "{claim}: {verdict} — from no noise to {:.4} m, view-based drops {}, map-based {}; map drop − view drop {} (n = {}).",
+        "{claim}: {verdict} — from no noise to {:.4} m, view-based drops {}, map-based {}; map drop − view drop {} ({}).",
         rb.level_m,
         est(&rb.view_drop),
         est(&rb.map_drop),
-        est(d),
-        d.n
+        est_in_sentence(d),
+        sample_size(d)
     )
 }
 
@@ -101,95 +159,49 @@ pub fn findings(r: &Results) -> Vec<String> {
     let m = &r.methods;
     let mut out = Vec::new();
     if let Some(d) = difference(r, "map_window - view") {
-        let verdict = match d.estimate.sign() {
-            Sign::Positive => "map-based beats view-based",
-            Sign::Negative => "view-based beats map-based",
-            Sign::Unclear => "map-based and view-based cannot be told apart",
-        };
+        let verdict = verdict(
+            &d.estimate,
+            "map-based beats view-based",
+            "view-based beats map-based",
+            "map-based and view-based cannot be told apart",
+        );
         out.push(format!(
             "Without noise, {verdict}: final mIoU map-based (sliding window) {} vs view-based {} after {} frames; paired difference map − view {} over {} scenes (the seed: 0.922 vs 0.889).",
             method_est(&m.map_window),
             method_est(&m.view),
             r.bench.frames,
-            est(&d.estimate),
+            est_in_sentence(&d.estimate),
             d.estimate.n
         ));
     }
     if let Some(d) = difference(r, "contour loss") {
         let loss = |x: &MethodResult| x.final_miou_interior.mean - x.final_miou_observed.mean;
-        let verdict = match d.estimate.sign() {
-            Sign::Negative => "map-based loses less at object contours than view-based",
-            Sign::Positive => "view-based loses less at object contours than map-based",
-            Sign::Unclear => "the methods' losses at object contours cannot be told apart",
-        };
+        let verdict = verdict(
+            &d.estimate,
+            "view-based loses less at object contours than map-based",
+            "map-based loses less at object contours than view-based",
+            "the methods' losses at object contours cannot be told apart",
+        );
         out.push(format!(
             "Contours (the seed: map-based is better at object borders): {verdict} — interior minus observed mIoU is {:.3} for map-based and {:.3} for view-based; paired difference {} over {} scenes.",
             loss(&m.map_window),
             loss(&m.view),
-            est(&d.estimate),
+            est_in_sentence(&d.estimate),
             d.estimate.n
         ));
     }
-    if let Some(noise) = &r.noise {
-        match &noise.pose {
-            Some(rb) => out.push(robustness_sentence(
-                "pose",
-                rb,
-                "Pose noise (the seed: view-based is the more robust)",
-            )),
-            None => out.push("Pose noise: not measured (one pose level).".into()),
-        }
-        match &noise.depth {
-            Some(rb) => {
-                let d = &rb.map_minus_view_drop;
-                let verdict = match d.sign() {
-                    Sign::Negative => "view-based degrades faster with depth noise than map-based",
-                    Sign::Positive => "map-based degrades faster with depth noise than view-based",
-                    Sign::Unclear => "neither method degrades measurably faster with depth noise",
-                };
-                out.push(format!(
-                    "Depth noise (the seed: view-based degrades faster): {verdict} — from no noise to {:.4} m, view-based drops {}, map-based {}; map drop − view drop {} (n = {}).",
-                    rb.level_m,
-                    est(&rb.view_drop),
-                    est(&rb.map_drop),
-                    est(d),
-                    d.n
-                ));
-            }
-            None => out.push("Depth noise: not measured (one depth level).".into()),
-        }
-        for row in &noise.sensors {
-            let verdict = match row.map_minus_view_drop.as_ref().map(Estimate::sign) {
-                Some(Sign::Positive) => "view-based loses less than map-based",
-                Some(Sign::Negative) => "map-based loses less than view-based",
-                _ => "the two methods' losses cannot be told apart",
-            };
-            out.push(format!(
-                "Depth sensor {}: {verdict} — against exact depth, view-based drops {}, map-based {}; map drop − view drop {} (n = {}).",
-                sensor_name(row.sensor),
-                est(&row.view_drop),
-                est(&row.map_drop),
-                row.map_minus_view_drop.as_ref().map_or("–".to_string(), est),
-                row.view_drop.n
-            ));
-        }
-    } else {
-        out.push("Noise: no noise study in this run.".into());
+    match &r.noise {
+        Some(noise) => noise_findings(noise, &mut out),
+        None => out.push("Noise: no noise study in this run.".into()),
     }
     if let Some(d) = difference(r, "hybrid - ") {
         let best = d.name.trim_start_matches("hybrid - ");
-        let negligible = d.estimate.ci[0] > -NEGLIGIBLE_MIOU && d.estimate.ci[1] < NEGLIGIBLE_MIOU;
-        let verdict = match (d.estimate.sign(), negligible) {
-            (Sign::Positive, false) => "the hybrid beats both single methods",
-            (Sign::Positive, true) => {
-                "the hybrid beats both single methods, but by less than 0.001 mIoU (its interval excludes zero)"
-            }
-            (Sign::Negative, false) => "the hybrid does not beat the better single method; it is worse",
-            (Sign::Negative, true) => {
-                "the hybrid is worse than the better single method, but by less than 0.001 mIoU (its interval excludes zero)"
-            }
-            (Sign::Unclear, _) => "the hybrid cannot be told apart from the better single method",
-        };
+        let verdict = verdict(
+            &d.estimate,
+            "the hybrid beats both single methods",
+            "the hybrid does not beat the better single method; it is worse",
+            "the hybrid cannot be told apart from the better single method",
+        );
         out.push(format!(
             "Hybrid: {verdict}: final mIoU {} vs {best} {}; paired difference hybrid − {best} {} over {} scenes.",
             method_est(&m.hybrid),
@@ -198,11 +210,7 @@ pub fn findings(r: &Results) -> Vec<String> {
             } else {
                 method_est(&m.map_window)
             },
-            if negligible {
-                est_negligible(&d.estimate)
-            } else {
-                est(&d.estimate)
-            },
+            est_in_sentence(&d.estimate),
             d.estimate.n
         ));
     }
@@ -215,6 +223,59 @@ pub fn findings(r: &Results) -> Vec<String> {
         ));
     }
     out
+}
+
+/// The noise study's findings: pose, depth and each sensor row.
+fn noise_findings(noise: &NoiseStudy, out: &mut Vec<String>) {
+    match &noise.pose {
+        Some(rb) => out.push(robustness_sentence(
+            "pose",
+            rb,
+            "Pose noise (the seed: view-based is the more robust)",
+        )),
+        None => out.push("Pose noise: not measured (one pose level).".into()),
+    }
+    match &noise.depth {
+        Some(rb) => {
+            let d = &rb.map_minus_view_drop;
+            let verdict = verdict(
+                d,
+                "map-based degrades faster with depth noise than view-based",
+                "view-based degrades faster with depth noise than map-based",
+                "neither method degrades measurably faster with depth noise",
+            );
+            out.push(format!(
+                "Depth noise (the seed: view-based degrades faster): {verdict} — from no noise to {:.4} m, view-based drops {}, map-based {}; map drop − view drop {} ({}).",
+                rb.level_m,
+                est(&rb.view_drop),
+                est(&rb.map_drop),
+                est_in_sentence(d),
+                sample_size(d)
+            ));
+        }
+        None => out.push("Depth noise: not measured (one depth level).".into()),
+    }
+    for row in &noise.sensors {
+        let (verdict, size) = match &row.map_minus_view_drop {
+            Some(d) => (
+                verdict(
+                    d,
+                    "view-based loses less than map-based",
+                    "map-based loses less than view-based",
+                    "the two methods' losses cannot be told apart",
+                ),
+                sample_size(d),
+            ),
+            None => ("no paired drops".to_string(), sample_size(&row.view_drop)),
+        };
+        out.push(format!(
+            "Depth sensor {}: {verdict} — against exact depth, view-based drops {}, map-based {}; map drop − view drop {} ({size}).",
+            sensor_row_name(row),
+            est(&row.view_drop),
+            est(&row.map_drop),
+            row.map_minus_view_drop.as_ref().map_or("–".to_string(), est_in_sentence),
+        ));
+    }
 }
 
 fn ms(v: Option<f64>) -> String {
@@ -399,7 +460,7 @@ pub fn markdown(r: &Results) -> String {
                 let _ = writeln!(
                     s,
                     "| {} | {} | {} | {} | {} | {} | {} | {} |",
-                    sensor_name(r.sensor),
+                    sensor_row_name(r),
                     est(&r.view),
                     est(&r.map_window),
                     est(&r.hybrid),
@@ -456,6 +517,7 @@ mod tests {
             mean,
             ci: [lo, hi],
             n: 3,
+            clusters: None,
         }
     }
 

@@ -9,13 +9,14 @@ use serde::{Deserialize, Serialize};
 
 use super::protocol::BenchConfig;
 use super::runner::{CurvePoint, SceneResult, Score};
-use super::stats::{Estimate, bootstrap, mean, paired_difference, quantile};
+use super::stats::{Estimate, bootstrap, cluster_bootstrap, mean, paired_difference, quantile};
 use crate::classes::{CLASS_NAMES, NUM_CLASSES};
 use crate::config::Config;
 use crate::error::Result;
 use crate::io::write_atomic;
 use crate::metrics::Confusion;
 use crate::scene::DepthSensor;
+use crate::settings::is_default;
 
 /// The seed's Table I (test IoU: mean, surface, remote, keyboard, plane).
 pub const SEED_TABLE_I_VIEW: [f64; 5] = [0.95, 0.99, 0.89, 0.74, 0.51];
@@ -252,6 +253,10 @@ pub struct NoiseStudy {
 pub struct SensorRow {
     /// The model.
     pub sensor: DepthSensor,
+    /// Fused with the preset's published sigma(z) (`[bench]
+    /// sensor_aware_fusion`) rather than `[fusion]`'s fixed terms.
+    #[serde(default, skip_serializing_if = "is_default")]
+    pub sensor_aware: bool,
     /// View-based final mIoU.
     pub view: Estimate,
     /// Map-based (sliding window) final mIoU.
@@ -337,6 +342,7 @@ fn estimate(values: &[f64], bench: &BenchConfig, tag: u64) -> Estimate {
         mean: f64::NAN,
         ci: [f64::NAN, f64::NAN],
         n: 0,
+        clusters: None,
     })
 }
 
@@ -613,6 +619,42 @@ pub fn combine(
     results
 }
 
+/// A noise-study sample: (scene, noise seed, value).
+type NoiseSample = (u32, u32, f64);
+
+/// The values grouped by scene (in order of first appearance): the
+/// clusters of the noise study's bootstrap, each scene with all its seeds.
+fn by_scene(samples: &[NoiseSample]) -> Vec<Vec<f64>> {
+    let mut scenes: Vec<u32> = Vec::new();
+    let mut groups: Vec<Vec<f64>> = Vec::new();
+    for &(scene, _, v) in samples {
+        match scenes.iter().position(|&s| s == scene) {
+            Some(i) => groups[i].push(v),
+            None => {
+                scenes.push(scene);
+                groups.push(vec![v]);
+            }
+        }
+    }
+    groups
+}
+
+/// The mean of noise-study samples with its interval over scenes as
+/// clusters (NaN when there are none).
+fn cluster_estimate(samples: &[NoiseSample], bench: &BenchConfig, tag: u64) -> Estimate {
+    cluster_bootstrap(&by_scene(samples), bench.bootstrap_resamples, bench.seed ^ tag).unwrap_or(Estimate {
+        mean: f64::NAN,
+        ci: [f64::NAN, f64::NAN],
+        n: 0,
+        clusters: None,
+    })
+}
+
+/// a − b of two paired sample lists (same scenes and seeds, in order).
+fn sample_difference(a: &[NoiseSample], b: &[NoiseSample]) -> Vec<NoiseSample> {
+    a.iter().zip(b).map(|(x, y)| (x.0, x.1, x.2 - y.2)).collect()
+}
+
 fn noise_study(scenes: &[SceneResult], bench: &BenchConfig) -> Option<NoiseStudy> {
     let noisy: Vec<&SceneResult> = scenes.iter().filter(|s| !s.noise.is_empty()).collect();
     if noisy.is_empty() {
@@ -622,34 +664,33 @@ fn noise_study(scenes: &[SceneResult], bench: &BenchConfig) -> Option<NoiseStudy
     let picks: [Pick; 3] = [|c| c.view.miou_all, |c| c.map_window.miou_all, |c| c.hybrid.miou_all];
     // Samples of a cell (a grid cell, or a sensor with no pose or depth
     // noise): one per (scene, seed); the noise-free cell once per scene.
-    let samples_of = |p: f64, d: f64, sensor: Option<DepthSensor>, pick: Pick| -> Vec<(u32, u32, f64)> {
+    let samples_of = |p: f64, d: f64, sensor: Option<(DepthSensor, bool)>, pick: Pick| -> Vec<NoiseSample> {
         noisy
             .iter()
             .flat_map(|s| {
                 s.noise
                     .iter()
-                    .filter(move |c| c.pose_t_m == p && c.depth_m == d && c.sensor == sensor)
+                    .filter(move |c| {
+                        c.pose_t_m == p && c.depth_m == d && c.sensor.map(|m| (m, c.sensor_aware)) == sensor
+                    })
                     .map(move |c| (s.index, c.seed_index, pick(c)))
             })
             .collect()
     };
     let samples = |p: f64, d: f64, pick: Pick| samples_of(p, d, None, pick);
     // Paired drops: the scene's zero-noise score minus each (scene, seed) score.
-    let drops = |noisy_samples: Vec<(u32, u32, f64)>, pick: Pick| -> Vec<f64> {
+    let drops = |noisy_samples: Vec<NoiseSample>, pick: Pick| -> Vec<NoiseSample> {
         let zero = samples(0.0, 0.0, pick);
         noisy_samples
             .iter()
-            .filter_map(|(scene, _, v)| zero.iter().find(|z| z.0 == *scene).map(|z| z.2 - v))
+            .filter_map(|&(scene, seed, v)| zero.iter().find(|z| z.0 == scene).map(|z| (scene, seed, z.2 - v)))
             .collect()
     };
     let mut cells = Vec::new();
     for (di, &d) in bench.depth_noise_m.iter().enumerate() {
         for (pi, &p) in bench.pose_noise_t_m.iter().enumerate() {
             let tag = 100 + (di * 64 + pi) as u64 * 4;
-            let est = |k: usize| {
-                let v: Vec<f64> = samples(p, d, picks[k]).iter().map(|x| x.2).collect();
-                estimate(&v, bench, tag + k as u64)
-            };
+            let est = |k: usize| cluster_estimate(&samples(p, d, picks[k]), bench, tag + k as u64);
             cells.push(NoiseCell {
                 pose_t_m: p,
                 pose_r_deg: p * bench.pose_rotation_deg_per_m,
@@ -667,26 +708,32 @@ fn noise_study(scenes: &[SceneResult], bench: &BenchConfig) -> Option<NoiseStudy
         }
         let drops = |pick: Pick| drops(samples(p, d, pick), pick);
         let (dv, dm, dh) = (drops(picks[0]), drops(picks[1]), drops(picks[2]));
+        let difference = sample_difference(&dm, &dv);
         Some(Robustness {
             level_m: level,
-            view_drop: estimate(&dv, bench, tag),
-            map_drop: estimate(&dm, bench, tag + 1),
-            hybrid_drop: estimate(&dh, bench, tag + 2),
-            map_minus_view_drop: paired_difference(&dm, &dv, bench.bootstrap_resamples, bench.seed ^ (tag + 3))?,
+            view_drop: cluster_estimate(&dv, bench, tag),
+            map_drop: cluster_estimate(&dm, bench, tag + 1),
+            hybrid_drop: cluster_estimate(&dh, bench, tag + 2),
+            map_minus_view_drop: cluster_bootstrap(
+                &by_scene(&difference),
+                bench.bootstrap_resamples,
+                bench.seed ^ (tag + 3),
+            )?,
         })
     };
-    let sensors = bench
-        .depth_sensors
-        .iter()
-        .enumerate()
-        .map(|(i, &sensor)| {
+    // One row per model, and the opt-in sensor-aware row after each preset's.
+    let rows = bench.depth_sensors.iter().enumerate().flat_map(|(i, &sensor)| {
+        let aware = bench.sensor_aware_fusion && sensor.is_preset();
+        [(i, sensor, false)]
+            .into_iter()
+            .chain(aware.then_some((i, sensor, true)))
+    });
+    let sensors = rows
+        .map(|(i, sensor, sensor_aware)| {
             // Bootstrap streams apart from the grid's (100 + 4 per cell).
-            let tag = 10_000 + 8 * i as u64;
-            let of = |pick: Pick| samples_of(0.0, 0.0, Some(sensor), pick);
-            let finals = |k: usize| {
-                let v: Vec<f64> = of(picks[k]).iter().map(|x| x.2).collect();
-                estimate(&v, bench, tag + k as u64)
-            };
+            let tag = 10_000 + 8 * i as u64 + if sensor_aware { 5_000 } else { 0 };
+            let of = |pick: Pick| samples_of(0.0, 0.0, Some((sensor, sensor_aware)), pick);
+            let finals = |k: usize| cluster_estimate(&of(picks[k]), bench, tag + k as u64);
             let (dv, dm, dh) = (
                 drops(of(picks[0]), picks[0]),
                 drops(of(picks[1]), picks[1]),
@@ -694,13 +741,18 @@ fn noise_study(scenes: &[SceneResult], bench: &BenchConfig) -> Option<NoiseStudy
             );
             SensorRow {
                 sensor,
+                sensor_aware,
                 view: finals(0),
                 map_window: finals(1),
                 hybrid: finals(2),
-                view_drop: estimate(&dv, bench, tag + 3),
-                map_drop: estimate(&dm, bench, tag + 4),
-                hybrid_drop: estimate(&dh, bench, tag + 5),
-                map_minus_view_drop: paired_difference(&dm, &dv, bench.bootstrap_resamples, bench.seed ^ (tag + 6)),
+                view_drop: cluster_estimate(&dv, bench, tag + 3),
+                map_drop: cluster_estimate(&dm, bench, tag + 4),
+                hybrid_drop: cluster_estimate(&dh, bench, tag + 5),
+                map_minus_view_drop: cluster_bootstrap(
+                    &by_scene(&sample_difference(&dm, &dv)),
+                    bench.bootstrap_resamples,
+                    bench.seed ^ (tag + 6),
+                ),
             }
         })
         .collect();
@@ -924,6 +976,7 @@ mod tests {
             pose_r_deg: 0.0,
             depth_m: d,
             sensor: None,
+            sensor_aware: false,
             seed_index: 0,
             view: score(view - dv),
             map_window: score(map - dm),
@@ -1036,6 +1089,56 @@ mod tests {
         assert_eq!(noise.cells.iter().map(|c| c.view.n).max(), Some(2));
     }
 
+    /// The opt-in sensor-aware lanes make a row of their own after their
+    /// preset's plain row (none for a generic model), each paired with
+    /// exact depth.
+    #[test]
+    fn sensor_aware_lanes_make_their_own_row() {
+        let scenes: Vec<SceneResult> = [(0, 0.80, 0.90), (1, 0.70, 0.82)]
+            .iter()
+            .map(|&(i, v, m)| {
+                let mut sc = scene(i, v, m, 0.9, 0.05, 0.3);
+                let zero = sc.noise[0].clone();
+                for (sensor, aware, cost) in [
+                    (DepthSensor::Tof, false, 0.2),
+                    (DepthSensor::D405, false, 0.1),
+                    (DepthSensor::D405, true, 0.04),
+                ] {
+                    let mut cell = zero.clone();
+                    cell.sensor = Some(sensor);
+                    cell.sensor_aware = aware;
+                    cell.view = score(v - cost);
+                    cell.map_window = score(m - cost / 2.0);
+                    sc.noise.push(cell);
+                }
+                sc
+            })
+            .collect();
+        let r = {
+            let mut b = combine_with(&scenes, vec![DepthSensor::Tof, DepthSensor::D405]);
+            // combine_with's bench has the row off: the lanes are ignored.
+            assert_eq!(b.noise.as_ref().unwrap().sensors.len(), 2);
+            b.bench.sensor_aware_fusion = true;
+            b.noise = noise_study(&scenes, &b.bench);
+            b
+        };
+        let rows = &r.noise.as_ref().unwrap().sensors;
+        let keys: Vec<_> = rows.iter().map(|r| (r.sensor, r.sensor_aware)).collect();
+        assert_eq!(
+            keys,
+            vec![
+                (DepthSensor::Tof, false),
+                (DepthSensor::D405, false),
+                (DepthSensor::D405, true)
+            ]
+        );
+        for (row, cost) in rows.iter().zip([0.2, 0.1, 0.04]) {
+            assert!((row.view_drop.mean - cost).abs() < 1e-12, "{row:?}");
+            assert!((row.map_drop.mean - cost / 2.0).abs() < 1e-12);
+            assert_eq!(row.view.n, 2);
+        }
+    }
+
     #[test]
     fn findings_follow_the_numbers() {
         // Map better, view more robust to pose noise, view worse with depth
@@ -1044,6 +1147,8 @@ mod tests {
             scene(0, 0.80, 0.90, 0.95, 0.05, 0.3),
             scene(1, 0.70, 0.82, 0.88, 0.06, 0.2),
             scene(2, 0.90, 0.95, 0.99, 0.04, 0.25),
+            scene(3, 0.85, 0.91, 0.93, 0.05, 0.22),
+            scene(4, 0.75, 0.86, 0.90, 0.07, 0.28),
         ]);
         let f = seedlike.findings.join("\n");
         assert!(f.contains("Without noise, map-based beats view-based"), "{f}");
@@ -1061,6 +1166,8 @@ mod tests {
             scene(0, 0.90, 0.80, 0.70, 0.3, 0.05),
             scene(1, 0.82, 0.70, 0.60, 0.2, 0.06),
             scene(2, 0.95, 0.90, 0.80, 0.25, 0.04),
+            scene(3, 0.91, 0.85, 0.83, 0.22, 0.05),
+            scene(4, 0.86, 0.75, 0.71, 0.28, 0.07),
         ]);
         let f = flipped.findings.join("\n");
         assert!(f.contains("Without noise, view-based beats map-based"), "{f}");
@@ -1081,27 +1188,47 @@ mod tests {
         let mixed = combine_scenes(&[
             scene(0, 0.80, 0.90, 0.85, 0.1, 0.1),
             scene(1, 0.90, 0.80, 0.85, 0.1, 0.1),
+            scene(2, 0.80, 0.90, 0.85, 0.1, 0.1),
+            scene(3, 0.90, 0.80, 0.85, 0.1, 0.1),
+            scene(4, 0.85, 0.86, 0.85, 0.1, 0.1),
         ]);
         let f = mixed.findings.join("\n");
         assert!(f.contains("cannot be told apart"), "{f}");
+        // Below five scenes no finding has a verdict, only its numbers.
+        let few = combine_scenes(&[
+            scene(0, 0.80, 0.90, 0.95, 0.05, 0.3),
+            scene(1, 0.70, 0.82, 0.88, 0.06, 0.2),
+        ]);
+        for line in few.findings.iter().filter(|l| !l.starts_with("Pose noise: not")) {
+            if line.contains(" − ") {
+                assert!(
+                    line.contains("too few scenes for a conclusion (2; a finding needs 5)"),
+                    "{line}"
+                );
+                assert!(!line.contains("beats") && !line.contains("more robust to"), "{line}");
+            }
+        }
         // The report prints the findings and the numbers as results.json holds them.
         let md = crate::bench::report::markdown(&seedlike);
-        assert!(md.contains("## Findings") && md.contains("0.890"), "{md}");
+        assert!(md.contains("## Findings") && md.contains("0.888"), "{md}");
     }
 
     #[test]
-    fn a_tiny_clear_difference_is_printed_and_called_negligible() {
+    fn a_tiny_clear_difference_is_printed_and_called_no_measurable_difference() {
         // The hybrid above view-based by 0.00005-0.00007 in every scene (the
-        // paper preset's case): the verdict says the margin is under 0.001
-        // and the numbers show it, not "0.000 [0.000, 0.000]".
+        // paper preset's case): no measurable difference, though its
+        // interval excludes zero, and the numbers show it, not "0.000
+        // [0.000, 0.000]".
         let tiny = combine_scenes(&[
             scene(0, 0.970, 0.90, 0.97005, 0.1, 0.1),
             scene(1, 0.960, 0.91, 0.96006, 0.1, 0.1),
             scene(2, 0.980, 0.92, 0.98007, 0.1, 0.1),
+            scene(3, 0.970, 0.91, 0.97006, 0.1, 0.1),
+            scene(4, 0.960, 0.90, 0.96006, 0.1, 0.1),
         ]);
         let f = tiny.findings.join("\n");
         assert!(
-            f.contains("the hybrid beats both single methods, but by less than 0.001 mIoU"),
+            f.contains("Hybrid: no measurable difference (under 0.001 mIoU)") && !f.contains("hybrid beats"),
             "{f}"
         );
         assert!(f.contains("hybrid − view 0.00006 [0.00005, 0.00007]"), "{f}");

@@ -40,11 +40,13 @@ use crate::io::{preview, write_atomic};
 use crate::metrics::{Confusion, away_from_label_boundaries};
 use crate::random::derive_seed;
 use crate::render::sensor::{self, SensorView};
+use crate::render::sensor_preset::sensor_aware_fusion;
 use crate::render::{CpuTracer, Renderer, ResolvedBackend, World, sample_seed};
 use crate::scene::{DepthSensor, Scene, Trajectory};
 use crate::segnet::Model;
 use crate::segnet::infer::{Input, label_map_sliding_window, label_map_tiled, predict, predict_with_stem, rgb_stem};
 use crate::segnet::label::labels_of;
+use crate::settings::is_default;
 
 /// Label-boundary margin of the interior score (cells), as `viewmap fuse`.
 pub const INTERIOR_RADIUS: usize = 2;
@@ -132,6 +134,10 @@ pub struct NoiseResult {
     /// The depth sensor model of a sensor-study lane (None: the noise grid).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sensor: Option<DepthSensor>,
+    /// A sensor-study lane fused with the preset's published sigma(z)
+    /// (`[bench] sensor_aware_fusion`).
+    #[serde(default, skip_serializing_if = "is_default")]
+    pub sensor_aware: bool,
     /// Index of the noise seed (0 for the noise-free cell).
     pub seed_index: u32,
     /// View-based final scores.
@@ -360,6 +366,7 @@ struct NoiseLane {
     pose_t_m: f64,
     depth_m: f64,
     sensor: Option<DepthSensor>,
+    sensor_aware: bool,
     seed_index: u32,
     noise: NoiseConfig,
     /// Index into the depth-noise inputs, None for clean depth.
@@ -446,7 +453,7 @@ pub fn run_scene(
         scene.camera.vfov_deg,
     );
     let (w, h) = (k.width as usize, k.height as usize);
-    let fusion_config = ctx.config.fusion.clone();
+    let fusion_config = sensor_aware_fusion(&ctx.config.fusion, scene.render.depth_sensor);
     let mut main = HeightMapFusion::new(grid, fusion_config.clone());
     // The alpha study: label layers over the main run's geometry, which
     // does not depend on alpha (the bits of a separate map per alpha).
@@ -488,6 +495,7 @@ pub fn run_scene(
                         pose_t_m: p,
                         depth_m: d,
                         sensor: None,
+                        sensor_aware: false,
                         seed_index,
                         noise,
                         depth_input,
@@ -502,18 +510,28 @@ pub fn run_scene(
                     depth: Vec::new(),
                     probs: None,
                 });
-                noise_lanes.push(NoiseLane {
-                    pose_t_m: 0.0,
-                    depth_m: 0.0,
-                    sensor: Some(sensor),
-                    seed_index,
-                    noise: NoiseConfig {
-                        seed: nseed,
-                        ..NoiseConfig::default()
-                    },
-                    depth_input: Some(depth_inputs.len() - 1),
-                    fusion: HeightMapFusion::new(grid, fusion_config.clone()),
-                });
+                // The opt-in row fuses the same depth once more, weighted
+                // by the preset's published sigma(z).
+                let aware = bench.sensor_aware_fusion && sensor.is_preset();
+                for sensor_aware in [false, true].into_iter().filter(|&a| !a || aware) {
+                    let config = FusionConfig {
+                        sensor_aware,
+                        ..ctx.config.fusion.clone()
+                    };
+                    noise_lanes.push(NoiseLane {
+                        pose_t_m: 0.0,
+                        depth_m: 0.0,
+                        sensor: Some(sensor),
+                        sensor_aware,
+                        seed_index,
+                        noise: NoiseConfig {
+                            seed: nseed,
+                            ..NoiseConfig::default()
+                        },
+                        depth_input: Some(depth_inputs.len() - 1),
+                        fusion: HeightMapFusion::new(grid, sensor_aware_fusion(&config, sensor)),
+                    });
+                }
             }
         }
     }
@@ -764,6 +782,7 @@ pub fn run_scene(
             pose_r_deg: 0.0,
             depth_m: 0.0,
             sensor: None,
+            sensor_aware: false,
             seed_index: 0,
             view: last(&result.view),
             map_window: last(&result.map_window),
@@ -779,6 +798,7 @@ pub fn run_scene(
                 pose_r_deg: lane.noise.pose_sigma_r_deg,
                 depth_m: lane.depth_m,
                 sensor: lane.sensor,
+                sensor_aware: lane.sensor_aware,
                 seed_index: lane.seed_index,
                 view: score(&truth.labels, &view_labels(f), &obs, &away),
                 map_window: score(&truth.labels, &labels_of(&p, rows * cols), &obs, &away),

@@ -14,6 +14,7 @@ use viewmap::dataset::fused::{
 use viewmap::dataset::load_scene;
 use viewmap::fusion::noise::NoiseConfig;
 
+use viewmap::render::sensor_preset::sensor_aware_fusion;
 use viewmap::scene::sample_scene;
 
 #[derive(Args)]
@@ -88,6 +89,9 @@ pub fn run(args: FuseArgs) -> anyhow::Result<()> {
             .map(parse_map_arg)
             .transpose()
             .map_err(anyhow::Error::msg)?;
+        // A folder's views carry no sensor name: the config's
+        // render.depth_sensor says which device measured them.
+        let fusion = sensor_aware_fusion(&fusion, config.render.depth_sensor);
         fuse_folder(input, args.probs.as_deref(), grid, fusion)?
     } else {
         let scene = match (&args.scene, args.seed) {

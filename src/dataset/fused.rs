@@ -18,6 +18,7 @@ use crate::geometry::{Grid, Intrinsics, Pose};
 use crate::io::ply::PlyVertex;
 use crate::io::{IoError, StagedDir, json, npy, ply, png, preview, tum, write_atomic};
 use crate::metrics::{Confusion, HeightErrors, away_from_label_boundaries, height_errors};
+use crate::render::sensor_preset::sensor_aware_fusion;
 use crate::render::{CpuTracer, Frame, HeightMapImage, Renderer, ResolvedBackend, World, sample_seed};
 use crate::scene::{Scene, Trajectory};
 
@@ -158,7 +159,7 @@ pub fn fuse_scene(scene: &Scene, options: &FuseOptions, backend: &ResolvedBacken
         labels: Some(options.labels),
         spp: Some(options.spp),
         noise: options.noise,
-        fusion: options.fusion.clone(),
+        fusion: run.fusion.config.clone(),
         poses_used: POSES_USED_FILE.into(),
         poses_true: Some(POSES_TRUE_FILE.into()),
     };
@@ -206,7 +207,17 @@ pub fn fuse_trajectory(
         scene.camera.hfov_deg,
         scene.camera.vfov_deg,
     );
-    let mut fusion = HeightMapFusion::new(grid, options.fusion.clone());
+    // The scene's own depth sensor measures the frames, so its published
+    // sigma(z) is the one `[fusion] sensor_aware` asks for.
+    if options.fusion.sensor_aware && !scene.render.depth_sensor.is_preset() {
+        return Err(Error::Usage(format!(
+            "fusion.sensor_aware needs a device preset as the scene's render.depth_sensor; scene {} has \"{}\"",
+            scene.seed,
+            scene.render.depth_sensor.name()
+        )));
+    }
+    let config = sensor_aware_fusion(&options.fusion, scene.render.depth_sensor);
+    let mut fusion = HeightMapFusion::new(grid, config);
     let mut trajectory = Trajectory::of_scene(scene);
     let mut timings = FusionTimings::default();
     let mut frames_used = 0;

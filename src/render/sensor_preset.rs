@@ -16,6 +16,7 @@
 use rayon::prelude::*;
 
 use super::film::gaussian;
+use crate::fusion::FusionConfig;
 use crate::geometry::Intrinsics;
 use crate::scene::{DepthSensor, StructuredLightConfig, TofConfig};
 
@@ -296,6 +297,40 @@ pub fn published_sigma_m(sensor: DepthSensor, z_m: f64) -> Option<f64> {
     })
 }
 
+/// The published axial figure of a preset as sigma(z) = base + per_m z +
+/// per_m2 z^2 (metres; [`published_sigma_m`] expanded): Nguyen's
+/// a + b (z - z0)^2, Intel's z^2 subpixel / (f B), the Azure Kinect's
+/// constant bound; None for the others. None of them has an incidence
+/// term inside its published validity (Nguyen's curve holds for 10-60
+/// degrees, Intel's RMS is quoted for a facing wall, the Azure Kinect's is
+/// a bound), so the fusion's weight depends on depth only.
+pub fn published_sigma_terms(sensor: DepthSensor) -> Option<[f64; 3]> {
+    if sensor == DepthSensor::AzureKinectNfov {
+        return Some([AZURE_RANDOM_ERROR_M, 0.0, 0.0]);
+    }
+    let d = disparity_device(sensor)?;
+    Some(match d.noise {
+        DisparityNoise::Axial { a_m, b_per_m, z0_m } => [a_m + b_per_m * z0_m * z0_m, -2.0 * b_per_m * z0_m, b_per_m],
+        DisparityNoise::Constant { .. } => [0.0, 0.0, D4_SUBPIXEL_RMS_PX / (d.camera.fx_px * d.baseline_m)],
+    })
+}
+
+/// The fusion parameters for depth from `sensor`: with
+/// `[fusion] sensor_aware`, sigma(z) becomes the preset's published curve
+/// ([`published_sigma_terms`]); otherwise, or for a sensor without
+/// published figures, `config` unchanged.
+pub fn sensor_aware_fusion(config: &FusionConfig, sensor: DepthSensor) -> FusionConfig {
+    match published_sigma_terms(sensor) {
+        Some([base, per_m, per_m2]) if config.sensor_aware => FusionConfig {
+            sigma_base_m: base,
+            sigma_per_m: per_m,
+            sigma_per_m2: per_m2,
+            ..config.clone()
+        },
+        _ => config.clone(),
+    }
+}
+
 /// The published bias bound at depth `z_m` (metres), where a device
 /// document gives one: the Azure Kinect's systematic error.
 pub fn published_bias_bound_m(sensor: DepthSensor, z_m: f64) -> Option<f64> {
@@ -398,5 +433,41 @@ mod tests {
         }
         assert_eq!(n, correlated_normals(w, h, window, 3, 1));
         assert_ne!(n, correlated_normals(w, h, window, 3, 2));
+    }
+    /// The fusion's sigma(z) from a preset's terms is the published curve
+    /// (Nguyen's, Intel's, the Azure Kinect's bound) over each preset's
+    /// range; without `sensor_aware`, or for a generic model, the fusion's
+    /// own terms stay.
+    #[test]
+    fn sensor_aware_fusion_takes_the_published_curve() {
+        let aware = FusionConfig {
+            sensor_aware: true,
+            ..FusionConfig::default()
+        };
+        for sensor in DepthSensor::PRESETS {
+            let f = sensor_aware_fusion(&aware, sensor);
+            let [lo, hi] = preset_range_m(sensor).unwrap();
+            for i in 0..=50 {
+                let z = lo + (hi - lo) * f64::from(i) / 50.0;
+                let published = published_sigma_m(sensor, z).unwrap();
+                assert!((f.sigma(z) / published - 1.0).abs() < 1e-12, "{sensor:?} at {z} m");
+            }
+            let plain = sensor_aware_fusion(&FusionConfig::default(), sensor);
+            assert_eq!(plain, FusionConfig::default());
+        }
+        // Hand-computed: Intel's RMS for the D405 at 0.5 m with f = 446.8 px
+        // and B = 18 mm is 0.25 * 0.08 / 8.04 = 2.5 mm; Nguyen's at 2 m, 6.06 mm.
+        let d405 = sensor_aware_fusion(&aware, DepthSensor::D405);
+        assert!((d405.sigma(0.5) - 0.0025).abs() < 2e-5, "{}", d405.sigma(0.5));
+        let kinect = sensor_aware_fusion(&aware, DepthSensor::KinectV1);
+        assert!((kinect.sigma(2.0) - 0.006064).abs() < 1e-9, "{}", kinect.sigma(2.0));
+        for generic in [
+            DepthSensor::Ideal,
+            DepthSensor::StructuredLight,
+            DepthSensor::Tof,
+            DepthSensor::Stereo,
+        ] {
+            assert_eq!(sensor_aware_fusion(&aware, generic), aware);
+        }
     }
 }

@@ -554,6 +554,23 @@ impl RenderConfig {
         }
         Ok(())
     }
+
+    /// `[fusion] sensor_aware` takes sigma(z) from the depth sensor's
+    /// published figures, which only the device presets have.
+    pub(crate) fn validate_with_fusion(&self, fusion: &FusionConfig, c: &Checker) -> Result<(), ConfigError> {
+        if fusion.sensor_aware && !self.depth_sensor.is_preset() {
+            let presets: Vec<&str> = DepthSensor::PRESETS.iter().map(|s| s.name()).collect();
+            return Err(c.fail(
+                "fusion.sensor_aware",
+                format!(
+                    "weights depth by a device preset's published sigma(z), but render.depth_sensor = \"{}\" has none: set render.depth_sensor to one of {} (or sensor_aware = false)",
+                    self.depth_sensor.name(),
+                    presets.join(", ")
+                ),
+            ));
+        }
+        Ok(())
+    }
 }
 
 impl TrajectoryConfig {

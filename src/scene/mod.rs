@@ -339,6 +339,7 @@ impl Scene {
         self.render.validate(&c)?;
         self.trajectory.validate(&c)?;
         self.fusion.validate(&c)?;
+        self.render.validate_with_fusion(&self.fusion, &c)?;
         Ok(())
     }
 

@@ -164,6 +164,7 @@ struct Projection {
     gate_sigmas: f32,
     gate_min: f32,
     sigma_base: f32,
+    sigma_lin: f32,
     sigma_k: f32,
     sigma_floor: f32,
 }
@@ -235,6 +236,7 @@ impl Scratch {
             gate_sigmas: config.gate_sigmas as f32,
             gate_min: config.gate_min_m as f32,
             sigma_base: config.sigma_base_m as f32,
+            sigma_lin: config.sigma_per_m as f32,
             sigma_k: config.sigma_per_m2 as f32,
             sigma_floor: config.depth_noise_m as f32,
         };
@@ -342,5 +344,50 @@ mod tests {
             assert!(a.measurements < depth.iter().filter(|d| d.is_finite() && **d > 0.0).count());
         }
         assert!(total > 5000, "{total}");
+    }
+    /// A sigma(z) with a linear term (the Kinect v1 preset's, whose
+    /// minimum is at 0.4 m): every measurement's information is 1 /
+    /// sigma(z)^2 and its gate gate_sigmas * sigma(z) at its pixel's depth,
+    /// against `FusionConfig::sigma` in f64, on both paths, bit-equal.
+    #[test]
+    fn measurements_carry_the_configured_sigma_of_depth() {
+        let (k, pose, depth, rgb) = frame(6, 41, 30, 0.002);
+        let grid = Grid::square(-0.3, -0.2, 0.6, 257);
+        let config = FusionConfig {
+            sigma_base_m: 0.001504,
+            sigma_per_m: -0.00152,
+            sigma_per_m2: 0.0019,
+            gate_min_m: 0.0,
+            ..FusionConfig::default()
+        };
+        let input = FrameInput {
+            intrinsics: &k,
+            pose: &pose,
+            depth: &depth,
+            rgb: Some(&rgb),
+        };
+        let (mut lanes, mut single) = (Scratch::default(), Scratch::default());
+        lanes.measure_with(&input, &grid, &config, true);
+        single.measure_with(&input, &grid, &config, false);
+        let collect = |s: &Scratch| -> Vec<Measurement> { s.buckets.iter().flatten().flatten().copied().collect() };
+        let (a, b) = (collect(&lanes), collect(&single));
+        assert_eq!(
+            a.iter().map(bits).collect::<Vec<_>>(),
+            b.iter().map(bits).collect::<Vec<_>>()
+        );
+        assert!(a.len() > 500, "{}", a.len());
+        let mut sigmas = Vec::new();
+        for m in &a {
+            let sigma = config.sigma(f64::from(depth[m.px as usize]));
+            let info = 1.0 / (sigma * sigma);
+            assert!((f64::from(m.info) / info - 1.0).abs() < 1e-5, "{} vs {info}", m.info);
+            assert!((f64::from(m.gate) / (3.0 * sigma) - 1.0).abs() < 1e-5);
+            sigmas.push(sigma);
+        }
+        // The frame's depths (0.4-0.55 m) span the curve's minimum region.
+        let (lo, hi) = sigmas
+            .iter()
+            .fold((f64::MAX, 0.0f64), |(l, h), &s| (l.min(s), h.max(s)));
+        assert!(lo >= 0.0012 - 1e-9 && hi > lo, "{lo} {hi}");
     }
 }

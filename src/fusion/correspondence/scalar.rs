@@ -116,7 +116,9 @@ impl Projection {
         if r0 < 0 || c0 < 0 || r0 >= rows - 1 || c0 >= cols - 1 {
             return None;
         }
-        let sigma = (self.sigma_base + self.sigma_k * pc.z * pc.z).max(self.sigma_floor);
+        // Horner's form, as `FusionConfig::sigma`: base + (k z) z to the
+        // bit when there is no linear term.
+        let sigma = (self.sigma_base + pc.z * (self.sigma_lin + self.sigma_k * pc.z)).max(self.sigma_floor);
         Some(Found {
             r0,
             c0,

@@ -150,7 +150,10 @@ pub(super) unsafe fn four_pixels(pr: &Projection, points: &ChunkPoints, i: usize
         let sigma = _mm_max_ps(
             _mm_add_ps(
                 splat(pr.sigma_base),
-                _mm_mul_ps(_mm_mul_ps(splat(pr.sigma_k), pc.z), pc.z),
+                _mm_mul_ps(
+                    pc.z,
+                    _mm_add_ps(splat(pr.sigma_lin), _mm_mul_ps(splat(pr.sigma_k), pc.z)),
+                ),
             ),
             splat(pr.sigma_floor),
         );
