@@ -304,6 +304,7 @@ fn bench_arch(arch: ArchConfig, reps: usize, forward_only: bool) {
         training: TrainingRecord::default(),
         metrics: Metrics::default(),
         calibration: None,
+        splits: None,
     };
     let mut rng = Rng::new(1);
     let (w, h) = (320usize, 240usize);

@@ -167,6 +167,31 @@ mod tests {
         assert_eq!(parsed, Config::default());
     }
 
+    /// Every shipped scene configuration parses and passes its checks; the
+    /// matched recipe's datasets fuse crops as the bench fuses its maps.
+    #[test]
+    fn shipped_configs_parse() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes");
+        let mut n = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                Config::load(&path).unwrap_or_else(|e| panic!("{e}"));
+                n += 1;
+            }
+        }
+        assert!(n >= 5, "{n}");
+        for (name, sensor) in [("dataset-matched.toml", "ideal"), ("dataset-d405.toml", "d405")] {
+            let c = Config::load(&dir.join(name)).unwrap();
+            let r = &c.render;
+            assert_eq!(
+                (r.crop_fuse_spp, r.crop_fuse_frames, r.crop_fuse_coverage),
+                (4, 1000, 1.0)
+            );
+            assert_eq!(r.depth_sensor.name(), sensor);
+        }
+    }
+
     #[test]
     fn errors_name_the_key() {
         let e = Config::from_toml("[camera]\ntilt_deg = [0, 95]\n", "x.toml")

@@ -169,6 +169,7 @@ fn model_reader_survives_mutations_behind_a_valid_checksum() {
         training: Default::default(),
         metrics: Default::default(),
         calibration: None,
+        splits: None,
     };
     let bytes = model.to_bytes();
     let (body, _) = bytes.split_at(bytes.len() - 64);

@@ -32,6 +32,7 @@ fn model(arch: ArchConfig, task: Task, seed: u64) -> Model {
         training: TrainingRecord::default(),
         metrics: Metrics::default(),
         calibration: None,
+        splits: None,
     }
 }
 

@@ -8,10 +8,13 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::OnceLock;
 
+use viewmap::assets::Split;
 use viewmap::segnet::Network;
+use viewmap::segnet::Task;
 use viewmap::segnet::evaluate::EvaluationReport;
 use viewmap::segnet::file::Model;
 use viewmap::segnet::infer::{Input, predict};
+use viewmap::segnet::train::TrainConfig;
 
 mod common;
 use common::bin;
@@ -217,6 +220,52 @@ fn a_model_file_records_its_training() {
         (Some(3), Some(9))
     );
     assert!(Path::new(&format!("{}.curve.json", t.straight.display())).exists());
+    // Train fed it and val picked its checkpoint; test only scored it.
+    let splits = best.splits.expect("a split record");
+    assert_eq!(splits.splits_seen, [Split::Train, Split::Val]);
+    assert_eq!(splits.evaluated_on, [Split::Test]);
+    assert!(!splits.saw_test() && splits.notes.is_empty());
+}
+
+/// `viewmap note` records a choice made on test figures; `info --model`
+/// prints every split record and flags the model; a note needs content
+/// and leaves the file untouched when refused.
+#[test]
+fn a_model_that_saw_the_test_split_is_flagged() {
+    let t = tiny();
+    let dir = workdir("note");
+    let model = dir.join("noted.vmnet");
+    std::fs::copy(&t.straight, &model).unwrap();
+    let info = |m: &Path| stdout(&run_ok(bin().arg("info").arg("--model").arg(m)));
+    let before = info(&model);
+    assert!(
+        before.contains(
+            "splits seen (training, checkpoint selection, calibration, choices): train, val; evaluated on: test"
+        ),
+        "{before}"
+    );
+    assert!(!before.contains("WARNING"), "{before}");
+    let bytes = std::fs::read(&model).unwrap();
+    let err = failure(bin().arg("note").arg("--model").arg(&model));
+    assert!(err.contains("nothing to record"), "{err}");
+    assert_eq!(std::fs::read(&model).unwrap(), bytes, "a refused note writes nothing");
+    run_ok(bin().arg("note").arg("--model").arg(&model).args([
+        "--saw",
+        "test",
+        "--text",
+        "variants accepted or refused on test figures",
+    ]));
+    let after = info(&model);
+    assert!(after.contains("train, val, test; evaluated on: test"), "{after}");
+    assert!(
+        after.contains("note: variants accepted or refused on test figures"),
+        "{after}"
+    );
+    assert!(after.contains("WARNING: this model saw the test split"), "{after}");
+    // The weights are the same; only the record changed.
+    let (a, b) = (Model::load(&model).unwrap(), Model::load(&t.straight).unwrap());
+    assert_eq!(a.network, b.network);
+    assert!(a.splits.unwrap().saw_test());
 }
 
 /// `viewmap evaluate MODEL --split SPLIT --json FILE`, parsed.
@@ -328,6 +377,12 @@ fn calibrate_moves_only_the_classifier_bias_and_records_the_fit() {
     assert_eq!(test_after.iou, cal.metrics.test_iou);
     let info = run_ok(bin().arg("info").arg("--model").arg(&calibrated));
     assert!(stdout(&info).contains("calibrated: class offsets"));
+    // Calibrated on val, which the model had seen already; tested after.
+    let splits = cal.splits.clone().expect("a split record");
+    assert_eq!(
+        (splits.splits_seen, splits.evaluated_on),
+        (vec![Split::Train, Split::Val], vec![Split::Test])
+    );
     let err = failure(
         bin()
             .args(["calibrate", "--quiet", "--task", "view", "--data"])
@@ -376,6 +431,18 @@ fn fine_tuning_starts_from_the_given_weights_and_records_them() {
     assert_ne!(
         Network::new(best.network.arch.clone(), 5).classifier,
         best.network.classifier
+    );
+    // What the start saw, the tuned model saw (its notes too).
+    let mut noted = best.clone();
+    noted.splits.as_mut().unwrap().notes.push("picked on val".into());
+    let noted_path = dir.join("noted-start.vmnet");
+    noted.save(&noted_path).unwrap();
+    let from_noted = dir.join("from-noted.vmnet");
+    run_ok(&mut fine_tune(&noted_path, &cfg, &from_noted));
+    let inherited = Model::load(&from_noted).unwrap().splits.unwrap();
+    assert_eq!(
+        (inherited.splits_seen.len(), inherited.notes),
+        (2, vec!["picked on val".to_string()])
     );
     let record = Model::load(&tuned).unwrap().training.init.expect("init recorded");
     assert_eq!(record.file, "a.vmnet");
@@ -674,4 +741,56 @@ fn label_writes_probabilities_and_labels_of_views_and_map() {
     assert!(labels.iter().all(|&l| l < 4 || l == 255));
     let (shape, _) = viewmap::io::npy::read_f32(&labelled.join("heightmap/probs.npy")).unwrap();
     assert_eq!(shape, vec![4, 129, 129]);
+}
+
+/// The matched recipe is valid for both tasks, and one configuration trains
+/// both with the same settings: checked from the two model files' records
+/// (architecture, steps, batch, windows, optimiser, schedule, weighting
+/// rule, seed, training scenes and samples, configuration hash), not from
+/// the configuration's text. The recipe's windows are cut to the tiny
+/// fixture's 64x48 crops and its steps to 4.
+#[test]
+fn the_matched_recipe_trains_both_tasks_alike() {
+    let recipe_path = concat!(env!("CARGO_MANIFEST_DIR"), "/models/recipes/matched.toml");
+    let recipe = TrainConfig::load(Path::new(recipe_path)).unwrap();
+    recipe.check_task(Task::View).unwrap();
+    recipe.check_task(Task::Map).unwrap();
+    assert!(recipe.zoom_in.is_none() && recipe.hard_examples.is_none());
+    let t = tiny();
+    let dir = workdir("recipe");
+    let text = std::fs::read_to_string(recipe_path).unwrap();
+    let small = text
+        .replace("crop = [160, 120]", "crop = [48, 32]")
+        .replace("val_samples = 96", "val_samples = 2");
+    assert_ne!(small, text);
+    let cfg = dir.join("recipe.toml");
+    std::fs::write(&cfg, small).unwrap();
+    let trained = |task: &str| {
+        let out = dir.join(format!("{task}.vmnet"));
+        run_ok(train(&t.data, &cfg, &out, task).args(["--steps", "4", "--seed", "3"]));
+        Model::load(&out).unwrap()
+    };
+    let (view, map) = (trained("view"), trained("map"));
+    assert_eq!((view.task, map.task), (Task::View, Task::Map));
+    assert_eq!(view.network.arch, map.network.arch);
+    let same = |m: &Model| {
+        let r = m.training.clone();
+        (
+            r.config_hash,
+            r.steps,
+            r.batch,
+            r.crop,
+            r.zoom_in,
+            r.lr,
+            r.decay_rate,
+            r.decay_steps,
+            r.seed,
+            r.train_scenes,
+            r.train_samples,
+        )
+    };
+    assert_eq!(same(&view), same(&map));
+    assert_eq!((view.training.seed, view.training.steps), (3, 4));
+    assert!(view.calibration.is_none() && map.calibration.is_none());
+    assert_eq!(view.splits, map.splits);
 }

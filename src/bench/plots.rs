@@ -7,6 +7,7 @@
 use std::path::Path;
 use std::sync::Once;
 
+use plotters::coord::types::RangedCoordf64;
 use plotters::coord::{CoordTranslate, Shift};
 use plotters::prelude::*;
 
@@ -29,23 +30,129 @@ fn register_font() {
 
 type Curve = fn(&SceneResult) -> &[CurvePoint];
 
-/// The methods in plot order: name, colour, per-scene curve.
-fn methods(r: &Results) -> Vec<(&'static str, RGBColor, Curve, &super::results::MethodResult)> {
+/// How a method is drawn: every method keeps its colour, a dash pattern, a
+/// marker and a width of its own, and wider lines are drawn first, so where
+/// two methods' curves coincide the thinner one lies visibly on the wider.
+#[derive(Clone, Copy)]
+struct Style {
+    color: RGBColor,
+    width: u32,
+    /// Dash and gap lengths (pixels); None: solid.
+    dash: Option<(u32, u32)>,
+    marker: Marker,
+}
+
+#[derive(Clone, Copy)]
+enum Marker {
+    Circle,
+    Triangle,
+    Square,
+    Cross,
+}
+
+const VIEW_STYLE: Style = Style {
+    color: RGBColor(31, 119, 180),
+    width: 6,
+    dash: None,
+    marker: Marker::Circle,
+};
+const WINDOW_STYLE: Style = Style {
+    color: RGBColor(214, 39, 40),
+    width: 4,
+    dash: Some((16, 8)),
+    marker: Marker::Triangle,
+};
+const TILED_STYLE: Style = Style {
+    color: RGBColor(255, 127, 14),
+    width: 3,
+    dash: Some((4, 6)),
+    marker: Marker::Square,
+};
+const HYBRID_STYLE: Style = Style {
+    color: RGBColor(44, 160, 44),
+    width: 2,
+    dash: Some((10, 4)),
+    marker: Marker::Cross,
+};
+
+/// The methods in plot order (widest line first): name, style, per-scene curve.
+fn methods(r: &Results) -> Vec<(&'static str, Style, Curve, &super::results::MethodResult)> {
     let m = &r.methods;
-    let mut v: Vec<(&'static str, RGBColor, Curve, &super::results::MethodResult)> = vec![
-        ("view-based", RGBColor(31, 119, 180), |s| &s.view, &m.view),
-        (
-            "map-based (window)",
-            RGBColor(214, 39, 40),
-            |s| &s.map_window,
-            &m.map_window,
-        ),
+    let mut v: Vec<(&'static str, Style, Curve, &super::results::MethodResult)> = vec![
+        ("view-based", VIEW_STYLE, |s| &s.view, &m.view),
+        ("map-based (window)", WINDOW_STYLE, |s| &s.map_window, &m.map_window),
     ];
     if let Some(t) = &m.map_tiled {
-        v.push(("map-based (tiled)", RGBColor(255, 127, 14), |s| &s.map_tiled, t));
+        v.push(("map-based (tiled)", TILED_STYLE, |s| &s.map_tiled, t));
     }
-    v.push(("hybrid", RGBColor(44, 160, 44), |s| &s.hybrid, &m.hybrid));
+    v.push(("hybrid", HYBRID_STYLE, |s| &s.hybrid, &m.hybrid));
     v
+}
+
+/// Draws `points` as a line in `style`, with its marker on every
+/// `marker_every`-th point (from `marker_offset`, so methods sharing points
+/// do not hide each other's markers), labelled `name` in the legend.
+fn styled_line<'a, DB: DrawingBackend + 'a>(
+    chart: &mut ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+    points: &[(f64, f64)],
+    style: Style,
+    name: &str,
+    (marker_every, marker_offset): (usize, usize),
+) -> std::result::Result<(), String> {
+    let line = style.color.stroke_width(style.width);
+    let anno = match style.dash {
+        None => chart.draw_series(LineSeries::new(points.iter().copied(), line)),
+        Some((dash, gap)) => chart.draw_series(DashedLineSeries::new(points.iter().copied(), dash, gap, line)),
+    }
+    .map_err(s)?;
+    // The legend repeats the line's dashes (three segments over 24 px;
+    // a solid line is one) and its marker at the middle.
+    let seg = match style.dash {
+        None => [(0, 24), (24, 24), (24, 24)],
+        Some((d, g)) => {
+            let (d, g) = ((d as i32).min(7), (g as i32).min(4));
+            [
+                (0, d),
+                (d + g, 2 * d + g),
+                ((2 * (d + g)).min(24), (3 * d + 2 * g).min(24)),
+            ]
+        }
+    };
+    let (line_style, filled) = (style.color.stroke_width(style.width), style.color.filled());
+    let size = 4 + style.width as i32 / 2;
+    let path = move |i: usize| PathElement::new(vec![(seg[i].0, 0), (seg[i].1, 0)], line_style);
+    let lines = move |p: (i32, i32)| EmptyElement::at(p) + path(0) + path(1) + path(2);
+    let anno = anno.label(name);
+    match style.marker {
+        Marker::Circle => anno.legend(move |p| lines(p) + Circle::new((12, 0), size, filled)),
+        Marker::Triangle => anno.legend(move |p| lines(p) + TriangleMarker::new((12, 0), size + 1, filled)),
+        Marker::Square => {
+            anno.legend(move |p| lines(p) + Rectangle::new([(12 - size, -size), (12 + size, size)], filled))
+        }
+        Marker::Cross => anno.legend(move |p| lines(p) + Cross::new((12, 0), size + 1, style.color.stroke_width(2))),
+    };
+    let marked: Vec<(f64, f64)> = points
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| points.len() == 1 || i % marker_every.max(1) == marker_offset % marker_every.max(1))
+        .map(|(_, p)| *p)
+        .collect();
+    match style.marker {
+        Marker::Circle => chart.draw_series(marked.iter().map(|&p| Circle::new(p, size, filled))),
+        Marker::Triangle => chart.draw_series(marked.iter().map(|&p| TriangleMarker::new(p, size + 1, filled))),
+        Marker::Square => chart.draw_series(
+            marked
+                .iter()
+                .map(|&p| EmptyElement::at(p) + Rectangle::new([(-size, -size), (size, size)], filled)),
+        ),
+        Marker::Cross => chart.draw_series(
+            marked
+                .iter()
+                .map(|&p| Cross::new(p, size + 1, style.color.stroke_width(2))),
+        ),
+    }
+    .map_err(s)?;
+    Ok(())
 }
 
 fn err<E: std::fmt::Debug>(what: &str) -> impl Fn(E) -> Error + '_ {
@@ -135,7 +242,10 @@ fn curves<DB: DrawingBackend>(
         .label_style(("sans-serif", 15))
         .draw()
         .map_err(s)?;
-    for (name, color, curve, method) in &ms {
+    // Scenes and intervals first, then the means (widest first), so no
+    // band or scene line covers a mean.
+    for (_, style, curve, method) in &ms {
+        let color = style.color;
         for sc in scenes {
             chart
                 .draw_series(LineSeries::new(
@@ -148,9 +258,11 @@ fn curves<DB: DrawingBackend>(
             let mut band: Vec<(f64, f64)> = method.curve.iter().map(|p| (f64::from(p.frames), p.ci[1])).collect();
             band.extend(method.curve.iter().rev().map(|p| (f64::from(p.frames), p.ci[0])));
             chart
-                .draw_series(std::iter::once(Polygon::new(band, color.mix(0.15))))
+                .draw_series(std::iter::once(Polygon::new(band, color.mix(0.12))))
                 .map_err(s)?;
         }
+    }
+    for (i, (name, style, _, method)) in ms.iter().enumerate() {
         // Over time, only where every scene of the curve is scored: a mean
         // time over a changing set of scenes would zigzag.
         let full = method.curve.iter().map(|p| p.n).max().unwrap_or(0);
@@ -160,17 +272,9 @@ fn curves<DB: DrawingBackend>(
             .filter(|p| !by_time || p.n == full)
             .map(|p| (if by_time { p.compute_s } else { f64::from(p.frames) }, p.mean))
             .collect();
-        let c = *color;
-        chart
-            .draw_series(LineSeries::new(mean.clone(), c.stroke_width(3)))
-            .map_err(s)?
-            .label(*name)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], c.stroke_width(3)));
-        if mean.len() == 1 {
-            chart
-                .draw_series(mean.iter().map(|&p| Circle::new(p, 4, c.filled())))
-                .map_err(s)?;
-        }
+        // About eight markers a line, staggered between the methods.
+        let every = mean.len().div_ceil(8).max(1);
+        styled_line(&mut chart, &mean, *style, name, (every, i * every / ms.len()))?;
     }
     legend(&mut chart, SeriesLabelPosition::LowerRight)
 }
@@ -223,27 +327,22 @@ fn sweep<DB: DrawingBackend>(
         .filter(|c| if pose { c.depth_m == 0.0 } else { c.pose_t_m == 0.0 })
         .collect();
     type Pick = fn(&super::results::NoiseCell) -> &super::stats::Estimate;
-    let series: [(&str, RGBColor, Pick); 3] = [
-        ("view-based", RGBColor(31, 119, 180), |c| &c.view),
-        ("map-based (window)", RGBColor(214, 39, 40), |c| &c.map_window),
-        ("hybrid", RGBColor(44, 160, 44), |c| &c.hybrid),
+    let series: [(&str, Style, Pick); 3] = [
+        ("view-based", VIEW_STYLE, |c| &c.view),
+        ("map-based (window)", WINDOW_STYLE, |c| &c.map_window),
+        ("hybrid", HYBRID_STYLE, |c| &c.hybrid),
     ];
-    for (name, color, pick) in series {
-        let x = |c: &super::results::NoiseCell| 1e3 * if pose { c.pose_t_m } else { c.depth_m };
+    let x = |c: &super::results::NoiseCell| 1e3 * if pose { c.pose_t_m } else { c.depth_m };
+    for (_, style, pick) in series {
         let mut band: Vec<(f64, f64)> = cells.iter().map(|c| (x(c), pick(c).ci[1])).collect();
         band.extend(cells.iter().rev().map(|c| (x(c), pick(c).ci[0])));
         chart
-            .draw_series(std::iter::once(Polygon::new(band, color.mix(0.15))))
+            .draw_series(std::iter::once(Polygon::new(band, style.color.mix(0.12))))
             .map_err(s)?;
+    }
+    for (name, style, pick) in series {
         let pts: Vec<(f64, f64)> = cells.iter().map(|c| (x(c), pick(c).mean)).collect();
-        chart
-            .draw_series(LineSeries::new(pts.clone(), color.stroke_width(3)))
-            .map_err(s)?
-            .label(name)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], color.stroke_width(3)));
-        chart
-            .draw_series(pts.iter().map(|&p| Circle::new(p, 4, color.filled())))
-            .map_err(s)?;
+        styled_line(&mut chart, &pts, style, name, (1, 0))?;
     }
     legend(&mut chart, SeriesLabelPosition::LowerLeft)
 }
@@ -303,6 +402,38 @@ fn heatmap<DB: DrawingBackend>(
             .map_err(s)?;
     }
     Ok(())
+}
+
+/// A contact sheet with its columns titled and its rows named (the
+/// bench's figure.png): white margins above and to the left of `sheet`,
+/// whose tiles are `columns.len()` wide and `rows.len()` high.
+pub fn titled_sheet(sheet: &image::RgbImage, columns: &[&str], rows: &[String]) -> Result<image::RgbImage> {
+    register_font();
+    let (top, left) = (36u32, 120u32);
+    let (w, h) = sheet.dimensions();
+    let tile_w = (w / columns.len().max(1) as u32) as i32;
+    let tile_h = (h / rows.len().max(1) as u32) as i32;
+    let mut out = image::RgbImage::from_pixel(w + left, h + top, image::Rgb([255, 255, 255]));
+    image::imageops::replace(&mut out, sheet, i64::from(left), i64::from(top));
+    let size = out.dimensions();
+    {
+        let buf: &mut [u8] = &mut out;
+        let root = BitMapBackend::with_buffer(buf, size).into_drawing_area();
+        let font = ("sans-serif", 17).into_font().color(&BLACK);
+        let (top, left) = (top as i32, left as i32);
+        for (i, title) in columns.iter().enumerate() {
+            let at = (left + i as i32 * tile_w + 6, 9);
+            root.draw(&Text::new(title.to_string(), at, font.clone()))
+                .map_err(err("figure titles"))?;
+        }
+        for (j, name) in rows.iter().enumerate() {
+            let at = (8, top + j as i32 * tile_h + tile_h / 2 - 9);
+            root.draw(&Text::new(name.clone(), at, font.clone()))
+                .map_err(err("figure titles"))?;
+        }
+        root.present().map_err(err("figure titles"))?;
+    }
+    Ok(out)
 }
 
 /// Writes every plot of the report into `dir`.
@@ -454,4 +585,32 @@ pub fn write_sensor_profile_plots(dir: &Path, p: &SensorProfilePlot) -> Result<(
     plot_both!(dir, "bias", |root| profile_panel(&root, p, ProfileQuantity::Bias));
     plot_both!(dir, "fill_rate", |root| profile_panel(&root, p, ProfileQuantity::Fill));
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The sheet lies unchanged at the margins' corner; every column has
+    /// its title drawn above it and every row its name to its left.
+    #[test]
+    fn titled_sheets_name_every_column_and_row() {
+        let sheet = image::RgbImage::from_pixel(3 * 64, 2 * 48, image::Rgb([24, 24, 24]));
+        let rows = vec!["100 frames".to_string(), "300 frames".to_string()];
+        let out = titled_sheet(&sheet, &["a", "bb", "ccc"], &rows).unwrap();
+        assert_eq!(out.dimensions(), (120 + 3 * 64, 36 + 2 * 48));
+        assert_eq!(*out.get_pixel(120, 36), image::Rgb([24, 24, 24]));
+        assert_eq!(*out.get_pixel(119, 35), image::Rgb([255, 255, 255]));
+        let inked =
+            |x0: u32, x1: u32, y0: u32, y1: u32| (x0..x1).any(|x| (y0..y1).any(|y| out.get_pixel(x, y).0[0] < 128));
+        for i in 0..3 {
+            assert!(
+                inked(120 + i * 64, 120 + (i + 1) * 64, 0, 36),
+                "column {i} has no title"
+            );
+        }
+        for j in 0..2 {
+            assert!(inked(0, 120, 36 + j * 48, 36 + (j + 1) * 48), "row {j} has no name");
+        }
+    }
 }

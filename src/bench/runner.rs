@@ -853,6 +853,17 @@ fn write_figure(dir: &Path, truth: &[u8], rows: usize, cols: usize, figure: &[Fi
     }
     let tile = 256u32;
     let sheet = preview::sheet(&tiles, 7, tile, tile * h / w.max(1));
+    let columns = [
+        "ground truth",
+        "view-based",
+        "map-based (window)",
+        "hybrid",
+        "view-based errors",
+        "map-based (window) errors",
+        "hybrid errors",
+    ];
+    let rows: Vec<String> = figure.iter().map(|r| format!("{} frames", r.frames)).collect();
+    let sheet = super::plots::titled_sheet(&sheet, &columns, &rows)?;
     write_atomic(&dir.join("figure.png"), &preview::encode(&sheet))?;
     let frames: Vec<u32> = figure.iter().map(|r| r.frames).collect();
     crate::io::json::write(&dir.join("figure.json"), &frames)?;

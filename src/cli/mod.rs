@@ -11,6 +11,7 @@ mod generate;
 mod index;
 mod info;
 mod label;
+mod note;
 mod render;
 mod sensor_profile;
 pub mod shared;
@@ -56,6 +57,8 @@ pub enum Command {
     SensorProfile(sensor_profile::SensorProfileArgs),
     /// Print the GPU adapters found, the backend `--backend auto` would use, and the bundled models.
     Info(info::InfoArgs),
+    /// Record in a model file which splits fed a choice a person made, and what it was (shown by `info --model`).
+    Note(note::NoteArgs),
     /// Print the embedded example configuration (all defaults, documented).
     ExampleConfig,
 }
@@ -74,6 +77,7 @@ impl Command {
             Command::Evaluate(args) => evaluate::run(args),
             Command::Calibrate(args) => calibrate::run(args),
             Command::SensorProfile(args) => sensor_profile::run(args),
+            Command::Note(args) => note::run(args),
             Command::Info(args) => info::run(args),
             Command::ExampleConfig => {
                 print!("{EXAMPLE_TOML}");

@@ -41,6 +41,10 @@ pub struct TrainArgs {
     /// Override the number of steps.
     #[arg(long, value_parser = at_least_one::<u64>)]
     steps: Option<u64>,
+    /// Override the seed (initialisation, batches, augmentation, dropout):
+    /// the matched pairs of a recipe differ only in it.
+    #[arg(long)]
+    seed: Option<u64>,
     /// Stop at the first checkpoint after this many minutes (the best model
     /// is then tested as at the end); continue later with --resume.
     #[arg(long, value_name = "MINUTES", value_parser = non_negative_f64, allow_negative_numbers = true)]
@@ -57,6 +61,9 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     };
     if let Some(s) = args.steps {
         config.steps = s;
+    }
+    if let Some(s) = args.seed {
+        config.seed = s;
     }
     if let Some(p) = &args.config {
         config

@@ -202,7 +202,7 @@ pub fn render_scene_folder(
                 labels: LabelSource::None,
                 noise: NoiseConfig::default(),
                 fusion: scene.fusion.clone(),
-                spp: 1,
+                spp: r.crop_fuse_spp,
                 stop_at_observed: Some(r.crop_fuse_coverage),
             };
             let run = fuse_trajectory(&renderer, scene, grid, &fuse)?;

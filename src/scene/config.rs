@@ -226,6 +226,11 @@ pub struct RenderConfig {
     pub crop_fuse_coverage: f64,
     /// ... or at most this many trajectory frames.
     pub crop_fuse_frames: u32,
+    /// Fused crops: samples per pixel of the frames fused (1 by default;
+    /// the bench renders its frames with `[bench] view_spp`, 4, so a map
+    /// network trained on the bench's maps sets 4 here).
+    #[serde(default = "one_spp", skip_serializing_if = "is_one_spp")]
+    pub crop_fuse_spp: u32,
     /// Fused crops are cut only where at least this fraction of the crop's
     /// vertices is observed.
     pub crop_min_observed: f64,
@@ -276,6 +281,7 @@ impl Default for RenderConfig {
             crop_source: CropSource::Fused,
             crop_fuse_coverage: 0.99,
             crop_fuse_frames: 600,
+            crop_fuse_spp: 1,
             crop_min_observed: 0.95,
             integrator: Integrator::Direct,
             heightmap_integrator: Integrator::Direct,
@@ -287,6 +293,16 @@ impl Default for RenderConfig {
             stereo: StereoConfig::default(),
         }
     }
+}
+
+fn one_spp() -> u32 {
+    1
+}
+
+/// Fused crops at 1 spp, the default, are left out of scene.json, so
+/// scenes written before the key keep their bytes.
+fn is_one_spp(spp: &u32) -> bool {
+    *spp == 1
 }
 
 impl RenderConfig {
@@ -513,6 +529,7 @@ impl RenderConfig {
         }
         c.range("render.crop_fuse_coverage", [r.crop_fuse_coverage; 2], 0.0, 1.0)?;
         c.at_least("render.crop_fuse_frames", r.crop_fuse_frames.into(), 1)?;
+        c.at_least("render.crop_fuse_spp", r.crop_fuse_spp.into(), 1)?;
         c.range("render.crop_min_observed", [r.crop_min_observed; 2], 0.0, 1.0)?;
         if !(1..=64).contains(&r.max_bounces) {
             return Err(c.fail(

@@ -29,9 +29,10 @@ use serde::{Deserialize, Serialize};
 
 use super::data::SampleIndex;
 use super::evaluate::{evaluate, for_each_prediction, picks, sample_progress};
-use super::file::{Model, Task};
+use super::file::{Model, SplitRecord, Task};
 use super::infer::labels_of;
 pub use super::record::CalibrationRecord;
+use crate::assets::Split;
 use crate::checksum::sha256_hex;
 use crate::classes::NUM_CLASSES;
 use crate::error::{Error, Result};
@@ -401,12 +402,29 @@ pub fn calibrate_model(
         rounds: fit.rounds,
     };
     model.calibration = Some(record.clone());
+    record_splits(&mut model, split, test_after.is_some());
     Ok(CalibrationReport {
         record,
         test_before,
         test_after,
         model,
     })
+}
+
+/// The calibration's split joins the splits the model has seen, and the
+/// test split its evaluations (a file without the record gets one that
+/// says what came before is unknown).
+fn record_splits(model: &mut Model, split: &str, tested: bool) {
+    let splits = model.splits.get_or_insert_with(|| SplitRecord {
+        notes: vec!["splits before calibration are not recorded (the file predates the record)".into()],
+        ..SplitRecord::default()
+    });
+    if let Some(&s) = Split::ALL.iter().find(|s| s.name() == split) {
+        splits.saw(s);
+    }
+    if tested {
+        splits.evaluated(Split::Test);
+    }
 }
 
 #[cfg(test)]

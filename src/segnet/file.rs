@@ -11,7 +11,8 @@ use serde::{Deserialize, Serialize};
 
 use super::model::{ArchConfig, Network};
 pub use super::record::{
-    CalibrationRecord, GLOBAL_CONTEXT_ON_MAPS, HardExampleScore, InitRecord, InputSpec, Metrics, Task, TrainingRecord,
+    CalibrationRecord, GLOBAL_CONTEXT_ON_MAPS, HardExampleScore, InitRecord, InputSpec, Metrics, SplitRecord, Task,
+    TrainingRecord,
 };
 use crate::checksum::sha256_hex;
 use crate::classes::{ClassEntry, class_table};
@@ -41,6 +42,9 @@ struct Header {
     /// absent in uncalibrated models.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     calibration: Option<CalibrationRecord>,
+    /// The splits it touched; absent in files written before the record.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    splits: Option<SplitRecord>,
     tensors: Vec<TensorEntry>,
 }
 
@@ -59,6 +63,8 @@ pub struct Model {
     pub metrics: Metrics,
     /// Class offsets folded into the classifier bias, if calibrated.
     pub calibration: Option<CalibrationRecord>,
+    /// Which splits it touched (None: written before viewmap recorded it).
+    pub splits: Option<SplitRecord>,
 }
 
 impl Model {
@@ -74,6 +80,7 @@ impl Model {
             training: self.training.clone(),
             metrics: self.metrics.clone(),
             calibration: self.calibration.clone(),
+            splits: self.splits.clone(),
             tensors: tensors
                 .iter()
                 .map(|(name, v)| TensorEntry {
@@ -180,6 +187,7 @@ impl Model {
             training: header.training,
             metrics: header.metrics,
             calibration: header.calibration,
+            splits: header.splits,
         })
     }
 
@@ -317,6 +325,10 @@ impl Model {
                     ""
                 }
             );
+        }
+        match &self.splits {
+            Some(r) => out += &r.describe(),
+            None => out += "  splits seen: not recorded (the file predates the record)\n",
         }
         out
     }

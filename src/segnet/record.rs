@@ -1,12 +1,15 @@
 //! The records a model file carries, in one place: what the network labels
 //! ([`Task`]) and how its inputs are normalised ([`InputSpec`]), how it was
 //! trained ([`TrainingRecord`], [`InitRecord`], [`HardExampleScore`]),
-//! calibrated ([`CalibrationRecord`]) and scored ([`Metrics`]). They are the
+//! calibrated ([`CalibrationRecord`]) and scored ([`Metrics`]), and which
+//! data splits it has touched ([`SplitRecord`]). They are the
 //! schema of a persisted file ([`super::file`]), so the commands that fill
 //! them (train, calibrate, evaluate) import them from here and cannot change
 //! the format by accident.
 
 use serde::{Deserialize, Serialize};
+
+use crate::assets::Split;
 
 /// What a network labels.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -212,4 +215,82 @@ pub enum HardExampleScore {
     /// The share of labelled pixels whose arg-max class is wrong
     /// (`segnet::loss::error_share` of the arg-max labels): every pixel counts alike.
     Errors,
+}
+
+/// Which data splits a model has touched, by purpose. The test split is for
+/// the final answer only: a model whose training, checkpoint selection or
+/// calibration used it, or whose variants a person picked on its figures,
+/// has test figures that are no unbiased estimate of its accuracy.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SplitRecord {
+    /// Splits that fed training, checkpoint selection or calibration, or
+    /// that a person chose between variants on (in split order).
+    pub splits_seen: Vec<Split>,
+    /// Splits the model was only evaluated on: figures recorded, nothing
+    /// chosen on them.
+    pub evaluated_on: Vec<Split>,
+    /// Choices a person made by looking at figures, in their words
+    /// (`viewmap note`), and gaps in the record (a start model's unknown splits).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub notes: Vec<String>,
+}
+
+impl SplitRecord {
+    /// Records that `split` fed training, selection or calibration.
+    pub fn saw(&mut self, split: Split) {
+        if !self.splits_seen.contains(&split) {
+            self.splits_seen.push(split);
+            self.splits_seen.sort();
+        }
+    }
+
+    /// Records that the model was evaluated on `split`.
+    pub fn evaluated(&mut self, split: Split) {
+        if !self.evaluated_on.contains(&split) {
+            self.evaluated_on.push(split);
+            self.evaluated_on.sort();
+        }
+    }
+
+    /// Adds what a start model (`train --init`) saw and the notes on it:
+    /// the new model inherits every choice made for its start.
+    pub fn inherit(&mut self, start: &SplitRecord) {
+        for &s in &start.splits_seen {
+            self.saw(s);
+        }
+        for n in &start.notes {
+            if !self.notes.contains(n) {
+                self.notes.push(n.clone());
+            }
+        }
+    }
+
+    /// Whether the test split fed training, selection or calibration.
+    pub fn saw_test(&self) -> bool {
+        self.splits_seen.contains(&Split::Test)
+    }
+
+    /// The lines `viewmap info` prints.
+    pub fn describe(&self) -> String {
+        let list = |v: &[Split]| {
+            if v.is_empty() {
+                "none".to_string()
+            } else {
+                v.iter().map(|s| s.name()).collect::<Vec<_>>().join(", ")
+            }
+        };
+        let mut out = format!(
+            "  splits seen (training, checkpoint selection, calibration, choices): {}; evaluated on: {}\n",
+            list(&self.splits_seen),
+            list(&self.evaluated_on)
+        );
+        for n in &self.notes {
+            out += &format!("  note: {n}\n");
+        }
+        if self.saw_test() {
+            out += "  WARNING: this model saw the test split, so its test figures are not an unbiased estimate of its accuracy\n";
+        }
+        out
+    }
 }

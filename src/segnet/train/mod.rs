@@ -34,9 +34,10 @@ use init::{load_init, mine_hard_examples, starting_network};
 
 use super::data::{Batch, Loader, LoaderSpec, SampleIndex, encode_into};
 use super::evaluate::evaluate;
-use super::file::{InputSpec, Metrics, Model, Task, TrainingRecord};
+use super::file::{InputSpec, Metrics, Model, SplitRecord, Task, TrainingRecord};
 use super::loss::cross_entropy;
 use super::optim::Adam;
+use crate::assets::Split;
 use crate::error::{Error, Result};
 use crate::io::json;
 use crate::metrics::Confusion;
@@ -84,6 +85,31 @@ struct Run<'a> {
     config_hash: String,
     last: PathBuf,
     state_path: PathBuf,
+    /// The splits the run's model has seen (train, val where it selects
+    /// the checkpoint, and whatever its start model saw).
+    splits: SplitRecord,
+}
+
+/// The splits a training run feeds on: train, val when it selects its
+/// checkpoint by validation, and what the `--init` model saw (or a note
+/// that its record is missing).
+fn training_splits(options: &TrainOptions, selects_on_val: bool) -> Result<SplitRecord> {
+    let mut splits = SplitRecord::default();
+    splits.saw(Split::Train);
+    if selects_on_val {
+        splits.saw(Split::Val);
+    }
+    if let Some(init) = &options.init {
+        match Model::load(init)?.splits {
+            Some(start) => splits.inherit(&start),
+            None => splits.notes.push(format!(
+                "started from {}, whose splits are not recorded",
+                init.file_name()
+                    .map_or(init.display().to_string(), |n| n.to_string_lossy().into())
+            )),
+        }
+    }
+    Ok(splits)
 }
 
 /// Trains a network for `task` on the dataset in `data`; `options.resume`
@@ -104,6 +130,7 @@ pub fn train(task: Task, data: &Path, out: &Path, config: &TrainConfig, options:
         out,
         config,
         options,
+        splits: training_splits(options, val_index.is_some())?,
         weights: class_weights(config.class_weighting, &train_index.class_frequencies),
         train_index,
         input: InputSpec::for_task(task),
@@ -206,6 +233,9 @@ pub fn train(task: Task, data: &Path, out: &Path, config: &TrainConfig, options:
             let c = evaluate(&best, ti, None, &ProgressBar::hidden())?;
             best.metrics.test_miou = Some(c.miou());
             best.metrics.test_iou = c.iou().to_vec();
+            best.splits
+                .get_or_insert_with(|| run.splits.clone())
+                .evaluated(Split::Test);
             best.training.wall_s = wall;
             best.save(out)?;
             Some(c)
@@ -287,6 +317,7 @@ impl Run<'_> {
             training: TrainingRecord::default(),
             metrics: Metrics::default(),
             calibration: None,
+            splits: Some(self.splits.clone()),
         };
         let sample_scores = match config.hard_examples {
             Some(_) => Some(mine_hard_examples(
@@ -397,6 +428,7 @@ impl Run<'_> {
             train_samples: Some(self.train_index.items.len()),
             init: init.clone(),
         };
+        model.splits = Some(self.splits.clone());
     }
 }
 
