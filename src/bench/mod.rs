@@ -20,6 +20,7 @@
 //! and shards share one folder), then, once every scene is there, the
 //! merged `results.json`, `report.md`, `*.csv`, plots and `figure.png`.
 
+pub mod pairs;
 pub mod plots;
 pub mod protocol;
 pub mod report;

@@ -1,0 +1,217 @@
+//! The model set of a comparison: `DIR/pairs.toml` lists (view network,
+//! map network) pairs by name, with paths relative to DIR, and whether
+//! each pair is matched (one recipe, one budget: `models/recipes/`) or a
+//! best-effort pair of unequal budgets. Loading checks everything before a
+//! bench writes anything: the file, its schema, unique names, relative
+//! paths, and that every file is a model of the task its slot names.
+//!
+//! ```toml
+//! [[pair]]
+//! name = "matched-1"
+//! view = "view-1.vmnet"
+//! map = "map-1.vmnet"
+//! matched = true
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::checksum::sha256_hex;
+use crate::error::{Error, Result};
+use crate::io::{IoError, read_file};
+use crate::segnet::{Model, Task};
+use crate::settings::ConfigError;
+
+/// The file a model-set folder holds.
+pub const PAIRS_FILE: &str = "pairs.toml";
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PairsFile {
+    pair: Vec<PairEntry>,
+}
+
+/// One `[[pair]]` of pairs.toml.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PairEntry {
+    /// The pair's name in results and folders (letters, digits, `-`, `_`, `.`).
+    pub name: String,
+    /// The view network's file, relative to the set's folder.
+    pub view: PathBuf,
+    /// The map network's file, relative to the set's folder.
+    pub map: PathBuf,
+    /// Trained by one recipe with one budget (false: unequal budgets).
+    pub matched: bool,
+}
+
+/// A loaded pair: its entry, both networks, and their paths and hashes.
+#[derive(Clone, Debug)]
+pub struct ModelPair {
+    /// The entry as pairs.toml gives it.
+    pub entry: PairEntry,
+    /// The view network.
+    pub view: Model,
+    /// The map network.
+    pub map: Model,
+    /// The view network's path: the set's folder as given, joined with the entry's.
+    pub view_path: PathBuf,
+    /// The map network's path, likewise.
+    pub map_path: PathBuf,
+    /// SHA-256 of the view network's file.
+    pub view_sha256: String,
+    /// SHA-256 of the map network's file.
+    pub map_sha256: String,
+}
+
+/// Reads `dir/pairs.toml` and every network it names; errors name the
+/// file and the problem.
+pub fn load_model_set(dir: &Path) -> Result<Vec<ModelPair>> {
+    let path = dir.join(PAIRS_FILE);
+    let text = String::from_utf8(read_file(&path)?).map_err(|_| IoError::new(&path, "is not UTF-8"))?;
+    let file = path.display().to_string();
+    let parse = |message: String| ConfigError::Parse {
+        file: file.clone(),
+        message,
+    };
+    let pairs: PairsFile = toml::from_str(&text).map_err(|e| parse(e.to_string().trim_end().to_string()))?;
+    if pairs.pair.is_empty() {
+        return Err(parse("lists no [[pair]]".into()).into());
+    }
+    for (i, entry) in pairs.pair.iter().enumerate() {
+        check_entry(entry, &pairs.pair[..i]).map_err(|m| parse(format!("pair \"{}\": {m}", entry.name)))?;
+    }
+    pairs.pair.into_iter().map(|entry| load_pair(dir, entry)).collect()
+}
+
+/// A valid entry: a safe, new name and relative paths.
+fn check_entry(entry: &PairEntry, before: &[PairEntry]) -> std::result::Result<(), String> {
+    let safe = |c: char| c.is_ascii_alphanumeric() || "-_.".contains(c);
+    if entry.name.is_empty() || !entry.name.chars().all(safe) || entry.name.starts_with('.') {
+        return Err("a name needs letters, digits, '-', '_' or '.' (not first)".into());
+    }
+    if before.iter().any(|b| b.name == entry.name) {
+        return Err("the name is used twice".into());
+    }
+    for (slot, p) in [("view", &entry.view), ("map", &entry.map)] {
+        if p.is_absolute() {
+            return Err(format!(
+                "{slot} = \"{}\" is absolute; paths are relative to the folder of pairs.toml",
+                p.display()
+            ));
+        }
+    }
+    Ok(())
+}
+
+fn load_pair(dir: &Path, entry: PairEntry) -> Result<ModelPair> {
+    let (view_path, map_path) = (dir.join(&entry.view), dir.join(&entry.map));
+    let load = |p: &Path, task: Task| -> Result<(Model, String)> {
+        let bytes = read_file(p)?;
+        let model = Model::from_bytes_for(p, &bytes, task).map_err(Error::from)?;
+        Ok((model, sha256_hex(&bytes)))
+    };
+    let (view, view_sha256) = load(&view_path, Task::View)?;
+    let (map, map_sha256) = load(&map_path, Task::Map)?;
+    Ok(ModelPair {
+        entry,
+        view,
+        map,
+        view_path,
+        map_path,
+        view_sha256,
+        map_sha256,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::segnet::ArchConfig;
+    use crate::segnet::Network;
+    use crate::segnet::file::{InputSpec, Metrics, TrainingRecord};
+
+    fn save(dir: &Path, name: &str, task: Task, seed: u64) {
+        let arch = ArchConfig {
+            widths: vec![4, 6],
+            convs_per_stage: 1,
+            ..Default::default()
+        };
+        let model = Model {
+            task,
+            network: Network::new(arch, seed),
+            input: InputSpec::for_task(task),
+            training: TrainingRecord::default(),
+            metrics: Metrics::default(),
+            calibration: None,
+            splits: None,
+        };
+        model.save(&dir.join(name)).unwrap();
+    }
+
+    fn pair(name: &str, view: &str, map: &str, matched: bool) -> String {
+        format!("[[pair]]\nname = \"{name}\"\nview = \"{view}\"\nmap = \"{map}\"\nmatched = {matched}\n")
+    }
+
+    fn error_with(dir: &Path, text: &str) -> String {
+        std::fs::write(dir.join(PAIRS_FILE), text).unwrap();
+        load_model_set(dir).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn a_model_set_loads_its_pairs_in_order_with_their_hashes() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path();
+        for (i, seed) in [(1, 10), (2, 20)] {
+            save(d, &format!("view-{i}.vmnet"), Task::View, seed);
+            save(d, &format!("map-{i}.vmnet"), Task::Map, seed + 1);
+        }
+        let text = pair("matched-1", "view-1.vmnet", "map-1.vmnet", true)
+            + &pair("unequal", "view-2.vmnet", "map-2.vmnet", false);
+        std::fs::write(d.join(PAIRS_FILE), text).unwrap();
+        let set = load_model_set(d).unwrap();
+        assert_eq!(set.len(), 2);
+        assert_eq!((set[0].entry.name.as_str(), set[0].entry.matched), ("matched-1", true));
+        assert_eq!((set[1].entry.name.as_str(), set[1].entry.matched), ("unequal", false));
+        assert_eq!(set[1].view_path, d.join("view-2.vmnet"));
+        let bytes = std::fs::read(d.join("map-1.vmnet")).unwrap();
+        assert_eq!(set[0].map_sha256, sha256_hex(&bytes));
+        assert_eq!((set[0].view.task, set[0].map.task), (Task::View, Task::Map));
+    }
+
+    /// Every bad set is refused with the file and the problem named.
+    #[test]
+    fn bad_model_sets_name_the_file_and_the_problem() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path();
+        let e = load_model_set(d).unwrap_err().to_string();
+        assert!(e.contains("pairs.toml"), "{e}");
+        save(d, "view.vmnet", Task::View, 1);
+        save(d, "map.vmnet", Task::Map, 2);
+        let cases = [
+            ("[[pair]]\nname = \"a\"\n", "missing field"),
+            ("pair = []\n", "lists no [[pair]]"),
+            (
+                "[[pair]]\nname = \"a\"\nview = \"view.vmnet\"\nmap = \"map.vmnet\"\nmatched = true\nextra = 1\n",
+                "extra",
+            ),
+            (
+                &(pair("a", "view.vmnet", "map.vmnet", true) + &pair("a", "view.vmnet", "map.vmnet", true)),
+                "used twice",
+            ),
+            (&pair("a/b", "view.vmnet", "map.vmnet", true), "a name needs"),
+            (&pair("a", "/abs/view.vmnet", "map.vmnet", true), "is absolute"),
+            (&pair("a", "missing.vmnet", "map.vmnet", true), "missing.vmnet"),
+            (
+                &pair("a", "map.vmnet", "view.vmnet", true),
+                "is a Map model; a View model is needed",
+            ),
+        ];
+        for (text, expected) in cases {
+            let e = error_with(d, text);
+            assert!(e.contains(expected), "{text}: {e}");
+            assert!(e.contains(d.to_str().unwrap()), "names the file: {e}");
+        }
+    }
+}
