@@ -165,6 +165,17 @@ fn tiny_run_writes_every_output() {
     }
     let r = json(&out.join("results.json"));
     assert_eq!(r["format_version"], 1);
+    // The networks' budgets side by side; paths name no folder of this machine.
+    assert_eq!(r["models"]["view"], "models/view.vmnet");
+    for net in ["view_budget", "map_budget"] {
+        let b = &r["models"][net];
+        assert!(b["parameters"].as_u64().unwrap() > 1000, "{b}");
+        assert_eq!(
+            b["samples_seen"].as_u64(),
+            Some(b["steps"].as_u64().unwrap() * 8),
+            "{b}"
+        );
+    }
     for m in ["view", "map_window", "map_tiled", "hybrid"] {
         let method = &r["methods"][m];
         let f = method["final_miou"].as_f64().unwrap_or_else(|| panic!("{m}: {method}"));
@@ -219,6 +230,7 @@ fn tiny_run_writes_every_output() {
         "## Hybrid",
         "Depth sensor models",
         "| RealSense D405, sensor-aware fusion |",
+        "| network budget | view network | map network |",
     ] {
         assert!(report.contains(heading), "report lacks {heading}");
     }

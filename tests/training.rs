@@ -9,8 +9,10 @@ use std::process::{Command, Output};
 use std::sync::OnceLock;
 
 use viewmap::assets::Split;
+use viewmap::scene::DepthSensor;
 use viewmap::segnet::Network;
 use viewmap::segnet::Task;
+use viewmap::segnet::data::SampleIndex;
 use viewmap::segnet::evaluate::EvaluationReport;
 use viewmap::segnet::file::Model;
 use viewmap::segnet::infer::{Input, predict};
@@ -793,4 +795,48 @@ fn the_matched_recipe_trains_both_tasks_alike() {
     assert_eq!((view.training.seed, view.training.steps), (3, 4));
     assert!(view.calibration.is_none() && map.calibration.is_none());
     assert_eq!(view.splits, map.splits);
+}
+
+/// A dataset rendered with a depth sensor feeds the view network the
+/// sensor's measurement (what a camera delivers), not the exact depth, and
+/// the model records which sensor; an exact-depth dataset records `ideal`.
+#[test]
+fn views_train_on_the_depth_sensor_of_their_dataset() {
+    let dir = workdir("sensor-data");
+    let toml = dir.join("d405.toml");
+    std::fs::write(
+        &toml,
+        "[render]\nheightmap_resolution = 129\nviews = 2\ncrops = 2\ncrop_size = [64, 48]\ncrop_source = \"rendered\"\n\
+         view_spp = 1\ndepth_sensor = \"d405\"\n[camera]\nwidth = 80\nheight = 64\n[trajectory]\nframes = 10\n\
+         [dataset]\nscenes = { train = 1, val = 1, test = 0 }\n",
+    )
+    .unwrap();
+    let data = dir.join("data");
+    run_ok(
+        bin()
+            .args(["generate", "--quiet", "--config"])
+            .arg(&toml)
+            .arg("--out")
+            .arg(&data),
+    );
+    let index = SampleIndex::open(&data, "train", Task::View).unwrap();
+    assert_eq!(index.depth_sensor, DepthSensor::D405);
+    let stem = index.items[0].display().to_string();
+    let (_, _, sensor) = viewmap::io::exr::read_y(Path::new(&format!("{stem}_depth_sensor.exr"))).unwrap();
+    let (_, _, exact) = viewmap::io::exr::read_y(Path::new(&format!("{stem}_depth.exr"))).unwrap();
+    let sample = index.load(0).unwrap();
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&sample.geometry), bits(&sensor));
+    assert_ne!(bits(&sample.geometry), bits(&exact));
+    let out = dir.join("v.vmnet");
+    let cfg = config_with(&dir, "c.toml", "val_samples = 2", "val_samples = 1");
+    run_ok(train(&data, &cfg, &out, "view").args(["--steps", "2"]));
+    let model = Model::load(&out).unwrap();
+    assert_eq!(model.training.depth_sensor, Some(DepthSensor::D405));
+    let info = stdout(&run_ok(bin().arg("info").arg("--model").arg(&out)));
+    assert!(info.contains("measured by the d405 depth sensor model"), "{info}");
+    assert_eq!(
+        Model::load(&tiny().straight).unwrap().training.depth_sensor,
+        Some(DepthSensor::Ideal)
+    );
 }

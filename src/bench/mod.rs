@@ -46,9 +46,9 @@ use crate::error::{Error, Result};
 use crate::io::{IoError, StagedDir, json, write_atomic};
 use crate::render::ResolvedBackend;
 use crate::scene::DepthSensor;
-use crate::segnet::Task;
 use crate::segnet::evaluate::evaluate_split;
 use crate::segnet::label::{bundled_model_path, load_model};
+use crate::segnet::{Model, Task};
 
 /// How to run the benchmark.
 #[derive(Clone, Debug)]
@@ -173,13 +173,23 @@ pub fn estimate_seconds(setup: &BenchSetup, scenes: usize, noise_scenes: usize) 
     per_scene * scenes as f64 + per_noise_scene * noise_scenes.min(scenes) as f64
 }
 
-fn model_info(view: &Path, map: &Path) -> Result<results::ModelInfo> {
+/// A model's path as results record it: relative to the project root when
+/// it lies inside it (the bundled models), else as given, so results name
+/// no folder of the machine that made them.
+fn recorded_path(p: &Path) -> String {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    p.strip_prefix(root).unwrap_or(p).display().to_string()
+}
+
+fn model_info(view: (&Path, &Model), map: (&Path, &Model)) -> Result<results::ModelInfo> {
     let hash = |p: &Path| sha256_file(p).map_err(|e| Error::from(IoError::new(p, e)));
     Ok(results::ModelInfo {
-        view: view.display().to_string(),
-        view_sha256: hash(view)?,
-        map: map.display().to_string(),
-        map_sha256: hash(map)?,
+        view: recorded_path(view.0),
+        view_sha256: hash(view.0)?,
+        map: recorded_path(map.0),
+        map_sha256: hash(map.0)?,
+        view_budget: Some(pairs::NetworkBudget::of(view.1)),
+        map_budget: Some(pairs::NetworkBudget::of(map.1)),
     })
 }
 
@@ -257,7 +267,7 @@ pub fn run(options: &BenchOptions, backend: &ResolvedBackend) -> Result<BenchOut
         .unwrap_or_else(|| bundled_model_path(Task::Map));
     let view_model = load_model(Some(&view_path), Task::View)?;
     let map_model = load_model(Some(&map_path), Task::Map)?;
-    let models = model_info(&view_path, &map_path)?;
+    let models = model_info((&view_path, &view_model), (&map_path, &map_model))?;
     // Table I from a dataset first: a folder without a test split fails
     // before anything is written.
     let table_i = match (&options.data, options.shard) {

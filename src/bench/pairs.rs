@@ -17,9 +17,11 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use crate::assets::Split;
 use crate::checksum::sha256_hex;
 use crate::error::{Error, Result};
 use crate::io::{IoError, read_file};
+use crate::scene::DepthSensor;
 use crate::segnet::{Model, Task};
 use crate::settings::ConfigError;
 
@@ -63,6 +65,56 @@ pub struct ModelPair {
     pub view_sha256: String,
     /// SHA-256 of the map network's file.
     pub map_sha256: String,
+}
+
+/// A network's training budget and provenance, side by side with its
+/// pair's in results.json and report.md (from its file's records).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NetworkBudget {
+    /// Trainable parameters.
+    pub parameters: usize,
+    /// Forward FLOPs of one 240x320 pass.
+    pub flops_per_pass: f64,
+    /// Steps of its last training run (a fine-tuned model's earlier runs
+    /// are in its start's record, `training.init`).
+    pub steps: u64,
+    /// Samples drawn by that run (steps x batch).
+    pub samples_seen: u64,
+    /// Training scenes it drew from (None: not recorded).
+    pub training_scenes: Option<usize>,
+    /// Wall time of that run (s).
+    pub training_wall_s: f64,
+    /// Its seed.
+    pub training_seed: u64,
+    /// Fine-tuned from another model (its budget comes on top).
+    pub fine_tuned: bool,
+    /// The depth sensor of its training views (None: not recorded).
+    pub depth_sensor: Option<DepthSensor>,
+    /// Splits that fed training, selection or calibration (None: not recorded).
+    pub splits_seen: Option<Vec<Split>>,
+    /// Splits it was only evaluated on (None: not recorded).
+    pub evaluated_on: Option<Vec<Split>>,
+}
+
+impl NetworkBudget {
+    /// The budget a model file records.
+    pub fn of(model: &Model) -> NetworkBudget {
+        let t = &model.training;
+        NetworkBudget {
+            parameters: model.network.parameter_count(),
+            flops_per_pass: model.network.arch.flops(240, 320),
+            steps: t.steps,
+            samples_seen: t.steps * t.batch as u64,
+            training_scenes: t.train_scenes,
+            training_wall_s: t.wall_s,
+            training_seed: t.seed,
+            fine_tuned: t.init.is_some(),
+            depth_sensor: t.depth_sensor,
+            splits_seen: model.splits.as_ref().map(|s| s.splits_seen.clone()),
+            evaluated_on: model.splits.as_ref().map(|s| s.evaluated_on.clone()),
+        }
+    }
 }
 
 /// Reads `dir/pairs.toml` and every network it names; errors name the
@@ -178,6 +230,29 @@ mod tests {
         let bytes = std::fs::read(d.join("map-1.vmnet")).unwrap();
         assert_eq!(set[0].map_sha256, sha256_hex(&bytes));
         assert_eq!((set[0].view.task, set[0].map.task), (Task::View, Task::Map));
+    }
+
+    /// A budget is read from the file's records: parameters and FLOPs from
+    /// the architecture, samples from steps x batch.
+    #[test]
+    fn budgets_come_from_the_model_records() {
+        let dir = tempfile::tempdir().unwrap();
+        save(dir.path(), "v.vmnet", Task::View, 3);
+        let mut m = Model::load(&dir.path().join("v.vmnet")).unwrap();
+        m.training.steps = 500;
+        m.training.batch = 8;
+        m.training.seed = 4;
+        m.training.train_scenes = Some(125);
+        m.training.depth_sensor = Some(DepthSensor::D405);
+        let b = NetworkBudget::of(&m);
+        assert_eq!((b.steps, b.samples_seen, b.training_seed), (500, 4000, 4));
+        assert_eq!(
+            (b.training_scenes, b.depth_sensor),
+            (Some(125), Some(DepthSensor::D405))
+        );
+        assert_eq!(b.parameters, m.network.parameter_count());
+        assert_eq!(b.flops_per_pass, m.network.arch.flops(240, 320));
+        assert_eq!((b.splits_seen, b.fine_tuned), (None, false));
     }
 
     /// Every bad set is refused with the file and the problem named.

@@ -4,8 +4,10 @@
 
 use std::fmt::Write as _;
 
+use super::pairs::NetworkBudget;
 use super::results::{Difference, MethodResult, NoiseStudy, Results, Robustness, SEED_FINAL, SensorRow, TimingRow};
 use super::stats::{Estimate, Sign};
+use crate::assets::Split;
 use crate::classes::CLASS_NAMES;
 use crate::scene::DepthSensor;
 
@@ -505,7 +507,60 @@ pub fn markdown(r: &Results) -> String {
         r.models.map,
         &r.models.map_sha256[..16.min(r.models.map_sha256.len())]
     );
+    if let (Some(v), Some(m)) = (&r.models.view_budget, &r.models.map_budget) {
+        budget_table(&mut s, v, m);
+    }
     s
+}
+
+/// The two networks' budgets side by side: a comparison of methods is fair
+/// only where these agree.
+fn budget_table(s: &mut String, v: &NetworkBudget, m: &NetworkBudget) {
+    let splits = |x: &Option<Vec<Split>>| {
+        x.as_ref().map_or("not recorded".to_string(), |v| {
+            v.iter().map(|s| s.name()).collect::<Vec<_>>().join(", ")
+        })
+    };
+    let depth = |b: &NetworkBudget| {
+        b.depth_sensor
+            .map_or("not recorded".to_string(), |d| d.name().to_string())
+    };
+    let steps = |b: &NetworkBudget| {
+        format!(
+            "{}{}",
+            b.steps,
+            if b.fine_tuned {
+                " (last run; fine-tuned from another model)"
+            } else {
+                ""
+            }
+        )
+    };
+    let scenes = |b: &NetworkBudget| b.training_scenes.map_or("not recorded".to_string(), |n| n.to_string());
+    let rows: [(&str, String, String); 10] = [
+        ("parameters", v.parameters.to_string(), m.parameters.to_string()),
+        (
+            "GFLOP per 240x320 pass",
+            format!("{:.2}", v.flops_per_pass / 1e9),
+            format!("{:.2}", m.flops_per_pass / 1e9),
+        ),
+        ("steps", steps(v), steps(m)),
+        ("samples seen", v.samples_seen.to_string(), m.samples_seen.to_string()),
+        ("training scenes", scenes(v), scenes(m)),
+        (
+            "training time (min)",
+            format!("{:.0}", v.training_wall_s / 60.0),
+            format!("{:.0}", m.training_wall_s / 60.0),
+        ),
+        ("seed", v.training_seed.to_string(), m.training_seed.to_string()),
+        ("training depth", depth(v), depth(m)),
+        ("splits seen", splits(&v.splits_seen), splits(&m.splits_seen)),
+        ("evaluated on", splits(&v.evaluated_on), splits(&m.evaluated_on)),
+    ];
+    let _ = writeln!(s, "\n| network budget | view network | map network |\n|---|---|---|");
+    for (name, a, b) in rows {
+        let _ = writeln!(s, "| {name} | {a} | {b} |");
+    }
 }
 
 #[cfg(test)]

@@ -76,6 +76,12 @@ pub struct ModelInfo {
     pub map: String,
     /// Its SHA-256.
     pub map_sha256: String,
+    /// The view network's training budget (absent in results written before it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub view_budget: Option<super::pairs::NetworkBudget>,
+    /// The map network's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub map_budget: Option<super::pairs::NetworkBudget>,
 }
 
 /// A method's mean curve point over the scenes scored at `frames`.
@@ -1027,6 +1033,8 @@ mod tests {
             view_sha256: "0".repeat(64),
             map: "m".into(),
             map_sha256: "0".repeat(64),
+            view_budget: None,
+            map_budget: None,
         };
         let machine = Machine {
             cpu_model: "test".into(),

@@ -17,6 +17,7 @@ use crate::dataset::manifest::Manifest;
 use crate::error::{Error, Result};
 use crate::io::{IoError, exr, json, png};
 use crate::random::Rng;
+use crate::scene::DepthSensor;
 
 /// One labelled sample, decoded.
 #[derive(Clone, Debug, PartialEq)]
@@ -48,6 +49,9 @@ pub struct SampleIndex {
     pub dataset_config_hash: String,
     /// Labelled-pixel class frequencies of the split (from the manifest).
     pub class_frequencies: [f64; 4],
+    /// The depth sensor that measured the views' depth (from the manifest's
+    /// `[render] depth_sensor`; `ideal`: exact depth).
+    pub depth_sensor: DepthSensor,
 }
 
 impl SampleIndex {
@@ -88,6 +92,7 @@ impl SampleIndex {
             scenes: entry.scenes.len(),
             dataset_config_hash: manifest.config_hash,
             class_frequencies: f,
+            depth_sensor: manifest.config.render.depth_sensor,
         })
     }
 
@@ -96,11 +101,15 @@ impl SampleIndex {
         let stem = &self.items[i];
         let p = |suffix: &str| PathBuf::from(format!("{}_{suffix}", stem.display()));
         let (w, h, rgb) = png::read_rgb8(&p("rgb.png"))?;
-        let geo_path = p(if self.task == Task::View {
-            "depth.exr"
-        } else {
-            "height.exr"
-        });
+        // A view's depth is what the camera delivers: the depth sensor's
+        // measurement where the dataset has one (`NNNNNN_depth_sensor.exr`,
+        // as `dataset::scene_folder::read_view` reads it), else the exact
+        // depth. Crops are fused from that same depth when they are fused.
+        let geo_path = match self.task {
+            Task::View if p("depth_sensor.exr").exists() => p("depth_sensor.exr"),
+            Task::View => p("depth.exr"),
+            Task::Map => p("height.exr"),
+        };
         let (gw, gh, geometry) = exr::read_y(&geo_path)?;
         let lab_path = p("labels.png");
         let (lw, lh, labels) = png::read_gray8(&lab_path)?;

@@ -252,6 +252,16 @@ impl Model {
             t.dataset_config_hash,
             t.config_hash
         );
+        if let Some(sensor) = t.depth_sensor {
+            out += &format!(
+                "  training views' depth: {}\n",
+                if sensor == crate::scene::DepthSensor::Ideal {
+                    "exact (ideal sensor)".to_string()
+                } else {
+                    format!("measured by the {} depth sensor model", sensor.name())
+                }
+            );
+        }
         if let Some(init) = &t.init {
             out += &format!(
                 "  fine-tuned from {} (sha256 {}, {} steps, training config {}, test mIoU {})\n",

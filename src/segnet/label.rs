@@ -137,7 +137,14 @@ pub fn label_folder(
             for i in start..end {
                 let stem = input.join("views").join(view_stem(i));
                 let rgb_path = PathBuf::from(format!("{}_rgb.png", stem.display()));
-                let depth_path = PathBuf::from(format!("{}_depth.exr", stem.display()));
+                // What the camera delivers: the sensor's measurement where
+                // the folder has one, as `scene_folder::read_view` reads it.
+                let sensor_path = PathBuf::from(format!("{}_depth_sensor.exr", stem.display()));
+                let depth_path = if sensor_path.exists() {
+                    sensor_path
+                } else {
+                    PathBuf::from(format!("{}_depth.exr", stem.display()))
+                };
                 let (rw, rh, rgb) = png::read_rgb8(&rgb_path)?;
                 let (dw, dh, depth) = exr::read_y(&depth_path)?;
                 for (p, (ww, hh)) in [(&rgb_path, (rw, rh)), (&depth_path, (dw, dh))] {

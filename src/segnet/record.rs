@@ -10,6 +10,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::assets::Split;
+use crate::scene::DepthSensor;
 
 /// What a network labels.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -112,6 +113,11 @@ pub struct TrainingRecord {
     /// The model this one was fine-tuned from (`viewmap train --init`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub init: Option<InitRecord>,
+    /// The depth sensor that measured the training views' depth (the
+    /// dataset's `[render] depth_sensor`; `ideal`: exact depth). Absent in
+    /// files written before it was recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub depth_sensor: Option<DepthSensor>,
 }
 
 /// Provenance of a fine-tuning run's starting weights.

@@ -427,6 +427,7 @@ impl Run<'_> {
             train_scenes: Some(self.train_index.scenes),
             train_samples: Some(self.train_index.items.len()),
             init: init.clone(),
+            depth_sensor: Some(self.train_index.depth_sensor),
         };
         model.splits = Some(self.splits.clone());
     }
