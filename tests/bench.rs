@@ -165,6 +165,10 @@ fn tiny_run_writes_every_output() {
     }
     let r = json(&out.join("results.json"));
     assert_eq!(r["format_version"], 1);
+    // Every difference says what its interval resamples.
+    for d in r["differences"].as_array().unwrap() {
+        assert_eq!(d["interval_over"], "scenes", "{d}");
+    }
     // The networks' budgets side by side; paths name no folder of this machine.
     assert_eq!(r["models"]["view"], "models/view.vmnet");
     for net in ["view_budget", "map_budget"] {

@@ -126,6 +126,19 @@ pub struct Difference {
     /// The paired difference over scenes.
     #[serde(flatten)]
     pub estimate: Estimate,
+    /// What its interval resamples: "scenes" (one network pair), or
+    /// "seeds_and_scenes" (matched pairs, then scenes: the two-level bootstrap).
+    pub interval_over: IntervalOver,
+}
+
+/// What a difference's interval resamples.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum IntervalOver {
+    /// The scenes of one network pair.
+    Scenes,
+    /// Matched pairs (training seeds), then scenes.
+    SeedsAndScenes,
 }
 
 /// The methods' results.
@@ -450,6 +463,7 @@ pub fn combine(
     let diff = |name: &str, a: &[f64], b: &[f64], tag: u64| Difference {
         name: name.to_string(),
         estimate: paired_difference(a, b, bench.bootstrap_resamples, bench.seed ^ tag).expect("at least one scene"),
+        interval_over: IntervalOver::Scenes,
     };
     let mut differences = vec![diff("map_window - view", &mw, &v, 11)];
     if bench.map_tiled {
@@ -858,10 +872,14 @@ pub fn write_csvs(dir: &Path, r: &Results) -> Result<()> {
     )?;
     write_csv(
         &dir.join("differences.csv"),
-        "difference,mean,ci_lo,ci_hi,n",
+        "difference,mean,ci_lo,ci_hi,n,interval_over",
         r.differences.iter().map(|d| {
+            let over = match d.interval_over {
+                IntervalOver::Scenes => "scenes",
+                IntervalOver::SeedsAndScenes => "seeds_and_scenes",
+            };
             format!(
-                "{},{},{},{},{}",
+                "{},{},{},{},{},{over}",
                 d.name, d.estimate.mean, d.estimate.ci[0], d.estimate.ci[1], d.estimate.n
             )
         }),
