@@ -138,14 +138,11 @@ fn est_in_sentence(e: &Estimate) -> String {
     }
 }
 
-fn robustness_sentence(kind: &str, rb: &Robustness, claim: &str) -> String {
+/// A robustness finding: `claim`, the verdict on map drop − view drop
+/// (`verdicts`: above, below and across zero) and the drops.
+fn robustness_sentence(rb: &Robustness, claim: &str, verdicts: [&str; 3]) -> String {
     let d = &rb.map_minus_view_drop;
-    let verdict = verdict(
-        d,
-        &format!("view-based is more robust to {kind} noise than map-based"),
-        &format!("map-based is more robust to {kind} noise than view-based"),
-        &format!("the two methods' robustness to {kind} noise cannot be told apart"),
-    );
+    let verdict = verdict(d, verdicts[0], verdicts[1], verdicts[2]);
     format!(
         "{claim}: {verdict} — from no noise to {:.4} m, view-based drops {}, map-based {}; map drop − view drop {} ({}).",
         rb.level_m,
@@ -231,30 +228,26 @@ pub fn findings(r: &Results) -> Vec<String> {
 fn noise_findings(noise: &NoiseStudy, out: &mut Vec<String>) {
     match &noise.pose {
         Some(rb) => out.push(robustness_sentence(
-            "pose",
             rb,
             "Pose noise (the seed: view-based is the more robust)",
+            [
+                "view-based is more robust to pose noise than map-based",
+                "map-based is more robust to pose noise than view-based",
+                "the two methods' robustness to pose noise cannot be told apart",
+            ],
         )),
         None => out.push("Pose noise: not measured (one pose level).".into()),
     }
     match &noise.depth {
-        Some(rb) => {
-            let d = &rb.map_minus_view_drop;
-            let verdict = verdict(
-                d,
+        Some(rb) => out.push(robustness_sentence(
+            rb,
+            "Depth noise (the seed: view-based degrades faster)",
+            [
                 "map-based degrades faster with depth noise than view-based",
                 "view-based degrades faster with depth noise than map-based",
                 "neither method degrades measurably faster with depth noise",
-            );
-            out.push(format!(
-                "Depth noise (the seed: view-based degrades faster): {verdict} — from no noise to {:.4} m, view-based drops {}, map-based {}; map drop − view drop {} ({}).",
-                rb.level_m,
-                est(&rb.view_drop),
-                est(&rb.map_drop),
-                est_in_sentence(d),
-                sample_size(d)
-            ));
-        }
+            ],
+        )),
         None => out.push("Depth noise: not measured (one depth level).".into()),
     }
     for row in &noise.sensors {
