@@ -164,15 +164,20 @@ fn tiny_run_writes_every_output() {
         }
     }
     let r = json(&out.join("results.json"));
-    assert_eq!(r["format_version"], 1);
+    assert_eq!(r["format_version"], 2);
     // Every difference says what its interval resamples.
     for d in r["differences"].as_array().unwrap() {
         assert_eq!(d["interval_over"], "scenes", "{d}");
     }
-    // The networks' budgets side by side; paths name no folder of this machine.
-    assert_eq!(r["models"]["view"], "models/view.vmnet");
-    for net in ["view_budget", "map_budget"] {
-        let b = &r["models"][net];
+    // One pair, the bundled one (unequal budgets, so not matched); the
+    // networks' budgets side by side; paths name no folder of this machine.
+    assert_eq!(r["methods_over"], serde_json::json!(["bundled"]));
+    let pair = &r["model_pairs"][0];
+    assert_eq!((&pair["name"], &pair["matched"]), (&"bundled".into(), &false.into()));
+    assert_eq!(pair["view"]["path"], "models/view.vmnet");
+    assert_eq!(pair["methods"], r["methods"]);
+    for net in ["view", "map"] {
+        let b = &pair[net];
         assert!(b["parameters"].as_u64().unwrap() > 1000, "{b}");
         assert_eq!(
             b["samples_seen"].as_u64(),
@@ -355,6 +360,137 @@ fn resumed_and_sharded_runs_equal_one_run() {
     assert!(err.contains("bench.json") && err.contains("--force"), "{err}");
 }
 
+/// A model set in `dir`: pair `bundled` (the bundled networks, unequal
+/// budgets) and pair `small` (small random networks, matched, recorded as
+/// trained on structured-light depth, so the sensor study runs it too).
+fn model_set(dir: &Path, small_seed: u64) -> PathBuf {
+    use viewmap::scene::DepthSensor;
+    use viewmap::segnet::file::{InputSpec, Metrics, TrainingRecord};
+    use viewmap::segnet::{ArchConfig, Model, Network, Task};
+    std::fs::create_dir_all(dir).unwrap();
+    let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
+    for f in ["view.vmnet", "map.vmnet"] {
+        std::fs::copy(models.join(f), dir.join(f)).unwrap();
+    }
+    for (task, name, seed) in [
+        (Task::View, "small-view.vmnet", small_seed),
+        (Task::Map, "small-map.vmnet", small_seed + 1),
+    ] {
+        let arch = ArchConfig {
+            widths: vec![4, 6],
+            convs_per_stage: 1,
+            ..Default::default()
+        };
+        let model = Model {
+            task,
+            network: Network::new(arch, seed),
+            input: InputSpec::for_task(task),
+            training: TrainingRecord {
+                depth_sensor: Some(DepthSensor::StructuredLight),
+                ..TrainingRecord::default()
+            },
+            metrics: Metrics::default(),
+            calibration: None,
+            splits: None,
+        };
+        model.save(&dir.join(name)).unwrap();
+    }
+    std::fs::write(
+        dir.join("pairs.toml"),
+        "[[pair]]\nname = \"bundled\"\nview = \"view.vmnet\"\nmap = \"map.vmnet\"\nmatched = false\n\n\
+         [[pair]]\nname = \"small\"\nview = \"small-view.vmnet\"\nmap = \"small-map.vmnet\"\nmatched = true\n",
+    )
+    .unwrap();
+    dir.to_path_buf()
+}
+
+/// Two pairs on one rendering: each pair's figures are what it scores
+/// alone, the frames are rendered once (Table II's rendering samples), the
+/// top level is the matched pair's, a sensor-trained pair has its own
+/// sensor row, and shards of another model set do not merge.
+#[test]
+fn a_model_set_runs_every_pair_on_one_rendering() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = TINY
+        .replace("alphas = [0.0, 1000.0]", "alphas = [1000.0]")
+        .replace("pose_noise_t_m = [0.0, 0.01]", "pose_noise_t_m = [0.0]");
+    let config = write_config(dir.path(), "tiny.toml", &text);
+    let set = model_set(&dir.path().join("set"), 7);
+    let out = dir.path().join("out");
+    ok(&bench(&config, &out, &["--models", set.to_str().unwrap()]));
+    let r = json(&out.join("results.json"));
+    let names: Vec<&str> = r["model_pairs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["bundled", "small"]);
+    assert_eq!(r["methods_over"], serde_json::json!(["small"]));
+    let small = &r["model_pairs"][1];
+    assert_eq!(
+        deterministic(r["methods"].clone()),
+        deterministic(small["methods"].clone())
+    );
+    assert_eq!(
+        small["view"]["path"],
+        set.join("small-view.vmnet").display().to_string()
+    );
+    assert!(out.join("scenes/000000/result.small.json").exists());
+    // Rendered once: one rendering sample per frame of the one scene.
+    let rendering = &r["table_ii"]["per_frame"][0];
+    assert_eq!(rendering["name"], "rendering");
+    assert_eq!(rendering["samples"], 60);
+    assert_eq!(
+        r["table_ii"]["per_frame"][2]["samples"],
+        2 * 12,
+        "each pair's 12 keyframes"
+    );
+    // The bundled pair's figures are those of a run with it alone.
+    let alone = dir.path().join("alone");
+    ok(&bench(&config, &alone, &[]));
+    let a = json(&alone.join("results.json"));
+    assert_eq!(
+        deterministic(r["model_pairs"][0]["methods"].clone()),
+        deterministic(a["methods"].clone())
+    );
+    assert_eq!(
+        r["noise"]["cells"], a["noise"]["cells"],
+        "the noise study is the first pair's"
+    );
+    // The sensor-trained pair's row comes after the first pair's.
+    let rows: Vec<(&str, Option<&str>)> = r["noise"]["sensors"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| (s["sensor"].as_str().unwrap(), s["pair"].as_str()))
+        .collect();
+    assert_eq!(rows, [("structured_light", None), ("structured_light", Some("small"))]);
+    assert_ne!(r["noise"]["sensors"][0]["view"], r["noise"]["sensors"][1]["view"]);
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(report.contains("## Model pairs"), "{report}");
+
+    // A shard of another model set (other small networks) cannot join.
+    let sharded = dir.path().join("sharded");
+    let text2 = text.replace("scenes = [0]", "scenes = [0, 1]");
+    let config2 = write_config(dir.path(), "two.toml", &text2);
+    ok(&bench(
+        &config2,
+        &sharded,
+        &["--models", set.to_str().unwrap(), "--shard", "0/2"],
+    ));
+    let other = model_set(&dir.path().join("other"), 8);
+    let o = bench(
+        &config2,
+        &sharded,
+        &["--models", other.to_str().unwrap(), "--shard", "1/2"],
+    );
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("bench.json") && err.contains("model set"), "{err}");
+    assert!(!sharded.join("scenes/000001").exists());
+}
+
 fn copy_dir(from: &Path, to: &Path) {
     std::fs::create_dir_all(to).unwrap();
     for e in std::fs::read_dir(from).unwrap() {
@@ -366,6 +502,18 @@ fn copy_dir(from: &Path, to: &Path) {
             std::fs::copy(e.path(), target).unwrap();
         }
     }
+}
+
+/// A model-set folder `name` with the bundled networks and `pairs` as its pairs.toml.
+fn bad_set(dir: &Path, name: &str, pairs: &str) -> String {
+    let d = dir.join(name);
+    std::fs::create_dir_all(&d).unwrap();
+    let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
+    for f in ["view.vmnet", "map.vmnet"] {
+        std::fs::copy(models.join(f), d.join(f)).unwrap();
+    }
+    std::fs::write(d.join("pairs.toml"), pairs).unwrap();
+    d.display().to_string()
 }
 
 #[test]
@@ -401,6 +549,41 @@ fn bad_input_is_refused_naming_the_file() {
         (
             vec!["--data".into(), dir.path().join("empty").display().to_string()],
             "manifest.json",
+        ),
+        (
+            vec!["--models".into(), dir.path().join("empty").display().to_string()],
+            "pairs.toml",
+        ),
+        (
+            vec![
+                "--models".into(),
+                bad_set(dir.path(), "malformed", "[[pair]]\nname = 1\n"),
+            ],
+            "malformed",
+        ),
+        (
+            vec![
+                "--models".into(),
+                bad_set(
+                    dir.path(),
+                    "wrong-task",
+                    "[[pair]]\nname = \"a\"\nview = \"map.vmnet\"\nmap = \"map.vmnet\"\nmatched = true\n",
+                ),
+            ],
+            "is a Map model",
+        ),
+        (
+            vec![
+                "--models".into(),
+                bad_set(
+                    dir.path(),
+                    "both",
+                    "[[pair]]\nname = \"a\"\nview = \"view.vmnet\"\nmap = \"map.vmnet\"\nmatched = true\n",
+                ),
+                "--view-model".into(),
+                concat!(env!("CARGO_MANIFEST_DIR"), "/models/view.vmnet").into(),
+            ],
+            "replaces --view-model",
         ),
     ];
     std::fs::create_dir_all(dir.path().join("empty")).unwrap();

@@ -9,17 +9,23 @@
 //! the fusion engine and the networks through their public APIs.
 //!
 //! - [`protocol`]: `[bench]` settings ([`BenchConfig`]), presets, config files.
-//! - [`runner`]: one scene, every method from the same frames ([`SceneResult`]).
+//! - [`runner`]: one scene, every method of every model pair from the same
+//!   frames ([`SceneResult`]); [`pairs`]: the model set (`--models DIR`).
 //! - [`stats`]: bootstrap intervals, paired differences, quantiles.
 //! - [`results`]: results.json ([`Results`]) and the CSVs.
 //! - [`report`]: report.md and its findings; [`plots`]: the figures.
 //!
-//! Output folder: `bench.json` (what the run is: config, models; a
-//! different one is refused unless `--force`), `scenes/NNNNNN/result.json`
-//! per scene (written atomically as each finishes, so a killed run resumes
-//! and shards share one folder), then, once every scene is there, the
-//! merged `results.json`, `report.md`, `*.csv`, plots and `figure.png`.
+//! Output folder: `bench.json` (what the run is: config, model pairs with
+//! their hashes; a different one is refused unless `--force`, so shards of
+//! another model set cannot merge), `scenes/NNNNNN/result.json` per scene
+//! (the first pair's; `result.PAIR.json` for each further pair; written
+//! atomically as each scene finishes, so a killed run resumes and shards
+//! share one folder), then, once every scene is there, the merged
+//! `results.json`, `report.md`, `*.csv`, plots and `figure.png`.
 
+mod noise_lanes;
+pub mod noise_study;
+mod pair_lane;
 pub mod pairs;
 pub mod plots;
 pub mod protocol;
@@ -39,16 +45,15 @@ pub use results::Results;
 pub use runner::SceneResult;
 
 use crate::assets::{AssetLibrary, Split};
-use crate::checksum::sha256_file;
 use crate::config::Config;
 use crate::dataset::{Shard, sample_dataset_scene};
 use crate::error::{Error, Result};
 use crate::io::{IoError, StagedDir, json, write_atomic};
 use crate::render::ResolvedBackend;
 use crate::scene::DepthSensor;
+use crate::segnet::Task;
 use crate::segnet::evaluate::evaluate_split;
-use crate::segnet::label::{bundled_model_path, load_model};
-use crate::segnet::{Model, Task};
+use crate::segnet::label::bundled_model_path;
 
 /// How to run the benchmark.
 #[derive(Clone, Debug)]
@@ -63,6 +68,9 @@ pub struct BenchOptions {
     pub view_model: Option<PathBuf>,
     /// The map network (None: the bundled one).
     pub map_model: Option<PathBuf>,
+    /// A model set folder (`DIR/pairs.toml`); excludes `view_model` and
+    /// `map_model` and overrides `$VIEWMAP_MODELS`.
+    pub models: Option<PathBuf>,
     /// This process's shard of the scene list (None: the whole list).
     pub shard: Option<Shard>,
     /// Start over when the folder holds results of another run.
@@ -102,8 +110,8 @@ pub struct BenchInfo {
     pub config: Config,
     /// The protocol.
     pub bench: BenchConfig,
-    /// The networks, by path and SHA-256.
-    pub models: results::ModelInfo,
+    /// The model pairs, by path and SHA-256.
+    pub pairs: Vec<pairs::PairInfo>,
 }
 
 const INFO_FILE: &str = "bench.json";
@@ -137,9 +145,10 @@ fn est_sensor_ms(sensor: DepthSensor) -> f64 {
     }
 }
 
-/// Estimated wall time (seconds) of `scenes` scenes of this setup, of
-/// which `noise_scenes` run the noise study.
-pub fn estimate_seconds(setup: &BenchSetup, scenes: usize, noise_scenes: usize) -> f64 {
+/// Estimated wall time (seconds) of `scenes` scenes of this setup with
+/// `pairs` model pairs, of which `noise_scenes` run the noise study (with
+/// the first pair).
+pub fn estimate_seconds(setup: &BenchSetup, scenes: usize, noise_scenes: usize, pairs: usize) -> f64 {
     let b = &setup.bench;
     let frames = f64::from(b.frames);
     let keyframes = (frames / f64::from(b.keyframe_every)).ceil();
@@ -161,11 +170,13 @@ pub fn estimate_seconds(setup: &BenchSetup, scenes: usize, noise_scenes: usize) 
         ((frames * 0.45 / f64::from(b.map_eval_every)).ceil() + 1.0) * if b.map_tiled { 2.0 } else { 1.0 };
     let hybrid_passes = (frames / f64::from(b.hybrid_every)).ceil();
     let map_frame_s = |label_passes: f64| (frames * EST_GEOMETRY_MS + keyframes * EST_LABEL_MS * label_passes) / 1e3;
-    // The alpha layers share the main map's geometry.
+    // Frames are rendered once for every pair; the alpha layers share the
+    // first pair's geometry.
+    let per_pair =
+        keyframes * EST_FORWARD_MS / 1e3 + map_frame_s(1.0) + (map_labellings + hybrid_passes) * EST_MAP_LABEL_S;
     let per_scene = frames * EST_RENDER_MS_PER_SPP * f64::from(b.view_spp) / 1e3
-        + keyframes * EST_FORWARD_MS / 1e3
-        + map_frame_s(1.0 + b.alphas.len() as f64)
-        + (map_labellings + hybrid_passes) * EST_MAP_LABEL_S;
+        + per_pair * pairs.max(1) as f64
+        + keyframes * EST_LABEL_MS * b.alphas.len() as f64 / 1e3;
     let per_noise_scene = cells * map_frame_s(1.0)
         + keyframes * depth_inputs * EST_STEM_FORWARD_MS / 1e3
         + frames * sensor_ms / 1e3
@@ -173,28 +184,19 @@ pub fn estimate_seconds(setup: &BenchSetup, scenes: usize, noise_scenes: usize) 
     per_scene * scenes as f64 + per_noise_scene * noise_scenes.min(scenes) as f64
 }
 
-/// A model's path as results record it: relative to the project root when
-/// it lies inside it (the bundled models), else as given, so results name
-/// no folder of the machine that made them.
-fn recorded_path(p: &Path) -> String {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    p.strip_prefix(root).unwrap_or(p).display().to_string()
-}
-
-fn model_info(view: (&Path, &Model), map: (&Path, &Model)) -> Result<results::ModelInfo> {
-    let hash = |p: &Path| sha256_file(p).map_err(|e| Error::from(IoError::new(p, e)));
-    Ok(results::ModelInfo {
-        view: recorded_path(view.0),
-        view_sha256: hash(view.0)?,
-        map: recorded_path(map.0),
-        map_sha256: hash(map.0)?,
-        view_budget: Some(pairs::NetworkBudget::of(view.1)),
-        map_budget: Some(pairs::NetworkBudget::of(map.1)),
-    })
-}
-
-fn info_hash(config: &Config, bench: &BenchConfig, models: &results::ModelInfo) -> String {
-    let text = serde_json::to_string(&(config, bench, &models.view_sha256, &models.map_sha256)).expect("serialises");
+fn info_hash(config: &Config, bench: &BenchConfig, pairs: &[pairs::PairInfo]) -> String {
+    let models: Vec<(&str, bool, &str, &str)> = pairs
+        .iter()
+        .map(|p| {
+            (
+                p.name.as_str(),
+                p.matched,
+                p.view.sha256.as_str(),
+                p.map.sha256.as_str(),
+            )
+        })
+        .collect();
+    let text = serde_json::to_string(&(config, bench, &models)).expect("serialises");
     crate::checksum::sha256_hex(text.as_bytes())
 }
 
@@ -203,16 +205,19 @@ fn claim(out: &Path, info: &BenchInfo, force: bool) -> Result<()> {
     std::fs::create_dir_all(out).map_err(|e| IoError::new(out, e))?;
     let path = out.join(INFO_FILE);
     if path.exists() {
-        let existing: BenchInfo = json::read(&path)?;
-        if existing.hash == info.hash {
+        // A bench.json this version cannot read is another run too.
+        let existing = json::read::<BenchInfo>(&path).map(|e| e.hash);
+        if existing.as_deref().ok() == Some(info.hash.as_str()) {
             return Ok(());
         }
         if !force {
+            let what = match &existing {
+                Ok(hash) => format!("hash {} != {}", &hash[..12.min(hash.len())], &info.hash[..12]),
+                Err(_) => "written by another version of viewmap".to_string(),
+            };
             return Err(Error::Usage(format!(
-                "{}: holds results of a different bench configuration or model (hash {} != {}); use another --out, or --force to start over",
-                path.display(),
-                &existing.hash[..12],
-                &info.hash[..12]
+                "{}: holds results of a different bench configuration or model set ({what}); use another --out, or --force to start over",
+                path.display()
             )));
         }
         let scenes = out.join("scenes");
@@ -228,10 +233,52 @@ fn scene_dir(out: &Path, index: u32) -> PathBuf {
     out.join("scenes").join(format!("{index:06}"))
 }
 
-/// A complete scene's result, if its folder holds one.
-fn read_scene(out: &Path, index: u32) -> Option<SceneResult> {
-    let path = scene_dir(out, index).join("result.json");
-    json::read::<SceneResult>(&path).ok().filter(|r| r.index == index)
+/// A scene's result file of pair `k` (named `name`): the first pair's is
+/// `result.json`.
+fn result_file(k: usize, name: &str) -> String {
+    match k {
+        0 => "result.json".to_string(),
+        _ => format!("result.{name}.json"),
+    }
+}
+
+/// A complete scene's results, one per pair, if its folder holds them.
+fn read_scene(out: &Path, index: u32, pairs: &[pairs::ModelPair]) -> Option<Vec<SceneResult>> {
+    let dir = scene_dir(out, index);
+    pairs
+        .iter()
+        .enumerate()
+        .map(|(k, p)| {
+            let path = dir.join(result_file(k, &p.entry.name));
+            json::read::<SceneResult>(&path)
+                .ok()
+                .filter(|r| r.index == index && r.pair == p.entry.name)
+        })
+        .collect()
+}
+
+/// The run's model pairs: the set's, or the one pair of `--view-model` /
+/// `--map-model` (the bundled networks by default).
+fn model_pairs(options: &BenchOptions) -> Result<Vec<pairs::ModelPair>> {
+    if let Some(dir) = &options.models {
+        if options.view_model.is_some() || options.map_model.is_some() {
+            return Err(Error::Usage(format!(
+                "{}: a model set replaces --view-model and --map-model; give one or the other",
+                dir.join(pairs::PAIRS_FILE).display()
+            )));
+        }
+        return pairs::load_model_set(dir);
+    }
+    let bundled = options.view_model.is_none() && options.map_model.is_none();
+    let view = options
+        .view_model
+        .clone()
+        .unwrap_or_else(|| bundled_model_path(Task::View));
+    let map = options
+        .map_model
+        .clone()
+        .unwrap_or_else(|| bundled_model_path(Task::Map));
+    Ok(vec![pairs::single_pair(&view, &map, bundled)?])
 }
 
 /// Table I on a dataset's test split with `viewmap evaluate`'s code.
@@ -257,34 +304,28 @@ fn table_i_from_data(data: &Path, view: &Path, map: &Path, quiet: bool) -> Resul
 pub fn run(options: &BenchOptions, backend: &ResolvedBackend) -> Result<BenchOutcome> {
     let setup = BenchSetup::load(options.preset, options.config.as_deref())?;
     let (config, bench) = (&setup.config, &setup.bench);
-    let view_path = options
-        .view_model
-        .clone()
-        .unwrap_or_else(|| bundled_model_path(Task::View));
-    let map_path = options
-        .map_model
-        .clone()
-        .unwrap_or_else(|| bundled_model_path(Task::Map));
-    let view_model = load_model(Some(&view_path), Task::View)?;
-    let map_model = load_model(Some(&map_path), Task::Map)?;
-    let models = model_info((&view_path, &view_model), (&map_path, &map_model))?;
+    let set = model_pairs(options)?;
     // Table I from a dataset first: a folder without a test split fails
     // before anything is written.
-    let table_i = match (&options.data, options.shard) {
-        (Some(data), None) => Some(table_i_from_data(data, &view_path, &map_path, options.quiet)?),
+    let table_i: Vec<Option<Vec<results::TableIRow>>> = match (&options.data, options.shard) {
+        (Some(data), None) => set
+            .iter()
+            .map(|p| table_i_from_data(data, &p.view_path, &p.map_path, options.quiet).map(Some))
+            .collect::<Result<_>>()?,
         (Some(data), Some(_)) => {
             crate::segnet::data::SampleIndex::open(data, "test", Task::View)?;
-            None
+            vec![None; set.len()]
         }
-        (None, _) => None,
+        (None, _) => vec![None; set.len()],
     };
+    let infos: Vec<pairs::PairInfo> = set.iter().map(pairs::ModelPair::info).collect();
     let info = BenchInfo {
-        format_version: 1,
+        format_version: 2,
         tool_version: env!("CARGO_PKG_VERSION").to_string(),
-        hash: info_hash(config, bench, &models),
+        hash: info_hash(config, bench, &infos),
         config: config.clone(),
         bench: bench.clone(),
-        models: models.clone(),
+        pairs: infos.clone(),
     };
     claim(&options.out, &info, options.force)?;
 
@@ -300,32 +341,83 @@ pub fn run(options: &BenchOptions, backend: &ResolvedBackend) -> Result<BenchOut
     let todo: Vec<(u32, u32)> = mine
         .iter()
         .copied()
-        .filter(|&(_, i)| read_scene(&options.out, i).is_none())
+        .filter(|&(_, i)| read_scene(&options.out, i, &set).is_none())
         .collect();
     let skipped = mine.len() - todo.len();
     if !options.quiet {
         let noise = todo.iter().filter(|(p, _)| bench.noise_scenes.contains(p)).count();
-        let est = estimate_seconds(&setup, todo.len(), noise);
+        let est = estimate_seconds(&setup, todo.len(), noise, set.len());
         eprintln!(
-            "bench: {} of {} scenes to run ({} already complete), {} frames each; estimated {:.1} min on the 2-core reference machine in a slow hour (quiet hours run up to 2x faster)",
+            "bench: {} of {} scenes to run ({} already complete), {} frames each, {} model pair(s); estimated {:.1} min on the 2-core reference machine in a slow hour (quiet hours run up to 2x faster)",
             todo.len(),
             list.len(),
             skipped,
             bench.frames,
+            set.len(),
             est / 60.0
         );
     }
+    let nets: Vec<runner::PairNetworks> = set
+        .iter()
+        .map(|p| runner::PairNetworks {
+            name: &p.entry.name,
+            view: &p.view,
+            map: &p.map,
+        })
+        .collect();
     let ctx = runner::RunContext {
         config,
         bench,
-        view_model: &view_model,
-        map_model: &map_model,
+        pairs: &nets,
         backend,
     };
+    run_scenes(&ctx, &library, &todo, options)?;
+
+    let complete: Vec<Option<Vec<SceneResult>>> = list.iter().map(|&i| read_scene(&options.out, i, &set)).collect();
+    let pending = complete.iter().filter(|r| r.is_none()).count();
+    let mut outcome = BenchOutcome {
+        scenes_run: todo.len(),
+        scenes_skipped: skipped,
+        scenes_pending: pending,
+        results: None,
+        out: options.out.clone(),
+    };
+    if options.shard.is_some() || pending > 0 {
+        return Ok(outcome);
+    }
+    let mut runs: Vec<results::PairRun> = infos
+        .into_iter()
+        .zip(table_i)
+        .map(|(info, table_i)| results::PairRun {
+            info,
+            scenes: Vec::new(),
+            table_i,
+        })
+        .collect();
+    for scene in complete.into_iter().flatten() {
+        for (run, result) in runs.iter_mut().zip(scene) {
+            run.scenes.push(result);
+        }
+    }
+    let machine = results::Machine::here(backend.name());
+    let results = results::combine(&runs, config, bench, machine);
+    write_report(&options.out, &results, &runs[0].scenes)?;
+    outcome.results = Some(results);
+    Ok(outcome)
+}
+
+/// Runs the scenes of `todo` ((position, index) pairs), each written
+/// atomically into its folder as it finishes.
+fn run_scenes(
+    ctx: &runner::RunContext,
+    library: &AssetLibrary,
+    todo: &[(u32, u32)],
+    options: &BenchOptions,
+) -> Result<()> {
     let progress = if options.quiet {
         ProgressBar::hidden()
     } else {
-        ProgressBar::new(todo.len() as u64 * u64::from(bench.frames))
+        ProgressBar::new(todo.len() as u64 * u64::from(ctx.bench.frames))
     };
     progress.set_style(
         ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} frames, {elapsed} elapsed, ETA {eta}")
@@ -334,18 +426,26 @@ pub fn run(options: &BenchOptions, backend: &ResolvedBackend) -> Result<BenchOut
     );
     for (k, &(position, index)) in todo.iter().enumerate() {
         progress.set_message(format!("scene {index} ({}/{})", k + 1, todo.len()));
-        let scene = sample_dataset_scene(config, &library, Split::Test, index)?;
+        let scene = sample_dataset_scene(ctx.config, library, Split::Test, index)?;
         let staged = StagedDir::new(&scene_dir(&options.out, index))?;
         let figure = (position == 0).then(|| staged.path().to_path_buf());
-        let result = runner::run_scene(&ctx, &scene, index, position, figure.as_deref(), &progress)?;
-        json::write(&staged.path().join("result.json"), &result)?;
+        let results = runner::run_scene(ctx, &scene, index, position, figure.as_deref(), &progress)?;
+        for (j, result) in results.iter().enumerate() {
+            json::write(&staged.path().join(result_file(j, &result.pair)), result)?;
+        }
         staged.commit()?;
         let last = |c: &[runner::CurvePoint]| c.last().map_or(0.0, |p| p.score.miou_all);
+        let result = &results[0];
         let line = format!(
-            "scene {index}: final mIoU view {:.3}, map {:.3}, hybrid {:.3}; map start {} ({:.0} s)",
+            "scene {index}: final mIoU view {:.3}, map {:.3}, hybrid {:.3}{}; map start {} ({:.0} s)",
             last(&result.view),
             last(&result.map_window),
             last(&result.hybrid),
+            if results.len() > 1 {
+                format!(" (pair {}; {} more pairs)", result.pair, results.len() - 1)
+            } else {
+                String::new()
+            },
             result.start_frame.map_or("never".into(), |f| format!("at {f} frames")),
             result.timings.wall_s
         );
@@ -359,25 +459,7 @@ pub fn run(options: &BenchOptions, backend: &ResolvedBackend) -> Result<BenchOut
         }
     }
     progress.finish_and_clear();
-
-    let complete: Vec<Option<SceneResult>> = list.iter().map(|&i| read_scene(&options.out, i)).collect();
-    let pending = complete.iter().filter(|r| r.is_none()).count();
-    let mut outcome = BenchOutcome {
-        scenes_run: todo.len(),
-        scenes_skipped: skipped,
-        scenes_pending: pending,
-        results: None,
-        out: options.out.clone(),
-    };
-    if options.shard.is_some() || pending > 0 {
-        return Ok(outcome);
-    }
-    let scenes: Vec<SceneResult> = complete.into_iter().flatten().collect();
-    let machine = results::Machine::here(backend.name());
-    let results = results::combine(&scenes, config, bench, models, machine, table_i);
-    write_report(&options.out, &results, &scenes)?;
-    outcome.results = Some(results);
-    Ok(outcome)
+    Ok(())
 }
 
 /// results.json, report.md, the CSVs, the plots and the figure.

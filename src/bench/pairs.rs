@@ -70,7 +70,6 @@ pub struct ModelPair {
 /// A network's training budget and provenance, side by side with its
 /// pair's in results.json and report.md (from its file's records).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct NetworkBudget {
     /// Trainable parameters.
     pub parameters: usize,
@@ -95,6 +94,56 @@ pub struct NetworkBudget {
     pub splits_seen: Option<Vec<Split>>,
     /// Splits it was only evaluated on (None: not recorded).
     pub evaluated_on: Option<Vec<Split>>,
+}
+
+/// One network of a pair as bench.json and results.json record it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NetworkEntry {
+    /// Its path: relative to the project root when inside it, else as given.
+    pub path: String,
+    /// SHA-256 of its file.
+    pub sha256: String,
+    /// Its budget and provenance.
+    #[serde(flatten)]
+    pub budget: NetworkBudget,
+}
+
+/// A pair as bench.json and results.json record it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PairInfo {
+    /// The pair's name.
+    pub name: String,
+    /// Trained by one recipe with one budget (false: unequal budgets).
+    pub matched: bool,
+    /// The view network.
+    pub view: NetworkEntry,
+    /// The map network.
+    pub map: NetworkEntry,
+}
+
+/// A path as results record it: relative to the project root when it lies
+/// inside it (the bundled models), else as given, so results name no
+/// folder of the machine that made them.
+pub fn recorded_path(p: &Path) -> String {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    p.strip_prefix(root).unwrap_or(p).display().to_string()
+}
+
+impl ModelPair {
+    /// What bench.json and results.json record of the pair.
+    pub fn info(&self) -> PairInfo {
+        let entry = |path: &Path, sha256: &str, model: &Model| NetworkEntry {
+            path: recorded_path(path),
+            sha256: sha256.to_string(),
+            budget: NetworkBudget::of(model),
+        };
+        PairInfo {
+            name: self.entry.name.clone(),
+            matched: self.entry.matched,
+            view: entry(&self.view_path, &self.view_sha256, &self.view),
+            map: entry(&self.map_path, &self.map_sha256, &self.map),
+        }
+    }
 }
 
 impl NetworkBudget {
@@ -135,6 +184,29 @@ pub fn load_model_set(dir: &Path) -> Result<Vec<ModelPair>> {
         check_entry(entry, &pairs.pair[..i]).map_err(|m| parse(format!("pair \"{}\": {m}", entry.name)))?;
     }
     pairs.pair.into_iter().map(|entry| load_pair(dir, entry)).collect()
+}
+
+/// The one pair of a run without a model set: `view` and `map` as given
+/// (named `given`, or `bundled` when both are the bundled files), never
+/// counted as matched.
+pub fn single_pair(view_path: &Path, map_path: &Path, bundled: bool) -> Result<ModelPair> {
+    let view = crate::segnet::label::load_model(Some(view_path), Task::View)?;
+    let map = crate::segnet::label::load_model(Some(map_path), Task::Map)?;
+    let hash = |p: &Path| -> Result<String> { Ok(sha256_hex(&read_file(p)?)) };
+    Ok(ModelPair {
+        entry: PairEntry {
+            name: if bundled { "bundled" } else { "given" }.to_string(),
+            view: view_path.to_path_buf(),
+            map: map_path.to_path_buf(),
+            matched: false,
+        },
+        view_sha256: hash(view_path)?,
+        map_sha256: hash(map_path)?,
+        view,
+        map,
+        view_path: view_path.to_path_buf(),
+        map_path: map_path.to_path_buf(),
+    })
 }
 
 /// A valid entry: a safe, new name and relative paths.

@@ -11,7 +11,7 @@ use plotters::coord::types::RangedCoordf64;
 use plotters::coord::{CoordTranslate, Shift};
 use plotters::prelude::*;
 
-use super::results::{NoiseStudy, Results};
+use super::results::{CurveMean, MethodResult, Methods, NoiseStudy, Results};
 use super::runner::{CurvePoint, SceneResult};
 use crate::error::{Error, Result};
 use crate::io::{png, preview, write_atomic};
@@ -75,18 +75,75 @@ const HYBRID_STYLE: Style = Style {
     marker: Marker::Cross,
 };
 
-/// The methods in plot order (widest line first): name, style, per-scene curve.
-fn methods(r: &Results) -> Vec<(&'static str, Style, Curve, &super::results::MethodResult)> {
+/// A method's result among a pair's methods.
+type Pick = fn(&Methods) -> Option<&MethodResult>;
+
+/// A method of the plots: name, style, per-scene curve, result over the
+/// top level's pairs, and how to find it among one pair's methods.
+type PlotMethod<'r> = (&'static str, Style, Curve, &'r MethodResult, Pick);
+
+/// The methods in plot order (widest line first).
+fn methods(r: &Results) -> Vec<PlotMethod<'_>> {
     let m = &r.methods;
-    let mut v: Vec<(&'static str, Style, Curve, &super::results::MethodResult)> = vec![
-        ("view-based", VIEW_STYLE, |s| &s.view, &m.view),
-        ("map-based (window)", WINDOW_STYLE, |s| &s.map_window, &m.map_window),
+    let mut v: Vec<PlotMethod> = vec![
+        ("view-based", VIEW_STYLE, |s| &s.view, &m.view, |m| Some(&m.view)),
+        (
+            "map-based (window)",
+            WINDOW_STYLE,
+            |s| &s.map_window,
+            &m.map_window,
+            |m| Some(&m.map_window),
+        ),
     ];
     if let Some(t) = &m.map_tiled {
-        v.push(("map-based (tiled)", TILED_STYLE, |s| &s.map_tiled, t));
+        v.push((
+            "map-based (tiled)",
+            TILED_STYLE,
+            |s| &s.map_tiled,
+            t,
+            |m| m.map_tiled.as_ref(),
+        ));
     }
-    v.push(("hybrid", HYBRID_STYLE, |s| &s.hybrid, &m.hybrid));
+    v.push(("hybrid", HYBRID_STYLE, |s| &s.hybrid, &m.hybrid, |m| Some(&m.hybrid)));
     v
+}
+
+/// The spread of the top level's pairs (training seeds) around their mean
+/// curve: per frame count the lowest and the highest pair mean (empty with
+/// one pair).
+fn seed_band(r: &Results, pick: Pick) -> Vec<(f64, f64, f64)> {
+    if r.methods_over.len() < 2 {
+        return Vec::new();
+    }
+    let curves: Vec<&[CurveMean]> = r
+        .model_pairs
+        .iter()
+        .filter(|p| r.methods_over.contains(&p.info.name))
+        .filter_map(|p| pick(&p.methods).map(|m| &m.curve[..]))
+        .collect();
+    spread(&curves)
+}
+
+/// Per frame count of the first curve that every curve has: the frame
+/// count, the lowest and the highest mean.
+fn spread(curves: &[&[CurveMean]]) -> Vec<(f64, f64, f64)> {
+    let Some(first) = curves.first() else {
+        return Vec::new();
+    };
+    first
+        .iter()
+        .filter_map(|point| {
+            let at: Vec<f64> = curves
+                .iter()
+                .filter_map(|c| c.iter().find(|q| q.frames == point.frames).map(|q| q.mean))
+                .collect();
+            (at.len() == curves.len()).then(|| {
+                let lo = at.iter().copied().fold(f64::INFINITY, f64::min);
+                let hi = at.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                (f64::from(point.frames), lo, hi)
+            })
+        })
+        .collect()
 }
 
 /// Draws `points` as a line in `style`, with its marker on every
@@ -225,6 +282,11 @@ fn curves<DB: DrawingBackend>(
             "mIoU over compute time (reconstruction + labelling + fusion)",
             "compute time (s)",
         )
+    } else if r.methods_over.len() > 1 {
+        (
+            "mIoU over frames fused: mean of the matched pairs, dark band their spread, light band 95 % CI",
+            "frames",
+        )
     } else {
         ("mIoU over frames fused", "frames")
     };
@@ -244,8 +306,19 @@ fn curves<DB: DrawingBackend>(
         .map_err(s)?;
     // Scenes and intervals first, then the means (widest first), so no
     // band or scene line covers a mean.
-    for (_, style, curve, method) in &ms {
+    // One pair: its scenes, thin. Several: the first pair's scenes would
+    // stand for none of them, so the pairs' spread is drawn instead.
+    let scenes = if r.methods_over.len() > 1 { &[][..] } else { scenes };
+    for (_, style, curve, method, pick) in &ms {
         let color = style.color;
+        let spread = if by_time { Vec::new() } else { seed_band(r, *pick) };
+        if spread.len() > 1 {
+            let mut band: Vec<(f64, f64)> = spread.iter().map(|p| (p.0, p.2)).collect();
+            band.extend(spread.iter().rev().map(|p| (p.0, p.1)));
+            chart
+                .draw_series(std::iter::once(Polygon::new(band, color.mix(0.3))))
+                .map_err(s)?;
+        }
         for sc in scenes {
             chart
                 .draw_series(LineSeries::new(
@@ -262,7 +335,7 @@ fn curves<DB: DrawingBackend>(
                 .map_err(s)?;
         }
     }
-    for (i, (name, style, _, method)) in ms.iter().enumerate() {
+    for (i, (name, style, _, method, _)) in ms.iter().enumerate() {
         // Over time, only where every scene of the curve is scored: a mean
         // time over a changing set of scenes would zigzag.
         let full = method.curve.iter().map(|p| p.n).max().unwrap_or(0);
@@ -593,6 +666,26 @@ mod tests {
 
     /// The sheet lies unchanged at the margins' corner; every column has
     /// its title drawn above it and every row its name to its left.
+    /// The seed band spans the pairs' means at the frame counts all share.
+    #[test]
+    fn the_seed_band_spans_the_pair_means() {
+        let point = |frames: u32, mean: f64| CurveMean {
+            frames,
+            mean,
+            ci: [mean, mean],
+            n: 1,
+            compute_s: 0.0,
+        };
+        let a = [point(10, 0.5), point(20, 0.7), point(30, 0.9)];
+        let b = [point(20, 0.6), point(30, 0.95)];
+        let c = [point(20, 0.8), point(30, 0.85)];
+        assert_eq!(
+            spread(&[&a[..], &b[..], &c[..]]),
+            [(20.0, 0.6, 0.8), (30.0, 0.85, 0.95)]
+        );
+        assert!(spread(&[]).is_empty());
+    }
+
     #[test]
     fn titled_sheets_name_every_column_and_row() {
         let sheet = image::RgbImage::from_pixel(3 * 64, 2 * 48, image::Rgb([24, 24, 24]));

@@ -290,6 +290,18 @@ fn timing_line(s: &mut String, t: &TimingRow, scale: f64, unit: &str) {
     );
 }
 
+/// What the headline intervals resample, in words.
+fn intervals_over(r: &Results) -> String {
+    match r.methods_over.as_slice() {
+        [one] => format!("scenes (model pair {one})"),
+        many => format!(
+            "{} matched pairs (training seeds: {}), then scenes",
+            many.len(),
+            many.join(", ")
+        ),
+    }
+}
+
 /// report.md.
 pub fn markdown(r: &Results) -> String {
     let mut s = String::new();
@@ -297,7 +309,7 @@ pub fn markdown(r: &Results) -> String {
     let _ = writeln!(s, "# viewmap bench: view-based vs map-based semantic labelling\n");
     let _ = writeln!(
         s,
-        "{} test scenes x {} frames; a view-network pass every {} frame(s) ({:?}); map-based labelling every {} frames from {:.0} % observed; hybrid pass every {} frames. Fractions, 3 decimals; intervals are 95 % bootstrap intervals over scenes ({} resamples). Machine: {} ({} threads, {} rendering). Wall time {:.0} s.\n",
+        "{} test scenes x {} frames; a view-network pass every {} frame(s) ({:?}); map-based labelling every {} frames from {:.0} % observed; hybrid pass every {} frames. Fractions, 3 decimals; intervals are 95 % bootstrap intervals over {} ({} resamples). Machine: {} ({} threads, {} rendering). Wall time {:.0} s.\n",
         r.scenes.len(),
         b.frames,
         b.keyframe_every,
@@ -305,6 +317,7 @@ pub fn markdown(r: &Results) -> String {
         b.map_eval_every,
         100.0 * b.start_coverage,
         b.hybrid_every,
+        intervals_over(r),
         b.bootstrap_resamples,
         r.machine.cpu_model,
         r.machine.threads,
@@ -343,10 +356,16 @@ pub fn markdown(r: &Results) -> String {
             seed.map_or("–".into(), f3)
         );
     }
-    let _ = writeln!(s, "\nPaired differences of final mIoU (per scene):\n");
+    let over = if r.methods_over.len() > 1 {
+        "per pair and scene; intervals over training seeds, then scenes"
+    } else {
+        "per scene"
+    };
+    let _ = writeln!(s, "\nPaired differences of final mIoU ({over}):\n");
     for d in &r.differences {
         let _ = writeln!(s, "- {}: {} (n = {})", d.name, est(&d.estimate), d.estimate.n);
     }
+    pairs_table(&mut s, r);
     let _ = writeln!(
         s,
         "\nScores count every map vertex, unobserved ones as wrong. Before a scene's map-based start its map curve is undefined; the map curves average the scenes started by then (n in curve_*.csv). The map-based start waits for {:.0} % coverage, as the seed waits for full coverage: labelling an incomplete map shows the network windows unlike its training crops. A scene that never reaches it is labelled once, at the last frame, as its map is then.\n",
@@ -492,18 +511,53 @@ pub fn markdown(r: &Results) -> String {
             f3(sc.hybrid)
         );
     }
-    let _ = writeln!(
-        s,
-        "\nModels: view {} (sha256 {}), map {} (sha256 {}).",
-        r.models.view,
-        &r.models.view_sha256[..16.min(r.models.view_sha256.len())],
-        r.models.map,
-        &r.models.map_sha256[..16.min(r.models.map_sha256.len())]
-    );
-    if let (Some(v), Some(m)) = (&r.models.view_budget, &r.models.map_budget) {
-        budget_table(&mut s, v, m);
+    let sha = |x: &str| x[..16.min(x.len())].to_string();
+    for p in &r.model_pairs {
+        let _ = writeln!(
+            s,
+            "\nModels, pair {} ({}): view {} (sha256 {}), map {} (sha256 {}).",
+            p.info.name,
+            if p.info.matched { "matched" } else { "unequal budgets" },
+            p.info.view.path,
+            sha(&p.info.view.sha256),
+            p.info.map.path,
+            sha(&p.info.map.sha256)
+        );
+        budget_table(&mut s, &p.info.view.budget, &p.info.map.budget);
     }
     s
+}
+
+/// Each pair's final mIoU and its own paired difference (over its scenes),
+/// when the run has several pairs.
+fn pairs_table(s: &mut String, r: &Results) {
+    if r.model_pairs.len() < 2 {
+        return;
+    }
+    let _ = writeln!(
+        s,
+        "\n## Model pairs\n\nEach pair on the same frames; intervals over its scenes. The table above combines {}.\n",
+        r.methods_over.join(", ")
+    );
+    let _ = writeln!(
+        s,
+        "| pair | budgets | view-based | map-based (window) | map-based (tiled) | hybrid | map (window) − view |\n|---|---|---|---|---|---|---|"
+    );
+    for p in &r.model_pairs {
+        let m = &p.methods;
+        let diff = p.differences.iter().find(|d| d.name == "map_window - view");
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} | {} | {} |",
+            p.info.name,
+            if p.info.matched { "matched" } else { "unequal" },
+            method_est(&m.view),
+            method_est(&m.map_window),
+            m.map_tiled.as_ref().map_or("–".into(), method_est),
+            method_est(&m.hybrid),
+            diff.map_or("–".into(), |d| est(&d.estimate))
+        );
+    }
 }
 
 /// The two networks' budgets side by side: a comparison of methods is fair

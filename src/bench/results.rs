@@ -7,16 +7,17 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use super::noise_study::noise_study;
+pub use super::noise_study::{NoiseCell, NoiseStudy, Robustness, SensorRow};
+use super::pairs::PairInfo;
 use super::protocol::BenchConfig;
 use super::runner::{CurvePoint, SceneResult, Score};
-use super::stats::{Estimate, bootstrap, cluster_bootstrap, mean, paired_difference, quantile};
+use super::stats::{Estimate, bootstrap, mean, paired_difference, quantile, two_level_bootstrap};
 use crate::classes::{CLASS_NAMES, NUM_CLASSES};
 use crate::config::Config;
 use crate::error::Result;
 use crate::io::write_atomic;
 use crate::metrics::Confusion;
-use crate::scene::DepthSensor;
-use crate::settings::is_default;
 
 /// The seed's Table I (test IoU: mean, surface, remote, keyboard, plane).
 pub const SEED_TABLE_I_VIEW: [f64; 5] = [0.95, 0.99, 0.89, 0.74, 0.51];
@@ -63,25 +64,6 @@ impl Machine {
             backend: backend.to_string(),
         }
     }
-}
-
-/// The networks used.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct ModelInfo {
-    /// The view network's path.
-    pub view: String,
-    /// Its SHA-256.
-    pub view_sha256: String,
-    /// The map network's path.
-    pub map: String,
-    /// Its SHA-256.
-    pub map_sha256: String,
-    /// The view network's training budget (absent in results written before it).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub view_budget: Option<super::pairs::NetworkBudget>,
-    /// The map network's.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub map_budget: Option<super::pairs::NetworkBudget>,
 }
 
 /// A method's mean curve point over the scenes scored at `frames`.
@@ -210,88 +192,6 @@ pub struct AlphaRow {
     pub miou_observed: Estimate,
 }
 
-/// A noise cell: per method the mean over (scene, seed).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct NoiseCell {
-    /// Pose noise: translation standard deviation per axis (metres).
-    pub pose_t_m: f64,
-    /// Pose noise: rotation standard deviation per axis (degrees).
-    pub pose_r_deg: f64,
-    /// Depth noise standard deviation (metres).
-    pub depth_m: f64,
-    /// View-based final mIoU.
-    pub view: Estimate,
-    /// Map-based (sliding window) final mIoU.
-    pub map_window: Estimate,
-    /// Hybrid final mIoU.
-    pub hybrid: Estimate,
-}
-
-/// Paired drops of final mIoU from no noise to the largest level of one noise kind.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Robustness {
-    /// The largest level (metres).
-    pub level_m: f64,
-    /// View-based drop (paired over scenes and seeds).
-    pub view_drop: Estimate,
-    /// Map-based drop.
-    pub map_drop: Estimate,
-    /// Hybrid drop.
-    pub hybrid_drop: Estimate,
-    /// Map drop minus view drop: > 0 means view-based is more robust.
-    pub map_minus_view_drop: Estimate,
-}
-
-/// The pose and depth noise study.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct NoiseStudy {
-    /// The scenes it ran on.
-    pub scenes: Vec<u32>,
-    /// Noise seeds per scene.
-    pub seeds: u32,
-    /// Pose translation noise levels (metres).
-    pub pose_noise_t_m: Vec<f64>,
-    /// Rotation noise per metre of translation noise (degrees per metre).
-    pub pose_rotation_deg_per_m: f64,
-    /// Depth noise levels (metres).
-    pub depth_noise_m: Vec<f64>,
-    /// Every cell of the grid.
-    pub cells: Vec<NoiseCell>,
-    /// From no noise to the largest pose noise.
-    pub pose: Option<Robustness>,
-    /// From no noise to the largest depth noise.
-    pub depth: Option<Robustness>,
-    /// The sensor study, one row per model (empty: none ran).
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub sensors: Vec<SensorRow>,
-}
-
-/// One depth sensor model of the sensor study: final mIoU per method and
-/// the paired drops from exact depth (same scenes, exact poses).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct SensorRow {
-    /// The model.
-    pub sensor: DepthSensor,
-    /// Fused with the preset's published sigma(z) (`[bench]
-    /// sensor_aware_fusion`) rather than `[fusion]`'s fixed terms.
-    #[serde(default, skip_serializing_if = "is_default")]
-    pub sensor_aware: bool,
-    /// View-based final mIoU.
-    pub view: Estimate,
-    /// Map-based (sliding window) final mIoU.
-    pub map_window: Estimate,
-    /// Hybrid final mIoU.
-    pub hybrid: Estimate,
-    /// View-based drop from exact depth.
-    pub view_drop: Estimate,
-    /// Map-based drop.
-    pub map_drop: Estimate,
-    /// Hybrid drop.
-    pub hybrid_drop: Estimate,
-    /// Map drop minus view drop: > 0 means view-based is more robust.
-    pub map_minus_view_drop: Option<Estimate>,
-}
-
 /// Per-scene final figures.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SceneSummary {
@@ -313,6 +213,30 @@ pub struct SceneSummary {
     pub hybrid: f64,
 }
 
+/// One model pair's results.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PairResult {
+    /// Its name, networks and budgets.
+    #[serde(flatten)]
+    pub info: PairInfo,
+    /// Its methods (intervals over scenes).
+    pub methods: Methods,
+    /// Its paired differences (intervals over scenes).
+    pub differences: Vec<Difference>,
+    /// Its Table I.
+    pub table_i: Vec<TableIRow>,
+}
+
+/// One pair's per-scene results, as [`combine`] takes them.
+pub struct PairRun {
+    /// Its name, networks and budgets.
+    pub info: PairInfo,
+    /// Its scenes, in scene-list order (every pair has the same list).
+    pub scenes: Vec<SceneResult>,
+    /// Table I measured elsewhere (`bench --data`), else from the scenes.
+    pub table_i: Option<Vec<TableIRow>>,
+}
+
 /// results.json.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Results {
@@ -324,27 +248,33 @@ pub struct Results {
     pub config: Config,
     /// The protocol.
     pub bench: BenchConfig,
-    /// The networks.
-    pub models: ModelInfo,
+    /// Every model pair: its networks and budgets, its own methods and
+    /// differences (intervals over its scenes) and its Table I.
+    pub model_pairs: Vec<PairResult>,
+    /// The pairs `methods` and `differences` combine: every matched pair
+    /// (the first pair when none is matched).
+    pub methods_over: Vec<String>,
     /// Where it ran.
     pub machine: Machine,
-    /// Per scene.
+    /// Per scene (the mean over the pairs of `methods_over`).
     pub scenes: Vec<SceneSummary>,
     /// Scenes whose map never reached the start coverage (labelled once at the last frame).
     pub scenes_not_started: Vec<u32>,
-    /// Per method.
+    /// Per method, over the pairs of `methods_over` (intervals over
+    /// training seeds and scenes when they are several).
     pub methods: Methods,
-    /// Paired differences between methods.
+    /// Paired differences between methods, likewise.
     pub differences: Vec<Difference>,
-    /// Mean over scenes of the hybrid passes' admitted fraction (of all vertices).
+    /// Mean over scenes of the hybrid passes' admitted fraction (of all
+    /// vertices), first pair.
     pub hybrid_admitted: Vec<CurveMean>,
-    /// The seed's Table I, measured.
+    /// The seed's Table I, measured (the first pair of `methods_over`).
     pub table_i: Vec<TableIRow>,
     /// The seed's Table II, measured.
     pub table_ii: TableII,
-    /// The alpha study.
+    /// The alpha study (first pair).
     pub alpha: Vec<AlphaRow>,
-    /// The noise study (None: the protocol has none).
+    /// The noise study, first pair (None: the protocol has none).
     pub noise: Option<NoiseStudy>,
     /// The findings, written from the numbers.
     pub findings: Vec<String>,
@@ -357,22 +287,54 @@ fn final_score(curve: &[CurvePoint]) -> &Score {
 }
 
 fn estimate(values: &[f64], bench: &BenchConfig, tag: u64) -> Estimate {
-    bootstrap(values, bench.bootstrap_resamples, bench.seed ^ tag).unwrap_or(Estimate {
-        mean: f64::NAN,
-        ci: [f64::NAN, f64::NAN],
-        n: 0,
-        clusters: None,
-    })
+    bootstrap(values, bench.bootstrap_resamples, bench.seed ^ tag).unwrap_or(NAN_ESTIMATE)
 }
 
-fn method_result(
-    scenes: &[SceneResult],
-    bench: &BenchConfig,
-    curve_of: fn(&SceneResult) -> &[CurvePoint],
-) -> MethodResult {
-    let finals: Vec<&Score> = scenes.iter().map(|s| final_score(curve_of(s))).collect();
-    let all: Vec<f64> = finals.iter().map(|s| s.miou_all).collect();
-    let e = estimate(&all, bench, 1);
+const NAN_ESTIMATE: Estimate = Estimate {
+    mean: f64::NAN,
+    ci: [f64::NAN, f64::NAN],
+    n: 0,
+    clusters: None,
+};
+
+/// The mean of per-(pair, scene) values with its interval: over scenes
+/// for one pair, over pairs then scenes (the two-level bootstrap) for
+/// several; pairs scored on different scene counts pool their values.
+fn estimate_over_pairs(values: &[Vec<f64>], bench: &BenchConfig, tag: u64) -> Estimate {
+    match values {
+        [one] => estimate(one, bench, tag),
+        _ if values.iter().all(|v| v.len() == values[0].len()) => {
+            two_level_bootstrap(values, bench.bootstrap_resamples, bench.seed ^ tag).unwrap_or(NAN_ESTIMATE)
+        }
+        _ => estimate(&values.concat(), bench, tag),
+    }
+}
+
+/// What an interval of [`estimate_over_pairs`] resamples.
+fn interval_over(pairs: usize) -> IntervalOver {
+    if pairs > 1 {
+        IntervalOver::SeedsAndScenes
+    } else {
+        IntervalOver::Scenes
+    }
+}
+
+/// A method's curve of one pair.
+type CurveOf = fn(&SceneResult) -> &[CurvePoint];
+
+/// One method over the scenes of every pair in `runs`.
+fn method_result(runs: &[&[SceneResult]], bench: &BenchConfig, curve_of: CurveOf) -> MethodResult {
+    let per_pair = |f: &dyn Fn(&Score) -> f64| -> Vec<Vec<f64>> {
+        runs.iter()
+            .map(|scenes| scenes.iter().map(|s| f(final_score(curve_of(s)))).collect())
+            .collect()
+    };
+    let e = estimate_over_pairs(&per_pair(&|s| s.miou_all), bench, 1);
+    let finals: Vec<&Score> = runs
+        .iter()
+        .flat_map(|r| r.iter())
+        .map(|s| final_score(curve_of(s)))
+        .collect();
     let mut pooled = Confusion::default();
     for s in &finals {
         pooled.merge(&s.confusion_all);
@@ -387,22 +349,43 @@ fn method_result(
             .collect();
         mean(&v)
     });
-    let mut frames: Vec<u32> = scenes
+    MethodResult {
+        final_miou: e.mean,
+        final_miou_ci: e.ci,
+        final_miou_pooled: pooled.miou(),
+        final_miou_observed: estimate_over_pairs(&per_pair(&|s| s.miou_observed), bench, 3),
+        final_miou_interior: estimate_over_pairs(&per_pair(&|s| s.miou_interior), bench, 4),
+        final_iou,
+        curve: mean_curve(runs, bench, curve_of),
+    }
+}
+
+/// The mean curve over the pairs' scenes scored at each frame count.
+fn mean_curve(runs: &[&[SceneResult]], bench: &BenchConfig, curve_of: CurveOf) -> Vec<CurveMean> {
+    let mut frames: Vec<u32> = runs
         .iter()
+        .flat_map(|r| r.iter())
         .flat_map(|s| curve_of(s).iter().map(|p| p.frames))
         .collect();
     frames.sort_unstable();
     frames.dedup();
-    let curve = frames
+    frames
         .iter()
         .map(|&f| {
-            let points: Vec<&CurvePoint> = scenes
+            let points: Vec<Vec<&CurvePoint>> = runs
                 .iter()
-                .filter_map(|s| curve_of(s).iter().find(|p| p.frames == f))
+                .map(|r| {
+                    r.iter()
+                        .filter_map(|s| curve_of(s).iter().find(|p| p.frames == f))
+                        .collect()
+                })
                 .collect();
-            let v: Vec<f64> = points.iter().map(|p| p.score.miou_all).collect();
-            let t: Vec<f64> = points.iter().map(|p| p.compute_s).collect();
-            let e = estimate(&v, bench, 2 + u64::from(f));
+            let v: Vec<Vec<f64>> = points
+                .iter()
+                .map(|p| p.iter().map(|p| p.score.miou_all).collect())
+                .collect();
+            let t: Vec<f64> = points.iter().flatten().map(|p| p.compute_s).collect();
+            let e = estimate_over_pairs(&v, bench, 2 + u64::from(f));
             CurveMean {
                 frames: f,
                 mean: e.mean,
@@ -411,16 +394,7 @@ fn method_result(
                 compute_s: mean(&t).unwrap_or(0.0),
             }
         })
-        .collect();
-    MethodResult {
-        final_miou: e.mean,
-        final_miou_ci: e.ci,
-        final_miou_pooled: pooled.miou(),
-        final_miou_observed: estimate(&finals.iter().map(|s| s.miou_observed).collect::<Vec<_>>(), bench, 3),
-        final_miou_interior: estimate(&finals.iter().map(|s| s.miou_interior).collect::<Vec<_>>(), bench, 4),
-        final_iou,
-        curve,
-    }
+        .collect()
 }
 
 fn timing_row(name: &str, values: Vec<f64>, seed_ms: Option<f64>) -> TimingRow {
@@ -443,43 +417,51 @@ fn table_i_row(network: &str, c: &Confusion, seed: [f64; 5], source: &str) -> Ta
     }
 }
 
-/// Combines the per-scene results (in scene-list order).
-pub fn combine(
-    scenes: &[SceneResult],
-    config: &Config,
-    bench: &BenchConfig,
-    models: ModelInfo,
-    machine: Machine,
-    table_i_override: Option<Vec<TableIRow>>,
-) -> Results {
-    let view = method_result(scenes, bench, |s| &s.view);
-    let map_window = method_result(scenes, bench, |s| &s.map_window);
-    let map_tiled = bench.map_tiled.then(|| method_result(scenes, bench, |s| &s.map_tiled));
-    let hybrid = method_result(scenes, bench, |s| &s.hybrid);
-    let finals = |f: fn(&SceneResult) -> &[CurvePoint]| -> Vec<f64> {
-        scenes.iter().map(|s| final_score(f(s)).miou_all).collect()
-    };
-    let (v, mw, h) = (finals(|s| &s.view), finals(|s| &s.map_window), finals(|s| &s.hybrid));
-    let diff = |name: &str, a: &[f64], b: &[f64], tag: u64| Difference {
-        name: name.to_string(),
-        estimate: paired_difference(a, b, bench.bootstrap_resamples, bench.seed ^ tag).expect("at least one scene"),
-        interval_over: IntervalOver::Scenes,
+/// Every method and the paired differences over the pairs in `runs`.
+fn methods_and_differences(runs: &[&[SceneResult]], bench: &BenchConfig) -> (Methods, Vec<Difference>) {
+    let view = method_result(runs, bench, |s| &s.view);
+    let map_window = method_result(runs, bench, |s| &s.map_window);
+    let map_tiled = bench.map_tiled.then(|| method_result(runs, bench, |s| &s.map_tiled));
+    let hybrid = method_result(runs, bench, |s| &s.hybrid);
+    // Per pair, per scene.
+    let finals =
+        |f: &dyn Fn(&SceneResult) -> f64| -> Vec<Vec<f64>> { runs.iter().map(|r| r.iter().map(f).collect()).collect() };
+    let last = |f: CurveOf| move |s: &SceneResult| final_score(f(s)).miou_all;
+    let (v, mw, h) = (
+        finals(&last(|s| &s.view)),
+        finals(&last(|s| &s.map_window)),
+        finals(&last(|s| &s.hybrid)),
+    );
+    let diff = |name: &str, a: &[Vec<f64>], b: &[Vec<f64>], tag: u64| {
+        let d: Vec<Vec<f64>> = a
+            .iter()
+            .zip(b)
+            .map(|(x, y)| x.iter().zip(y).map(|(x, y)| x - y).collect())
+            .collect();
+        let estimate = match (a, b) {
+            ([a], [b]) => {
+                paired_difference(a, b, bench.bootstrap_resamples, bench.seed ^ tag).expect("at least one scene")
+            }
+            _ => estimate_over_pairs(&d, bench, tag),
+        };
+        Difference {
+            name: name.to_string(),
+            estimate,
+            interval_over: interval_over(runs.len()),
+        }
     };
     let mut differences = vec![diff("map_window - view", &mw, &v, 11)];
     if bench.map_tiled {
-        let mt = finals(|s| &s.map_tiled);
+        let mt = finals(&last(|s| &s.map_tiled));
         differences.push(diff("map_tiled - view", &mt, &v, 12));
         differences.push(diff("map_tiled - map_window", &mt, &mw, 13));
     }
     // What each method loses at object contours: interior minus observed mIoU.
-    let contour = |f: fn(&SceneResult) -> &[CurvePoint]| -> Vec<f64> {
-        scenes
-            .iter()
-            .map(|s| {
-                let sc = final_score(f(s));
-                sc.miou_interior - sc.miou_observed
-            })
-            .collect()
+    let contour = |f: CurveOf| {
+        finals(&move |s: &SceneResult| {
+            let sc = final_score(f(s));
+            sc.miou_interior - sc.miou_observed
+        })
     };
     differences.push(diff(
         "contour loss map_window - view",
@@ -493,27 +475,44 @@ pub fn combine(
         ("view", &v)
     };
     differences.push(diff(&format!("hybrid - {best_name}"), &h, best, 14));
+    let methods = Methods {
+        view,
+        map_window,
+        map_tiled,
+        hybrid,
+    };
+    (methods, differences)
+}
 
-    let summaries = scenes
+/// Per-scene finals: the mean over the pairs in `runs`.
+fn scene_summaries(runs: &[&[SceneResult]], bench: &BenchConfig) -> Vec<SceneSummary> {
+    let mean_of =
+        |i: usize, f: CurveOf| runs.iter().map(|r| final_score(f(&r[i])).miou_all).sum::<f64>() / runs.len() as f64;
+    runs[0]
         .iter()
-        .map(|s| SceneSummary {
+        .enumerate()
+        .map(|(i, s)| SceneSummary {
             index: s.index,
             seed: s.seed,
             start_frame: s.start_frame,
             final_coverage: s.coverage.last().map_or(0.0, |c| c.1),
-            view: final_score(&s.view).miou_all,
-            map_window: final_score(&s.map_window).miou_all,
-            map_tiled: bench.map_tiled.then(|| final_score(&s.map_tiled).miou_all),
-            hybrid: final_score(&s.hybrid).miou_all,
+            view: mean_of(i, |s| &s.view),
+            map_window: mean_of(i, |s| &s.map_window),
+            map_tiled: bench.map_tiled.then(|| mean_of(i, |s| &s.map_tiled)),
+            hybrid: mean_of(i, |s| &s.hybrid),
         })
-        .collect();
+        .collect()
+}
+
+/// The mean admitted fraction of the hybrid passes over scenes.
+fn hybrid_admitted(scenes: &[SceneResult], bench: &BenchConfig) -> Vec<CurveMean> {
     let mut pass_frames: Vec<u32> = scenes
         .iter()
         .flat_map(|s| s.hybrid_passes.iter().map(|p| p.frames))
         .collect();
     pass_frames.sort_unstable();
     pass_frames.dedup();
-    let hybrid_admitted = pass_frames
+    pass_frames
         .iter()
         .map(|&f| {
             let v: Vec<f64> = scenes
@@ -530,34 +529,41 @@ pub fn combine(
                 compute_s: 0.0,
             }
         })
-        .collect();
+        .collect()
+}
 
-    let table_i = table_i_override.unwrap_or_else(|| {
-        let mut cv = Confusion::default();
-        let mut cm = Confusion::default();
-        for s in scenes {
-            cv.merge(&s.table_i_view);
-            cm.merge(&s.table_i_map);
-        }
-        vec![
-            table_i_row(
-                "view",
-                &cv,
-                SEED_TABLE_I_VIEW,
-                "the bench's keyframes against their rendered labels",
-            ),
-            table_i_row(
-                "map",
-                &cm,
-                SEED_TABLE_I_MAP,
-                "the final sliding-window labelling of the fused maps, observed vertices",
-            ),
-        ]
-    });
+/// Table I from the scenes: the keyframes against their rendered labels,
+/// the final window labelling against the truth.
+fn table_i_of(scenes: &[SceneResult]) -> Vec<TableIRow> {
+    let mut cv = Confusion::default();
+    let mut cm = Confusion::default();
+    for s in scenes {
+        cv.merge(&s.table_i_view);
+        cm.merge(&s.table_i_map);
+    }
+    vec![
+        table_i_row(
+            "view",
+            &cv,
+            SEED_TABLE_I_VIEW,
+            "the bench's keyframes against their rendered labels",
+        ),
+        table_i_row(
+            "map",
+            &cm,
+            SEED_TABLE_I_MAP,
+            "the final sliding-window labelling of the fused maps, observed vertices",
+        ),
+    ]
+}
 
-    let gather = |f: fn(&SceneResult) -> &Vec<f64>| -> Vec<f64> { scenes.iter().flat_map(|s| f(s).clone()).collect() };
+/// Table II from every pair's timings (the frames are rendered once, so
+/// rendering samples only the first pair's).
+fn table_ii(runs: &[PairRun], machine: &Machine) -> TableII {
+    let all = || runs.iter().flat_map(|r| r.scenes.iter());
+    let gather = |f: fn(&SceneResult) -> &Vec<f64>| -> Vec<f64> { all().flat_map(|s| f(s).clone()).collect() };
     let seed_ms = |i: usize| Some(SEED_TABLE_II_MS[i].1);
-    let table_ii = TableII {
+    TableII {
         per_frame: vec![
             timing_row("rendering", gather(|s| &s.timings.render_ms), None),
             timing_row("reconstruction", gather(|s| &s.timings.reconstruction_ms), seed_ms(1)),
@@ -582,17 +588,18 @@ pub fn combine(
             ),
         ],
         map_labelling_per_run_s: quantile(
-            &scenes
-                .iter()
+            &all()
                 .map(|s| s.timings.map_window_ms.iter().sum::<f64>() / 1e3)
                 .collect::<Vec<_>>(),
             0.5,
         ),
         seed_map_label_s: SEED_MAP_LABEL_S,
         machine: machine.clone(),
-    };
+    }
+}
 
-    let alpha = bench
+fn alpha_rows(scenes: &[SceneResult], bench: &BenchConfig) -> Vec<AlphaRow> {
+    bench
         .alphas
         .iter()
         .enumerate()
@@ -604,191 +611,56 @@ pub fn combine(
                 miou_observed: estimate(&pick(|s| s.miou_observed), bench, 40 + i as u64),
             }
         })
-        .collect();
+        .collect()
+}
 
-    let noise = noise_study(scenes, bench);
+/// Combines every pair's per-scene results (the first pair's also hold
+/// the alpha and noise studies and the rendering times).
+pub fn combine(runs: &[PairRun], config: &Config, bench: &BenchConfig, machine: Machine) -> Results {
+    assert!(!runs.is_empty(), "a model set has at least one pair");
+    let matched: Vec<usize> = (0..runs.len()).filter(|&i| runs[i].info.matched).collect();
+    let over = if matched.is_empty() { vec![0] } else { matched };
+    let top: Vec<&[SceneResult]> = over.iter().map(|&i| &runs[i].scenes[..]).collect();
+    let (methods, differences) = methods_and_differences(&top, bench);
+    let model_pairs = runs
+        .iter()
+        .map(|r| {
+            let (methods, differences) = methods_and_differences(&[&r.scenes[..]], bench);
+            PairResult {
+                info: r.info.clone(),
+                methods,
+                differences,
+                table_i: r.table_i.clone().unwrap_or_else(|| table_i_of(&r.scenes)),
+            }
+        })
+        .collect::<Vec<_>>();
+    let first = &runs[0].scenes;
     let mut results = Results {
-        format_version: 1,
+        format_version: 2,
         tool_version: env!("CARGO_PKG_VERSION").to_string(),
         config: config.clone(),
         bench: bench.clone(),
-        models,
+        methods_over: over.iter().map(|&i| runs[i].info.name.clone()).collect(),
+        table_i: model_pairs[over[0]].table_i.clone(),
+        model_pairs,
+        table_ii: table_ii(runs, &machine),
         machine,
-        scenes: summaries,
-        scenes_not_started: scenes
+        scenes: scene_summaries(&top, bench),
+        scenes_not_started: first
             .iter()
             .filter(|s| s.start_frame.is_none())
             .map(|s| s.index)
             .collect(),
-        methods: Methods {
-            view,
-            map_window,
-            map_tiled,
-            hybrid,
-        },
+        methods,
         differences,
-        hybrid_admitted,
-        table_i,
-        table_ii,
-        alpha,
-        noise,
+        hybrid_admitted: hybrid_admitted(first, bench),
+        alpha: alpha_rows(first, bench),
+        noise: noise_study(first, bench),
         findings: Vec::new(),
-        wall_s: scenes.iter().map(|s| s.timings.wall_s).sum(),
+        wall_s: runs.iter().flat_map(|r| &r.scenes).map(|s| s.timings.wall_s).sum(),
     };
     results.findings = super::report::findings(&results);
     results
-}
-
-/// A noise-study sample: (scene, noise seed, value).
-type NoiseSample = (u32, u32, f64);
-
-/// The values grouped by scene (in order of first appearance): the
-/// clusters of the noise study's bootstrap, each scene with all its seeds.
-fn by_scene(samples: &[NoiseSample]) -> Vec<Vec<f64>> {
-    let mut scenes: Vec<u32> = Vec::new();
-    let mut groups: Vec<Vec<f64>> = Vec::new();
-    for &(scene, _, v) in samples {
-        match scenes.iter().position(|&s| s == scene) {
-            Some(i) => groups[i].push(v),
-            None => {
-                scenes.push(scene);
-                groups.push(vec![v]);
-            }
-        }
-    }
-    groups
-}
-
-/// The mean of noise-study samples with its interval over scenes as
-/// clusters (NaN when there are none).
-fn cluster_estimate(samples: &[NoiseSample], bench: &BenchConfig, tag: u64) -> Estimate {
-    cluster_bootstrap(&by_scene(samples), bench.bootstrap_resamples, bench.seed ^ tag).unwrap_or(Estimate {
-        mean: f64::NAN,
-        ci: [f64::NAN, f64::NAN],
-        n: 0,
-        clusters: None,
-    })
-}
-
-/// a − b of two paired sample lists (same scenes and seeds, in order).
-fn sample_difference(a: &[NoiseSample], b: &[NoiseSample]) -> Vec<NoiseSample> {
-    a.iter().zip(b).map(|(x, y)| (x.0, x.1, x.2 - y.2)).collect()
-}
-
-fn noise_study(scenes: &[SceneResult], bench: &BenchConfig) -> Option<NoiseStudy> {
-    let noisy: Vec<&SceneResult> = scenes.iter().filter(|s| !s.noise.is_empty()).collect();
-    if noisy.is_empty() {
-        return None;
-    }
-    type Pick = fn(&super::runner::NoiseResult) -> f64;
-    let picks: [Pick; 3] = [|c| c.view.miou_all, |c| c.map_window.miou_all, |c| c.hybrid.miou_all];
-    // Samples of a cell (a grid cell, or a sensor with no pose or depth
-    // noise): one per (scene, seed); the noise-free cell once per scene.
-    let samples_of = |p: f64, d: f64, sensor: Option<(DepthSensor, bool)>, pick: Pick| -> Vec<NoiseSample> {
-        noisy
-            .iter()
-            .flat_map(|s| {
-                s.noise
-                    .iter()
-                    .filter(move |c| {
-                        c.pose_t_m == p && c.depth_m == d && c.sensor.map(|m| (m, c.sensor_aware)) == sensor
-                    })
-                    .map(move |c| (s.index, c.seed_index, pick(c)))
-            })
-            .collect()
-    };
-    let samples = |p: f64, d: f64, pick: Pick| samples_of(p, d, None, pick);
-    // Paired drops: the scene's zero-noise score minus each (scene, seed) score.
-    let drops = |noisy_samples: Vec<NoiseSample>, pick: Pick| -> Vec<NoiseSample> {
-        let zero = samples(0.0, 0.0, pick);
-        noisy_samples
-            .iter()
-            .filter_map(|&(scene, seed, v)| zero.iter().find(|z| z.0 == scene).map(|z| (scene, seed, z.2 - v)))
-            .collect()
-    };
-    let mut cells = Vec::new();
-    for (di, &d) in bench.depth_noise_m.iter().enumerate() {
-        for (pi, &p) in bench.pose_noise_t_m.iter().enumerate() {
-            let tag = 100 + (di * 64 + pi) as u64 * 4;
-            let est = |k: usize| cluster_estimate(&samples(p, d, picks[k]), bench, tag + k as u64);
-            cells.push(NoiseCell {
-                pose_t_m: p,
-                pose_r_deg: p * bench.pose_rotation_deg_per_m,
-                depth_m: d,
-                view: est(0),
-                map_window: est(1),
-                hybrid: est(2),
-            });
-        }
-    }
-    // Paired drops: zero-noise score of the scene minus the noisy (scene, seed) score.
-    let robustness = |p: f64, d: f64, level: f64, tag: u64| -> Option<Robustness> {
-        if level == 0.0 {
-            return None;
-        }
-        let drops = |pick: Pick| drops(samples(p, d, pick), pick);
-        let (dv, dm, dh) = (drops(picks[0]), drops(picks[1]), drops(picks[2]));
-        let difference = sample_difference(&dm, &dv);
-        Some(Robustness {
-            level_m: level,
-            view_drop: cluster_estimate(&dv, bench, tag),
-            map_drop: cluster_estimate(&dm, bench, tag + 1),
-            hybrid_drop: cluster_estimate(&dh, bench, tag + 2),
-            map_minus_view_drop: cluster_bootstrap(
-                &by_scene(&difference),
-                bench.bootstrap_resamples,
-                bench.seed ^ (tag + 3),
-            )?,
-        })
-    };
-    // One row per model, and the opt-in sensor-aware row after each preset's.
-    let rows = bench.depth_sensors.iter().enumerate().flat_map(|(i, &sensor)| {
-        let aware = bench.sensor_aware_fusion && sensor.is_preset();
-        [(i, sensor, false)]
-            .into_iter()
-            .chain(aware.then_some((i, sensor, true)))
-    });
-    let sensors = rows
-        .map(|(i, sensor, sensor_aware)| {
-            // Bootstrap streams apart from the grid's (100 + 4 per cell).
-            let tag = 10_000 + 8 * i as u64 + if sensor_aware { 5_000 } else { 0 };
-            let of = |pick: Pick| samples_of(0.0, 0.0, Some((sensor, sensor_aware)), pick);
-            let finals = |k: usize| cluster_estimate(&of(picks[k]), bench, tag + k as u64);
-            let (dv, dm, dh) = (
-                drops(of(picks[0]), picks[0]),
-                drops(of(picks[1]), picks[1]),
-                drops(of(picks[2]), picks[2]),
-            );
-            SensorRow {
-                sensor,
-                sensor_aware,
-                view: finals(0),
-                map_window: finals(1),
-                hybrid: finals(2),
-                view_drop: cluster_estimate(&dv, bench, tag + 3),
-                map_drop: cluster_estimate(&dm, bench, tag + 4),
-                hybrid_drop: cluster_estimate(&dh, bench, tag + 5),
-                map_minus_view_drop: cluster_bootstrap(
-                    &by_scene(&sample_difference(&dm, &dv)),
-                    bench.bootstrap_resamples,
-                    bench.seed ^ (tag + 6),
-                ),
-            }
-        })
-        .collect();
-    let pmax = *bench.pose_noise_t_m.last().expect("validated non-empty");
-    let dmax = *bench.depth_noise_m.last().expect("validated non-empty");
-    Some(NoiseStudy {
-        scenes: noisy.iter().map(|s| s.index).collect(),
-        seeds: bench.noise_seeds,
-        pose_noise_t_m: bench.pose_noise_t_m.clone(),
-        pose_rotation_deg_per_m: bench.pose_rotation_deg_per_m,
-        depth_noise_m: bench.depth_noise_m.clone(),
-        cells,
-        pose: robustness(pmax, 0.0, pmax, 500),
-        depth: robustness(0.0, dmax, dmax, 600),
-        sensors,
-    })
 }
 
 fn opt(v: Option<f64>) -> String {
@@ -972,6 +844,7 @@ mod tests {
     use super::*;
     use crate::bench::protocol::Preset;
     use crate::bench::runner::{NoiseResult, SceneTimings};
+    use crate::scene::DepthSensor;
 
     fn score(miou: f64) -> Score {
         Score {
@@ -996,6 +869,7 @@ mod tests {
     /// `map_drop` (pose); depth the other way round.
     fn scene(index: u32, view: f64, map: f64, hybrid: f64, view_drop: f64, map_drop: f64) -> SceneResult {
         let cell = |p: f64, d: f64, dv: f64, dm: f64| NoiseResult {
+            pair: None,
             pose_t_m: p,
             pose_r_deg: 0.0,
             depth_m: d,
@@ -1008,6 +882,7 @@ mod tests {
         };
         SceneResult {
             format_version: 1,
+            pair: "p".into(),
             index,
             position: index,
             seed: 0,
@@ -1038,28 +913,163 @@ mod tests {
     /// `combine` on a 100-frame protocol with one pose and one depth level
     /// (and `depth_sensors`).
     fn combine_with(scenes: &[SceneResult], depth_sensors: Vec<DepthSensor>) -> Results {
-        let bench = BenchConfig {
+        let runs = [PairRun {
+            info: pair_info("p", false),
+            scenes: scenes.to_vec(),
+            table_i: None,
+        }];
+        combine(&runs, &Config::default(), &test_bench(depth_sensors), test_machine())
+    }
+
+    /// A 100-frame protocol with one pose and one depth level (and `depth_sensors`).
+    fn test_bench(depth_sensors: Vec<DepthSensor>) -> BenchConfig {
+        BenchConfig {
             frames: 100,
             alphas: Vec::new(),
             pose_noise_t_m: vec![0.0, 0.01],
             depth_noise_m: vec![0.0, 0.01],
             depth_sensors,
             ..BenchConfig::preset(Preset::Quick)
-        };
-        let models = ModelInfo {
-            view: "v".into(),
-            view_sha256: "0".repeat(64),
-            map: "m".into(),
-            map_sha256: "0".repeat(64),
-            view_budget: None,
-            map_budget: None,
-        };
-        let machine = Machine {
+        }
+    }
+
+    fn test_machine() -> Machine {
+        Machine {
             cpu_model: "test".into(),
             threads: 1,
             backend: "cpu".into(),
+        }
+    }
+
+    fn pair_info(name: &str, matched: bool) -> PairInfo {
+        let net = || super::super::pairs::NetworkEntry {
+            path: format!("{name}.vmnet"),
+            sha256: "0".repeat(64),
+            budget: super::super::pairs::NetworkBudget {
+                parameters: 1,
+                flops_per_pass: 1.0,
+                steps: 1,
+                samples_seen: 8,
+                training_scenes: None,
+                training_wall_s: 0.0,
+                training_seed: 1,
+                fine_tuned: false,
+                depth_sensor: None,
+                splits_seen: None,
+                evaluated_on: None,
+            },
         };
-        combine(scenes, &Config::default(), &bench, models, machine, None)
+        PairInfo {
+            name: name.into(),
+            matched,
+            view: net(),
+            map: net(),
+        }
+    }
+
+    /// Pairs' scenes: pair k's view finals are `view[k]`, its map finals
+    /// `map[k]` (one per scene).
+    fn pair_runs(pairs: &[(&str, bool, &[f64], &[f64])]) -> Vec<PairRun> {
+        pairs
+            .iter()
+            .map(|&(name, matched, view, map)| PairRun {
+                info: pair_info(name, matched),
+                scenes: view
+                    .iter()
+                    .zip(map)
+                    .enumerate()
+                    .map(|(i, (&v, &m))| {
+                        let mut sc = scene(i as u32, v, m, v.max(m), 0.05, 0.3);
+                        sc.pair = name.into();
+                        sc
+                    })
+                    .collect(),
+                table_i: None,
+            })
+            .collect()
+    }
+
+    /// The top level combines the matched pairs only, with intervals over
+    /// seeds and scenes (wider than one pair's over scenes when the seeds
+    /// disagree); each pair keeps its own figures over its scenes.
+    #[test]
+    fn matched_pairs_combine_at_the_top_with_a_two_level_interval() {
+        let runs = pair_runs(&[
+            ("bundled", false, &[0.99, 0.99, 0.99], &[0.10, 0.10, 0.10]),
+            ("m1", true, &[0.80, 0.70, 0.90], &[0.90, 0.82, 0.95]),
+            ("m2", true, &[0.84, 0.74, 0.94], &[0.86, 0.78, 0.91]),
+        ]);
+        let r = combine(&runs, &Config::default(), &test_bench(Vec::new()), test_machine());
+        assert_eq!(r.format_version, 2);
+        assert_eq!(r.methods_over, ["m1", "m2"]);
+        let names: Vec<&str> = r.model_pairs.iter().map(|p| p.info.name.as_str()).collect();
+        assert_eq!(names, ["bundled", "m1", "m2"]);
+        // Means over both matched pairs' scenes (by hand).
+        assert!((r.methods.view.final_miou - 4.92 / 6.0).abs() < 1e-12);
+        assert!((r.methods.map_window.final_miou - 5.22 / 6.0).abs() < 1e-12);
+        let top = &r.differences[0];
+        assert_eq!(top.name, "map_window - view");
+        assert_eq!(top.interval_over, IntervalOver::SeedsAndScenes);
+        assert_eq!(top.estimate.n, 6);
+        // Pair m1's differences are +0.10, +0.12, +0.05; m2's +0.02, +0.04, -0.03.
+        assert!((top.estimate.mean - 0.30 / 6.0).abs() < 1e-12);
+        let m1 = &r.model_pairs[1];
+        let d1 = &m1.differences[0];
+        assert_eq!(d1.interval_over, IntervalOver::Scenes);
+        assert!((d1.estimate.mean - 0.09).abs() < 1e-12);
+        assert!((m1.methods.view.final_miou - 0.80).abs() < 1e-12);
+        // The seeds disagree, so the two-level interval reaches below m1's
+        // smallest scene difference.
+        assert!(top.estimate.ci[0] < d1.estimate.ci[0], "{top:?} vs {d1:?}");
+        // The unmatched pair keeps its own figures and stays out of the top level.
+        let b = &r.model_pairs[0];
+        assert!((b.methods.map_window.final_miou - 0.10).abs() < 1e-12);
+        // Per-scene summaries are the matched pairs' means.
+        assert!((r.scenes[0].view - 0.82).abs() < 1e-12);
+        // Without a matched pair the first pair is the top level.
+        let r = combine(&runs[..1], &Config::default(), &test_bench(Vec::new()), test_machine());
+        assert_eq!(r.methods_over, ["bundled"]);
+        assert_eq!(r.differences[0].interval_over, IntervalOver::Scenes);
+    }
+
+    /// A pair trained on a sensor's depth gets its own sensor row after the
+    /// first pair's, its drops paired with its own exact-depth run.
+    #[test]
+    fn a_sensor_trained_pair_has_its_own_row_paired_with_its_own_run() {
+        let scenes: Vec<SceneResult> = [(0, 0.80, 0.90), (1, 0.70, 0.82)]
+            .iter()
+            .map(|&(i, v, m)| {
+                let mut sc = scene(i, v, m, 0.9, 0.05, 0.3);
+                let zero = sc.noise[0].clone();
+                let mut first = zero.clone();
+                first.sensor = Some(DepthSensor::D405);
+                first.view = score(v - 0.3);
+                first.map_window = score(m - 0.02);
+                // The sensor-trained pair: 0.05 below the first pair on
+                // exact depth, 0.01 below its own exact run on the sensor's.
+                let mut own_zero = zero.clone();
+                own_zero.pair = Some("d405".into());
+                own_zero.view = score(v - 0.05);
+                let mut own = own_zero.clone();
+                own.sensor = Some(DepthSensor::D405);
+                own.view = score(v - 0.06);
+                own.map_window = score(m - 0.01);
+                sc.noise.extend([first, own_zero, own]);
+                sc
+            })
+            .collect();
+        let r = combine_with(&scenes, vec![DepthSensor::D405]);
+        let noise = r.noise.as_ref().unwrap();
+        let rows: Vec<Option<&str>> = noise.sensors.iter().map(|s| s.pair.as_deref()).collect();
+        assert_eq!(rows, [None, Some("d405")]);
+        let (first, own) = (&noise.sensors[0], &noise.sensors[1]);
+        assert!((first.view_drop.mean - 0.3).abs() < 1e-12);
+        assert!((own.view_drop.mean - 0.01).abs() < 1e-12);
+        assert!((own.map_drop.mean - 0.01).abs() < 1e-12);
+        assert!((own.view.mean - 0.69).abs() < 1e-12);
+        // The sensor-trained pair's exact-depth cell stays out of the grid.
+        assert!((noise.cells[0].view.mean - 0.75).abs() < 1e-12);
+        assert_eq!(noise.cells[0].view.n, 2);
     }
 
     #[test]

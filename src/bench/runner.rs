@@ -13,9 +13,11 @@
 //!   latest map pass ([`HeightMapFusion::labels_with_vertex_probabilities`]:
 //!   each pass replaces the previous one).
 //! - Alpha lanes: more fusions fed the same frames and network outputs with
-//!   other decay rates. Noise lanes (noise scenes only): fusions fed
-//!   perturbed poses and/or depth; depth noise also changes the view
-//!   network's input, so each (depth level, seed) gets its own passes.
+//!   other decay rates. Noise lanes (noise scenes only,
+//!   [`super::noise_lanes`]): fusions fed perturbed poses and/or depth.
+//! - Model pairs ([`super::pair_lane`]): the frames are rendered once and
+//!   every pair of the model set steps its own lane with them; the alpha
+//!   and noise studies run with the first pair.
 //!
 //! Scores count every map vertex, unobserved ones as wrong, so coverage
 //! shows; observed-only and interior (> 2 cells from a label boundary)
@@ -25,27 +27,24 @@ use std::path::Path;
 use std::time::Instant;
 
 use indicatif::ProgressBar;
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use super::noise_lanes::NoiseLanes;
+use super::pair_lane::{FigureRow, PairLane, Truth};
 use super::protocol::{BenchConfig, ViewLabels};
 use crate::classes::{NO_LABEL, NUM_CLASSES, class_color};
 use crate::config::Config;
 use crate::dataset::fused::{TRAJECTORY_VIEW_BASE, one_hot};
 use crate::error::{Error, Result};
-use crate::fusion::noise::NoiseConfig;
-use crate::fusion::{FrameInput, FusionConfig, HeightMapFusion, LabelLayer};
+use crate::fusion::{FrameInput, HeightMapFusion, LabelLayer};
 use crate::geometry::{Grid, Intrinsics, Pose};
 use crate::io::{preview, write_atomic};
 use crate::metrics::{Confusion, away_from_label_boundaries};
-use crate::random::derive_seed;
-use crate::render::sensor::{self, SensorView};
 use crate::render::sensor_preset::sensor_aware_fusion;
 use crate::render::{CpuTracer, Renderer, ResolvedBackend, World, sample_seed};
 use crate::scene::{DepthSensor, Scene, Trajectory};
 use crate::segnet::Model;
-use crate::segnet::infer::{Input, label_map_sliding_window, label_map_tiled, predict, predict_with_stem, rgb_stem};
-use crate::segnet::label::labels_of;
+use crate::segnet::infer::{Input, label_map_sliding_window, label_map_tiled, predict};
 use crate::settings::is_default;
 
 /// Label-boundary margin of the interior score (cells), as `viewmap fuse`.
@@ -125,6 +124,10 @@ pub struct AlphaResult {
 /// Final scores of one noise cell.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct NoiseResult {
+    /// The pair whose networks label it, when not the first: a pair
+    /// trained on the cell's sensor (None: the first pair).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pair: Option<String>,
     /// Pose noise: translation standard deviation per axis (metres).
     pub pose_t_m: f64,
     /// Pose noise: rotation standard deviation per axis (degrees).
@@ -182,11 +185,15 @@ pub struct SceneTimings {
     pub wall_s: f64,
 }
 
-/// Everything measured on one scene.
+/// Everything measured on one scene with one model pair.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SceneResult {
     /// Version of result.json.
     pub format_version: u32,
+    /// The model pair's name (the model set's; `bundled` or `given` for a
+    /// run without one).
+    #[serde(default)]
+    pub pair: String,
     /// Test-split index and position in the bench's scene list.
     pub index: u32,
     /// Position in the bench's scene list.
@@ -213,12 +220,24 @@ pub struct SceneResult {
     pub table_i_view: Confusion,
     /// Table I: map network's final window labelling vs truth, observed vertices.
     pub table_i_map: Confusion,
-    /// The alpha lanes' final scores.
+    /// The alpha lanes' final scores (the first pair's result only).
     pub alpha: Vec<AlphaResult>,
-    /// The noise lanes' final scores.
+    /// The noise lanes' final scores (the first pair's result only).
     pub noise: Vec<NoiseResult>,
-    /// Timings (vary by run).
+    /// Timings (vary by run; rendering, the studies and the wall time are
+    /// in the first pair's result only).
     pub timings: SceneTimings,
+}
+
+/// One pair's networks, by the pair's name.
+#[derive(Clone, Copy, Debug)]
+pub struct PairNetworks<'a> {
+    /// The pair's name.
+    pub name: &'a str,
+    /// The view network.
+    pub view: &'a Model,
+    /// The map network.
+    pub map: &'a Model,
 }
 
 /// What every scene of a run shares.
@@ -227,24 +246,28 @@ pub struct RunContext<'a> {
     pub config: &'a Config,
     /// The protocol.
     pub bench: &'a BenchConfig,
-    /// The view network.
-    pub view_model: &'a Model,
-    /// The map network.
-    pub map_model: &'a Model,
+    /// The model set's pairs, in order (at least one); the first also runs
+    /// the alpha and noise studies.
+    pub pairs: &'a [PairNetworks<'a>],
     /// The renderer.
     pub backend: &'a ResolvedBackend,
 }
 
 /// Which map labelling.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum MapMethod {
+pub(super) enum MapMethod {
     Window,
     Tiled,
 }
 
 /// Map-network probabilities (C, rows, cols) of the fused map, NaN where
 /// unobserved, and the time taken (ms).
-fn label_map(ctx: &RunContext, fusion: &HeightMapFusion, method: MapMethod) -> (Vec<f32>, f64) {
+pub(super) fn label_map(
+    map_model: &Model,
+    bench: &BenchConfig,
+    fusion: &HeightMapFusion,
+    method: MapMethod,
+) -> (Vec<f32>, f64) {
     let t0 = Instant::now();
     let img = fusion.to_image();
     let (w, h) = (img.grid.cols as usize, img.grid.rows as usize);
@@ -255,8 +278,8 @@ fn label_map(ctx: &RunContext, fusion: &HeightMapFusion, method: MapMethod) -> (
         geometry: &img.height,
     };
     let mut probs = match method {
-        MapMethod::Window => label_map_sliding_window(ctx.map_model, &input, [320, 240]),
-        MapMethod::Tiled => label_map_tiled(ctx.map_model, &input, ctx.bench.tile_core as usize),
+        MapMethod::Window => label_map_sliding_window(map_model, &input, [320, 240]),
+        MapMethod::Tiled => label_map_tiled(map_model, &input, bench.tile_core as usize),
     };
     for (i, z) in img.height.iter().enumerate() {
         if !z.is_finite() {
@@ -311,7 +334,7 @@ pub fn admitted_vertices(fusion: &HeightMapFusion, bench: &BenchConfig) -> Vec<b
 }
 
 /// `probs` where `mask` is true, NaN elsewhere.
-fn masked(probs: &[f32], mask: &[bool]) -> Vec<f32> {
+pub(super) fn masked(probs: &[f32], mask: &[bool]) -> Vec<f32> {
     let n = mask.len();
     let mut out = probs.to_vec();
     for (v, &m) in mask.iter().enumerate() {
@@ -334,7 +357,10 @@ pub fn view_labels(fusion: &HeightMapFusion) -> Vec<u8> {
 }
 
 /// `labels` with `NO_LABEL` where the posterior is still uniform.
-fn unlabelled_as_none<'a>(mut labels: Vec<u8>, log_posterior: impl Fn(usize) -> &'a [f32; NUM_CLASSES]) -> Vec<u8> {
+pub(super) fn unlabelled_as_none<'a>(
+    mut labels: Vec<u8>,
+    log_posterior: impl Fn(usize) -> &'a [f32; NUM_CLASSES],
+) -> Vec<u8> {
     for (v, l) in labels.iter_mut().enumerate() {
         let lp = log_posterior(v);
         if lp.iter().all(|x| *x == lp[0]) {
@@ -357,62 +383,25 @@ pub fn hybrid_labels(fusion: &HeightMapFusion, probs: &[f32]) -> Result<Vec<u8>>
     Ok(labels)
 }
 
-fn fusion_error(e: crate::fusion::FusionError) -> Error {
+pub(super) fn fusion_error(e: crate::fusion::FusionError) -> Error {
     Error::Usage(format!("fusion: {e}"))
 }
 
-/// A noise cell's fusion.
-struct NoiseLane {
-    pose_t_m: f64,
-    depth_m: f64,
-    sensor: Option<DepthSensor>,
-    sensor_aware: bool,
-    seed_index: u32,
-    noise: NoiseConfig,
-    /// Index into the depth-noise inputs, None for clean depth.
-    depth_input: Option<usize>,
-    fusion: HeightMapFusion,
-}
-
-/// Where a noisy depth input comes from.
-enum DepthSource {
-    /// Gaussian noise on the frame's depth.
-    Gaussian(NoiseConfig),
-    /// A depth sensor model applied to the exact depth, with its noise seed.
-    Sensor(DepthSensor, u32),
-}
-
-/// One (depth level or sensor, seed): its source and this frame's noisy
-/// depth and network output.
-struct DepthInput {
-    source: DepthSource,
-    depth: Vec<f32>,
-    probs: Option<Vec<f32>>,
-}
-
-/// Label images of the qualitative figure at one frame count.
-struct FigureRow {
-    frames: u32,
-    view: Vec<u8>,
-    map: Option<Vec<u8>>,
-    hybrid: Vec<u8>,
-}
-
-/// The noise seed of a scene's seed index (shared by its pose and depth noise).
-fn noise_seed(bench: &BenchConfig, index: u32, seed_index: u32) -> u64 {
-    derive_seed(
-        bench.seed,
-        "bench-noise",
-        u64::from(index) * 1024 + u64::from(seed_index),
-    )
-}
-
-/// The view-based method's per-pixel probabilities of a frame.
-fn view_probs(ctx: &RunContext, w: usize, h: usize, rgb: &[[u8; 3]], depth: &[f32], labels: &[u8]) -> Vec<f32> {
-    match ctx.bench.view_labels {
+/// The view-based method's per-pixel probabilities of a frame: the view
+/// network's, or the rendered labels one-hot.
+pub(super) fn view_probs(
+    bench: &BenchConfig,
+    view_model: &Model,
+    w: usize,
+    h: usize,
+    rgb: &[[u8; 3]],
+    depth: &[f32],
+    labels: &[u8],
+) -> Vec<f32> {
+    match bench.view_labels {
         ViewLabels::GroundTruth => one_hot(labels),
         ViewLabels::Network => predict(
-            ctx.view_model,
+            view_model,
             &Input {
                 width: w,
                 height: h,
@@ -423,123 +412,11 @@ fn view_probs(ctx: &RunContext, w: usize, h: usize, rgb: &[[u8; 3]], depth: &[f3
     }
 }
 
-/// Runs every method on test scene `index` (position `position` in the
-/// list); writes the qualitative figure into `figure_dir` if given.
-pub fn run_scene(
-    ctx: &RunContext,
-    scene: &Scene,
-    index: u32,
-    position: u32,
-    figure_dir: Option<&Path>,
-    progress: &ProgressBar,
-) -> Result<SceneResult> {
-    let wall = Instant::now();
-    let bench = ctx.bench;
-    let renderer = Renderer::new(CpuTracer::new(World::build(scene)?), ctx.backend)?;
-    let grid = Grid::square(
-        scene.map.x_min,
-        scene.map.y_min,
-        scene.map.size,
-        scene.render.heightmap_resolution,
-    );
-    let seed = sample_seed(scene.seed);
-    let truth = renderer.render_heightmap(&grid, scene.render.heightmap_spp, seed)?;
-    let (rows, cols) = (grid.rows as usize, grid.cols as usize);
-    let away = away_from_label_boundaries(&truth.labels, rows, cols, INTERIOR_RADIUS);
-    let k = Intrinsics::from_fov(
-        scene.camera.width,
-        scene.camera.height,
-        scene.camera.hfov_deg,
-        scene.camera.vfov_deg,
-    );
-    let (w, h) = (k.width as usize, k.height as usize);
-    let fusion_config = sensor_aware_fusion(&ctx.config.fusion, scene.render.depth_sensor);
-    let mut main = HeightMapFusion::new(grid, fusion_config.clone());
-    // The alpha study: label layers over the main run's geometry, which
-    // does not depend on alpha (the bits of a separate map per alpha).
-    let mut alpha_layers: Vec<LabelLayer> = bench.alphas.iter().map(|&a| main.label_layer(a)).collect();
-    // Noise lanes: every cell of the grid but the noise-free one, per seed.
-    let mut depth_inputs: Vec<DepthInput> = Vec::new();
-    let mut noise_lanes: Vec<NoiseLane> = Vec::new();
-    if bench.noise_scenes.contains(&position) {
-        for seed_index in 0..bench.noise_seeds {
-            let nseed = noise_seed(bench, index, seed_index);
-            for &d in &bench.depth_noise_m {
-                let depth_input = (d > 0.0).then(|| {
-                    depth_inputs.push(DepthInput {
-                        source: DepthSource::Gaussian(NoiseConfig {
-                            depth_sigma_m: d,
-                            seed: nseed,
-                            ..NoiseConfig::default()
-                        }),
-                        depth: Vec::new(),
-                        probs: None,
-                    });
-                    depth_inputs.len() - 1
-                });
-                for &p in &bench.pose_noise_t_m {
-                    if p == 0.0 && d == 0.0 {
-                        continue;
-                    }
-                    let noise = NoiseConfig {
-                        depth_sigma_m: d,
-                        pose_sigma_t_m: p,
-                        pose_sigma_r_deg: p * bench.pose_rotation_deg_per_m,
-                        seed: nseed,
-                    };
-                    let config = FusionConfig {
-                        depth_noise_m: fusion_config.depth_noise_m.max(d),
-                        ..fusion_config.clone()
-                    };
-                    noise_lanes.push(NoiseLane {
-                        pose_t_m: p,
-                        depth_m: d,
-                        sensor: None,
-                        sensor_aware: false,
-                        seed_index,
-                        noise,
-                        depth_input,
-                        fusion: HeightMapFusion::new(grid, config),
-                    });
-                }
-            }
-            // The sensor study: each model's depth, exact poses.
-            for &sensor in &bench.depth_sensors {
-                depth_inputs.push(DepthInput {
-                    source: DepthSource::Sensor(sensor, sample_seed(nseed)),
-                    depth: Vec::new(),
-                    probs: None,
-                });
-                // The opt-in row fuses the same depth once more, weighted
-                // by the preset's published sigma(z).
-                let aware = bench.sensor_aware_fusion && sensor.is_preset();
-                for sensor_aware in [false, true].into_iter().filter(|&a| !a || aware) {
-                    let config = FusionConfig {
-                        sensor_aware,
-                        ..ctx.config.fusion.clone()
-                    };
-                    noise_lanes.push(NoiseLane {
-                        pose_t_m: 0.0,
-                        depth_m: 0.0,
-                        sensor: Some(sensor),
-                        sensor_aware,
-                        seed_index,
-                        noise: NoiseConfig {
-                            seed: nseed,
-                            ..NoiseConfig::default()
-                        },
-                        depth_input: Some(depth_inputs.len() - 1),
-                        fusion: HeightMapFusion::new(grid, sensor_aware_fusion(&config, sensor)),
-                    });
-                }
-            }
-        }
-    }
-
-    let mut trajectory = Trajectory::of_scene(scene);
-    let mut timings = SceneTimings::default();
-    let mut result = SceneResult {
+/// A scene's result with nothing measured yet.
+fn empty_result(scene: &Scene, bench: &BenchConfig, pair: &str, index: u32, position: u32) -> SceneResult {
+    SceneResult {
         format_version: 1,
+        pair: pair.to_string(),
         index,
         position,
         seed: scene.seed,
@@ -556,19 +433,65 @@ pub fn run_scene(
         alpha: Vec::new(),
         noise: Vec::new(),
         timings: SceneTimings::default(),
-    };
-    // Cumulative compute (ms) as the seed counts it.
-    let mut view_compute = 0.0;
-    let mut recon_compute = 0.0;
-    let mut window_compute = 0.0;
-    let mut tiled_compute = 0.0;
-    let mut hybrid_extra = 0.0;
-    // The latest hybrid pass: map probabilities on admitted vertices.
-    let mut hybrid_probs: Option<Vec<f32>> = None;
-    let mut last_map_labels: Option<Vec<u8>> = None;
-    let mut figure_rows: Vec<FigureRow> = Vec::new();
-    let figure_frames: Vec<u32> = bench.figure_frames.iter().map(|&f| f.min(bench.frames)).collect();
+    }
+}
 
+/// Runs every method of every pair on test scene `index` (position
+/// `position` in the list) from one rendering of its trajectory; returns
+/// one result per pair, in the set's order. The first pair's also holds
+/// the alpha and noise studies and the rendering times, and its
+/// qualitative figure is written into `figure_dir` if given.
+pub fn run_scene(
+    ctx: &RunContext,
+    scene: &Scene,
+    index: u32,
+    position: u32,
+    figure_dir: Option<&Path>,
+    progress: &ProgressBar,
+) -> Result<Vec<SceneResult>> {
+    let wall = Instant::now();
+    let bench = ctx.bench;
+    let renderer = Renderer::new(CpuTracer::new(World::build(scene)?), ctx.backend)?;
+    let grid = Grid::square(
+        scene.map.x_min,
+        scene.map.y_min,
+        scene.map.size,
+        scene.render.heightmap_resolution,
+    );
+    let seed = sample_seed(scene.seed);
+    let truth_map = renderer.render_heightmap(&grid, scene.render.heightmap_spp, seed)?;
+    let (rows, cols) = (grid.rows as usize, grid.cols as usize);
+    let away = away_from_label_boundaries(&truth_map.labels, rows, cols, INTERIOR_RADIUS);
+    let truth = Truth {
+        labels: &truth_map.labels,
+        away: &away,
+    };
+    let k = Intrinsics::from_fov(
+        scene.camera.width,
+        scene.camera.height,
+        scene.camera.hfov_deg,
+        scene.camera.vfov_deg,
+    );
+    let fusion_config = sensor_aware_fusion(&ctx.config.fusion, scene.render.depth_sensor);
+    let mut lanes: Vec<PairLane> = ctx
+        .pairs
+        .iter()
+        .map(|&nets| {
+            let result = empty_result(scene, bench, nets.name, index, position);
+            PairLane::new(nets, grid, fusion_config.clone(), result)
+        })
+        .collect();
+    // The alpha study: label layers over the first pair's geometry, which
+    // does not depend on alpha (the bits of a separate map per alpha).
+    let mut alpha_layers: Vec<LabelLayer> = bench.alphas.iter().map(|&a| lanes[0].fusion.label_layer(a)).collect();
+    let mut noise = if bench.noise_scenes.contains(&position) {
+        NoiseLanes::build(ctx, grid, &fusion_config, index)
+    } else {
+        NoiseLanes::none()
+    };
+
+    let mut trajectory = Trajectory::of_scene(scene);
+    let mut start_frame = None;
     let batch = renderer.batch_size() as u32;
     for start in (0..bench.frames).step_by(batch as usize) {
         let end = (start + batch).min(bench.frames);
@@ -578,241 +501,95 @@ pub fn run_scene(
         let render_ms = t0.elapsed().as_secs_f64() * 1e3 / frames.len() as f64;
         for ((f, pose), frame) in (start..end).zip(&poses).zip(&frames) {
             let n = f + 1;
-            timings.render_ms.push(render_ms);
+            lanes[0].result.timings.render_ms.push(render_ms);
             let key = bench.is_keyframe(f);
-            let probs = key.then(|| {
-                let t0 = Instant::now();
-                let p = view_probs(ctx, w, h, &frame.rgb, &frame.depth, &frame.labels);
-                timings.segmentation_ms.push(t0.elapsed().as_secs_f64() * 1e3);
-                result.table_i_view.add_all(&frame.labels, &labels_of(&p, w * h));
-                p
-            });
             let input = FrameInput {
                 intrinsics: &k,
                 pose,
                 depth: &frame.depth,
                 rgb: Some(&frame.rgb),
             };
-            let t0 = Instant::now();
-            main.integrate_depth(&input).map_err(fusion_error)?;
-            let recon_ms = t0.elapsed().as_secs_f64() * 1e3;
-            timings.reconstruction_ms.push(recon_ms);
-            recon_compute += recon_ms;
-            view_compute += recon_ms;
-            if let Some(p) = &probs {
-                let t0 = Instant::now();
-                main.integrate_labels(&input, p).map_err(fusion_error)?;
-                let ms = t0.elapsed().as_secs_f64() * 1e3;
-                timings.semantic_fusion_ms.push(ms);
-                view_compute += ms + timings.segmentation_ms.last().copied().unwrap_or(0.0);
+            let mut first_probs = None;
+            for (j, lane) in lanes.iter_mut().enumerate() {
+                let probs = lane.fuse_frame(bench, frame, &input, key)?;
+                if j == 0 {
+                    first_probs = probs;
+                }
             }
-            if let Some(p) = &probs
+            let first = &mut lanes[0];
+            if let Some(p) = &first_probs
                 && !alpha_layers.is_empty()
             {
                 let t0 = Instant::now();
-                main.integrate_layer_labels(&mut alpha_layers, &input, p)
+                first
+                    .fusion
+                    .integrate_layer_labels(&mut alpha_layers, &input, p)
                     .map_err(fusion_error)?;
-                timings.alpha_layers_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+                first
+                    .result
+                    .timings
+                    .alpha_layers_ms
+                    .push(t0.elapsed().as_secs_f64() * 1e3);
             }
-            let t0 = Instant::now();
-            // The noise study's inputs share the frame's colours, so the view
-            // network's RGB stem runs once for all of them (the same bits).
-            let stem = (key && !depth_inputs.is_empty() && ctx.bench.view_labels == ViewLabels::Network)
-                .then(|| rgb_stem(ctx.view_model, w, h, &frame.rgb));
-            // The noise study's inputs and lanes are independent of each
-            // other: each is computed in parallel with the rest (its bits do
-            // not depend on the schedule).
-            depth_inputs.par_iter_mut().for_each(|d| {
-                match d.source {
-                    DepthSource::Gaussian(noise) => {
-                        d.depth.clone_from(&frame.depth);
-                        noise.perturb_depth(f, &mut d.depth);
-                    }
-                    DepthSource::Sensor(sensor, sensor_seed) => {
-                        let view = SensorView {
-                            intrinsics: &k,
-                            pose,
-                            exact: frame.exact_depth(),
-                        };
-                        d.depth = sensor::measure_depth(
-                            &renderer.tracer,
-                            sensor,
-                            &view,
-                            sensor_seed,
-                            TRAJECTORY_VIEW_BASE + f,
-                        )
-                        .expect("the sensor study has no ideal sensor");
-                    }
-                }
-                d.probs = key.then(|| match &stem {
-                    Some(stem) => predict_with_stem(ctx.view_model, stem, &d.depth),
-                    None => view_probs(ctx, w, h, &frame.rgb, &d.depth, &frame.labels),
-                });
-            });
-            if !depth_inputs.is_empty() {
-                timings.noise_inputs_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+            if !noise.is_empty() {
+                let (inputs_ms, lanes_ms) =
+                    noise.step(ctx, &renderer.tracer, &k, f, pose, frame, key, first_probs.as_deref())?;
+                let timings = &mut first.result.timings;
+                timings.noise_inputs_ms.extend(inputs_ms);
+                timings.noise_lanes_ms.push(lanes_ms);
             }
-            let t0 = Instant::now();
-            noise_lanes.par_iter_mut().try_for_each(|lane| {
-                let lane_pose = lane.noise.perturb_pose(f, pose);
-                let (depth, lane_probs) = match lane.depth_input {
-                    Some(i) => (&depth_inputs[i].depth[..], depth_inputs[i].probs.as_deref()),
-                    None => (&frame.depth[..], probs.as_deref()),
-                };
-                let input = FrameInput {
-                    intrinsics: &k,
-                    pose: &lane_pose,
-                    depth,
-                    rgb: Some(&frame.rgb),
-                };
-                lane.fusion
-                    .integrate(&input, lane_probs)
-                    .map(|_| ())
-                    .map_err(fusion_error)
-            })?;
-            if !noise_lanes.is_empty() {
-                timings.noise_lanes_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+            // Every pair's geometry is the first's: one start frame.
+            if start_frame.is_none() && first.fusion.observed_fraction() >= bench.start_coverage {
+                start_frame = Some(n);
             }
-
-            if result.start_frame.is_none() && main.observed_fraction() >= bench.start_coverage {
-                result.start_frame = Some(n);
-            }
-            let observed: Option<Vec<bool>> =
-                (bench.is_view_eval(n) || bench.is_map_eval(n, result.start_frame) || bench.is_hybrid_pass(n))
-                    .then(|| main.states().iter().map(|s| s.observed()).collect());
-            // Map-based labelling (and its reuse by the hybrid pass).
-            let mut window_probs: Option<Vec<f32>> = None;
-            if bench.is_map_eval(n, result.start_frame) {
-                let obs = observed.as_deref().expect("computed above");
-                let (p, ms) = label_map(ctx, &main, MapMethod::Window);
-                timings.map_window_ms.push(ms);
-                window_compute += ms;
-                let labels = labels_of(&p, rows * cols);
-                result.map_window.push(CurvePoint {
-                    frames: n,
-                    score: score(&truth.labels, &labels, obs, &away),
-                    compute_s: (recon_compute + window_compute) / 1e3,
-                });
-                if n == bench.frames {
-                    result.table_i_map.add_masked(&truth.labels, &labels, obs);
-                }
-                last_map_labels = Some(labels);
-                if bench.map_tiled {
-                    let (pt, ms) = label_map(ctx, &main, MapMethod::Tiled);
-                    timings.map_tiled_ms.push(ms);
-                    tiled_compute += ms;
-                    let lt = labels_of(&pt, rows * cols);
-                    result.map_tiled.push(CurvePoint {
-                        frames: n,
-                        score: score(&truth.labels, &lt, obs, &away),
-                        compute_s: (recon_compute + tiled_compute) / 1e3,
-                    });
-                }
-                window_probs = Some(p);
-            }
-            if bench.is_hybrid_pass(n) {
-                let obs = observed.as_deref().expect("computed above");
-                let t0 = Instant::now();
-                let p = match window_probs.take() {
-                    Some(p) => {
-                        // Reused from the map-based labelling; its time still counts.
-                        hybrid_extra += timings.map_window_ms.last().copied().unwrap_or(0.0);
-                        p
-                    }
-                    None => label_map(ctx, &main, MapMethod::Window).0,
-                };
-                let mask = admitted_vertices(&main, bench);
-                let admitted = mask.iter().filter(|&&m| m).count();
-                let observed_count = obs.iter().filter(|&&o| o).count();
-                hybrid_probs = Some(masked(&p, &mask));
-                hybrid_extra += t0.elapsed().as_secs_f64() * 1e3;
-                timings.hybrid_pass_ms.push(t0.elapsed().as_secs_f64() * 1e3);
-                result.hybrid_passes.push(HybridPass {
-                    frames: n,
-                    admitted_fraction: admitted as f64 / mask.len() as f64,
-                    admitted_of_observed: admitted as f64 / observed_count.max(1) as f64,
-                });
-            }
-            if bench.is_view_eval(n) {
-                let obs = observed.as_deref().expect("computed above");
-                let view = view_labels(&main);
-                let hybrid = match &hybrid_probs {
-                    Some(p) => hybrid_labels(&main, p)?,
-                    None => view.clone(),
-                };
-                result.coverage.push((n, main.observed_fraction()));
-                result.view.push(CurvePoint {
-                    frames: n,
-                    score: score(&truth.labels, &view, obs, &away),
-                    compute_s: view_compute / 1e3,
-                });
-                result.hybrid.push(CurvePoint {
-                    frames: n,
-                    score: score(&truth.labels, &hybrid, obs, &away),
-                    compute_s: (view_compute + hybrid_extra) / 1e3,
-                });
-                if figure_dir.is_some() && figure_frames.contains(&n) {
-                    figure_rows.push(FigureRow {
-                        frames: n,
-                        view,
-                        map: last_map_labels.clone(),
-                        hybrid,
-                    });
-                }
+            for (j, lane) in lanes.iter_mut().enumerate() {
+                lane.result.start_frame = start_frame;
+                lane.evaluate(bench, n, &truth, j == 0 && figure_dir.is_some())?;
             }
             progress.inc(1);
         }
     }
+    finish_scene(ctx, lanes, &alpha_layers, &noise, &truth, figure_dir, wall)
+}
 
-    // Final scores of the alpha and noise lanes.
-    let obs: Vec<bool> = main.states().iter().map(|s| s.observed()).collect();
-    for layer in &alpha_layers {
-        let labels = unlabelled_as_none(main.layer_labels(layer), |v| layer.log_posterior(v));
-        result.alpha.push(AlphaResult {
-            alpha: layer.alpha,
-            score: score(&truth.labels, &labels, &obs, &away),
-        });
-    }
-    if !noise_lanes.is_empty() {
+/// The alpha and noise lanes' final scores, the figure and the wall time.
+fn finish_scene(
+    ctx: &RunContext,
+    mut lanes: Vec<PairLane>,
+    alpha_layers: &[LabelLayer],
+    noise: &NoiseLanes,
+    truth: &Truth,
+    figure_dir: Option<&Path>,
+    wall: Instant,
+) -> Result<Vec<SceneResult>> {
+    let first = &lanes[0];
+    let obs: Vec<bool> = first.fusion.states().iter().map(|s| s.observed()).collect();
+    let alpha: Vec<AlphaResult> = alpha_layers
+        .iter()
+        .map(|layer| {
+            let labels = unlabelled_as_none(first.fusion.layer_labels(layer), |v| layer.log_posterior(v));
+            AlphaResult {
+                alpha: layer.alpha,
+                score: score(truth.labels, &labels, &obs, truth.away),
+            }
+        })
+        .collect();
+    let (noise_results, noise_scoring_s) = if noise.is_empty() {
+        (Vec::new(), 0.0)
+    } else {
         let t0 = Instant::now();
-        // The noise-free cell is the main run's final state.
-        let last = |c: &[CurvePoint]| c.last().expect("scored at the last frame").score.clone();
-        result.noise.push(NoiseResult {
-            pose_t_m: 0.0,
-            pose_r_deg: 0.0,
-            depth_m: 0.0,
-            sensor: None,
-            sensor_aware: false,
-            seed_index: 0,
-            view: last(&result.view),
-            map_window: last(&result.map_window),
-            hybrid: last(&result.hybrid),
-        });
-        for lane in &noise_lanes {
-            let f = &lane.fusion;
-            let obs: Vec<bool> = f.states().iter().map(|s| s.observed()).collect();
-            let (p, _) = label_map(ctx, f, MapMethod::Window);
-            let hybrid = hybrid_labels(f, &masked(&p, &admitted_vertices(f, bench)))?;
-            result.noise.push(NoiseResult {
-                pose_t_m: lane.pose_t_m,
-                pose_r_deg: lane.noise.pose_sigma_r_deg,
-                depth_m: lane.depth_m,
-                sensor: lane.sensor,
-                sensor_aware: lane.sensor_aware,
-                seed_index: lane.seed_index,
-                view: score(&truth.labels, &view_labels(f), &obs, &away),
-                map_window: score(&truth.labels, &labels_of(&p, rows * cols), &obs, &away),
-                hybrid: score(&truth.labels, &hybrid, &obs, &away),
-            });
-        }
-        timings.noise_scoring_s = t0.elapsed().as_secs_f64();
-    }
+        (noise.finish(ctx, truth, &lanes)?, t0.elapsed().as_secs_f64())
+    };
     if let Some(dir) = figure_dir {
-        write_figure(dir, &truth.labels, rows, cols, &figure_rows)?;
+        let (rows, cols) = (first.fusion.grid.rows as usize, first.fusion.grid.cols as usize);
+        write_figure(dir, truth.labels, rows, cols, &first.figure_rows)?;
     }
-    timings.wall_s = wall.elapsed().as_secs_f64();
-    result.timings = timings;
-    Ok(result)
+    let first = &mut lanes[0].result;
+    first.alpha = alpha;
+    first.noise = noise_results;
+    first.timings.noise_scoring_s = noise_scoring_s;
+    first.timings.wall_s = wall.elapsed().as_secs_f64();
+    Ok(lanes.into_iter().map(|l| l.result).collect())
 }
 
 fn label_tile(labels: &[u8], w: u32, h: u32) -> image::RgbImage {

@@ -26,6 +26,11 @@ pub struct BenchArgs {
     /// Map network (default: the bundled models/map.vmnet).
     #[arg(long)]
     map_model: Option<PathBuf>,
+    /// A model set: DIR/pairs.toml lists named (view, map) pairs, matched or not, paths relative to DIR.
+    /// Every pair runs on the same rendered frames; results combine the matched pairs. Replaces --view-model,
+    /// --map-model and $VIEWMAP_MODELS.
+    #[arg(long, value_name = "DIR")]
+    models: Option<PathBuf>,
     #[command(flatten)]
     renderer: BackendFlag,
     /// This process's shard K/N of the scene list (positions p with p mod N == K); a final run without --shard merges.
@@ -51,6 +56,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         data: args.data,
         view_model: args.view_model,
         map_model: args.map_model,
+        models: args.models,
         shard,
         force: args.force,
         out: args.out,
