@@ -121,6 +121,7 @@ fn tiny_run_writes_every_output() {
         "curve_map_window.csv",
         "curve_map_tiled.csv",
         "curve_hybrid.csv",
+        "curve_oracle.csv",
         "final.csv",
         "scenes.csv",
         "differences.csv",
@@ -132,6 +133,8 @@ fn tiny_run_writes_every_output() {
         "miou_vs_frames.png",
         "miou_vs_frames.svg",
         "miou_vs_time.png",
+        "reliability.png",
+        "reliability.svg",
         "noise_pose.png",
         "noise_depth.svg",
         "noise_heatmap_view.png",
@@ -243,8 +246,48 @@ fn tiny_run_writes_every_output() {
     ] {
         assert!(report.contains(heading), "report lacks {heading}");
     }
-    // Coverage never falls, and the start is where it first reached the threshold.
+    // The oracle, right wherever view-based or map-based (tiled) is, scores
+    // at least as well as either (flipping a vertex to its true class
+    // raises both classes' IoU); the hybrid is measured against it.
     let scene = json(&out.join("scenes/000000/result.json"));
+    let last = |m: &str| scene[m].as_array().unwrap().last().unwrap().clone();
+    for key in ["miou_all", "miou_observed"] {
+        let oracle = last("oracle")[key].as_f64().unwrap();
+        for m in ["view", "map_tiled"] {
+            assert!(oracle >= last(m)[key].as_f64().unwrap(), "oracle {key} below {m}");
+        }
+    }
+    let names: Vec<&str> = r["differences"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|d| d["name"].as_str().unwrap())
+        .collect();
+    for d in ["hybrid - best single", "oracle - best single"] {
+        assert!(names.contains(&d), "{names:?}");
+    }
+    assert!(r["methods"]["oracle"]["final_miou"].is_number());
+    // Calibration on the final map: every method's ECE in [0, 1], the
+    // bins counting every observed vertex once.
+    let ece = &r["calibration_ece"];
+    for m in ["view", "map_window", "map_tiled", "hybrid"] {
+        let e = ece[m].as_f64().unwrap_or_else(|| panic!("{m}: {ece}"));
+        assert!((0.0..=1.0).contains(&e), "{m}: {e}");
+        let counted: u64 = ece["reliability"][m]["count"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| c.as_u64().unwrap())
+            .sum();
+        let observed = scene["coverage"].as_array().unwrap().last().unwrap()[1]
+            .as_f64()
+            .unwrap()
+            * 257.0
+            * 257.0;
+        assert!((counted as f64 - observed).abs() < 0.5, "{m}: {counted} of {observed}");
+    }
+    assert!(report.contains("## Calibration") && report.contains("of the oracle's headroom"));
+    // Coverage never falls, and the start is where it first reached the threshold.
     let cov: Vec<f64> = scene["coverage"]
         .as_array()
         .unwrap()
@@ -674,4 +717,147 @@ fn hybrid_pass_equals_the_engine_update_and_an_empty_mask_is_view_based() {
             }
         }
     }
+}
+
+/// Two validation scenes of a dataset without a test split, so a fit on
+/// them cannot have read a test scene.
+const TINY_VAL: &str = r#"
+[render]
+heightmap_resolution = 257
+crop_size = [128, 96]
+
+[dataset]
+scenes = { train = 0, val = 2, test = 0 }
+
+[bench]
+split = "val"
+scenes = [0, 1]
+frames = 60
+keyframe_every = 5
+start_coverage = 0.3
+map_eval_every = 20
+hybrid_every = 30
+alphas = [0.0]
+noise_scenes = []
+figure_frames = [60]
+bootstrap_resamples = 200
+"#;
+
+/// A model set of the bundled networks whose pair uses the hybrid fit
+/// `fit`, with its pooling replaced by `pooling` when given.
+fn set_with_fit(dir: &Path, name: &str, fit: &Path, pooling: Option<Value>) -> String {
+    let pairs =
+        "[[pair]]\nname = \"b\"\nview = \"view.vmnet\"\nmap = \"map.vmnet\"\nmatched = false\nhybrid = \"fit.json\"\n";
+    let set = bad_set(dir, name, pairs);
+    let mut record = json(fit);
+    if let Some(p) = pooling {
+        record["pooling"] = p;
+    }
+    std::fs::write(Path::new(&set).join("fit.json"), record.to_string()).unwrap();
+    set
+}
+
+/// The final scores of a scene result's curve `method`.
+fn final_scores(scene: &Value, method: &str) -> Value {
+    scene[method].as_array().unwrap().last().unwrap().clone()
+}
+
+#[test]
+fn the_hybrid_is_fitted_on_validation_only_and_its_limits_are_the_two_methods() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = write_config(dir.path(), "val.toml", TINY_VAL);
+    let val = dir.path().join("val");
+    ok(&bench(&config, &val, &[]));
+    assert!(val.join("scenes/000001/hybrid_features.npy").is_file());
+    // The fit reads the validation run only, names it, and reproduces.
+    let fit = dir.path().join("fit.json");
+    let fit_again = dir.path().join("again.json");
+    for out in [&fit, &fit_again] {
+        let o = viewmap(&[
+            "fit-hybrid",
+            "--bench",
+            val.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        ok(&o);
+    }
+    assert_eq!(std::fs::read(&fit).unwrap(), std::fs::read(&fit_again).unwrap());
+    let record = json(&fit);
+    assert_eq!(record["fitted_on"]["split"], "val");
+    assert_eq!(record["fitted_on"]["scenes"], serde_json::json!([0, 1]));
+    let v = &record["validation"];
+    assert!(
+        v["miou"].as_f64().unwrap() >= v["view_miou"].as_f64().unwrap().max(v["map_miou"].as_f64().unwrap()) - 1e-12,
+        "the grid holds view-only (ratio 0) and map-only: {v}"
+    );
+    // A test-split run is refused.
+    let test_run = dir.path().join("test-run");
+    let test_config = write_config(dir.path(), "test.toml", TINY);
+    ok(&bench(&test_config, &test_run, &[]));
+    let o = viewmap(&[
+        "fit-hybrid",
+        "--bench",
+        test_run.to_str().unwrap(),
+        "--out",
+        "/dev/null",
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("validation scenes only"));
+
+    // With the map weight at 0 the hybrid is view-based, bit for bit.
+    let run = |set: &str, out: &str| {
+        let out = dir.path().join(out);
+        ok(&bench(&config, &out, &["--models", set]));
+        (
+            json(&out.join("results.json")),
+            json(&out.join("scenes/000000/result.json")),
+        )
+    };
+    let no_map = set_with_fit(
+        dir.path(),
+        "no-map",
+        &fit,
+        Some(serde_json::json!({"view_weight": 1.0, "temper": 0.5, "map_weight": 0.0})),
+    );
+    let (r, scene) = run(&no_map, "no-map-run");
+    assert_eq!(r["model_pairs"][0]["hybrid"]["pooling"]["temper"], 0.5);
+    let scores = |s: &Value, m: &str| -> Vec<Value> {
+        s[m].as_array()
+            .unwrap()
+            .iter()
+            .map(|p| p["confusion_all"].clone())
+            .collect()
+    };
+    assert_eq!(scores(&scene, "hybrid"), scores(&scene, "view"));
+    // With the view weight at 0 (every vertex admitted), the last frame's
+    // pass is the map-based tiled labelling of that frame.
+    let map_only = set_with_fit(
+        dir.path(),
+        "map-only",
+        &fit,
+        Some(serde_json::json!({"view_weight": 0.0, "temper": 0.0, "map_weight": 1.0})),
+    );
+    let (_, scene) = run(&map_only, "map-only-run");
+    assert_eq!(
+        final_scores(&scene, "hybrid")["confusion_all"],
+        final_scores(&scene, "map_tiled")["confusion_all"]
+    );
+    let passes = scene["hybrid_passes"].as_array().unwrap();
+    assert_eq!(passes.last().unwrap()["admitted_of_observed"], 1.0);
+    // The fitted weights run as they were fitted.
+    let fitted = set_with_fit(dir.path(), "fitted", &fit, None);
+    let (r, _) = run(&fitted, "fitted-run");
+    assert_eq!(r["model_pairs"][0]["hybrid"]["pooling"], record["pooling"]);
+    // A fit of other networks is refused, naming the file.
+    let mut other = record.clone();
+    other["fitted_on"]["view_sha256"] = "0".repeat(64).into();
+    let other_path = dir.path().join("other.json");
+    std::fs::write(&other_path, other.to_string()).unwrap();
+    let wrong = set_with_fit(dir.path(), "wrong", &other_path, None);
+    let o = bench(&config, &dir.path().join("wrong-run"), &["--models", &wrong]);
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("fit.json") && err.contains("other networks"), "{err}");
+    assert!(!dir.path().join("wrong-run/results.json").exists());
 }

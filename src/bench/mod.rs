@@ -23,6 +23,8 @@
 //! share one folder), then, once every scene is there, the merged
 //! `results.json`, `report.md`, `*.csv`, plots and `figure.png`.
 
+pub mod calibration;
+pub mod hybrid_fit;
 mod noise_lanes;
 pub mod noise_study;
 mod pair_lane;
@@ -44,7 +46,7 @@ pub use protocol::{BenchConfig, BenchSetup, Preset, ViewLabels};
 pub use results::Results;
 pub use runner::SceneResult;
 
-use crate::assets::{AssetLibrary, Split};
+use crate::assets::AssetLibrary;
 use crate::config::Config;
 use crate::dataset::{Shard, sample_dataset_scene};
 use crate::error::{Error, Result};
@@ -196,7 +198,18 @@ fn info_hash(config: &Config, bench: &BenchConfig, pairs: &[pairs::PairInfo]) ->
             )
         })
         .collect();
-    let text = serde_json::to_string(&(config, bench, &models)).expect("serialises");
+    // A fitted hybrid joins the hash only where one is given (earlier
+    // runs keep their hashes).
+    let hybrids: Vec<Option<&str>> = pairs
+        .iter()
+        .map(|p| p.hybrid.as_ref().map(|h| h.sha256.as_str()))
+        .collect();
+    let text = if hybrids.iter().all(Option::is_none) {
+        serde_json::to_string(&(config, bench, &models))
+    } else {
+        serde_json::to_string(&(config, bench, &models, &hybrids))
+    }
+    .expect("serialises");
     crate::checksum::sha256_hex(text.as_bytes())
 }
 
@@ -363,6 +376,7 @@ pub fn run(options: &BenchOptions, backend: &ResolvedBackend) -> Result<BenchOut
             name: &p.entry.name,
             view: &p.view,
             map: &p.map,
+            pooling: p.hybrid.as_ref().map(|h| h.0.pooling),
         })
         .collect();
     let ctx = runner::RunContext {
@@ -426,12 +440,17 @@ fn run_scenes(
     );
     for (k, &(position, index)) in todo.iter().enumerate() {
         progress.set_message(format!("scene {index} ({}/{})", k + 1, todo.len()));
-        let scene = sample_dataset_scene(ctx.config, library, Split::Test, index)?;
+        let scene = sample_dataset_scene(ctx.config, library, ctx.bench.split, index)?;
         let staged = StagedDir::new(&scene_dir(&options.out, index))?;
         let figure = (position == 0).then(|| staged.path().to_path_buf());
         let results = runner::run_scene(ctx, &scene, index, position, figure.as_deref(), &progress)?;
         for (j, result) in results.iter().enumerate() {
             json::write(&staged.path().join(result_file(j, &result.pair)), result)?;
+            if let Some(f) = &result.fit_features {
+                let path = staged.path().join(hybrid_fit::features_file(j, &result.pair));
+                let rows = (f.len() / hybrid_fit::FEATURE_COLUMNS) as u64;
+                crate::io::npy::write_f32(&path, &[rows, hybrid_fit::FEATURE_COLUMNS as u64], f)?;
+            }
         }
         staged.commit()?;
         let last = |c: &[runner::CurvePoint]| c.last().map_or(0.0, |p| p.score.miou_all);

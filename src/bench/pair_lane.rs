@@ -9,12 +9,16 @@
 
 use std::time::Instant;
 
+use super::calibration::{Reliability, SceneCalibration};
+use super::hybrid_fit::fit_features;
 use super::protocol::BenchConfig;
 use super::runner::{
     CurvePoint, HybridPass, MapMethod, PairNetworks, SceneResult, admitted_vertices, fusion_error, hybrid_labels,
     label_map, masked, score, view_labels, view_probs,
 };
+use crate::assets::Split;
 use crate::error::Result;
+use crate::fusion::pooling::pool_map;
 use crate::fusion::{FrameInput, FusionConfig, HeightMapFusion};
 use crate::geometry::Grid;
 use crate::render::Frame;
@@ -58,6 +62,12 @@ pub(super) struct PairLane<'a> {
     /// The latest hybrid pass: map probabilities on admitted vertices.
     hybrid_probs: Option<Vec<f32>>,
     last_map_labels: Option<Vec<u8>>,
+    /// The latest tiled labelling's frame count, labels and probabilities
+    /// (the oracle's map side; a pooled hybrid pass at that frame reuses it).
+    tiled: Option<(u32, Vec<u8>, Vec<f32>)>,
+    /// The last frame's window probabilities when there are no tiles (the
+    /// hybrid fit's map side).
+    final_window: Option<Vec<f32>>,
     /// The qualitative figure's rows (kept when the scene draws one).
     pub figure_rows: Vec<FigureRow>,
 }
@@ -72,6 +82,8 @@ impl<'a> PairLane<'a> {
             compute: Compute::default(),
             hybrid_probs: None,
             last_map_labels: None,
+            tiled: None,
+            final_window: None,
             figure_rows: Vec::new(),
         }
     }
@@ -144,10 +156,17 @@ impl<'a> PairLane<'a> {
             score: score(truth.labels, &labels, observed, truth.away),
             compute_s: (self.compute.reconstruction_ms + self.compute.window_ms) / 1e3,
         });
-        if n == bench.frames {
+        let last = n == bench.frames;
+        if last {
             self.result.table_i_map.add_masked(truth.labels, &labels, observed);
+            self.calibration()
+                .map_window
+                .add_map(&p, &labels, truth.labels, observed);
         }
         self.last_map_labels = Some(labels);
+        if last && !bench.map_tiled {
+            self.final_window = Some(p.clone());
+        }
         if bench.map_tiled {
             let (pt, ms) = label_map(self.nets.map, bench, &self.fusion, MapMethod::Tiled);
             self.result.timings.map_tiled_ms.push(ms);
@@ -158,23 +177,42 @@ impl<'a> PairLane<'a> {
                 score: score(truth.labels, &lt, observed, truth.away),
                 compute_s: (self.compute.reconstruction_ms + self.compute.tiled_ms) / 1e3,
             });
+            if last {
+                let mut tiled = Reliability::default();
+                tiled.add_map(&pt, &lt, truth.labels, observed);
+                self.calibration().map_tiled = Some(tiled);
+            }
+            self.tiled = Some((n, lt, pt));
         }
         p
     }
 
-    /// A hybrid pass: the map network's window probabilities (reused from
-    /// this frame's map-based labelling when there was one; its time still
-    /// counts) on the admitted vertices.
+    /// The scene's reliability bins, started empty at the last frame.
+    fn calibration(&mut self) -> &mut SceneCalibration {
+        self.result.calibration.get_or_insert_with(SceneCalibration::default)
+    }
+
+    /// A hybrid pass. By the admission rule: the map network's window
+    /// probabilities on the admitted vertices. Pooled: its tiled ones (the
+    /// window's without tiles) on every vertex. A labelling of this frame's
+    /// map-based evaluation is reused; its time still counts.
     fn hybrid_pass(&mut self, bench: &BenchConfig, n: u32, window_probs: Option<Vec<f32>>, observed: &[bool]) {
         let t0 = Instant::now();
-        let p = match window_probs {
-            Some(p) => {
-                self.compute.hybrid_extra_ms += self.result.timings.map_window_ms.last().copied().unwrap_or(0.0);
-                p
-            }
-            None => label_map(self.nets.map, bench, &self.fusion, MapMethod::Window).0,
+        let timings = &self.result.timings;
+        let reused_tiles = self.tiled.as_ref().filter(|t| t.0 == n).map(|t| t.2.clone());
+        let (p, reused_ms) = match (self.nets.pooling.is_some() && bench.map_tiled, window_probs) {
+            (true, _) => match reused_tiles {
+                Some(p) => (p, timings.map_tiled_ms.last().copied()),
+                None => (label_map(self.nets.map, bench, &self.fusion, MapMethod::Tiled).0, None),
+            },
+            (false, Some(p)) => (p, timings.map_window_ms.last().copied()),
+            (false, None) => (label_map(self.nets.map, bench, &self.fusion, MapMethod::Window).0, None),
         };
-        let mask = admitted_vertices(&self.fusion, bench);
+        self.compute.hybrid_extra_ms += reused_ms.unwrap_or(0.0);
+        let mask = match self.nets.pooling {
+            Some(_) => observed.to_vec(),
+            None => admitted_vertices(&self.fusion, bench),
+        };
         let admitted = mask.iter().filter(|&&m| m).count();
         let observed_count = observed.iter().filter(|&&o| o).count();
         self.hybrid_probs = Some(masked(&p, &mask));
@@ -197,10 +235,7 @@ impl<'a> PairLane<'a> {
         figure: bool,
     ) -> Result<()> {
         let view = view_labels(&self.fusion);
-        let hybrid = match &self.hybrid_probs {
-            Some(p) => hybrid_labels(&self.fusion, p)?,
-            None => view.clone(),
-        };
+        let (hybrid, pooled_probs) = self.hybrid_now(&view)?;
         self.result.coverage.push((n, self.fusion.observed_fraction()));
         self.result.view.push(CurvePoint {
             frames: n,
@@ -212,6 +247,14 @@ impl<'a> PairLane<'a> {
             score: score(truth.labels, &hybrid, observed, truth.away),
             compute_s: (self.compute.view_ms + self.compute.hybrid_extra_ms) / 1e3,
         });
+        self.score_oracle(n, truth, &view, observed);
+        if n == bench.frames {
+            self.calibrate_view_and_hybrid(truth, &view, &hybrid, pooled_probs, observed)?;
+            if bench.split == Split::Val {
+                let map = self.tiled.as_ref().map(|t| &t.2).or(self.final_window.as_ref());
+                self.result.fit_features = map.map(|m| fit_features(&self.fusion, m, truth.labels));
+            }
+        }
         let figure_frames = bench.figure_frames.iter().map(|&f| f.min(bench.frames));
         if figure && figure_frames.clone().any(|f| f == n) {
             self.figure_rows.push(FigureRow {
@@ -221,6 +264,63 @@ impl<'a> PairLane<'a> {
                 hybrid,
             });
         }
+        Ok(())
+    }
+
+    /// The oracle at `n` frames, where the tiled labelling ran at `n` too:
+    /// per vertex the ground truth where view-based or map-based is right,
+    /// view-based's label where neither is.
+    fn score_oracle(&mut self, n: u32, truth: &Truth, view: &[u8], observed: &[bool]) {
+        let Some((_, tiled, _)) = self.tiled.as_ref().filter(|t| t.0 == n) else {
+            return;
+        };
+        let oracle: Vec<u8> = view
+            .iter()
+            .zip(tiled)
+            .zip(truth.labels)
+            .map(|((&v, &t), &g)| if v != g && t == g { t } else { v })
+            .collect();
+        self.result.oracle.push(CurvePoint {
+            frames: n,
+            score: score(truth.labels, &oracle, observed, truth.away),
+            compute_s: (self.compute.view_ms + self.compute.tiled_ms) / 1e3,
+        });
+    }
+
+    /// The hybrid's labels now, and its probabilities where pooled: the
+    /// latest pass fused (admission rule) or pooled; view-based before any.
+    fn hybrid_now(&self, view: &[u8]) -> Result<(Vec<u8>, Option<Vec<f32>>)> {
+        Ok(match (&self.hybrid_probs, &self.nets.pooling) {
+            (None, _) => (view.to_vec(), None),
+            (Some(p), None) => (hybrid_labels(&self.fusion, p)?, None),
+            (Some(p), Some(pooling)) => {
+                let (labels, probs) = pool_map(&self.fusion, p, pooling);
+                (labels, Some(probs))
+            }
+        })
+    }
+
+    /// Reliability bins of the view-based posterior and the hybrid's on the final map.
+    fn calibrate_view_and_hybrid(
+        &mut self,
+        truth: &Truth,
+        view: &[u8],
+        hybrid: &[u8],
+        pooled_probs: Option<Vec<f32>>,
+        observed: &[bool],
+    ) -> Result<()> {
+        let view_probs = self.fusion.probabilities();
+        let hybrid_probs = match (pooled_probs, &self.hybrid_probs) {
+            (Some(q), _) => q,
+            (None, Some(p)) => self
+                .fusion
+                .probabilities_with_vertex_probabilities(p)
+                .map_err(fusion_error)?,
+            (None, None) => view_probs.clone(),
+        };
+        let c = self.calibration();
+        c.view.add_map(&view_probs, view, truth.labels, observed);
+        c.hybrid.add_map(&hybrid_probs, hybrid, truth.labels, observed);
         Ok(())
     }
 }

@@ -11,15 +11,18 @@
 //! view = "view-1.vmnet"
 //! map = "map-1.vmnet"
 //! matched = true
+//! hybrid = "hybrid-1.json"   # optional: the hybrid's pooling, fitted on validation
 //! ```
 
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use super::hybrid_fit::{HybridFit, load_fit};
 use crate::assets::Split;
 use crate::checksum::sha256_hex;
 use crate::error::{Error, Result};
+use crate::fusion::pooling::Pooling;
 use crate::io::{IoError, read_file};
 use crate::scene::DepthSensor;
 use crate::segnet::{Model, Task};
@@ -46,6 +49,11 @@ pub struct PairEntry {
     pub map: PathBuf,
     /// Trained by one recipe with one budget (false: unequal budgets).
     pub matched: bool,
+    /// The hybrid's pooling fitted on validation (`viewmap fit-hybrid`),
+    /// relative to the set's folder; without it the hybrid admits map
+    /// passes by the `[bench] hybrid_*` rule.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hybrid: Option<PathBuf>,
 }
 
 /// A loaded pair: its entry, both networks, and their paths and hashes.
@@ -65,6 +73,8 @@ pub struct ModelPair {
     pub view_sha256: String,
     /// SHA-256 of the map network's file.
     pub map_sha256: String,
+    /// The hybrid's fit, with its path and SHA-256.
+    pub hybrid: Option<(HybridFit, PathBuf, String)>,
 }
 
 /// A network's training budget and provenance, side by side with its
@@ -119,6 +129,22 @@ pub struct PairInfo {
     pub view: NetworkEntry,
     /// The map network.
     pub map: NetworkEntry,
+    /// The hybrid's fitted pooling (None: the admission rule).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hybrid: Option<HybridInfo>,
+}
+
+/// A pair's hybrid fit as bench.json and results.json record it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HybridInfo {
+    /// Its path, as [`recorded_path`] gives it.
+    pub path: String,
+    /// SHA-256 of its file.
+    pub sha256: String,
+    /// Its weights.
+    pub pooling: Pooling,
+    /// The validation scenes it was fitted on.
+    pub fitted_on_scenes: Vec<u32>,
 }
 
 /// A path as results record it: relative to the project root when it lies
@@ -142,6 +168,12 @@ impl ModelPair {
             matched: self.entry.matched,
             view: entry(&self.view_path, &self.view_sha256, &self.view),
             map: entry(&self.map_path, &self.map_sha256, &self.map),
+            hybrid: self.hybrid.as_ref().map(|(fit, path, sha256)| HybridInfo {
+                path: recorded_path(path),
+                sha256: sha256.clone(),
+                pooling: fit.pooling,
+                fitted_on_scenes: fit.fitted_on.scenes.clone(),
+            }),
         }
     }
 }
@@ -199,6 +231,7 @@ pub fn single_pair(view_path: &Path, map_path: &Path, bundled: bool) -> Result<M
             view: view_path.to_path_buf(),
             map: map_path.to_path_buf(),
             matched: false,
+            hybrid: None,
         },
         view_sha256: hash(view_path)?,
         map_sha256: hash(map_path)?,
@@ -206,6 +239,7 @@ pub fn single_pair(view_path: &Path, map_path: &Path, bundled: bool) -> Result<M
         map,
         view_path: view_path.to_path_buf(),
         map_path: map_path.to_path_buf(),
+        hybrid: None,
     })
 }
 
@@ -218,7 +252,10 @@ fn check_entry(entry: &PairEntry, before: &[PairEntry]) -> std::result::Result<(
     if before.iter().any(|b| b.name == entry.name) {
         return Err("the name is used twice".into());
     }
-    for (slot, p) in [("view", &entry.view), ("map", &entry.map)] {
+    for (slot, p) in [("view", &entry.view), ("map", &entry.map)]
+        .into_iter()
+        .chain(entry.hybrid.as_ref().map(|h| ("hybrid", h)))
+    {
         if p.is_absolute() {
             return Err(format!(
                 "{slot} = \"{}\" is absolute; paths are relative to the folder of pairs.toml",
@@ -238,7 +275,16 @@ fn load_pair(dir: &Path, entry: PairEntry) -> Result<ModelPair> {
     };
     let (view, view_sha256) = load(&view_path, Task::View)?;
     let (map, map_sha256) = load(&map_path, Task::Map)?;
+    let hybrid = match &entry.hybrid {
+        Some(h) => {
+            let path = dir.join(h);
+            let fit = load_fit(&path, &view_sha256, &map_sha256)?;
+            Some((fit, path.clone(), sha256_hex(&read_file(&path)?)))
+        }
+        None => None,
+    };
     Ok(ModelPair {
+        hybrid,
         entry,
         view,
         map,

@@ -11,6 +11,7 @@ use plotters::coord::types::RangedCoordf64;
 use plotters::coord::{CoordTranslate, Shift};
 use plotters::prelude::*;
 
+use super::calibration::{CalibrationEce, Reliability};
 use super::results::{CurveMean, MethodResult, Methods, NoiseStudy, Results};
 use super::runner::{CurvePoint, SceneResult};
 use crate::error::{Error, Result};
@@ -75,6 +76,13 @@ const HYBRID_STYLE: Style = Style {
     marker: Marker::Cross,
 };
 
+const ORACLE_STYLE: Style = Style {
+    color: RGBColor(90, 90, 90),
+    width: 1,
+    dash: Some((3, 4)),
+    marker: Marker::Circle,
+};
+
 /// A method's result among a pair's methods.
 type Pick = fn(&Methods) -> Option<&MethodResult>;
 
@@ -105,6 +113,15 @@ fn methods(r: &Results) -> Vec<PlotMethod<'_>> {
         ));
     }
     v.push(("hybrid", HYBRID_STYLE, |s| &s.hybrid, &m.hybrid, |m| Some(&m.hybrid)));
+    if let Some(o) = &m.oracle {
+        v.push((
+            "oracle (upper bound)",
+            ORACLE_STYLE,
+            |s| &s.oracle,
+            o,
+            |m| m.oracle.as_ref(),
+        ));
+    }
     v
 }
 
@@ -477,6 +494,72 @@ fn heatmap<DB: DrawingBackend>(
     Ok(())
 }
 
+/// Reliability diagrams, one panel per method: per bin of the top-class
+/// probability the share labelled right (bars) and the bin's mean
+/// probability against it (dots; on the diagonal a method is calibrated).
+fn reliability<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    c: &CalibrationEce,
+) -> std::result::Result<(), String> {
+    root.fill(&WHITE).map_err(s)?;
+    let r = &c.reliability;
+    let panels: Vec<(&str, Style, &Reliability, Option<f64>)> = [
+        ("view-based", VIEW_STYLE, Some(&r.view), c.view),
+        ("map-based (window)", WINDOW_STYLE, Some(&r.map_window), c.map_window),
+        ("map-based (tiled)", TILED_STYLE, r.map_tiled.as_ref(), c.map_tiled),
+        ("hybrid", HYBRID_STYLE, Some(&r.hybrid), c.hybrid),
+    ]
+    .into_iter()
+    .filter_map(|(name, style, bins, ece)| Some((name, style, bins?, ece)))
+    .collect();
+    let root = root
+        .titled(
+            "Reliability on the final maps: observed vertices pooled over scenes",
+            ("sans-serif", 22),
+        )
+        .map_err(s)?;
+    for (area, (name, style, bins, ece)) in root.split_evenly((2, 2)).iter().zip(panels) {
+        let ece = ece.map_or("–".to_string(), |e| format!("{e:.4}"));
+        let mut chart = ChartBuilder::on(area)
+            .caption(format!("{name}: ECE {ece}"), ("sans-serif", 17))
+            .margin(8)
+            .x_label_area_size(36)
+            .y_label_area_size(48)
+            .build_cartesian_2d(0f64..1f64, 0f64..1f64)
+            .map_err(s)?;
+        chart
+            .configure_mesh()
+            .x_desc("top-class probability")
+            .y_desc("share labelled right")
+            .label_style(("sans-serif", 13))
+            .draw()
+            .map_err(s)?;
+        let bins = bins.bins();
+        chart
+            .draw_series(bins.iter().filter_map(|b| {
+                let a = b.accuracy?;
+                Some(Rectangle::new(
+                    [(b.range[0], 0.0), (b.range[1], a)],
+                    style.color.mix(0.5).filled(),
+                ))
+            }))
+            .map_err(s)?;
+        chart
+            .draw_series(LineSeries::new(
+                [(0.0, 0.0), (1.0, 1.0)],
+                BLACK.mix(0.5).stroke_width(1),
+            ))
+            .map_err(s)?;
+        chart
+            .draw_series(
+                bins.iter()
+                    .filter_map(|b| Some(Circle::new((b.confidence?, b.accuracy?), 4, BLACK.filled()))),
+            )
+            .map_err(s)?;
+    }
+    Ok(())
+}
+
 /// A contact sheet with its columns titled and its rows named (the
 /// bench's figure.png): white margins above and to the left of `sheet`,
 /// whose tiles are `columns.len()` wide and `rows.len()` high.
@@ -513,6 +596,9 @@ pub fn titled_sheet(sheet: &image::RgbImage, columns: &[&str], rows: &[String]) 
 pub fn write_plots(dir: &Path, r: &Results, scenes: &[SceneResult]) -> Result<()> {
     plot_both!(dir, "miou_vs_frames", |root| curves(&root, r, scenes, false));
     plot_both!(dir, "miou_vs_time", |root| curves(&root, r, scenes, true));
+    if let Some(c) = &r.calibration_ece {
+        plot_both!(dir, "reliability", |root| reliability(&root, c));
+    }
     if let Some(noise) = &r.noise {
         plot_both!(dir, "noise_pose", |root| sweep(&root, noise, true));
         plot_both!(dir, "noise_depth", |root| sweep(&root, noise, false));

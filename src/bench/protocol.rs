@@ -7,7 +7,9 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use crate::assets::Split;
 use crate::config::{Config, ConfigError};
+use crate::dataset::scene_count;
 use crate::scene::DepthSensor;
 use crate::settings::is_default;
 
@@ -39,7 +41,11 @@ pub enum Preset {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BenchConfig {
-    /// Test-split scene indices; empty: every test scene of the config.
+    /// The split whose scenes run: `test` (the final answer), or `val` to
+    /// fit and choose on (an analysis fitted on the bench never reads test).
+    #[serde(default = "test_split", skip_serializing_if = "is_test_split")]
+    pub split: Split,
+    /// Scene indices in `split`; empty: every scene of the split.
     pub scenes: Vec<u32>,
     /// Frames of each scene's evaluation trajectory.
     pub frames: u32,
@@ -100,11 +106,21 @@ pub struct BenchConfig {
     pub figure_frames: Vec<u32>,
 }
 
+fn test_split() -> Split {
+    Split::Test
+}
+
+/// Test, the default, is left out of written configs (their bytes predate the key).
+fn is_test_split(split: &Split) -> bool {
+    *split == Split::Test
+}
+
 impl BenchConfig {
     /// The protocol of a preset.
     pub fn preset(preset: Preset) -> BenchConfig {
         match preset {
             Preset::Quick => BenchConfig {
+                split: Split::Test,
                 scenes: vec![0, 1],
                 frames: 650,
                 view_spp: 4,
@@ -154,17 +170,23 @@ impl BenchConfig {
             key: format!("bench.{key}"),
             message,
         };
-        let test_scenes = config.dataset.scenes.test;
+        if self.split == Split::Train {
+            return Err(fail(
+                "split",
+                "must be \"test\" or \"val\" (the networks were trained on \"train\")".into(),
+            ));
+        }
+        let (split, available) = (self.split.name(), scene_count(config, self.split));
         for &s in &self.scenes {
-            if s >= test_scenes {
+            if s >= available {
                 return Err(fail(
                     "scenes",
-                    format!("scene {s} is not in the test split ({test_scenes} scenes)"),
+                    format!("scene {s} is not in the {split} split ({available} scenes)"),
                 ));
             }
         }
         if self.scene_list(config).is_empty() {
-            return Err(fail("scenes", "no test scene to run".into()));
+            return Err(fail("scenes", format!("no {split} scene to run")));
         }
         for (key, v) in [
             ("frames", self.frames),
@@ -253,10 +275,10 @@ impl BenchConfig {
         Ok(())
     }
 
-    /// The test-scene indices to run, in order.
+    /// The indices of the scenes to run (in `split`), in order.
     pub fn scene_list(&self, config: &Config) -> Vec<u32> {
         if self.scenes.is_empty() {
-            (0..config.dataset.scenes.test).collect()
+            (0..scene_count(config, self.split)).collect()
         } else {
             self.scenes.clone()
         }
@@ -394,6 +416,28 @@ mod tests {
         assert_eq!(s.bench.keyframe_every, 10);
         assert_eq!(s.config.render.heightmap_resolution, 257);
         assert_eq!(s.config.render.view_spp, 4, "dataset.toml's other keys stay");
+    }
+
+    /// `split = "val"` runs validation scenes (dataset.toml has 120), and
+    /// a written config keeps today's bytes for the test split.
+    #[test]
+    fn the_validation_split_is_indexed_by_its_own_count() {
+        let val = |scenes: &str| {
+            BenchSetup::from_toml(Preset::Quick, &format!("[bench]\nsplit = \"val\"\n{scenes}"), "f.toml")
+        };
+        let s = val("scenes = []\nnoise_scenes = []\n").unwrap();
+        assert_eq!((s.bench.split, s.bench.scene_list(&s.config).len()), (Split::Val, 120));
+        assert!(val("scenes = [119]\n").is_ok(), "scene 119 of 120 val scenes");
+        let e = val("scenes = [120]\n").unwrap_err().to_string();
+        assert!(
+            e.contains("bench.scenes") && e.contains("val split (120 scenes)"),
+            "{e}"
+        );
+        let e = BenchSetup::from_toml(Preset::Quick, "[bench]\nsplit = \"train\"\n", "f.toml").unwrap_err();
+        assert!(e.to_string().contains("bench.split"), "{e}");
+        let quick = toml::to_string(&BenchConfig::preset(Preset::Quick)).unwrap();
+        assert!(!quick.contains("split"), "{quick}");
+        assert!(toml::to_string(&s.bench).unwrap().contains("split = \"val\""));
     }
 
     #[test]

@@ -309,8 +309,12 @@ pub fn markdown(r: &Results) -> String {
     let _ = writeln!(s, "# viewmap bench: view-based vs map-based semantic labelling\n");
     let _ = writeln!(
         s,
-        "{} test scenes x {} frames; a view-network pass every {} frame(s) ({:?}); map-based labelling every {} frames from {:.0} % observed; hybrid pass every {} frames. Fractions, 3 decimals; intervals are 95 % bootstrap intervals over {} ({} resamples). Machine: {} ({} threads, {} rendering). Wall time {:.0} s.\n",
+        "{} {} scenes x {} frames; a view-network pass every {} frame(s) ({:?}); map-based labelling every {} frames from {:.0} % observed; hybrid pass every {} frames. Fractions, 3 decimals; intervals are 95 % bootstrap intervals over {} ({} resamples). Machine: {} ({} threads, {} rendering). Wall time {:.0} s.\n",
         r.scenes.len(),
+        match b.split {
+            Split::Val => "validation",
+            _ => "test",
+        },
         b.frames,
         b.keyframe_every,
         b.view_labels,
@@ -343,6 +347,11 @@ pub fn markdown(r: &Results) -> String {
     .into_iter()
     .chain(m.map_tiled.as_ref().map(|t| ("map-based (tiled, exact)", t, None)))
     .chain([("hybrid", &m.hybrid, None)])
+    .chain(
+        m.oracle
+            .as_ref()
+            .map(|o| ("oracle (upper bound: view or tiled, whichever is right)", o, None)),
+    )
     .collect();
     for (name, x, seed) in rows {
         let _ = writeln!(
@@ -384,6 +393,8 @@ pub fn markdown(r: &Results) -> String {
     for p in &r.hybrid_admitted {
         let _ = writeln!(s, "| {} | {} {} | {} |", p.frames, f3(p.mean), ci(p.ci), p.n);
     }
+    headroom_section(&mut s, r);
+    calibration_section(&mut s, r);
     let _ = writeln!(s, "\n## Table I: networks on the test split\n");
     let _ = writeln!(
         s,
@@ -530,6 +541,59 @@ pub fn markdown(r: &Results) -> String {
 
 /// Each pair's final mIoU and its own paired difference (over its scenes),
 /// when the run has several pairs.
+/// The hybrid against the better single method and the oracle's headroom.
+fn headroom_section(s: &mut String, r: &Results) {
+    let (Some(hybrid), Some(oracle)) = (
+        r.differences.iter().find(|d| d.name == "hybrid - best single"),
+        r.differences.iter().find(|d| d.name == "oracle - best single"),
+    ) else {
+        return;
+    };
+    let share = if oracle.estimate.mean > 0.0 {
+        format!(
+            "{:.1} % of the oracle's headroom",
+            100.0 * hybrid.estimate.mean / oracle.estimate.mean
+        )
+    } else {
+        "no headroom to take (the oracle is not ahead)".to_string()
+    };
+    let _ = writeln!(
+        s,
+        "\nAgainst the better single method of each pair (view-based or map-based tiled, by its mean over the scenes): hybrid {}, oracle {}; the hybrid takes {share}. The oracle picks per vertex whichever of the two is right, the bound of any per-vertex choice between them.",
+        est(&hybrid.estimate),
+        est(&oracle.estimate)
+    );
+}
+
+/// Each method's expected calibration error on the final maps.
+fn calibration_section(s: &mut String, r: &Results) {
+    let Some(c) = &r.calibration_ece else {
+        return;
+    };
+    let _ = writeln!(
+        s,
+        "\n## Calibration\n\nExpected calibration error of each method's probabilities on the final maps: {} equal-width bins on the top-class probability, observed vertices, pooled over the scenes (and the per-scene mean with its interval). 0 is calibrated; the view-based posterior multiplies frames that see nearly the same image as if they were independent.\n",
+        c.bins
+    );
+    let _ = writeln!(
+        s,
+        "| method | ECE, pooled | ECE, mean over scenes [95 % CI] |\n|---|---|---|"
+    );
+    let p = &c.per_scene;
+    let rows = [
+        ("view-based", c.view, Some(&p.view)),
+        ("map-based (sliding window)", c.map_window, Some(&p.map_window)),
+        ("map-based (tiled, exact)", c.map_tiled, p.map_tiled.as_ref()),
+        ("hybrid", c.hybrid, Some(&p.hybrid)),
+    ];
+    for (name, pooled, scene) in rows {
+        if let (Some(pooled), Some(scene)) = (pooled, scene) {
+            let _ = writeln!(s, "| {name} | {} | {} |", f3(pooled), est(scene));
+        }
+    }
+    let _ = writeln!(s, "\n![Reliability diagrams](reliability.png)");
+}
+
 fn pairs_table(s: &mut String, r: &Results) {
     if r.model_pairs.len() < 2 {
         return;

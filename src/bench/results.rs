@@ -7,6 +7,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use super::calibration::{CalibrationEce, calibration_over};
 use super::noise_study::noise_study;
 pub use super::noise_study::{NoiseCell, NoiseStudy, Robustness, SensorRow};
 use super::pairs::PairInfo;
@@ -134,6 +135,10 @@ pub struct Methods {
     pub map_tiled: Option<MethodResult>,
     /// The hybrid.
     pub hybrid: MethodResult,
+    /// The oracle: per vertex whichever of view-based and map-based
+    /// (tiled) is right (an upper bound; when the protocol runs tiles).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub oracle: Option<MethodResult>,
 }
 
 /// One network's row of Table I.
@@ -223,6 +228,9 @@ pub struct PairResult {
     pub methods: Methods,
     /// Its paired differences (intervals over scenes).
     pub differences: Vec<Difference>,
+    /// Its methods' calibration on the final maps.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration_ece: Option<CalibrationEce>,
     /// Its Table I.
     pub table_i: Vec<TableIRow>,
 }
@@ -265,6 +273,10 @@ pub struct Results {
     pub methods: Methods,
     /// Paired differences between methods, likewise.
     pub differences: Vec<Difference>,
+    /// The methods' calibration on the final maps, likewise (None for
+    /// results measured before it was).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration_ece: Option<CalibrationEce>,
     /// Mean over scenes of the hybrid passes' admitted fraction (of all
     /// vertices), first pair.
     pub hybrid_admitted: Vec<CurveMean>,
@@ -475,13 +487,45 @@ fn methods_and_differences(runs: &[&[SceneResult]], bench: &BenchConfig) -> (Met
         ("view", &v)
     };
     differences.push(diff(&format!("hybrid - {best_name}"), &h, best, 14));
+    let best_single = best_single_per_pair(
+        &v,
+        &finals(&last(if bench.map_tiled {
+            |s| &s.map_tiled
+        } else {
+            |s| &s.map_window
+        })),
+    );
+    differences.push(diff("hybrid - best single", &h, &best_single, 16));
+    let has_oracle = runs.iter().flat_map(|r| r.iter()).all(|s| !s.oracle.is_empty());
+    let oracle = has_oracle.then(|| {
+        differences.push(diff(
+            "oracle - best single",
+            &finals(&last(|s| &s.oracle)),
+            &best_single,
+            17,
+        ));
+        method_result(runs, bench, |s| &s.oracle)
+    });
     let methods = Methods {
         view,
         map_window,
         map_tiled,
         hybrid,
+        oracle,
     };
     (methods, differences)
+}
+
+/// Per pair, the per-scene finals of whichever of view-based (`view`) and
+/// map-based (`map`) has the higher mean over that pair's scenes.
+fn best_single_per_pair(view: &[Vec<f64>], map: &[Vec<f64>]) -> Vec<Vec<f64>> {
+    view.iter()
+        .zip(map)
+        .map(|(v, m)| {
+            let better = if mean(m) > mean(v) { m } else { v };
+            better.clone()
+        })
+        .collect()
 }
 
 /// Per-scene finals: the mean over the pairs in `runs`.
@@ -630,6 +674,7 @@ pub fn combine(runs: &[PairRun], config: &Config, bench: &BenchConfig, machine: 
                 info: r.info.clone(),
                 methods,
                 differences,
+                calibration_ece: calibration_over(&[&r.scenes[..]], |v, tag| estimate_over_pairs(v, bench, tag)),
                 table_i: r.table_i.clone().unwrap_or_else(|| table_i_of(&r.scenes)),
             }
         })
@@ -653,6 +698,7 @@ pub fn combine(runs: &[PairRun], config: &Config, bench: &BenchConfig, machine: 
             .collect(),
         methods,
         differences,
+        calibration_ece: calibration_over(&top, |v, tag| estimate_over_pairs(v, bench, tag)),
         hybrid_admitted: hybrid_admitted(first, bench),
         alpha: alpha_rows(first, bench),
         noise: noise_study(first, bench),
@@ -695,7 +741,10 @@ pub fn write_csvs(dir: &Path, r: &Results) -> Result<()> {
     if let Some(t) = &m.map_tiled {
         curves.push(("map_tiled", t));
     }
-    for (name, method) in curves {
+    if let Some(o) = &m.oracle {
+        curves.push(("oracle", o));
+    }
+    for (name, method) in curves.iter().copied() {
         write_csv(
             &dir.join(format!("curve_{name}.csv")),
             "frames,mean_miou,ci_lo,ci_hi,n,compute_s",
@@ -710,20 +759,17 @@ pub fn write_csvs(dir: &Path, r: &Results) -> Result<()> {
     write_csv(
         &dir.join("final.csv"),
         "method,final_miou,ci_lo,ci_hi,pooled_miou,observed_miou,interior_miou",
-        [("view", &m.view), ("map_window", &m.map_window), ("hybrid", &m.hybrid)]
-            .into_iter()
-            .chain(m.map_tiled.as_ref().map(|t| ("map_tiled", t)))
-            .map(|(n, x)| {
-                format!(
-                    "{n},{},{},{},{},{},{}",
-                    x.final_miou,
-                    x.final_miou_ci[0],
-                    x.final_miou_ci[1],
-                    x.final_miou_pooled,
-                    x.final_miou_observed.mean,
-                    x.final_miou_interior.mean
-                )
-            }),
+        curves.into_iter().map(|(n, x)| {
+            format!(
+                "{n},{},{},{},{},{},{}",
+                x.final_miou,
+                x.final_miou_ci[0],
+                x.final_miou_ci[1],
+                x.final_miou_pooled,
+                x.final_miou_observed.mean,
+                x.final_miou_interior.mean
+            )
+        }),
     )?;
     write_csv(
         &dir.join("scenes.csv"),
@@ -894,6 +940,9 @@ mod tests {
             map_tiled: vec![point(100, map)],
             hybrid: vec![point(50, view - 0.1), point(100, hybrid)],
             hybrid_passes: Vec::new(),
+            oracle: Vec::new(),
+            calibration: None,
+            fit_features: None,
             table_i_view: Confusion::default(),
             table_i_map: Confusion::default(),
             alpha: Vec::new(),
@@ -964,6 +1013,7 @@ mod tests {
             matched,
             view: net(),
             map: net(),
+            hybrid: None,
         }
     }
 
@@ -1030,6 +1080,33 @@ mod tests {
         let r = combine(&runs[..1], &Config::default(), &test_bench(Vec::new()), test_machine());
         assert_eq!(r.methods_over, ["bundled"]);
         assert_eq!(r.differences[0].interval_over, IntervalOver::Scenes);
+    }
+
+    /// "hybrid - best single" pairs each pair's hybrid with that pair's
+    /// better method (m1: view-based, m2: map-based), the oracle likewise.
+    #[test]
+    fn the_best_single_method_is_chosen_per_pair() {
+        let mut runs = pair_runs(&[
+            ("m1", true, &[0.80, 0.90], &[0.70, 0.70]),
+            ("m2", true, &[0.60, 0.60], &[0.80, 0.90]),
+        ]);
+        let finals = [([0.85, 0.90], [0.90, 0.95]), ([0.85, 0.85], [0.90, 0.95])];
+        for (run, (hybrid, oracle)) in runs.iter_mut().zip(finals) {
+            for (sc, (h, o)) in run.scenes.iter_mut().zip(hybrid.iter().zip(oracle)) {
+                *sc.hybrid.last_mut().unwrap() = point(100, *h);
+                sc.oracle = vec![point(100, o)];
+            }
+        }
+        let r = combine(&runs, &Config::default(), &test_bench(Vec::new()), test_machine());
+        let d = |r: &[Difference], name: &str| r.iter().find(|d| d.name == name).unwrap().estimate;
+        // m1: +0.05, 0.00 against view; m2: +0.05, -0.05 against map.
+        let hybrid = d(&r.differences, "hybrid - best single");
+        assert!((hybrid.mean - 0.05 / 4.0).abs() < 1e-12, "{hybrid:?}");
+        assert_eq!(hybrid.n, 4);
+        assert!((d(&r.differences, "oracle - best single").mean - 0.075).abs() < 1e-12);
+        assert!(d(&r.model_pairs[1].differences, "hybrid - best single").mean.abs() < 1e-12);
+        let oracle = r.methods.oracle.as_ref().expect("every scene has an oracle");
+        assert!((oracle.final_miou - 0.925).abs() < 1e-12);
     }
 
     /// A pair trained on a sensor's depth gets its own sensor row after the

@@ -29,6 +29,7 @@ use std::time::Instant;
 use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 
+use super::calibration::SceneCalibration;
 use super::noise_lanes::NoiseLanes;
 use super::pair_lane::{FigureRow, PairLane, Truth};
 use super::protocol::{BenchConfig, ViewLabels};
@@ -36,6 +37,7 @@ use crate::classes::{NO_LABEL, NUM_CLASSES, class_color};
 use crate::config::Config;
 use crate::dataset::fused::{TRAJECTORY_VIEW_BASE, one_hot};
 use crate::error::{Error, Result};
+use crate::fusion::pooling::Pooling;
 use crate::fusion::{FrameInput, HeightMapFusion, LabelLayer};
 use crate::geometry::{Grid, Intrinsics, Pose};
 use crate::io::{preview, write_atomic};
@@ -216,6 +218,18 @@ pub struct SceneResult {
     pub hybrid: Vec<CurvePoint>,
     /// The hybrid's map passes.
     pub hybrid_passes: Vec<HybridPass>,
+    /// The oracle's scores: per vertex whichever of view-based and
+    /// map-based (tiled) is right, at the frames where both are scored (an
+    /// upper bound of any per-vertex choice between the two).
+    #[serde(default)]
+    pub oracle: Vec<CurvePoint>,
+    /// Reliability bins of each method's probabilities on the final map.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<SceneCalibration>,
+    /// The hybrid fit's features of the final map (validation runs only;
+    /// written beside the result as an npy file, not into it).
+    #[serde(skip)]
+    pub fit_features: Option<Vec<f32>>,
     /// Table I: view network on the keyframes vs their rendered labels.
     pub table_i_view: Confusion,
     /// Table I: map network's final window labelling vs truth, observed vertices.
@@ -238,6 +252,8 @@ pub struct PairNetworks<'a> {
     pub view: &'a Model,
     /// The map network.
     pub map: &'a Model,
+    /// The hybrid's fitted pooling (None: the admission rule).
+    pub pooling: Option<Pooling>,
 }
 
 /// What every scene of a run shares.
@@ -428,6 +444,9 @@ fn empty_result(scene: &Scene, bench: &BenchConfig, pair: &str, index: u32, posi
         map_tiled: Vec::new(),
         hybrid: Vec::new(),
         hybrid_passes: Vec::new(),
+        oracle: Vec::new(),
+        calibration: None,
+        fit_features: None,
         table_i_view: Confusion::default(),
         table_i_map: Confusion::default(),
         alpha: Vec::new(),

@@ -6,6 +6,7 @@
 mod bench;
 mod calibrate;
 mod evaluate;
+mod fit_hybrid;
 mod fuse;
 mod generate;
 mod index;
@@ -57,6 +58,8 @@ pub enum Command {
     SensorProfile(sensor_profile::SensorProfileArgs),
     /// Print the GPU adapters found, the backend `--backend auto` would use, and the bundled models.
     Info(info::InfoArgs),
+    /// Fit the hybrid's pooling of view-based and map-based evidence on a validation bench run (`[bench] split = "val"`); name the fit in a model set's pairs.toml.
+    FitHybrid(fit_hybrid::FitHybridArgs),
     /// Record in a model file which splits fed a choice a person made, and what it was (shown by `info --model`).
     Note(note::NoteArgs),
     /// Print the embedded example configuration (all defaults, documented).
@@ -78,6 +81,7 @@ impl Command {
             Command::Calibrate(args) => calibrate::run(args),
             Command::SensorProfile(args) => sensor_profile::run(args),
             Command::Note(args) => note::run(args),
+            Command::FitHybrid(args) => fit_hybrid::run(args),
             Command::Info(args) => info::run(args),
             Command::ExampleConfig => {
                 print!("{EXAMPLE_TOML}");

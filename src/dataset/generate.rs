@@ -114,7 +114,8 @@ pub fn scene_name(split: Split, index: u32) -> String {
     format!("{}/{index:06}", split.name())
 }
 
-fn scene_count(config: &Config, split: Split) -> u32 {
+/// Scenes of `split` in the config.
+pub fn scene_count(config: &Config, split: Split) -> u32 {
     let s = &config.dataset.scenes;
     match split {
         Split::Train => s.train,

@@ -27,7 +27,7 @@ pub mod tum_export;
 
 pub use generate::{
     CONFIG_FILE, DATASET_FILE, DatasetInfo, GenerateOptions, GenerateSummary, IndexReport, config_hash, generate,
-    index, peak_memory_mb, sample_dataset_scene, scene_name, scene_seed,
+    index, peak_memory_mb, sample_dataset_scene, scene_count, scene_name, scene_seed,
 };
 pub use scene_render::{
     CoverageFile, RenderOptions, RenderReport, load_scene, render_scene_folder, trajectory_coverage,

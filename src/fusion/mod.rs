@@ -39,6 +39,7 @@ mod config;
 mod correspondence;
 mod height;
 pub mod noise;
+pub mod pooling;
 pub mod semantic;
 
 use rayon::prelude::*;
@@ -314,25 +315,52 @@ impl HeightMapFusion {
         if probabilities.len() != n * NUM_CLASSES {
             return Err(FusionError::VertexProbabilities);
         }
-        let alpha = self.config.alpha as f32;
         Ok(self
             .states
             .par_iter()
-            .zip(self.posterior.states.par_iter())
             .enumerate()
-            .map(|(v, (s, label))| {
+            .map(|(v, s)| {
                 if !s.observed() {
                     return NO_LABEL;
                 }
-                let mut lp = label.log_post;
-                let m: [f32; NUM_CLASSES] = std::array::from_fn(|c| probabilities[c * n + v]);
-                if m.iter().all(|p| p.is_finite() && *p >= 0.0) {
-                    semantic::accumulate(&mut lp, &m, 0.0, alpha);
-                    semantic::normalize(&mut lp);
-                }
-                semantic::argmax(&lp)
+                semantic::argmax(&self.log_posterior_with(v, probabilities))
             })
             .collect())
+    }
+
+    /// The posterior probabilities (C, rows, cols) that
+    /// [`labels_with_vertex_probabilities`] takes its arg-max of, NaN where
+    /// unobserved.
+    ///
+    /// [`labels_with_vertex_probabilities`]: HeightMapFusion::labels_with_vertex_probabilities
+    pub fn probabilities_with_vertex_probabilities(&self, probabilities: &[f32]) -> Result<Vec<f32>, FusionError> {
+        let n = self.grid.len();
+        if probabilities.len() != n * NUM_CLASSES {
+            return Err(FusionError::VertexProbabilities);
+        }
+        let mut out = vec![f32::NAN; n * NUM_CLASSES];
+        for (v, s) in self.states.iter().enumerate() {
+            if s.observed() {
+                let p = semantic::probabilities(&self.log_posterior_with(v, probabilities));
+                for (c, p) in p.iter().enumerate() {
+                    out[c * n + v] = *p;
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    /// Vertex `v`'s normalised log-posterior with `probabilities`' entry
+    /// fused at d = 0 (unchanged where the entry is NaN or negative).
+    fn log_posterior_with(&self, v: usize, probabilities: &[f32]) -> [f32; NUM_CLASSES] {
+        let n = self.grid.len();
+        let mut lp = self.posterior.states[v].log_post;
+        let m: [f32; NUM_CLASSES] = std::array::from_fn(|c| probabilities[c * n + v]);
+        if m.iter().all(|p| p.is_finite() && *p >= 0.0) {
+            semantic::accumulate(&mut lp, &m, 0.0, self.config.alpha as f32);
+            semantic::normalize(&mut lp);
+        }
+        lp
     }
 
     /// Geometry and colour of every vertex, row-major.
@@ -362,6 +390,11 @@ impl HeightMapFusion {
     /// The normalised log-posterior of a vertex.
     pub fn log_posterior(&self, vertex: usize) -> &[f32; NUM_CLASSES] {
         &self.posterior.states[vertex].log_post
+    }
+
+    /// Frames whose labels reached a vertex.
+    pub fn label_frames(&self, vertex: usize) -> u32 {
+        self.posterior.states[vertex].frames
     }
 
     /// Arg-max labels, `NO_LABEL` where unobserved.
@@ -458,6 +491,11 @@ impl LabelLayer {
     /// The normalised log-posterior of a vertex.
     pub fn log_posterior(&self, vertex: usize) -> &[f32; NUM_CLASSES] {
         &self.posterior.states[vertex].log_post
+    }
+
+    /// Frames whose labels reached a vertex.
+    pub fn label_frames(&self, vertex: usize) -> u32 {
+        self.posterior.states[vertex].frames
     }
 }
 
@@ -599,7 +637,9 @@ impl LabelPass<'_> {
             if let Some(ahead) = touched.get(i + PREFETCH_AHEAD) {
                 prefetch(labels, ahead.vertex as usize);
             }
-            product.finish(&mut labels[product.vertex as usize].log_post);
+            let label = &mut labels[product.vertex as usize];
+            product.finish(&mut label.log_post);
+            label.frames += 1;
         }
     }
 }

@@ -94,6 +94,9 @@ pub struct LabelState {
     stamp: u32,
     /// Index of the vertex's [`FrameProduct`] in its stripe's list.
     slot: u32,
+    /// Frames whose labels reached the vertex (the hybrid tempers their
+    /// evidence by it: neighbouring frames are not independent).
+    pub frames: u32,
 }
 
 impl Default for LabelState {
@@ -102,6 +105,7 @@ impl Default for LabelState {
             log_post: uniform_log_prior(),
             stamp: 0,
             slot: 0,
+            frames: 0,
         }
     }
 }
