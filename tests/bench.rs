@@ -247,14 +247,15 @@ fn tiny_run_writes_every_output() {
         assert!(report.contains(heading), "report lacks {heading}");
     }
     // The oracle, right wherever view-based or map-based (tiled) is, scores
-    // at least as well as either (flipping a vertex to its true class
+    // better than either (flipping a vertex to its true class
     // raises both classes' IoU); the hybrid is measured against it.
     let scene = json(&out.join("scenes/000000/result.json"));
     let last = |m: &str| scene[m].as_array().unwrap().last().unwrap().clone();
     for key in ["miou_all", "miou_observed"] {
         let oracle = last("oracle")[key].as_f64().unwrap();
         for m in ["view", "map_tiled"] {
-            assert!(oracle >= last(m)[key].as_f64().unwrap(), "oracle {key} below {m}");
+            // Strictly: somewhere one method is right where the other is not.
+            assert!(oracle > last(m)[key].as_f64().unwrap(), "oracle {key} not above {m}");
         }
     }
     let names: Vec<&str> = r["differences"]
@@ -737,6 +738,8 @@ keyframe_every = 5
 start_coverage = 0.3
 map_eval_every = 20
 hybrid_every = 30
+hybrid_max_height_std_m = 0.001
+hybrid_context_cells = 2
 alphas = [0.0]
 noise_scenes = []
 figure_frames = [60]
@@ -820,7 +823,26 @@ fn the_hybrid_is_fitted_on_validation_only_and_its_limits_are_the_two_methods() 
         &fit,
         Some(serde_json::json!({"view_weight": 1.0, "temper": 0.5, "map_weight": 0.0})),
     );
-    let (r, scene) = run(&no_map, "no-map-run");
+    // (So in the noise lanes too: the depth-noise cell runs the pooling.)
+    let noisy = write_config(
+        dir.path(),
+        "noisy.toml",
+        &TINY_VAL.replace(
+            "noise_scenes = []",
+            "noise_scenes = [0]\npose_noise_t_m = [0.0]\ndepth_noise_m = [0.0, 0.01]",
+        ),
+    );
+    let no_map_run = dir.path().join("no-map-run");
+    ok(&bench(&noisy, &no_map_run, &["--models", &no_map]));
+    let (r, scene) = (
+        json(&no_map_run.join("results.json")),
+        json(&no_map_run.join("scenes/000000/result.json")),
+    );
+    let cells = scene["noise"].as_array().unwrap();
+    assert_eq!(cells.len(), 2, "the noise-free cell and the depth-noise lane");
+    for cell in cells {
+        assert_eq!(cell["hybrid"]["confusion_all"], cell["view"]["confusion_all"], "{cell}");
+    }
     assert_eq!(r["model_pairs"][0]["hybrid"]["pooling"]["temper"], 0.5);
     let scores = |s: &Value, m: &str| -> Vec<Value> {
         s[m].as_array()

@@ -27,6 +27,7 @@ use super::runner::{
 };
 use crate::error::Result;
 use crate::fusion::noise::NoiseConfig;
+use crate::fusion::pooling::pool_map;
 use crate::fusion::{FrameInput, FusionConfig, HeightMapFusion};
 use crate::geometry::{Grid, Intrinsics, Pose};
 use crate::random::derive_seed;
@@ -308,7 +309,20 @@ impl NoiseLanes {
             let f = &lane.fusion;
             let obs: Vec<bool> = f.states().iter().map(|s| s.observed()).collect();
             let (p, _) = label_map(ctx.pairs[lane.pair].map, ctx.bench, f, MapMethod::Window);
-            let hybrid = hybrid_labels(f, &masked(&p, &admitted_vertices(f, ctx.bench)))?;
+            // A fitted pooling runs as in the main lane, on the tiled
+            // labelling (weights fitted on exact depth, used as fitted).
+            let hybrid = match &ctx.pairs[lane.pair].pooling {
+                None => hybrid_labels(f, &masked(&p, &admitted_vertices(f, ctx.bench)))?,
+                Some(pooling) if ctx.bench.map_tiled => {
+                    pool_map(
+                        f,
+                        &label_map(ctx.pairs[lane.pair].map, ctx.bench, f, MapMethod::Tiled).0,
+                        pooling,
+                    )
+                    .0
+                }
+                Some(pooling) => pool_map(f, &p, pooling).0,
+            };
             out.push(NoiseResult {
                 pair: (lane.pair > 0).then(|| ctx.pairs[lane.pair].name.to_string()),
                 pose_t_m: lane.pose_t_m,
