@@ -871,6 +871,8 @@ fn the_hybrid_is_fitted_on_validation_only_and_its_limits_are_the_two_methods() 
     let fitted = set_with_fit(dir.path(), "fitted", &fit, None);
     let (r, _) = run(&fitted, "fitted-run");
     assert_eq!(r["model_pairs"][0]["hybrid"]["pooling"], record["pooling"]);
+    let report = std::fs::read_to_string(dir.path().join("fitted-run/report.md")).unwrap();
+    assert!(report.contains("a · L / N^τ + w · ln m") && report.contains("fitted on validation scenes [0, 1]"));
     // A fit of other networks is refused, naming the file.
     let mut other = record.clone();
     other["fitted_on"]["view_sha256"] = "0".repeat(64).into();

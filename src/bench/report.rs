@@ -384,11 +384,7 @@ pub fn markdown(r: &Results) -> String {
         s,
         "![mIoU over frames](miou_vs_frames.png)\n\n![mIoU over compute time](miou_vs_time.png)\n"
     );
-    let _ = writeln!(
-        s,
-        "## Hybrid\n\nView-based fusion from the start; every {} frames the map network labels the map and its output is fused (d = 0) into the vertices admitted: observed, posterior height standard deviation <= {} m, alternative hypothesis <= {} of the estimate's information, and every vertex within {} cells observed. Each pass replaces the previous pass's contribution.\n",
-        b.hybrid_every, b.hybrid_max_height_std_m, b.hybrid_max_alt_share, b.hybrid_context_cells
-    );
+    hybrid_rule(&mut s, r);
     let _ = writeln!(s, "| frames | admitted fraction of all vertices | n |\n|---|---|---|");
     for p in &r.hybrid_admitted {
         let _ = writeln!(s, "| {} | {} {} | {} |", p.frames, f3(p.mean), ci(p.ci), p.n);
@@ -541,6 +537,36 @@ pub fn markdown(r: &Results) -> String {
 
 /// Each pair's final mIoU and its own paired difference (over its scenes),
 /// when the run has several pairs.
+/// How the top level's hybrid combines the two methods: the admission
+/// rule, or the pair's pooling fitted on validation.
+fn hybrid_rule(s: &mut String, r: &Results) {
+    let b = &r.bench;
+    let top = r.model_pairs.iter().find(|p| p.info.name == r.methods_over[0]);
+    match top.and_then(|p| p.info.hybrid.as_ref()) {
+        None => {
+            let _ = writeln!(
+                s,
+                "## Hybrid\n\nView-based fusion from the start; every {} frames the map network labels the map and its output is fused (d = 0) into the vertices admitted: observed, posterior height standard deviation <= {} m, alternative hypothesis <= {} of the estimate's information, and every vertex within {} cells observed. Each pass replaces the previous pass's contribution.\n",
+                b.hybrid_every, b.hybrid_max_height_std_m, b.hybrid_max_alt_share, b.hybrid_context_cells
+            );
+        }
+        Some(h) => {
+            let p = &h.pooling;
+            let _ = writeln!(
+                s,
+                "## Hybrid\n\nView-based fusion from the start; every {} frames the map network labels the map ({}) and the hybrid pools, on every observed vertex, the view-based log-posterior L (tempered by the frames N whose labels reached it) with the map network's probabilities m: a · L / N^τ + w · ln m, with a = {:.4}, τ = {:.2}, w = {:.4}, fitted on validation scenes {:?} ({}). Each pass replaces the previous one.\n",
+                b.hybrid_every,
+                if b.map_tiled { "tiled" } else { "sliding window" },
+                p.view_weight,
+                p.temper,
+                p.map_weight,
+                h.fitted_on_scenes,
+                h.path
+            );
+        }
+    }
+}
+
 /// The hybrid against the better single method and the oracle's headroom.
 fn headroom_section(s: &mut String, r: &Results) {
     let (Some(hybrid), Some(oracle)) = (
@@ -614,7 +640,12 @@ fn pairs_table(s: &mut String, r: &Results) {
             s,
             "| {} | {} | {} | {} | {} | {} | {} |",
             p.info.name,
-            if p.info.matched { "matched" } else { "unequal" },
+            match (p.info.matched, p.info.hybrid.is_some()) {
+                (true, false) => "matched",
+                (true, true) => "matched, pooled hybrid",
+                (false, false) => "unequal",
+                (false, true) => "unequal, pooled hybrid",
+            },
             method_est(&m.view),
             method_est(&m.map_window),
             m.map_tiled.as_ref().map_or("–".into(), method_est),
