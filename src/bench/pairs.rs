@@ -329,6 +329,17 @@ mod tests {
         load_model_set(dir).unwrap_err().to_string()
     }
 
+    /// The committed sets stay loadable: a changed bundled network would
+    /// orphan their hybrid fits (refused as fitted for other networks).
+    #[test]
+    fn the_committed_model_sets_load() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/bundled-pooled");
+        let set = load_model_set(&dir).unwrap();
+        let (fit, _, _) = set[0].hybrid.as_ref().expect("the set names its fit");
+        assert_eq!(fit.fitted_on.split, Split::Val);
+        assert_eq!(set[0].info().view.path, "models/bundled-pooled/../view.vmnet");
+    }
+
     #[test]
     fn a_model_set_loads_its_pairs_in_order_with_their_hashes() {
         let dir = tempfile::tempdir().unwrap();
