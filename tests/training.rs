@@ -68,7 +68,7 @@ fn tiny() -> &'static Tiny {
         let cfg = root.join("train.toml");
         std::fs::write(
             &cfg,
-            "batch = 2\nsteps = 6\nval_every = 3\nval_samples = 2\ncheckpoint_every = 3\nzoom_in = 1.5\n\
+            "batch = 2\nsteps = 6\nval_every = 3\nval_samples = 2\ncheckpoint_every = 3\ndepth_noise_m = 0.002\nzoom_in = 1.5\n\
              [arch]\nwidths = [4, 8]\nconvs_per_stage = 1\nrgb_channels = 3\ngeometry_channels = 2\nclasses = 4\ndropout = 0.1\n",
         )
         .unwrap();
@@ -208,7 +208,7 @@ fn resuming_on_other_data_is_refused() {
 }
 
 /// The best model records its validation and test figures, its batch, its
-/// zoom-in augmentation and the scenes and samples it drew from, and a
+/// zoom-in and depth-noise augmentation and the scenes and samples it drew from, and a
 /// training curve lies beside it.
 #[test]
 fn a_model_file_records_its_training() {
@@ -217,6 +217,7 @@ fn a_model_file_records_its_training() {
     assert!(best.metrics.val_miou.is_some() && best.metrics.test_iou.len() == 4);
     assert_eq!(best.training.batch, 2);
     assert_eq!(best.training.zoom_in, Some(1.5));
+    assert_eq!(best.training.depth_noise_m, Some(0.002));
     assert_eq!(
         (best.training.train_scenes, best.training.train_samples),
         (Some(3), Some(9))

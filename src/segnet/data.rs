@@ -172,6 +172,21 @@ impl Batch {
     }
 }
 
+/// Adds zero-mean Gaussian noise of `sigma_m` to every valid geometry
+/// pixel, a deviate drawn for every pixel (as `fusion::noise` perturbs the
+/// bench's depth); a view's depth stays at least 0.1 mm, as there.
+pub fn add_geometry_noise(sample: &mut Sample, task: Task, sigma_m: f32, rng: &mut Rng) {
+    for g in &mut sample.geometry {
+        let n = rng.normal() as f32 * sigma_m;
+        if g.is_finite() {
+            *g += n;
+            if task == Task::View {
+                *g = g.max(1e-4);
+            }
+        }
+    }
+}
+
 /// Augments a sample in place.
 pub fn augment(sample: &mut Sample, task: Task, rng: &mut Rng) {
     let (w, h) = (sample.width, sample.height);
@@ -381,6 +396,9 @@ pub struct LoaderSpec {
     /// Views: zoom in (see [`zoom_in`]) half the time, by a factor drawn
     /// uniformly from [1, this].
     pub zoom_in: Option<f32>,
+    /// Depth-noise augmentation's largest standard deviation (metres; see
+    /// [`add_geometry_noise`]).
+    pub depth_noise_m: Option<f32>,
     /// Hard-example sampling: the share of batch slots drawn in proportion
     /// to these per-sample weights (see [`SampleOrder`]).
     pub hard_examples: Option<(f64, std::sync::Arc<Vec<f32>>)>,
@@ -421,6 +439,10 @@ impl Loader {
                                 s = random_window(&s, c, &mut rng);
                             }
                             augment(&mut s, spec.index.task, &mut rng);
+                            if let Some(max) = spec.depth_noise_m {
+                                let sigma = rng.uniform_f32(0.0, max);
+                                add_geometry_noise(&mut s, spec.index.task, sigma, &mut rng);
+                            }
                             samples.push(s);
                         }
                         Err(e) => {
@@ -558,6 +580,41 @@ mod tests {
         // One invalid depth pixel inside the object.
         s.geometry[120 * w + 160] = f32::NAN;
         s
+    }
+
+    /// The noise has the asked standard deviation and zero mean on valid
+    /// pixels, leaves invalid ones invalid, and keeps views' depth positive.
+    #[test]
+    fn geometry_noise_has_the_asked_sigma_and_spares_invalid_pixels() {
+        let n = 40_000;
+        let mut s = Sample {
+            width: n,
+            height: 1,
+            rgb: vec![[0; 3]; n],
+            geometry: vec![0.3; n],
+            labels: vec![0; n],
+        };
+        s.geometry[7] = f32::NAN;
+        let mut rng = Rng::new(5);
+        add_geometry_noise(&mut s, Task::Map, 0.01, &mut rng);
+        assert!(s.geometry[7].is_nan());
+        let d: Vec<f64> = s
+            .geometry
+            .iter()
+            .filter(|g| g.is_finite())
+            .map(|&g| f64::from(g) - 0.3)
+            .collect();
+        let mean = d.iter().sum::<f64>() / d.len() as f64;
+        let sd = (d.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / d.len() as f64).sqrt();
+        // 40,000 draws: the mean within 4 standard errors, sigma within 2 %.
+        assert!(mean.abs() < 4.0 * 0.01 / 200.0, "{mean}");
+        assert!((sd - 0.01).abs() < 2e-4, "{sd}");
+        let mut view = Sample {
+            geometry: vec![0.001; n],
+            ..s.clone()
+        };
+        add_geometry_noise(&mut view, Task::View, 0.01, &mut rng);
+        assert!(view.geometry.iter().filter(|g| g.is_finite()).all(|&g| g >= 1e-4));
     }
 
     #[test]

@@ -236,6 +236,10 @@ impl Model {
             )) + &t
                 .zoom_in
                 .map_or(String::new(), |z| format!(", half zoomed in by 1 to {z}x"))
+                + &t.depth_noise_m.map_or(String::new(), |s| format!(
+                    ", depth noise of sigma up to {:.1} mm",
+                    s * 1e3
+                ))
                 + &t.hard_examples.map_or(String::new(), |h| format!(
                     ", {:.0} % of them from samples drawn by the starting network's {}",
                     100.0 * h,

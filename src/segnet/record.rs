@@ -81,6 +81,10 @@ pub struct TrainingRecord {
     /// and in files written before it was recorded).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub zoom_in: Option<f32>,
+    /// The depth-noise augmentation's largest standard deviation (metres;
+    /// absent: none, and in files written before it was recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub depth_noise_m: Option<f32>,
     /// The share of batch slots drawn by hard-example sampling (absent:
     /// none, and in files written before it was recorded).
     #[serde(default, skip_serializing_if = "Option::is_none")]

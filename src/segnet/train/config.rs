@@ -46,6 +46,13 @@ pub struct TrainConfig {
     /// written before it keep their hash.)
     #[serde(skip_serializing_if = "Option::is_none")]
     pub zoom_in: Option<f32>,
+    /// Depth-noise augmentation: every training sample's valid geometry
+    /// pixels (depth of views, height of map crops) get zero-mean Gaussian
+    /// noise, independently per pixel as the bench's depth-noise study
+    /// draws it, with a standard deviation drawn per sample uniformly from
+    /// [0, this] (metres); absent: none (not serialised, like `zoom_in`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub depth_noise_m: Option<f32>,
     /// Hard-example sampling (needs `--init`): this share of the batch
     /// slots draws a training sample in proportion to its loss under the
     /// starting network (measured once, over the whole train split, before
@@ -77,6 +84,7 @@ impl Default for TrainConfig {
             steps: 20_000,
             crop: None,
             zoom_in: None,
+            depth_noise_m: None,
             hard_examples: None,
             hard_example_score: None,
             seed: 1,
@@ -132,6 +140,13 @@ impl TrainConfig {
                     "{file}: crop must be positive multiples of the stride {s}"
                 )));
             }
+        }
+        if let Some(s) = c.depth_noise_m
+            && !(s > 0.0 && s <= 0.05)
+        {
+            return Err(Error::Usage(format!(
+                "{file}: depth_noise_m must be in (0, 0.05] metres, got {s}"
+            )));
         }
         if let Some(z) = c.zoom_in
             && !(z > 1.0 && z <= 4.0)
@@ -220,6 +235,8 @@ mod tests {
             ("hard_examples = 0.0\n", "hard_examples must be in (0, 1]"),
             ("hard_examples = 1.5\n", "hard_examples must be in (0, 1]"),
             ("zoom_in = 1.0\n", "zoom_in must be in (1, 4]"),
+            ("depth_noise_m = 0.0\n", "depth_noise_m must be in (0, 0.05]"),
+            ("depth_noise_m = 0.2\n", "depth_noise_m must be in (0, 0.05]"),
             ("batch = 0\n", "must be positive"),
             ("crop = [250, 192]\n", "multiples of the stride"),
             ("hard_examples = \"yes\"\n", "hard_examples"),

@@ -132,6 +132,7 @@ pub(super) fn starting_network(
             batch: config.batch,
             crop: config.crop,
             zoom_in: config.zoom_in,
+            depth_noise_m: config.depth_noise_m,
             hard_examples: None,
             seed: config.seed,
             first_step: 0,

@@ -166,6 +166,7 @@ pub fn train(task: Task, data: &Path, out: &Path, config: &TrainConfig, options:
         batch: config.batch,
         crop: config.crop,
         zoom_in: config.zoom_in,
+        depth_noise_m: config.depth_noise_m,
         hard_examples: config
             .hard_examples
             .zip(header.sample_scores.clone())
@@ -413,6 +414,7 @@ impl Run<'_> {
             batch: config.batch,
             crop: config.crop,
             zoom_in: config.zoom_in,
+            depth_noise_m: config.depth_noise_m,
             hard_examples: config.hard_examples,
             hard_example_score: config
                 .hard_examples
