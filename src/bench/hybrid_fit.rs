@@ -146,10 +146,7 @@ pub fn fit_features(fusion: &HeightMapFusion, map_probs: &[f32], truth: &[u8]) -
 
 /// The features file of pair `k` (named `name`) in a scene folder.
 pub fn features_file(k: usize, name: &str) -> String {
-    match k {
-        0 => "hybrid_features.npy".to_string(),
-        _ => format!("hybrid_features.{name}.npy"),
-    }
+    super::pair_file("hybrid_features", "npy", k, name)
 }
 
 fn read_features(path: &Path) -> Result<Vec<Vertex>> {
@@ -237,13 +234,7 @@ pub fn fit(bench_dir: &Path, pair: Option<&str>) -> Result<HybridFit> {
     let scenes: Vec<Vec<Vertex>> = results
         .scenes
         .iter()
-        .map(|s| {
-            read_features(
-                &bench_dir
-                    .join(format!("scenes/{:06}", s.index))
-                    .join(features_file(k, name)),
-            )
-        })
+        .map(|s| read_features(&super::scene_dir(bench_dir, s.index).join(features_file(k, name))))
         .collect::<Result<_>>()?;
     let grid: Vec<GridPoint> = TEMPERS
         .iter()

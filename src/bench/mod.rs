@@ -24,6 +24,7 @@
 //! `results.json`, `report.md`, `*.csv`, plots and `figure.png`.
 
 pub mod calibration;
+mod csv;
 pub mod hybrid_fit;
 mod noise_lanes;
 pub mod noise_study;
@@ -242,17 +243,22 @@ fn claim(out: &Path, info: &BenchInfo, force: bool) -> Result<()> {
     Ok(())
 }
 
-fn scene_dir(out: &Path, index: u32) -> PathBuf {
+pub(super) fn scene_dir(out: &Path, index: u32) -> PathBuf {
     out.join("scenes").join(format!("{index:06}"))
 }
 
-/// A scene's result file of pair `k` (named `name`): the first pair's is
-/// `result.json`.
-fn result_file(k: usize, name: &str) -> String {
+/// A scene folder's file `stem.ext` of pair `k` (named `name`): the first
+/// pair's is `stem.ext`, a later pair's `stem.NAME.ext`.
+pub(super) fn pair_file(stem: &str, ext: &str, k: usize, name: &str) -> String {
     match k {
-        0 => "result.json".to_string(),
-        _ => format!("result.{name}.json"),
+        0 => format!("{stem}.{ext}"),
+        _ => format!("{stem}.{name}.{ext}"),
     }
+}
+
+/// A scene's result file of pair `k` (named `name`).
+fn result_file(k: usize, name: &str) -> String {
+    pair_file("result", "json", k, name)
 }
 
 /// A complete scene's results, one per pair, if its folder holds them.
@@ -484,7 +490,7 @@ fn run_scenes(
 /// results.json, report.md, the CSVs, the plots and the figure.
 pub fn write_report(out: &Path, results: &Results, scenes: &[SceneResult]) -> Result<()> {
     json::write(&out.join("results.json"), results)?;
-    results::write_csvs(out, results)?;
+    csv::write_csvs(out, results)?;
     plots::write_plots(out, results, scenes)?;
     if let Some(first) = scenes.iter().find(|s| s.position == 0) {
         let fig = scene_dir(out, first.index).join("figure.png");

@@ -199,10 +199,9 @@ impl<'a> PairLane<'a> {
     fn hybrid_pass(&mut self, bench: &BenchConfig, n: u32, window_probs: Option<Vec<f32>>, observed: &[bool]) {
         let t0 = Instant::now();
         let timings = &self.result.timings;
-        let reused_tiles = self.tiled.as_ref().filter(|t| t.0 == n).map(|t| t.2.clone());
         let (p, reused_ms) = match (self.nets.pooling.is_some() && bench.map_tiled, window_probs) {
-            (true, _) => match reused_tiles {
-                Some(p) => (p, timings.map_tiled_ms.last().copied()),
+            (true, _) => match self.tiled.as_ref().filter(|t| t.0 == n) {
+                Some(t) => (t.2.clone(), timings.map_tiled_ms.last().copied()),
                 None => (label_map(self.nets.map, bench, &self.fusion, MapMethod::Tiled).0, None),
             },
             (false, Some(p)) => (p, timings.map_window_ms.last().copied()),

@@ -570,8 +570,8 @@ fn hybrid_rule(s: &mut String, r: &Results) {
 /// The hybrid against the better single method and the oracle's headroom.
 fn headroom_section(s: &mut String, r: &Results) {
     let (Some(hybrid), Some(oracle)) = (
-        r.differences.iter().find(|d| d.name == "hybrid - best single"),
-        r.differences.iter().find(|d| d.name == "oracle - best single"),
+        difference(r, "hybrid - best single"),
+        difference(r, "oracle - best single"),
     ) else {
         return;
     };

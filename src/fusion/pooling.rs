@@ -20,7 +20,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::HeightMapFusion;
-use super::semantic::{LIKELIHOOD_FLOOR, normalize};
+use super::semantic::{LIKELIHOOD_FLOOR, argmax, normalize};
 use crate::classes::{NO_LABEL, NUM_CLASSES};
 use crate::mathf::{expf, logf};
 
@@ -92,10 +92,6 @@ pub fn pool_map(fusion: &HeightMapFusion, map_probs: &[f32], pooling: &Pooling) 
         }
     }
     (labels, probs)
-}
-
-fn argmax(q: &[f32; NUM_CLASSES]) -> u8 {
-    super::semantic::argmax(q)
 }
 
 #[cfg(test)]
